@@ -1,0 +1,72 @@
+"""The `followme` console script: one entry point, subcommands owned by the packages that implement them.
+
+Each subcommand is a `main(argv) -> int` function imported only when used, so `followme --help` stays fast.
+"""
+from __future__ import annotations
+
+import importlib
+import logging
+import sys
+
+# subcommand -> (module, function, one-line help)
+COMMANDS: dict[str, tuple[str, str, str]] = {
+    "demo": ("app.demo", "main", "closed-loop follow in the synthetic world against the simulated autopilot"),
+    "replay": ("app.replay", "main", "recorded video through the whole pipeline (open loop, simulated autopilot)"),
+    "fly": ("app.fly", "main", "follow with a real vehicle from a ground-station config"),
+    "report": ("app.report", "main", "redraw the plots of a flight log"),
+    "check-config": ("app.config", "check_main", "validate a ground-station config file"),
+    "eval": ("tracker.eval.cli", "main", "one-pass evaluation (OPE) of trackers on a dataset"),
+    "train": ("tracker.train.cli", "main", "train SGDViT from a config/train/*.yaml file"),
+    "export": ("tracker.export", "main", "export the per-frame SGDViT network to ONNX"),
+    "sim-autopilot": ("flight.sim.cli", "main", "run the simulated PX4 / ArduPilot autopilot standalone"),
+}
+
+# `followme bench WHAT`
+BENCHES: dict[str, tuple[str, str, str]] = {
+    "model": ("tracker.bench", "model_main", "per-frame network speed, FLOPs and compute floor"),
+    "tracker": ("tracker.bench_tracker", "main", "whole track() step: SGDViT fp32/bf16, Nano, MIL"),
+    "control": ("flight.harness", "bench_main", "closed-loop controller scenarios"),
+    "link": ("flight.bench", "link_main", "setpoint rate and jitter per backend"),
+    "pipeline": ("app.bench", "main", "end-to-end latency and throughput of the pipeline"),
+}
+
+
+def _usage() -> str:
+    lines = ["usage: followme COMMAND [ARGS...]", "", "commands:"]
+    for name, (_, _, text) in COMMANDS.items():
+        lines.append(f"  {name:<14} {text}")
+    lines.append(f"  {'bench WHAT':<14} benchmarks: " + ", ".join(BENCHES))
+    for name, (_, _, text) in BENCHES.items():
+        lines.append(f"    {name:<12} {text}")
+    lines.append("")
+    lines.append("`followme COMMAND --help` shows each command's options.")
+    return "\n".join(lines)
+
+
+def _run(table: dict[str, tuple[str, str, str]], name: str, argv: list[str]) -> int:
+    module_name, func_name, _ = table[name]
+    module = importlib.import_module(module_name)
+    result = getattr(module, func_name)(argv)
+    return int(result or 0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(_usage())
+        return 0
+    command, rest = argv[0], argv[1:]
+    if command == "bench":
+        if not rest or rest[0] not in BENCHES:
+            print(f"followme bench: choose one of {', '.join(BENCHES)}", file=sys.stderr)
+            return 2
+        return _run(BENCHES, rest[0], rest[1:])
+    if command not in COMMANDS:
+        print(f"followme: unknown command {command!r}\n\n{_usage()}", file=sys.stderr)
+        return 2
+    return _run(COMMANDS, command, rest)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,62 @@
+"""The operator-control seam: what a ground station (web page, MAVLink camera protocol) may ask of a running
+pipeline, and what it can read back. The pipeline implements it; `app/gcs/` only consumes it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Protocol, runtime_checkable
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class OperatorStatus:
+    """A snapshot for status panels and CAMERA_TRACKING_IMAGE_STATUS. Normalized boxes are x, y, w, h in 0..1."""
+
+    state: str  # DISCONNECTED, CONNECTED, AWAITING_TARGET, TRACKING, FOLLOWING, LOST, HOLDING, DISENGAGED
+    reason: str = ""
+    box_norm: tuple[float, float, float, float] | None = None
+    score: float | None = None
+    flight_mode: str = "UNKNOWN"
+    armed: bool = False
+    relative_alt_m: float | None = None
+    battery_remaining_frac: float | None = None
+    link_ok: bool = False
+    setpoint_hz: float = 0.0
+    fps: float = 0.0
+    latency_ms: float | None = None
+    frame_width_px: int = 0
+    frame_height_px: int = 0
+    extra: dict = field(default_factory=dict)
+
+
+@runtime_checkable
+class OperatorControl(Protocol):
+    """Thread-safe: every method may be called from any thread (web server, MAVLink component)."""
+
+    def select_target(self, box_norm: tuple[float, float, float, float]) -> None:
+        """Lock on to this box (normalized x, y, w, h) on the newest frame; state goes to TRACKING.
+
+        Raises ValueError naming the problem for a non-finite, empty or out-of-frame box.
+        """
+
+    def start_follow(self) -> None:
+        """Operator confirmation: TRACKING -> FOLLOWING (engages OFFBOARD / GUIDED). Raises on refusal."""
+
+    def stop_follow(self) -> None:
+        """Stop commanding and hold; keeps tracking. Also used for MAV_CMD_CAMERA_STOP_TRACKING with
+        `clear_target=True` to drop the target (state back to AWAITING_TARGET)."""
+
+    def clear_target(self) -> None:
+        """Forget the target (and stop following if following)."""
+
+    def abort(self) -> None:
+        """Safe stop now: zero velocity, then the configured hold. Never re-engages by itself."""
+
+    def status(self) -> OperatorStatus: ...
+
+    def latest_annotated_frame(self) -> np.ndarray | None:
+        """The newest annotated BGR frame (what the recording shows), or None before the first frame."""
+
+    def add_status_listener(self, callback: Callable[[OperatorStatus], None]) -> None:
+        """Called (from the pipeline's thread) at each processed frame and state change; must not block."""

@@ -1,0 +1,67 @@
+"""Types shared by every tracker in the project: boxes, results, the two-call tracker protocol.
+
+Boxes are in pixels, top-left corner plus size, unless a name says otherwise.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+
+class TrackerError(Exception):
+    """Bad input to a tracker or model (wrong frame, box, shape, dtype, checkpoint)."""
+
+
+@dataclass(frozen=True)
+class BoxXYWH:
+    """Axis-aligned box in pixels: top-left x, y and width, height."""
+
+    x: float
+    y: float
+    w: float
+    h: float
+
+    @property
+    def center(self) -> tuple[float, float]:
+        return self.x + self.w / 2.0, self.y + self.h / 2.0
+
+    def as_tuple(self) -> tuple[float, float, float, float]:
+        return (self.x, self.y, self.w, self.h)
+
+    @classmethod
+    def from_any(cls, box: "BoxXYWH | tuple[float, float, float, float] | list[float] | np.ndarray") -> "BoxXYWH":
+        if isinstance(box, BoxXYWH):
+            return box
+        values = [float(v) for v in box]
+        if len(values) != 4:
+            raise TrackerError(f"a box needs 4 values x,y,w,h; got {len(values)}: {values}")
+        return cls(*values)
+
+
+@dataclass(frozen=True)
+class TrackResult:
+    """One frame's tracking output.
+
+    `box` is None when the frame failed (e.g. the network produced a non-finite value); `ok` says so.
+    `score` is the tracker's confidence (see each tracker's docs for its range).
+    """
+
+    box: BoxXYWH | None
+    score: float
+    frame_index: int
+    timestamp_s: float | None = None
+    ok: bool = True
+    reason: str = ""
+
+
+@runtime_checkable
+class Tracker(Protocol):
+    """The two-call contract every tracker (SGDViT, Nano, MIL) implements."""
+
+    name: str
+
+    def initialize(self, frame_bgr: np.ndarray, box_xywh: "BoxXYWH | tuple[float, float, float, float]") -> None: ...
+
+    def track(self, frame_bgr: np.ndarray, timestamp_s: float | None = None) -> TrackResult: ...
