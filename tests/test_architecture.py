@@ -1,0 +1,59 @@
+"""The one-way data flow of STYLE.md, as a test: tracker/ and flight/ never import each other or app/,
+flight/ never imports torch or cv2, and only the link adapters import mavsdk / pymavlink."""
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _imports(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    names: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.update(alias.name.split(".")[0] for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module.split(".")[0])
+    return names
+
+
+def _modules(package: str) -> list[Path]:
+    return sorted((ROOT / package).rglob("*.py"))
+
+
+@pytest.mark.parametrize(
+    ("package", "forbidden"),
+    [
+        ("tracker", {"flight", "app", "mavsdk", "pymavlink"}),
+        ("flight", {"tracker", "app", "torch", "cv2"}),
+    ],
+)
+def test_package_does_not_import_forbidden(package: str, forbidden: set[str]) -> None:
+    offenders = {str(p.relative_to(ROOT)): sorted(_imports(p) & forbidden) for p in _modules(package)}
+    offenders = {k: v for k, v in offenders.items() if v}
+    assert not offenders, f"{package}/ must not import {sorted(forbidden)}: {offenders}"
+
+
+def test_controller_core_is_pure() -> None:
+    impure = {"time", "socket", "asyncio", "threading", "mavsdk", "pymavlink", "torch", "cv2"}
+    core = [ROOT / "flight" / name for name in ("pid.py", "controller.py", "safety.py", "types.py", "history.py")]
+    core.append(ROOT / "flight" / "sim" / "vehicle.py")
+    found = {str(p.relative_to(ROOT)): sorted(_imports(p) & impure) for p in core if p.exists()}
+    found = {k: v for k, v in found.items() if v and not (k.endswith("history.py") and v == ["threading"])}
+    assert not found, f"pure core modules import I/O or clocks: {found}"
+
+
+def test_only_link_adapters_import_autopilot_libraries() -> None:
+    allowed_mavsdk = {"flight/mavsdk_link.py"}
+    users = {}
+    for package in ("flight", "app", "tracker"):
+        for path in _modules(package):
+            rel = str(path.relative_to(ROOT))
+            libs = _imports(path) & {"mavsdk"}
+            if libs and rel not in allowed_mavsdk:
+                users[rel] = sorted(libs)
+    assert not users, f"only {sorted(allowed_mavsdk)} may import mavsdk: {users}"
