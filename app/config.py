@@ -1,0 +1,413 @@
+"""Ground-station configuration: the strict schema of config/*.yaml, loading, and `followme check-config`.
+
+Unknown keys, wrong types and out-of-range values are errors that name the key, the value and the allowed range.
+The controller section is validated by `flight.controller.FollowConfig.from_dict` (the controller owns it).
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import re
+import sys
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from flight.types import CameraModel
+
+log = logging.getLogger(__name__)
+
+
+class StationConfigError(ValueError):
+    """A station config is invalid; `problems` lists one line per bad key (key, value, allowed range)."""
+
+    def __init__(self, source: str, problems: list[str]) -> None:
+        self.source = source
+        self.problems = problems
+        super().__init__(f"{source}: {len(problems)} problem(s):\n  " + "\n  ".join(problems))
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+
+class LinkSection(_Strict):
+    """How to reach the autopilot."""
+
+    url: str = "udpin://0.0.0.0:14540"  # MAVSDK or pymavlink connection URL; "sim" = the built-in simulator
+    autopilot: Literal["px4", "ardupilot"] = "px4"
+    backend: Literal["mavsdk", "pymavlink"] | None = None  # None: mavsdk for PX4, pymavlink for ArduPilot
+    connect_timeout_s: float = Field(30.0, gt=0.0, le=600.0)  # wait for heartbeat + telemetry
+    setpoint_rate_hz: float = Field(20.0, ge=2.0, le=100.0)  # fixed-rate setpoint stream
+    command_timeout_s: float = Field(0.5, gt=0.0, le=5.0)  # older commands are replaced by zero velocity
+    link_loss_s: float = Field(1.5, gt=0.0, le=30.0)  # no heartbeat for this long = link lost
+    ardupilot_hold_mode: Literal["BRAKE", "LOITER"] = "BRAKE"
+    max_forward_m_s: float = Field(5.0, ge=0.0, le=20.0)  # last-line clamp in the link
+    max_backward_m_s: float = Field(3.0, ge=0.0, le=20.0)
+    max_lateral_m_s: float = Field(3.0, ge=0.0, le=20.0)
+    max_vertical_m_s: float = Field(1.0, ge=0.0, le=5.0)
+    max_yawspeed_deg_s: float = Field(60.0, ge=0.0, le=360.0)
+
+
+class SourceSection(_Strict):
+    """The video source: file, image folder, camera index, network stream or GStreamer pipeline."""
+
+    uri: str = "0"  # path, folder, camera index ("0"), rtsp:// udp:// http(s):// URL, or "gst:PIPELINE"
+    pace: Literal["realtime", "asap"] = "realtime"  # files/folders: play at their fps, or as fast as processed
+    fps: float = Field(30.0, gt=0.0, le=240.0)  # frame rate of image folders (files carry their own)
+    loop: bool = False  # restart files at the end
+    stall_report_s: float = Field(1.0, gt=0.0, le=60.0)  # no frame for this long: reported as stalled
+    reconnect_backoff_s: float = Field(0.5, gt=0.0, le=60.0)  # first reconnect delay, doubled each try
+    reconnect_backoff_max_s: float = Field(8.0, gt=0.0, le=600.0)
+    max_reconnects: int = Field(1000, ge=0, le=1_000_000)
+
+
+class CameraSection(_Strict):
+    """Pinhole model of the (fixed, body-mounted) camera."""
+
+    hfov_deg: float = Field(80.0, ge=1.0, le=179.0)
+    vfov_deg: float = Field(50.0, ge=1.0, le=179.0)
+    width_px: int = Field(640, ge=16, le=8192)  # frames are resized to this before tracking
+    height_px: int = Field(360, ge=16, le=8192)
+    mount_pitch_down_deg: float = Field(30.0, ge=-90.0, le=90.0)
+
+    def model(self) -> CameraModel:
+        return CameraModel(
+            hfov_deg=self.hfov_deg,
+            vfov_deg=self.vfov_deg,
+            width_px=self.width_px,
+            height_px=self.height_px,
+            mount_pitch_down_deg=self.mount_pitch_down_deg,
+        )
+
+
+class TrackerSection(_Strict):
+    """Which tracker, with which weights."""
+
+    name: Literal["sgdvit", "nano", "mil", "oracle"] = "sgdvit"  # oracle: ground truth (synthetic world only)
+    checkpoint: str | None = None  # None: the shipped default weights
+    precision: Literal["bf16", "fp32"] = "bf16"
+    device: str = "cpu"
+    min_box_px: float = Field(4.0, ge=1.0, le=1000.0)  # smaller selections are refused
+
+
+_BOX_RE = re.compile(r"^\s*([^,]+),([^,]+),([^,]+),([^,]+?)\s*(n?)\s*$")
+
+
+def parse_box(text: str) -> tuple[tuple[float, float, float, float], bool]:
+    """Parse "X,Y,W,H" (pixels) or "X,Y,W,Hn" (normalized 0..1) into (box, normalized)."""
+    match = _BOX_RE.match(text)
+    if not match:
+        raise ValueError(f"box {text!r} must be X,Y,W,H in pixels or X,Y,W,Hn normalized (suffix n)")
+    try:
+        values = tuple(float(v) for v in match.groups()[:4])
+    except ValueError as exc:
+        raise ValueError(f"box {text!r}: {exc}") from None
+    normalized = match.group(5) == "n"
+    if not all(math.isfinite(v) for v in values):
+        raise ValueError(f"box {text!r} has non-finite values")
+    if values[2] <= 0 or values[3] <= 0:
+        raise ValueError(f"box {text!r} needs positive width and height")
+    if normalized and not all(0.0 <= v <= 1.0 for v in values):
+        raise ValueError(f"normalized box {text!r} must lie in 0..1")
+    return values, normalized  # type: ignore[return-value]
+
+
+class TargetSection(_Strict):
+    """Target selection at start (otherwise the operator selects it from a ground station)."""
+
+    box: str | None = None  # "X,Y,W,H" pixels or "X,Y,W,Hn" normalized; None = wait for the operator
+    at_time_s: float = Field(0.0, ge=0.0, le=36000.0)  # apply the box to the frame at this stream time
+    auto_follow: bool = False  # start following right after lock-on, without operator confirmation
+
+    @field_validator("box")
+    @classmethod
+    def _check_box(cls, value: str | None) -> str | None:
+        if value is not None:
+            parse_box(value)
+        return value
+
+
+class ControlSection(_Strict):
+    """Controller scheduling and app-level safety; `follow` is the controller's own FollowConfig."""
+
+    schedule: Literal["fixed_rate", "per_frame"] = "fixed_rate"  # per_frame: one step per tracked frame
+    rate_hz: float = Field(20.0, ge=2.0, le=200.0)  # fixed-rate controller loop
+    video_stall_hover_s: float = Field(0.3, gt=0.0, le=10.0)  # no frame for this long: zero velocity
+    video_stall_hold_s: float = Field(3.0, gt=0.0, le=120.0)  # no frame for this long: stop follow, hold
+    follow: dict[str, Any] = Field(default_factory=dict)  # flight.controller.FollowConfig.from_dict
+
+    @model_validator(mode="after")
+    def _stall_order(self) -> "ControlSection":
+        if self.video_stall_hold_s <= self.video_stall_hover_s:
+            raise ValueError(
+                f"video_stall_hold_s={self.video_stall_hold_s} must exceed "
+                f"video_stall_hover_s={self.video_stall_hover_s}"
+            )
+        return self
+
+
+class RecordingSection(_Strict):
+    """What a run writes beside its log."""
+
+    out_dir: str = "runs/{station}-{time}"  # {station}, {time} are filled in
+    video: bool = True  # annotated video (mp4)
+    video_fps: float = Field(30.0, gt=0.0, le=240.0)
+    plots: bool = True  # PNG plots at the end
+    annotate_every_frame: bool = True  # False: annotate only frames that are recorded or viewed
+
+
+class MissionSection(_Strict):
+    """What the application does with the vehicle around the follow (SITL, demo); field stations take off by hand."""
+
+    takeoff: bool = False  # arm and take off before following
+    takeoff_alt_m: float = Field(10.0, ge=1.0, le=120.0)
+    duration_s: float | None = Field(None, gt=0.0, le=36000.0)  # stop after this long (None: until the video ends)
+    end_action: Literal["hold", "land", "rtl", "none"] = "hold"
+
+
+class SimSection(_Strict):
+    """The built-in simulated autopilot (demo, replay, tests)."""
+
+    speedup: float | Literal["auto"] = "auto"  # sim time / wall time; auto = as fast as the pipeline keeps up
+    max_speedup: float = Field(2.0, gt=0.0, le=10.0)
+    min_speedup: float = Field(0.2, gt=0.0, le=10.0)
+    boot_delay_s: float = Field(0.3, ge=0.0, le=30.0)
+    ekf_gps_delay_s: float = Field(1.0, ge=0.0, le=120.0)
+
+    @field_validator("speedup")
+    @classmethod
+    def _check_speedup(cls, value: float | str) -> float | str:
+        if isinstance(value, float) and not (0.05 <= value <= 10.0):
+            raise ValueError(f"speedup={value} out of range; allowed 0.05..10 or 'auto'")
+        return value
+
+
+class OccluderSection(_Strict):
+    """A stretch of sim time during which the target is hidden (e.g. under trees)."""
+
+    start_s: float = Field(ge=0.0, le=36000.0)
+    duration_s: float = Field(gt=0.0, le=36000.0)
+
+
+class WorldSection(_Strict):
+    """The synthetic world (demo, closed-loop tests)."""
+
+    seed: int = Field(7, ge=0, le=2**31 - 1)
+    target_kind: Literal["car", "person"] = "car"
+    path: Literal["loop", "straight", "figure8", "zigzag"] = "loop"
+    target_speed_m_s: float = Field(3.0, ge=0.0, le=20.0)
+    start_range_m: float = Field(22.0, ge=3.0, le=200.0)  # ground distance from vehicle to target at start
+    distractors: int = Field(4, ge=0, le=50)
+    occlusions: list[OccluderSection] = Field(default_factory=list)
+    leave_at_s: float | None = Field(None, ge=0.0, le=36000.0)  # the target drives away out of view for good
+    px_per_m: float = Field(8.0, ge=1.0, le=40.0)
+    extent_m: float = Field(400.0, ge=50.0, le=5000.0)
+
+
+class StationConfig(_Strict):
+    """A whole ground-station file."""
+
+    station: str = Field("station", min_length=1, max_length=64)
+    link: LinkSection = Field(default_factory=LinkSection)
+    source: SourceSection = Field(default_factory=SourceSection)
+    camera: CameraSection = Field(default_factory=CameraSection)
+    tracker: TrackerSection = Field(default_factory=TrackerSection)
+    target: TargetSection = Field(default_factory=TargetSection)
+    control: ControlSection = Field(default_factory=ControlSection)
+    mission: MissionSection = Field(default_factory=MissionSection)
+    recording: RecordingSection = Field(default_factory=RecordingSection)
+    sim: SimSection | None = None
+    world: WorldSection | None = None
+    gcs: dict[str, Any] | None = None  # app.gcs.config.GcsConfig (validated by it when installed)
+
+    def follow_config(self) -> Any:
+        """The controller's FollowConfig built from `control.follow` (raises flight ConfigError)."""
+        from flight.controller import FollowConfig
+
+        return FollowConfig.from_dict(dict(self.control.follow))
+
+    def gcs_config(self) -> Any | None:
+        if self.gcs is None:
+            return None
+        try:
+            from app.gcs.config import GcsConfig
+        except ImportError:
+            log.warning("gcs: section present but app.gcs is not installed; ignoring it")
+            return None
+        return GcsConfig.model_validate(self.gcs)
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.model_dump(mode="json"), sort_keys=False)
+
+
+# --- error formatting ---------------------------------------------------------------------------------------
+def _field_range(model: type[BaseModel], loc: tuple[Any, ...]) -> str:
+    """Describe the allowed values of the field at `loc` (bounds, choices, type)."""
+    current: Any = model
+    info = None
+    for part in loc:
+        if isinstance(current, type) and issubclass(current, BaseModel) and part in current.model_fields:
+            info = current.model_fields[part]
+            current = _unwrap_model(info.annotation)
+        else:
+            if isinstance(part, int):
+                continue
+            return ""
+    if info is None or _unwrap_model(info.annotation) is not None:
+        return ""
+    bounds = {}
+    for meta in info.metadata:
+        for key in ("gt", "ge", "lt", "le", "min_length", "max_length"):
+            value = getattr(meta, key, None)
+            if value is not None:
+                bounds[key] = value
+    parts = []
+    if bounds:
+        lo = bounds.get("ge", bounds.get("gt"))
+        hi = bounds.get("le", bounds.get("lt"))
+        lo_s = "" if lo is None else ("> " if "gt" in bounds else ">= ") + str(lo)
+        hi_s = "" if hi is None else ("< " if "lt" in bounds else "<= ") + str(hi)
+        parts.append(" and ".join(s for s in (lo_s, hi_s) if s))
+    annotation = str(info.annotation).replace("typing.", "")
+    if "Literal" in annotation or not parts:
+        parts.append(annotation)
+    return "; ".join(p for p in parts if p)
+
+
+def _unwrap_model(annotation: Any) -> Any:
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    for arg in getattr(annotation, "__args__", ()) or ():
+        found = _unwrap_model(arg)
+        if found is not None:
+            return found
+    return None
+
+
+def _format_validation(exc: ValidationError) -> list[str]:
+    problems = []
+    for err in exc.errors():
+        loc = tuple(err.get("loc", ()))
+        key = ".".join(str(p) for p in loc) or "(top level)"
+        value = err.get("input")
+        value_s = "missing" if err.get("type") == "missing" else repr(value)
+        if isinstance(value, dict) and err.get("type") != "extra_forbidden":
+            value_s = "{...}"
+        if err.get("type") == "extra_forbidden":
+            allowed = _allowed_keys(StationConfig, loc[:-1])
+            problems.append(f"{key}: unknown key (value {value_s}); allowed keys here: {', '.join(allowed)}")
+            continue
+        allowed = _field_range(StationConfig, loc)
+        msg = err.get("msg", "invalid")
+        problems.append(f"{key} = {value_s}: {msg}" + (f" (allowed: {allowed})" if allowed else ""))
+    return problems
+
+
+def _allowed_keys(model: type[BaseModel], loc: tuple[Any, ...]) -> list[str]:
+    current: Any = model
+    for part in loc:
+        if isinstance(part, int):
+            continue
+        if isinstance(current, type) and issubclass(current, BaseModel) and part in current.model_fields:
+            current = _unwrap_model(current.model_fields[part].annotation)
+        else:
+            return []
+    if isinstance(current, type) and issubclass(current, BaseModel):
+        return list(current.model_fields)
+    return []
+
+
+def validate_dict(data: Any, source: str = "<config>", check_sections: bool = True) -> StationConfig:
+    """Validate a parsed YAML mapping. Raises StationConfigError listing every problem."""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise StationConfigError(source, [f"(top level) = {type(data).__name__}: must be a mapping of sections"])
+    try:
+        config = StationConfig.model_validate(data)
+    except ValidationError as exc:
+        raise StationConfigError(source, _format_validation(exc)) from None
+    if check_sections:
+        problems = []
+        try:
+            config.follow_config()
+        except ImportError:
+            log.warning("flight.controller not importable; control.follow not checked")
+        except (ValueError, TypeError, KeyError) as exc:
+            problems.append(f"control.follow: {exc}")
+        if config.gcs is not None:
+            try:
+                config.gcs_config()
+            except ValidationError as exc:
+                for err in exc.errors():
+                    key = "gcs." + ".".join(str(p) for p in err.get("loc", ()))
+                    problems.append(f"{key} = {err.get('input')!r}: {err.get('msg')}")
+            except (ValueError, TypeError) as exc:
+                problems.append(f"gcs: {exc}")
+        if problems:
+            raise StationConfigError(source, problems)
+    return config
+
+
+def load(path: str | Path, overrides: dict[str, Any] | None = None, check_sections: bool = True) -> StationConfig:
+    """Load and validate a station YAML file; `overrides` is a nested dict merged on top."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise StationConfigError(str(path), [f"cannot read the file: {exc}"]) from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise StationConfigError(str(path), [f"not valid YAML: {exc}"]) from None
+    if overrides:
+        data = merge(data or {}, overrides)
+    return validate_dict(data, str(path), check_sections=check_sections)
+
+
+def merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    """Recursive dict merge (override wins); lists and scalars are replaced."""
+    out = dict(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def config_dir() -> Path:
+    """The repository's config/ folder (station files)."""
+    return Path(__file__).resolve().parent.parent / "config"
+
+
+def station_path(name_or_path: str) -> Path:
+    """A path as given, or config/<name>.yaml for a bare station name."""
+    path = Path(name_or_path)
+    if path.exists() or path.suffix in (".yaml", ".yml"):
+        return path
+    return config_dir() / f"{name_or_path}.yaml"
+
+
+def check_main(argv: list[str]) -> int:
+    """`followme check-config FILE...`: validate station files; exit 1 listing every problem."""
+    parser = argparse.ArgumentParser(prog="followme check-config", description=check_main.__doc__)
+    parser.add_argument("files", nargs="+", help="station YAML files (or bare names from config/)")
+    args = parser.parse_args(argv)
+    failed = 0
+    for name in args.files:
+        path = station_path(name)
+        try:
+            load(path)
+        except StationConfigError as exc:
+            failed += 1
+            print(f"{path}: INVALID", file=sys.stderr)
+            for problem in exc.problems:
+                print(f"  {problem}", file=sys.stderr)
+            continue
+        print(f"{path}: OK")
+    return 1 if failed else 0

@@ -1,0 +1,45 @@
+# A real ArduCopter vehicle in GUIDED: companion computer on a telemetry serial port. The pilot takes off,
+# the operator selects and confirms; any RC mode change is a takeover (DISENGAGED, never re-engaged).
+station: field_ardupilot
+link:
+  url: /dev/ttyUSB0,921600
+  autopilot: ardupilot
+  backend: pymavlink
+  connect_timeout_s: 60
+  setpoint_rate_hz: 20
+  command_timeout_s: 0.4
+  link_loss_s: 1.0
+  ardupilot_hold_mode: BRAKE
+  max_forward_m_s: 4.0
+  max_backward_m_s: 2.0
+  max_lateral_m_s: 2.0
+  max_vertical_m_s: 0.8
+  max_yawspeed_deg_s: 45
+source:
+  uri: rtsp://192.168.144.25:8554/main.264   # typical gimbal-camera RTSP stream
+  pace: realtime
+  stall_report_s: 0.5
+camera:
+  hfov_deg: 81
+  vfov_deg: 50
+  width_px: 640
+  height_px: 360
+  mount_pitch_down_deg: 25
+tracker:
+  name: sgdvit
+  precision: bf16
+target:
+  box: null
+  auto_follow: false
+control:
+  schedule: fixed_rate
+  rate_hz: 20
+  video_stall_hover_s: 0.3
+  video_stall_hold_s: 2.0
+  follow: {}
+mission:
+  takeoff: false
+  end_action: hold
+recording:
+  out_dir: runs/field_ardupilot-{time}
+gcs: {}

@@ -1,0 +1,38 @@
+# followme replay: recorded footage through the whole pipeline against the simulated autopilot (open loop).
+station: replay
+link:
+  url: sim
+  autopilot: px4
+  backend: pymavlink
+  setpoint_rate_hz: 20
+  command_timeout_s: 0.5
+  link_loss_s: 1.5
+source:
+  uri: ../shared/data/sequences/uav123_10fps_boat1/img
+  pace: asap          # every frame is processed, as fast as the tracker goes
+  fps: 10             # UAV123@10fps
+camera:
+  hfov_deg: 80
+  vfov_deg: 50
+  width_px: 1280
+  height_px: 720
+  mount_pitch_down_deg: 30
+tracker:
+  name: sgdvit
+  precision: bf16
+target:
+  box: 393,328,155,319
+  at_time_s: 0
+  auto_follow: true
+control:
+  schedule: per_frame
+  rate_hz: 20
+  follow: {}
+mission:
+  takeoff: true
+  takeoff_alt_m: 10
+  end_action: hold
+recording:
+  out_dir: runs/replay-{time}
+sim:
+  speedup: 1.0
