@@ -1,0 +1,386 @@
+"""pymavlink backend of the flight link: ArduPilot GUIDED (and PX4 OFFBOARD) over raw MAVLink.
+
+The only link module that imports pymavlink. Reads telemetry on its own thread, answers COMMAND_ACKs to waiting
+callers, asks ArduPilot for message rates after connecting, and sends body-frame velocity + yaw-rate setpoints.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from typing import Any
+
+from pymavlink import mavutil
+
+from flight.link import (
+    MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+    MAV_MODE_FLAG_SAFETY_ARMED,
+    Endpoint,
+    LinkConfig,
+    StateAssembler,
+    TelemetrySink,
+    copter_mode_number,
+    decode_mode,
+    px4_mode_numbers,
+)
+from flight.types import CommandRejected, ConfigError, FlightLinkError, FlightMode, LinkTimeout, VelocityBodyCmd
+
+log = logging.getLogger(__name__)
+mavlink = mavutil.mavlink
+
+# velocity + yaw rate: position, acceleration and yaw ignored
+VELOCITY_YAWRATE_TYPE_MASK = (
+    mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+)
+_AUTOPILOT_IDS = {"px4": mavlink.MAV_AUTOPILOT_PX4, "ardupilot": mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA}
+_NON_VEHICLE_TYPES = {mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_TYPE_GIMBAL,
+                      mavlink.MAV_TYPE_CAMERA, mavlink.MAV_TYPE_ADSB}
+_POSITION_STALE_S = 3.0
+
+
+def result_name(result: int) -> str:
+    """MAV_RESULT number as its name (MAV_RESULT_FAILED), or the number when unknown."""
+    entry = mavlink.enums["MAV_RESULT"].get(result)
+    return entry.name if entry is not None else str(result)
+
+
+def command_name(command: int) -> str:
+    entry = mavlink.enums["MAV_CMD"].get(command)
+    return entry.name if entry is not None else f"MAV_CMD {command}"
+
+
+class _AckWaiter:
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self.result: int | None = None
+        self.in_progress = False
+
+
+class PymavlinkBackend:
+    """LinkBackend over pymavlink for PX4 and ArduPilot (see flight.link.LinkBackend)."""
+
+    name = "pymavlink"
+
+    def __init__(self, endpoint: Endpoint, autopilot: str, config: LinkConfig, clock: Any = time.monotonic) -> None:
+        self.autopilot = autopilot
+        self.follow_mode = FlightMode.OFFBOARD if autopilot == "px4" else FlightMode.GUIDED
+        self._endpoint = endpoint
+        self._config = config
+        self._clock = clock
+        self._conn: Any = None
+        self._sink: TelemetrySink | None = None
+        self._send_lock = threading.Lock()
+        self._command_lock = threading.Lock()
+        self._ack_waiters: dict[int, _AckWaiter] = {}
+        self._ack_lock = threading.Lock()
+        self._state = StateAssembler(clock)
+        self._target_system = 0
+        self._target_component = 0
+        self._heartbeat_seen = threading.Event()
+        self._last_local_position_s = -math.inf
+        self._last_global_position_s = -math.inf
+        self._seen_extended_sys_state = False
+        self._ekf_flags: int | None = None
+        self._ekf_gps_text = False
+        self._home_alt_amsl_m = math.nan
+        self._stop = threading.Event()
+        self._reader: threading.Thread | None = None
+        self._boot_s = clock()
+        self._wrong_autopilot: str | None = None
+
+    # -- connection ----------------------------------------------------------------------------------------
+    def open(self, sink: TelemetrySink, timeout_s: float) -> None:
+        self._sink = sink
+        url = self._endpoint.pymavlink_url()
+        kwargs: dict[str, Any] = {
+            "source_system": self._config.sysid,
+            "source_component": self._config.compid,
+            "autoreconnect": self._endpoint.kind == "tcpout",
+        }
+        if self._endpoint.kind == "serial":
+            kwargs["baud"] = self._endpoint.baud
+        if self._endpoint.kind == "tcpout":
+            kwargs["retries"] = max(1, int(timeout_s / 0.5))
+            kwargs["reconnect_delay"] = 0.5
+        try:
+            self._conn = mavutil.mavlink_connection(url, **kwargs)
+        except (OSError, ValueError) as exc:
+            raise LinkTimeout(
+                f"could not open {self._endpoint.mavsdk_url()} ({url} for pymavlink): {exc}"
+            ) from exc
+        self._reader = threading.Thread(target=self._read_loop, name="pymavlink-reader", daemon=True)
+        self._reader.start()
+        deadline = self._clock() + timeout_s
+        while not self._heartbeat_seen.is_set():
+            if self._wrong_autopilot:
+                raise ConfigError(
+                    f"link.autopilot={self.autopilot!r} but the vehicle at {url} reports autopilot "
+                    f"{self._wrong_autopilot}; allowed here: the autopilot the vehicle runs"
+                )
+            if self._clock() >= deadline:
+                raise LinkTimeout(
+                    f"no HEARTBEAT from an autopilot at {url} within {timeout_s:.1f} s "
+                    f"(is the vehicle running and the URL right? listening/sending as {self._endpoint.kind})"
+                )
+            self._send_gcs_heartbeat()
+            self._heartbeat_seen.wait(0.1)
+        self._request_streams()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._reader is not None and self._reader is not threading.current_thread():
+            self._reader.join(timeout=2.0)
+        if self._conn is not None:
+            try:
+                self._conn.close()
+            except OSError as exc:
+                log.debug("closing the pymavlink connection: %s", exc)
+            self._conn = None
+
+    def _send(self, build: Any) -> None:
+        conn = self._conn
+        if conn is None:
+            raise FlightLinkError("pymavlink link is closed")
+        with self._send_lock:
+            build(conn.mav)
+
+    def _send_gcs_heartbeat(self) -> None:
+        try:
+            self._send(lambda mav: mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0))
+        except (OSError, FlightLinkError) as exc:
+            log.debug("GCS heartbeat not sent: %s", exc)
+
+    def _request_streams(self) -> None:
+        """ArduPilot streams nothing by default: ask for each message at the configured rate (PX4: only home)."""
+        if self.autopilot == "ardupilot":
+            for name, hz in self._config.request_rates_hz.items():
+                msg_id = getattr(mavlink, f"MAVLINK_MSG_ID_{name}", None)
+                if msg_id is None:
+                    log.warning("request_rates_hz: unknown MAVLink message %s, skipped", name)
+                    continue
+                interval_us = -1 if hz <= 0 else int(1e6 / hz)
+                self._command_long_nowait(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
+        self._command_long_nowait(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+
+    # -- receive -------------------------------------------------------------------------------------------
+    def _read_loop(self) -> None:
+        last_gcs_heartbeat = 0.0
+        while not self._stop.is_set():
+            conn = self._conn
+            if conn is None:
+                return
+            now = self._clock()
+            if now - last_gcs_heartbeat >= 1.0:
+                self._send_gcs_heartbeat()
+                last_gcs_heartbeat = now
+            try:
+                msg = conn.recv_match(blocking=True, timeout=0.05)
+            except (OSError, ValueError) as exc:
+                if self._stop.is_set():
+                    return
+                log.debug("pymavlink receive error: %s", exc)
+                time.sleep(0.05)
+                continue
+            if msg is None:
+                continue
+            try:
+                self._handle(msg)
+            except (AttributeError, TypeError, ValueError) as exc:  # a malformed message must not stop the reader
+                log.warning("ignoring %s: %s", msg.get_type(), exc)
+
+    def _handle(self, msg: Any) -> None:
+        mtype = msg.get_type()
+        if mtype == "BAD_DATA":
+            return
+        src_system = msg.get_srcSystem()
+        if mtype == "HEARTBEAT":
+            if msg.type in _NON_VEHICLE_TYPES or msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
+                return
+            if self._target_system == 0:
+                expected = _AUTOPILOT_IDS[self.autopilot]
+                if msg.autopilot != expected:
+                    entry = mavlink.enums["MAV_AUTOPILOT"].get(msg.autopilot)
+                    self._wrong_autopilot = entry.name if entry else str(msg.autopilot)
+                    return
+                self._target_system, self._target_component = src_system, msg.get_srcComponent()
+                log.info("autopilot found: system %d component %d", self._target_system, self._target_component)
+            if src_system != self._target_system or msg.get_srcComponent() != self._target_component:
+                return
+            mode = decode_mode(self.autopilot, msg.base_mode, msg.custom_mode)
+            armed = bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
+            st = self._state.update(flight_mode=mode, armed=armed)
+            if not self._seen_extended_sys_state:
+                st = self._state.update(in_air=armed and st.relative_alt_m > 0.3)
+            self._heartbeat_seen.set()
+            if self._sink is not None:
+                self._sink.on_heartbeat(st.time_s, mode)
+                self._sink.on_state(st)
+            return
+        if self._target_system == 0 or src_system != self._target_system:
+            return
+        now = self._clock()
+        st = None
+        if mtype == "ATTITUDE":
+            st = self._state.update(
+                roll_deg=math.degrees(msg.roll), pitch_deg=math.degrees(msg.pitch),
+                yaw_deg=math.degrees(msg.yaw) % 360.0,
+            )
+        elif mtype == "LOCAL_POSITION_NED":
+            self._last_local_position_s = now
+            st = self._state.update(ned_position_m=(msg.x, msg.y, msg.z), ned_velocity_m_s=(msg.vx, msg.vy, msg.vz),
+                                    position_valid=self._position_ok(now))
+        elif mtype == "GLOBAL_POSITION_INT":
+            if msg.lat != 0 or msg.lon != 0:
+                self._last_global_position_s = now
+            st = self._state.update(relative_alt_m=msg.relative_alt / 1000.0, position_valid=self._position_ok(now))
+        elif mtype == "SYS_STATUS":
+            fields: dict[str, Any] = {}
+            if msg.voltage_battery not in (0, 0xFFFF):
+                fields["battery_voltage_v"] = msg.voltage_battery / 1000.0
+            if msg.battery_remaining >= 0:
+                fields["battery_remaining_frac"] = msg.battery_remaining / 100.0
+            if fields:
+                st = self._state.update(**fields)
+        elif mtype == "BATTERY_STATUS":
+            if msg.battery_remaining >= 0:
+                st = self._state.update(battery_remaining_frac=msg.battery_remaining / 100.0)
+        elif mtype == "GPS_RAW_INT":
+            st = self._state.update(gps_fix_type=int(msg.fix_type), num_satellites=int(msg.satellites_visible))
+        elif mtype == "HOME_POSITION":
+            self._home_alt_amsl_m = msg.altitude / 1000.0
+            st = self._state.update(home_valid=True, home_lat_deg=msg.latitude / 1e7, home_lon_deg=msg.longitude / 1e7,
+                                    home_alt_m=msg.altitude / 1000.0)
+        elif mtype == "EXTENDED_SYS_STATE":
+            self._seen_extended_sys_state = True
+            in_air = msg.landed_state in (mavlink.MAV_LANDED_STATE_IN_AIR, mavlink.MAV_LANDED_STATE_TAKEOFF,
+                                          mavlink.MAV_LANDED_STATE_LANDING)
+            st = self._state.update(in_air=in_air)
+        elif mtype == "EKF_STATUS_REPORT":
+            self._ekf_flags = int(msg.flags)
+        elif mtype == "STATUSTEXT":
+            text = str(msg.text)
+            if "using GPS" in text:
+                self._ekf_gps_text = True
+            log.info("autopilot says: %s", text)
+        elif mtype == "COMMAND_ACK":
+            self._on_ack(int(msg.command), int(msg.result))
+        if st is not None and self._sink is not None:
+            self._sink.on_state(st)
+
+    def _position_ok(self, now: float) -> bool:
+        return (now - self._last_local_position_s < _POSITION_STALE_S
+                and now - self._last_global_position_s < _POSITION_STALE_S)
+
+    # -- commands ------------------------------------------------------------------------------------------
+    def _on_ack(self, command: int, result: int) -> None:
+        with self._ack_lock:
+            waiter = self._ack_waiters.get(command)
+        if waiter is None:
+            if result != mavlink.MAV_RESULT_ACCEPTED:
+                log.warning("%s answered %s", command_name(command), result_name(result))
+            return
+        if result == mavlink.MAV_RESULT_IN_PROGRESS:
+            waiter.in_progress = True
+            return
+        waiter.result = result
+        waiter.event.set()
+
+    def _command_long_send(self, command: int, params: tuple[float, ...], confirmation: int) -> None:
+        p = list(params) + [0.0] * (7 - len(params))
+        self._send(lambda mav: mav.command_long_send(self._target_system, self._target_component, command,
+                                                     confirmation, *p))
+
+    def _command_long_nowait(self, command: int, *params: float) -> None:
+        try:
+            self._command_long_send(command, tuple(float(x) for x in params), 0)
+        except (OSError, FlightLinkError) as exc:
+            log.warning("%s not sent: %s", command_name(command), exc)
+
+    def command_long(self, what: str, command: int, *params: float) -> None:
+        """Send COMMAND_LONG and wait for its ACK (retrying); CommandRejected unless ACCEPTED."""
+        with self._command_lock:
+            waiter = _AckWaiter()
+            with self._ack_lock:
+                self._ack_waiters[command] = waiter
+            try:
+                for attempt in range(self._config.command_retries + 1):
+                    self._command_long_send(command, tuple(float(x) for x in params), attempt)
+                    deadline = self._clock() + self._config.command_ack_timeout_s
+                    while not waiter.event.wait(max(0.0, deadline - self._clock())):
+                        if waiter.in_progress:  # the autopilot is working on it: keep waiting
+                            waiter.in_progress = False
+                            deadline = self._clock() + self._config.command_ack_timeout_s
+                            continue
+                        break
+                    if waiter.event.is_set():
+                        break
+                    log.info("%s: no COMMAND_ACK (try %d)", what, attempt + 1)
+            finally:
+                with self._ack_lock:
+                    self._ack_waiters.pop(command, None)
+        if not waiter.event.is_set():
+            raise LinkTimeout(
+                f"{what}: no COMMAND_ACK for {command_name(command)} after {self._config.command_retries + 1} tries "
+                f"of {self._config.command_ack_timeout_s:.1f} s"
+            )
+        if waiter.result != mavlink.MAV_RESULT_ACCEPTED:
+            raise CommandRejected(what, result_name(int(waiter.result)), command_name(command))
+
+    # -- LinkBackend ---------------------------------------------------------------------------------------
+    def readiness(self) -> dict[str, bool]:
+        st = self._state.get()
+        now = self._clock()
+        return {"heartbeat": self._heartbeat_seen.is_set(), "position": self._position_ok(now),
+                "home": st.home_valid}
+
+    def ekf_uses_gps(self) -> bool:
+        if self._ekf_flags is not None:
+            flags = self._ekf_flags
+            if flags & mavlink.EKF_POS_HORIZ_ABS and not flags & mavlink.EKF_CONST_POS_MODE:
+                return True
+        if self._ekf_gps_text:
+            return True
+        if self.autopilot == "px4" and self._ekf_flags is None:
+            st = self._state.get()
+            return st.gps_fix_type >= 3 and self._position_ok(self._clock()) and st.home_valid
+        return False
+
+    def send_setpoint(self, cmd: VelocityBodyCmd) -> None:
+        frame = mavlink.MAV_FRAME_BODY_NED if self.autopilot == "px4" else mavlink.MAV_FRAME_BODY_OFFSET_NED
+        time_boot_ms = int((self._clock() - self._boot_s) * 1000) & 0xFFFFFFFF
+        yaw_rate_rad_s = math.radians(cmd.yawspeed_deg_s)
+        self._send(lambda mav: mav.set_position_target_local_ned_send(
+            time_boot_ms, self._target_system, self._target_component, frame, VELOCITY_YAWRATE_TYPE_MASK,
+            0.0, 0.0, 0.0, cmd.forward_m_s, cmd.right_m_s, cmd.down_m_s, 0.0, 0.0, 0.0, 0.0, yaw_rate_rad_s))
+
+    def stop_setpoints(self) -> None:
+        """Nothing to do: pymavlink re-sends nothing by itself."""
+
+    def set_mode(self, mode: str) -> None:
+        if self.autopilot == "px4":
+            main, sub = px4_mode_numbers(mode)
+            self.command_long(f"set mode {mode}", mavlink.MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                              main, sub)
+        else:
+            self.command_long(f"set mode {mode}", mavlink.MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                              copter_mode_number(mode))
+
+    def arm(self) -> None:
+        self.command_long("arm", mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+
+    def takeoff(self, alt_m: float) -> None:
+        if self.autopilot == "px4":
+            # PX4 takes an AMSL altitude in param 7; NaN latitude/longitude/yaw keep the current ones.
+            if not math.isfinite(self._home_alt_amsl_m):
+                raise LinkTimeout("takeoff: no HOME_POSITION yet, PX4 needs it for the AMSL take-off altitude")
+            self.command_long("takeoff", mavlink.MAV_CMD_NAV_TAKEOFF, -1, 0, 0, math.nan, math.nan, math.nan,
+                              self._home_alt_amsl_m + alt_m)
+        else:
+            self.command_long("takeoff", mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt_m)

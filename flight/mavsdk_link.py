@@ -1,0 +1,267 @@
+"""MAVSDK backend of the flight link (mavsdk 4.x, the native ctypes binding): PX4 offboard velocity control.
+
+The only module that imports mavsdk. Uses the synchronous API (blocking calls, callbacks on MAVSDK's thread);
+the FlightLink's sender calls `set_velocity_body` at its own rate, so MAVSDK's 20 Hz re-send only ever repeats
+what our sender last set (zero after the command timeout), and it is switched off when we stop streaming.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import math
+import threading
+import time
+from typing import Any
+
+import mavsdk
+from mavsdk.plugins.action import Action, ActionError, ActionResult
+from mavsdk.plugins.mavlink_direct import MavlinkDirect
+from mavsdk.plugins.offboard import Offboard, OffboardError, OffboardResult, VelocityBodyYawspeed
+from mavsdk.plugins.telemetry import Telemetry, TelemetryError
+
+from flight.link import Endpoint, LinkConfig, StateAssembler, TelemetrySink, decode_mode
+from flight.types import CommandRejected, ConfigError, FlightLinkError, FlightMode, LinkTimeout, VelocityBodyCmd
+
+log = logging.getLogger(__name__)
+
+_AUTOPILOTS = {"px4": mavsdk.Autopilot.PX4, "ardupilot": mavsdk.Autopilot.ARDUPILOT}
+# Results that mean "no answer" rather than "refused"
+_NO_ANSWER = {"TIMEOUT", "NO_SYSTEM", "CONNECTION_ERROR"}
+# ArduPilot streams nothing until asked (MAVSDK's set_rate_* sends MAV_CMD_SET_MESSAGE_INTERVAL)
+_ARDUPILOT_RATES = (
+    ("set_rate_position", "GLOBAL_POSITION_INT"),
+    ("set_rate_position_velocity_ned", "LOCAL_POSITION_NED"),
+    ("set_rate_attitude_euler", "ATTITUDE"),
+    ("set_rate_velocity_ned", "GLOBAL_POSITION_INT"),
+    ("set_rate_gps_info", "GPS_RAW_INT"),
+    ("set_rate_battery", "SYS_STATUS"),
+    ("set_rate_home", "HOME_POSITION"),
+    ("set_rate_in_air", "EXTENDED_SYS_STATE"),
+)
+
+
+def _raise_for(what: str, exc: ActionError | OffboardError) -> None:
+    result = getattr(exc.result, "name", str(exc.result))
+    if result in _NO_ANSWER:
+        raise LinkTimeout(f"{what}: no answer from the vehicle ({result})") from exc
+    raise CommandRejected(what, result) from exc
+
+
+class MavsdkBackend:
+    """LinkBackend over MAVSDK (see flight.link.LinkBackend)."""
+
+    name = "mavsdk"
+
+    def __init__(self, endpoint: Endpoint, autopilot: str, config: LinkConfig, clock: Any = time.monotonic) -> None:
+        self.autopilot = autopilot
+        # MAVSDK reports ArduCopter GUIDED as OFFBOARD; our heartbeat decoding keeps the autopilot's own name.
+        self.follow_mode = FlightMode.OFFBOARD if autopilot == "px4" else FlightMode.GUIDED
+        self._endpoint = endpoint
+        self._config = config
+        self._clock = clock
+        self._state = StateAssembler(clock)
+        self._sink: TelemetrySink | None = None
+        self._mavsdk: Any = None
+        self._system: Any = None
+        self._telemetry: Any = None
+        self._action: Any = None
+        self._direct: Any = None
+        self._offboard: Any = None
+        self._offboard_lock = threading.Lock()
+        self._heartbeat_seen = False
+        self._health: Any = None
+        self._target_system = 0
+        self._closed = False
+
+    # -- connection ----------------------------------------------------------------------------------------
+    def open(self, sink: TelemetrySink, timeout_s: float) -> None:
+        self._sink = sink
+        url = self._endpoint.mavsdk_url()
+        configuration = mavsdk.Configuration.create_manual(self._config.sysid, self._config.compid, True)
+        self._mavsdk = mavsdk.Mavsdk(configuration)
+        result = self._mavsdk.add_any_connection(url)
+        if result != mavsdk.ConnectionResult.SUCCESS:
+            raise LinkTimeout(f"could not open {url} with MAVSDK: {result.name}")
+        system = self._mavsdk.first_autopilot(timeout_s)
+        if system is None:
+            raise LinkTimeout(
+                f"no HEARTBEAT from an autopilot at {url} within {timeout_s:.1f} s "
+                f"(is the vehicle running and the URL right?)"
+            )
+        self._system = system
+        self._target_system = system.get_system_id()
+        reported = system.autopilot_type()
+        if reported not in (_AUTOPILOTS[self.autopilot], mavsdk.Autopilot.UNKNOWN):
+            raise ConfigError(
+                f"link.autopilot={self.autopilot!r} but the vehicle at {url} reports {reported.name}; "
+                f"allowed here: the autopilot the vehicle runs"
+            )
+        self._telemetry = Telemetry(system)
+        self._action = Action(system)
+        self._direct = MavlinkDirect(system)
+        self._direct.subscribe_message("HEARTBEAT", self._on_heartbeat)
+        self._subscribe_telemetry()
+        if self.autopilot == "ardupilot":
+            self._request_ardupilot_rates()
+
+    def _subscribe_telemetry(self) -> None:
+        t = self._telemetry
+        t.subscribe_position_velocity_ned(self._on_position_velocity_ned)
+        t.subscribe_attitude_euler(self._on_attitude)
+        t.subscribe_position(self._on_position)
+        t.subscribe_in_air(lambda in_air, _ud: self._update(in_air=bool(in_air)))
+        t.subscribe_battery(self._on_battery)
+        t.subscribe_gps_info(self._on_gps_info)
+        t.subscribe_home(self._on_home)
+        t.subscribe_health(self._on_health)
+
+    def _request_ardupilot_rates(self) -> None:
+        rates = self._config.request_rates_hz
+        for setter, message in _ARDUPILOT_RATES:
+            hz = float(rates.get(message, 0.0))
+            if hz <= 0:
+                continue
+            try:
+                getattr(self._telemetry, setter)(hz)
+            except TelemetryError as exc:
+                log.warning("MAVSDK %s(%.1f) failed: %s", setter, hz, exc)
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self.stop_setpoints()
+        if self._mavsdk is not None:
+            # Releases the system, its plugins and subscriptions, then the connection and MAVSDK's threads.
+            self._mavsdk.destroy()
+            self._mavsdk = None
+
+    # -- callbacks (MAVSDK's callback thread: never call a blocking MAVSDK function from here) ---------------
+    def _update(self, **fields: Any) -> None:
+        st = self._state.update(**fields)
+        if self._sink is not None:
+            self._sink.on_state(st)
+
+    def _on_heartbeat(self, message: Any, _ud: Any) -> None:
+        if message.system_id != self._target_system or message.component_id != 1:
+            return
+        try:
+            fields = json.loads(message.fields_json)
+            base_mode, custom_mode = int(fields["base_mode"]), int(fields["custom_mode"])
+        except (ValueError, KeyError, TypeError) as exc:
+            log.warning("unreadable HEARTBEAT from MAVSDK: %s (%s)", message.fields_json, exc)
+            return
+        if int(fields.get("type", 2)) == 6:  # a GCS on the same system id
+            return
+        self._heartbeat_seen = True
+        mode = decode_mode(self.autopilot, base_mode, custom_mode)
+        st = self._state.update(flight_mode=mode, armed=bool(base_mode & 128))
+        if self._sink is not None:
+            self._sink.on_heartbeat(st.time_s, mode)
+            self._sink.on_state(st)
+
+    def _on_position_velocity_ned(self, pv: Any, _ud: Any) -> None:
+        p, v = pv.position, pv.velocity
+        self._update(ned_position_m=(p.north_m, p.east_m, p.down_m), ned_velocity_m_s=(v.north_m_s, v.east_m_s, v.down_m_s))
+
+    def _on_attitude(self, e: Any, _ud: Any) -> None:
+        self._update(roll_deg=e.roll_deg, pitch_deg=e.pitch_deg, yaw_deg=e.yaw_deg % 360.0)
+
+    def _on_position(self, p: Any, _ud: Any) -> None:
+        self._update(relative_alt_m=p.relative_altitude_m)
+
+    def _on_battery(self, b: Any, _ud: Any) -> None:
+        remaining = b.remaining_percent
+        frac = remaining / 100.0 if math.isfinite(remaining) and remaining >= 0 else math.nan
+        self._update(battery_remaining_frac=frac, battery_voltage_v=b.voltage_v)
+
+    def _on_gps_info(self, g: Any, _ud: Any) -> None:
+        self._update(gps_fix_type=int(g.fix_type), num_satellites=int(g.num_satellites))
+
+    def _on_home(self, h: Any, _ud: Any) -> None:
+        valid = math.isfinite(h.latitude_deg) and math.isfinite(h.longitude_deg)
+        self._update(home_valid=valid, home_lat_deg=h.latitude_deg, home_lon_deg=h.longitude_deg,
+                     home_alt_m=h.absolute_altitude_m)
+
+    def _on_health(self, h: Any, _ud: Any) -> None:
+        self._health = h
+        self._update(position_valid=bool(h.is_local_position_ok and h.is_global_position_ok))
+
+    # -- LinkBackend ---------------------------------------------------------------------------------------
+    def readiness(self) -> dict[str, bool]:
+        h = self._health
+        st = self._state.get()
+        return {
+            "heartbeat": self._heartbeat_seen,
+            "position": bool(h is not None and h.is_local_position_ok and h.is_global_position_ok),
+            "home": bool((h is not None and h.is_home_position_ok) or st.home_valid),
+        }
+
+    def ekf_uses_gps(self) -> bool:
+        h = self._health
+        return bool(h is not None and h.is_global_position_ok and h.is_home_position_ok)
+
+    def _offboard_plugin(self) -> Any:
+        with self._offboard_lock:
+            if self._offboard is None:
+                if self._system is None:
+                    raise FlightLinkError("MAVSDK link is not open")
+                self._offboard = Offboard(self._system)
+            return self._offboard
+
+    def send_setpoint(self, cmd: VelocityBodyCmd) -> None:
+        setpoint = VelocityBodyYawspeed(cmd.forward_m_s, cmd.right_m_s, cmd.down_m_s, cmd.yawspeed_deg_s)
+        try:
+            self._offboard_plugin().set_velocity_body(setpoint)
+        except OffboardError as exc:
+            raise FlightLinkError(f"MAVSDK set_velocity_body failed: {exc.result.name}") from exc
+
+    def stop_setpoints(self) -> None:
+        # Destroying the plugin ends MAVSDK's call-every re-send without a mode change (offboard.stop() would
+        # switch to HOLD, overriding a pilot who just took over). A new plugin is made on the next send.
+        with self._offboard_lock:
+            offboard, self._offboard = self._offboard, None
+        if offboard is not None:
+            offboard.destroy()
+
+    def set_mode(self, mode: str) -> None:
+        action = self._action
+        if action is None:
+            raise FlightLinkError("MAVSDK link is not open")
+        try:
+            if mode == self.follow_mode:
+                self._offboard_plugin().start()
+            elif mode in (FlightMode.HOLD, FlightMode.BRAKE):
+                # MAVSDK's hold is PX4 HOLD / ArduCopter BRAKE; offboard.stop() also ends its re-send.
+                with self._offboard_lock:
+                    offboard = self._offboard
+                if offboard is not None and offboard.is_active():
+                    offboard.stop()
+                else:
+                    action.hold()
+            elif mode == FlightMode.RTL:
+                action.return_to_launch()
+            elif mode == FlightMode.LAND:
+                action.land()
+            else:
+                raise ConfigError(
+                    f"mode={mode!r} cannot be set through MAVSDK; allowed {self.follow_mode}, HOLD, BRAKE, RTL, LAND"
+                )
+        except (ActionError, OffboardError) as exc:
+            _raise_for(f"set mode {mode}", exc)
+
+    def arm(self) -> None:
+        try:
+            self._action.arm()
+        except ActionError as exc:
+            _raise_for("arm", exc)
+
+    def takeoff(self, alt_m: float) -> None:
+        try:
+            self._action.set_takeoff_altitude(float(alt_m))
+            self._action.takeoff()
+        except ActionError as exc:
+            _raise_for("takeoff", exc)
+
+
+__all__ = ["MavsdkBackend", "ActionResult", "OffboardResult"]
