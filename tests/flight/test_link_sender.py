@@ -1,0 +1,253 @@
+"""Unit tests of the FlightLink policy with a fake backend and a fake clock: no sockets, no threads by default.
+
+Covers setpoint-first engagement, stale-command decay, clamping, takeover, link loss and the safe stop.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import pytest
+
+from flight.link import FlightLink, LinkConfig
+from flight.types import CommandRejected, FlightMode, LinkTimeout, VehicleState, VelocityBodyCmd
+
+
+class FakeClock:
+    def __init__(self, start_s: float = 100.0) -> None:
+        self.now_s = start_s
+
+    def __call__(self) -> float:
+        return self.now_s
+
+    def advance(self, dt_s: float) -> float:
+        self.now_s += dt_s
+        return self.now_s
+
+
+class FakeBackend:
+    """Implements flight.link.LinkBackend; records every call in order; the vehicle obeys mode changes at once."""
+
+    name = "fake"
+
+    def __init__(self, clock: FakeClock, autopilot: str = "px4", reject: set[str] | None = None) -> None:
+        self.autopilot = autopilot
+        self.follow_mode = FlightMode.OFFBOARD if autopilot == "px4" else FlightMode.GUIDED
+        self.clock = clock
+        self.calls: list[tuple] = []
+        self.sink = None
+        self.reject = reject or set()
+        self.mode = FlightMode.HOLD if autopilot == "px4" else FlightMode.LOITER
+        self.ready = {"heartbeat": True, "position": True, "home": True}
+
+    def open(self, sink, timeout_s: float) -> None:
+        self.sink = sink
+        self.calls.append(("open",))
+        self.heartbeat()
+        sink.on_state(VehicleState(time_s=self.clock(), armed=True, in_air=True, relative_alt_m=10.0,
+                                   flight_mode=self.mode))
+
+    def heartbeat(self, mode: str | None = None) -> None:
+        self.mode = mode or self.mode
+        self.sink.on_heartbeat(self.clock(), self.mode)
+
+    def readiness(self) -> dict[str, bool]:
+        return dict(self.ready)
+
+    def ekf_uses_gps(self) -> bool:
+        return True
+
+    def send_setpoint(self, cmd: VelocityBodyCmd) -> None:
+        self.calls.append(("setpoint", cmd))
+
+    def stop_setpoints(self) -> None:
+        self.calls.append(("stop_setpoints",))
+
+    def set_mode(self, mode: str) -> None:
+        self.calls.append(("set_mode", mode))
+        if mode in self.reject:
+            raise CommandRejected(f"set mode {mode}", "MAV_RESULT_DENIED")
+        self.heartbeat(mode)
+
+    def arm(self) -> None:
+        self.calls.append(("arm",))
+
+    def takeoff(self, alt_m: float) -> None:
+        self.calls.append(("takeoff", alt_m))
+
+    def close(self) -> None:
+        self.calls.append(("close",))
+
+    def setpoints(self) -> list[VelocityBodyCmd]:
+        return [c[1] for c in self.calls if c[0] == "setpoint"]
+
+    def index(self, call: tuple) -> int:
+        return self.calls.index(call)
+
+
+def make_link(autopilot: str = "px4", **cfg) -> tuple[FlightLink, FakeBackend, FakeClock]:
+    clock = FakeClock()
+    backend = FakeBackend(clock, autopilot)
+    link = FlightLink(backend, LinkConfig(**cfg), clock=clock, start_threads=False)
+    link.open()
+    return link, backend, clock
+
+
+def test_nothing_is_sent_before_start_follow():
+    link, backend, clock = make_link()
+    link.send(VelocityBodyCmd(forward_m_s=1.0))
+    assert link.tick(clock.advance(0.05)) is None
+    assert backend.setpoints() == []
+    assert not link.following
+
+
+def test_px4_streams_setpoints_before_switching_to_offboard():
+    link, backend, clock = make_link("px4", prime_setpoints=4)
+    link.start_follow()
+    first_mode_change = backend.index(("set_mode", FlightMode.OFFBOARD))
+    setpoints_before = [c for c in backend.calls[:first_mode_change] if c[0] == "setpoint"]
+    assert len(setpoints_before) >= 4
+    assert all(c[1] == VelocityBodyCmd() for c in setpoints_before)  # priming is hover, not an old command
+    assert link.following
+
+
+def test_ardupilot_switches_to_guided_and_streams_body_velocity():
+    link, backend, clock = make_link("ardupilot")
+    link.start_follow()
+    assert ("set_mode", FlightMode.GUIDED) in backend.calls
+    link.send(VelocityBodyCmd(forward_m_s=2.0, yawspeed_deg_s=10.0))
+    assert link.tick(clock.advance(0.05)) == VelocityBodyCmd(forward_m_s=2.0, yawspeed_deg_s=10.0)
+
+
+def test_stale_command_decays_to_zero_and_is_never_resent():
+    link, backend, clock = make_link(command_timeout_s=0.5)
+    link.start_follow()
+    link.send(VelocityBodyCmd(forward_m_s=3.0, yawspeed_deg_s=20.0))
+    sent = [link.tick(clock.advance(0.05)) for _ in range(9)]  # 0.45 s: still fresh
+    assert all(s.forward_m_s == 3.0 for s in sent)
+    after = [link.tick(clock.advance(0.05)) for _ in range(20)]  # 0.5 .. 1.45 s: stale
+    assert after[0].forward_m_s == 3.0 or after[0].is_zero()  # the boundary tick may go either way
+    assert all(s.is_zero() for s in after[1:])
+    assert link.stats()["stale_decays"] == 1
+    link.send(VelocityBodyCmd(forward_m_s=1.0))  # a fresh command flies again
+    assert link.tick(clock.advance(0.05)).forward_m_s == 1.0
+    assert link.stats()["stale_decays"] == 1
+
+
+def test_commands_are_clamped_and_counted():
+    link, backend, clock = make_link(max_forward_m_s=4.0, max_backward_m_s=1.0, max_lateral_m_s=2.0,
+                                     max_vertical_m_s=0.5, max_yawspeed_deg_s=30.0)
+    link.start_follow()
+    link.send(VelocityBodyCmd(forward_m_s=10.0, right_m_s=-5.0, down_m_s=2.0, yawspeed_deg_s=-90.0))
+    assert link.tick(clock.advance(0.05)) == VelocityBodyCmd(4.0, -2.0, 0.5, -30.0)
+    link.send(VelocityBodyCmd(forward_m_s=-3.0, right_m_s=math.nan, down_m_s=math.inf, yawspeed_deg_s=10.0))
+    assert link.tick(clock.advance(0.05)) == VelocityBodyCmd(-1.0, 0.0, 0.0, 10.0)
+    link.send(VelocityBodyCmd(forward_m_s=1.0))
+    assert link.stats()["clamped"] == 2
+
+
+def test_pilot_takeover_stops_sending_and_never_reengages():
+    link, backend, clock = make_link()
+    link.start_follow()
+    link.send(VelocityBodyCmd(forward_m_s=2.0))
+    link.tick(clock.advance(0.05))
+    backend.heartbeat(FlightMode.POSCTL)  # the pilot flips the mode switch
+    assert link.events.pilot_takeover.is_set()
+    assert not link.following
+    n_before = len(backend.setpoints())
+    for _ in range(20):
+        link.send(VelocityBodyCmd(forward_m_s=2.0))
+        link.tick(clock.advance(0.05))
+    assert len(backend.setpoints()) == n_before
+    assert ("stop_setpoints",) in backend.calls  # the library's own re-send is switched off too
+    link.stop_follow()
+    link.close()
+    assert [c for c in backend.calls if c[0] == "set_mode"] == [("set_mode", FlightMode.OFFBOARD)]
+
+
+def test_our_own_mode_changes_are_not_takeovers():
+    link, backend, clock = make_link("ardupilot", ardupilot_hold_mode="LOITER")
+    link.start_follow()
+    link.request_action("rtl")
+    assert not link.events.pilot_takeover.is_set()
+    assert ("set_mode", FlightMode.RTL) in backend.calls
+
+
+def test_stop_follow_sends_zero_then_holds():
+    for autopilot, hold_cfg, hold_mode in (("px4", "BRAKE", FlightMode.HOLD), ("ardupilot", "BRAKE", "BRAKE"),
+                                           ("ardupilot", "LOITER", "LOITER")):
+        link, backend, clock = make_link(autopilot, ardupilot_hold_mode=hold_cfg)
+        link.start_follow()
+        link.send(VelocityBodyCmd(forward_m_s=2.0))
+        link.tick(clock.advance(0.05))
+        link.stop_follow()
+        i_hold = backend.index(("set_mode", hold_mode))
+        assert backend.calls[i_hold - 1] == ("setpoint", VelocityBodyCmd())
+        assert not link.following
+        assert link.tick(clock.advance(0.05)) is None
+
+
+def test_link_loss_is_flagged_after_the_configured_time_and_cleared_on_return():
+    link, backend, clock = make_link(link_loss_s=1.0)
+    link.tick(clock.advance(0.9))
+    assert not link.events.link_lost.is_set()
+    link.tick(clock.advance(0.2))
+    assert link.events.link_lost.is_set()
+    assert link.stats()["link_losses"] == 1
+    backend.heartbeat()
+    assert not link.events.link_lost.is_set()
+
+
+def test_refused_follow_raises_command_rejected_and_sets_event():
+    clock = FakeClock()
+    backend = FakeBackend(clock, "px4", reject={FlightMode.OFFBOARD})
+    link = FlightLink(backend, LinkConfig(), clock=clock, start_threads=False)
+    link.open()
+    with pytest.raises(CommandRejected) as info:
+        link.start_follow()
+    assert info.value.result == "MAV_RESULT_DENIED"
+    assert link.events.command_rejected.is_set()
+    assert not link.following
+    assert link.tick(clock.advance(0.05)) is None
+
+
+def test_start_follow_refuses_on_the_ground():
+    link, backend, clock = make_link()
+    backend.sink.on_state(VehicleState(time_s=clock.advance(0.01), armed=False, in_air=False))
+    with pytest.raises(CommandRejected, match="armed and in the air"):
+        link.start_follow()
+    assert ("set_mode", FlightMode.OFFBOARD) not in backend.calls
+
+
+def test_exception_in_with_block_runs_the_safe_stop():
+    link, backend, clock = make_link()
+    with pytest.raises(RuntimeError):
+        with link:
+            link.start_follow()
+            link.send(VelocityBodyCmd(forward_m_s=2.0))
+            raise RuntimeError("application crashed")
+    assert ("set_mode", FlightMode.HOLD) in backend.calls
+    assert backend.calls[-1] == ("close",)
+
+
+def test_wait_ready_names_what_is_missing():
+    link, backend, clock = make_link()
+    backend.ready["home"] = False
+    with pytest.raises(LinkTimeout, match="home"):
+        link.wait_ready(timeout_s=0.0)
+
+
+def test_sender_thread_streams_at_the_configured_rate():
+    backend = FakeBackend(FakeClock(), "px4")
+    backend.clock = time.monotonic
+    link = FlightLink(backend, LinkConfig(setpoint_rate_hz=50.0), start_threads=True)
+    link.open()
+    try:
+        link.start_follow()
+        n0, t0 = len(backend.setpoints()), time.monotonic()
+        time.sleep(1.0)
+        n1, t1 = len(backend.setpoints()), time.monotonic()
+        rate = (n1 - n0) / (t1 - t0)
+        assert 35.0 < rate < 55.0  # generous: the test machine is loaded
+    finally:
+        link.close()
