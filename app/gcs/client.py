@@ -1,0 +1,94 @@
+"""A minimal pymavlink ground station for the camera component: select / stop tracking, change the status rate,
+read CAMERA_TRACKING_IMAGE_STATUS. The tests use it, and it helps to try a vehicle without QGroundControl.
+
+It speaks MAVLink 2 over UDP (its own socket on 127.0.0.1 by default), optionally signed.
+"""
+from __future__ import annotations
+
+import logging
+import socket
+import time
+from typing import Callable
+
+from pymavlink.dialects.v20 import common as mav2
+
+from app.gcs.signing import apply_signing
+
+log = logging.getLogger(__name__)
+
+
+class GcsClient:
+    """Sends to `target` (host, port) from its own UDP socket; replies come back to that socket."""
+
+    def __init__(
+        self,
+        target: tuple[str, int] | None = None,
+        system_id: int = 255,
+        component_id: int = mav2.MAV_COMP_ID_MISSIONPLANNER,
+        key: bytes | None = None,
+        bind: tuple[str, int] = ("127.0.0.1", 0),
+    ) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(bind)
+        self.target = target
+        self.mav = mav2.MAVLink(self, srcSystem=system_id, srcComponent=component_id)
+        self.mav.robust_parsing = True
+        if key is not None:
+            apply_signing(self.mav, key)
+
+    @property
+    def address(self) -> tuple[str, int]:
+        return self.sock.getsockname()[:2]
+
+    def write(self, data: bytes) -> None:  # the pymavlink encoder's file
+        if self.target is not None:
+            self.sock.sendto(bytes(data), self.target)
+
+    def send_raw(self, data: bytes) -> None:
+        if self.target is not None:
+            self.sock.sendto(bytes(data), self.target)
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def heartbeat(self) -> None:
+        self.mav.heartbeat_send(mav2.MAV_TYPE_GCS, mav2.MAV_AUTOPILOT_INVALID, 0, 0, mav2.MAV_STATE_ACTIVE)
+
+    def command(self, command: int, *params: float, target_system: int = 1,
+                target_component: int = mav2.MAV_COMP_ID_CAMERA) -> None:
+        values = list(params) + [0.0] * (7 - len(params))
+        self.mav.command_long_send(target_system, target_component, command, 0, *values[:7])
+
+    def poll(self, timeout_s: float) -> list:
+        """Messages that arrive within `timeout_s` (at least one recv attempt)."""
+        self.sock.settimeout(max(0.001, timeout_s))
+        out = []
+        try:
+            data, addr = self.sock.recvfrom(65535)
+        except (socket.timeout, BlockingIOError):
+            return out
+        if self.target is None:
+            self.target = addr  # a udpout component: answer where it sends from
+        out.extend(m for m in (self.mav.parse_buffer(data) or []) if m.get_type() != "BAD_DATA")
+        return out
+
+    def wait_for(self, predicate: Callable[[object], bool], timeout_s: float) -> object | None:
+        """The first message for which predicate(msg) holds, or None after timeout_s."""
+        deadline = time.monotonic() + timeout_s
+        while (left := deadline - time.monotonic()) > 0:
+            for msg in self.poll(min(left, 0.2)):
+                if predicate(msg):
+                    return msg
+        return None
+
+    def wait_ack(self, command: int, timeout_s: float = 3.0) -> object | None:
+        return self.wait_for(lambda m: m.get_type() == "COMMAND_ACK" and m.command == command, timeout_s)
+
+    def track_rectangle(self, x1: float, y1: float, x2: float, y2: float, **kw: int) -> None:
+        self.command(mav2.MAV_CMD_CAMERA_TRACK_RECTANGLE, x1, y1, x2, y2, 0.0, **kw)
+
+    def track_point(self, x: float, y: float, radius: float, **kw: int) -> None:
+        self.command(mav2.MAV_CMD_CAMERA_TRACK_POINT, x, y, radius, 0.0, **kw)
+
+    def stop_tracking(self, **kw: int) -> None:
+        self.command(mav2.MAV_CMD_CAMERA_STOP_TRACKING, 0.0, **kw)

@@ -1,0 +1,106 @@
+"""MJPEG video for browsers and players: one encoder thread turns the pipeline's newest annotated frame into JPEG
+(at most `max_fps`, only when the frame changed), and any number of HTTP clients wait for the next one.
+
+Served by web.py as `multipart/x-mixed-replace; boundary=frame` on /video.mjpg and as one JPEG on /snapshot.jpg.
+"""
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from typing import Callable
+
+import cv2
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+BOUNDARY = "frame"
+
+
+class MjpegEncoder:
+    """Keeps the latest JPEG; `wait_next(seq, timeout_s)` blocks until a newer one exists."""
+
+    def __init__(
+        self,
+        frame_source: Callable[[], np.ndarray | None],
+        quality: int = 80,
+        max_fps: float = 15.0,
+    ) -> None:
+        self._source = frame_source
+        self._quality = int(quality)
+        self._period_s = 1.0 / max_fps
+        self._cond = threading.Condition()
+        self._jpeg: bytes | None = None
+        self._seq = 0
+        self._last_frame: object = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.encode_ms: float | None = None
+
+    def start(self) -> None:
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, name="gcs-mjpeg", daemon=True)
+            self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        with self._cond:
+            self._cond.notify_all()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+
+    @property
+    def stopped(self) -> bool:
+        return self._stop.is_set()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            started = time.monotonic()
+            try:
+                self.encode_once()
+            except Exception:  # noqa: BLE001 - a bad frame must not end the video for everyone
+                log.exception("MJPEG: encoding a frame failed")
+            self._stop.wait(max(0.0, self._period_s - (time.monotonic() - started)))
+
+    def encode_once(self) -> bool:
+        """Encode the newest frame if it is new; True when a JPEG was produced."""
+        frame = self._source()
+        if frame is None or frame is self._last_frame:
+            return False
+        if not isinstance(frame, np.ndarray) or frame.ndim not in (2, 3) or frame.size == 0:
+            return False
+        started = time.perf_counter()
+        ok, buf = cv2.imencode(".jpg", frame, [int(cv2.IMWRITE_JPEG_QUALITY), self._quality])
+        if not ok:
+            return False
+        self.encode_ms = (time.perf_counter() - started) * 1000.0
+        with self._cond:
+            self._jpeg = buf.tobytes()
+            self._seq += 1
+            self._last_frame = frame
+            self._cond.notify_all()
+        return True
+
+    def latest(self) -> tuple[int, bytes | None]:
+        with self._cond:
+            return self._seq, self._jpeg
+
+    def wait_next(self, after_seq: int, timeout_s: float) -> tuple[int, bytes | None]:
+        """The first JPEG newer than `after_seq`, or (after_seq, None) on timeout or stop."""
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while self._seq <= after_seq and not self._stop.is_set():
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return after_seq, None
+                self._cond.wait(left)
+            if self._seq <= after_seq:
+                return after_seq, None
+            return self._seq, self._jpeg
+
+
+def multipart_chunk(jpeg: bytes) -> bytes:
+    """One part of the multipart/x-mixed-replace stream."""
+    head = f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(jpeg)}\r\n\r\n".encode("ascii")
+    return head + jpeg + b"\r\n"

@@ -1,0 +1,180 @@
+// followme operator page: live MJPEG video, drag a box to select the target, Follow / Stop / Abort, status panel.
+// Vanilla JS, no build step. The access token (when the server needs one) comes from the URL fragment
+// (#token=...) or the token field, is kept in sessionStorage, and is sent as "Authorization: Bearer".
+"use strict";
+
+const $ = (id) => document.getElementById(id);
+let token = sessionStorage.getItem("followme-token") || "";
+let info = { token_required: false, public_video: false, status_hz: 5 };
+let drag = null;          // {x0, y0, x1, y1} in canvas pixels while dragging
+let pollTimer = null;
+
+function readFragmentToken() {
+  const m = /(?:^|[#&])token=([^&]+)/.exec(location.hash);
+  if (m) {
+    token = decodeURIComponent(m[1]);
+    sessionStorage.setItem("followme-token", token);
+    history.replaceState(null, "", location.pathname + location.search);  // keep it out of the address bar
+  }
+}
+
+function headers(json) {
+  const h = {};
+  if (json) h["Content-Type"] = "application/json";
+  if (token) h["Authorization"] = "Bearer " + token;
+  return h;
+}
+
+function say(text, bad) {
+  const el = $("message");
+  el.textContent = text;
+  el.style.color = bad ? "#ff7777" : "#ffcc66";
+}
+
+function startVideo() {
+  const needToken = info.token_required && !info.public_video;
+  const q = needToken && token ? "?token=" + encodeURIComponent(token) : "";
+  $("video").src = "/video.mjpg" + q;
+}
+
+async function control(path, body) {
+  try {
+    const r = await fetch(path, { method: "POST", headers: headers(true), body: JSON.stringify(body || {}) });
+    const data = await r.json().catch(() => ({}));
+    if (!r.ok || !data.ok) {
+      say((data.error || ("HTTP " + r.status)), true);
+      if (r.status === 401) $("token-form").hidden = false;
+      return false;
+    }
+    say(data.message || "ok", false);
+    if (data.status) showStatus(data.status);
+    return true;
+  } catch (e) {
+    say("request failed: " + e, true);
+    return false;
+  }
+}
+
+function fmt(v, digits, unit) {
+  if (v === null || v === undefined) return "–";
+  return Number(v).toFixed(digits) + (unit || "");
+}
+
+function showStatus(s) {
+  const st = $("st-state");
+  st.textContent = s.state;
+  st.className = s.state;
+  $("st-reason").textContent = s.reason || "–";
+  $("st-score").textContent = fmt(s.score, 2);
+  $("st-mode").textContent = s.flight_mode;
+  $("st-armed").textContent = s.armed ? "yes" : "no";
+  $("st-alt").textContent = fmt(s.relative_alt_m, 1, " m");
+  $("st-battery").textContent = s.battery_remaining_frac === null ? "–" : Math.round(s.battery_remaining_frac * 100) + " %";
+  $("st-link").textContent = s.link_ok ? "ok" : "LOST";
+  $("st-setpoint").textContent = fmt(s.setpoint_hz, 1, " Hz");
+  $("st-fps").textContent = fmt(s.fps, 1);
+  $("st-latency").textContent = fmt(s.latency_ms, 0, " ms");
+}
+
+async function poll() {
+  try {
+    const r = await fetch("/api/status", { headers: headers(false), cache: "no-store" });
+    if (r.status === 401) {
+      $("conn").textContent = "token needed";
+      $("conn").className = "badge bad";
+      $("token-form").hidden = false;
+      return;
+    }
+    const s = await r.json();
+    showStatus(s);
+    $("conn").textContent = "connected";
+    $("conn").className = "badge ok";
+  } catch (e) {
+    $("conn").textContent = "no connection";
+    $("conn").className = "badge bad";
+  }
+}
+
+// --- drag to select ---------------------------------------------------------------------------------------
+function canvasPoint(ev) {
+  const c = $("overlay");
+  const r = c.getBoundingClientRect();
+  return { x: Math.min(Math.max(ev.clientX - r.left, 0), r.width), y: Math.min(Math.max(ev.clientY - r.top, 0), r.height) };
+}
+
+function drawDrag() {
+  const c = $("overlay");
+  const r = c.getBoundingClientRect();
+  if (c.width !== Math.round(r.width) || c.height !== Math.round(r.height)) {
+    c.width = Math.round(r.width);
+    c.height = Math.round(r.height);
+  }
+  const g = c.getContext("2d");
+  g.clearRect(0, 0, c.width, c.height);
+  if (!drag) return;
+  g.strokeStyle = "#00e5ff";
+  g.lineWidth = 2;
+  g.setLineDash([6, 4]);
+  g.strokeRect(Math.min(drag.x0, drag.x1), Math.min(drag.y0, drag.y1), Math.abs(drag.x1 - drag.x0), Math.abs(drag.y1 - drag.y0));
+}
+
+function setupDrag() {
+  const c = $("overlay");
+  c.addEventListener("pointerdown", (ev) => {
+    const p = canvasPoint(ev);
+    drag = { x0: p.x, y0: p.y, x1: p.x, y1: p.y };
+    c.setPointerCapture(ev.pointerId);
+    drawDrag();
+  });
+  c.addEventListener("pointermove", (ev) => {
+    if (!drag) return;
+    const p = canvasPoint(ev);
+    drag.x1 = p.x;
+    drag.y1 = p.y;
+    drawDrag();
+  });
+  c.addEventListener("pointerup", async (ev) => {
+    if (!drag) return;
+    const p = canvasPoint(ev);
+    drag.x1 = p.x;
+    drag.y1 = p.y;
+    const r = c.getBoundingClientRect();
+    const x = Math.min(drag.x0, drag.x1) / r.width, y = Math.min(drag.y0, drag.y1) / r.height;
+    const w = Math.abs(drag.x1 - drag.x0) / r.width, h = Math.abs(drag.y1 - drag.y0) / r.height;
+    if (w * r.width < 4 || h * r.height < 4) {
+      drag = null;
+      drawDrag();
+      say("box too small: drag a box around the target", true);
+      return;
+    }
+    const ok = await control("/api/select", { box_norm: [x, y, w, h] });
+    setTimeout(() => { drag = null; drawDrag(); }, ok ? 800 : 0);
+  });
+}
+
+async function init() {
+  readFragmentToken();
+  try {
+    info = await (await fetch("/api/info", { cache: "no-store" })).json();
+  } catch (e) { /* keep defaults */ }
+  if (info.token_required && !token) $("token-form").hidden = false;
+  $("token-form").addEventListener("submit", (ev) => {
+    ev.preventDefault();
+    token = $("token").value.trim();
+    sessionStorage.setItem("followme-token", token);
+    $("token-form").hidden = true;
+    startVideo();
+    poll();
+  });
+  $("btn-follow").addEventListener("click", () => control("/api/follow"));
+  $("btn-stop").addEventListener("click", () => control("/api/stop"));
+  $("btn-clear").addEventListener("click", () => control("/api/clear"));
+  $("btn-abort").addEventListener("click", () => control("/api/abort"));
+  setupDrag();
+  window.addEventListener("resize", drawDrag);
+  startVideo();
+  poll();
+  pollTimer = setInterval(poll, 1000 / Math.max(0.2, info.status_hz || 5));
+}
+
+init();
