@@ -1,0 +1,46 @@
+"""Eval-mode SGDViT is deterministic: bit-identical outputs in two runs and in two processes (CPU)."""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import torch
+
+from tracker import checkpoint
+from tracker.model import build_sgdvit
+
+SCRIPT = """
+import sys, torch
+from tracker import checkpoint
+model = checkpoint.load(sys.argv[1])
+g = torch.Generator().manual_seed(7)
+z = torch.rand(1, 3, 127, 127, generator=g) * 255
+x = torch.rand(1, 3, 287, 287, generator=g) * 255
+with torch.inference_mode():
+    out = model.track_features(model.template_features(z), x)
+torch.save({k: v.clone() for k, v in out.items()}, sys.argv[2])
+"""
+
+
+def _inputs():
+    g = torch.Generator().manual_seed(7)
+    return torch.rand(1, 3, 127, 127, generator=g) * 255, torch.rand(1, 3, 287, 287, generator=g) * 255
+
+
+def test_two_runs_and_two_processes_are_bit_identical(tmp_path):
+    torch.manual_seed(11)
+    model = build_sgdvit("tiny")
+    path = checkpoint.save(model, tmp_path / "tiny.safetensors")
+    model = checkpoint.load(path)
+    z, x = _inputs()
+    with torch.inference_mode():
+        tf = model.template_features(z)
+        first = model.track_features(tf, x)
+        second = model.track_features(tf, x)
+    for key in ("loc", "cls1", "cls2"):
+        assert torch.equal(first[key], second[key])
+    out_file = tmp_path / "out.pt"
+    subprocess.run([sys.executable, "-c", SCRIPT, str(path), str(out_file)], check=True, timeout=120)
+    other = torch.load(out_file)
+    for key in ("loc", "cls1", "cls2"):
+        assert torch.equal(first[key], other[key]), key

@@ -1,0 +1,168 @@
+"""The SGDViT model configuration: one frozen dataclass, two presets ("reference" and "tiny").
+
+Strict: unknown keys, wrong types and out-of-range values raise `ModelConfigError` naming key, value and range.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+from tracker.types import TrackerError
+
+WINDOW_MODES = ("reference", "paper")
+VARIANTS = ("reference", "tiny")
+FINE_WINDOW_CHOICES = (0, 3, 11, 16)  # 16 windows; (16 - n) + 4n patches must be a square
+
+
+class ModelConfigError(TrackerError, ValueError):
+    """A model configuration key is unknown, or its value has the wrong type or is out of range."""
+
+
+@dataclass(frozen=True)
+class SGDViTConfig:
+    """Hyper-parameters of the SGDViT network (defaults = the official model)."""
+
+    variant: str = "reference"  # preset name this config came from ("reference" | "tiny"); stored in checkpoints
+    template_size_px: int = 127  # template crop side; the token layout is fixed for 127 / 287
+    search_size_px: int = 287  # search crop side
+    backbone_channels: tuple[int, int, int, int, int] = (96, 256, 384, 384, 256)  # BN-AlexNet layer1..5 widths
+    mining_dim: int = 384  # width of the shared adjust convs, the correlation and the spatial-fusion MLP
+    mlp_ratio: int = 4  # spatial-fusion MLP hidden width = mining_dim * mlp_ratio
+    embed_dim: int = 256  # channel-fusion output, token and Transformer width (= backbone_channels[-1])
+    num_heads: int = 8  # attention heads of the (shared) multi-head attention
+    ffn_dim: int = 1024  # Transformer feed-forward hidden width
+    head_channels: int = 256  # width of the classification / regression towers
+    head_groups: int = 32  # GroupNorm groups in the towers
+    head_depth: int = 5  # number of 3x3 conv-GN-ReLU blocks after the first 4x4 block in each tower
+    window_cells: int = 4  # saliency-adaption window side, in 16x16 feature cells
+    num_fine_windows: int = 11  # windows kept fine (cut into 2x2 patches); the rest are coarsened
+    window_mode: str = "reference"  # "reference": least salient windows fine (official weights); "paper": most salient fine
+    gumbel_tau: float = 1.0  # Gumbel-Softmax temperature (training only; eval uses the noise-free argmax)
+    pos_table_size: int = 50  # rows of the learned row / column position tables
+    dropout: float = 0.1  # Transformer residual / FFN dropout (training only)
+    attn_dropout: float = 0.1  # attention-probability dropout (training only)
+
+    def __post_init__(self) -> None:
+        _check_choice("variant", self.variant, VARIANTS)
+        _check_choice("window_mode", self.window_mode, WINDOW_MODES)
+        _check_int("template_size_px", self.template_size_px, 127, 127)
+        _check_int("search_size_px", self.search_size_px, 287, 287)
+        if len(self.backbone_channels) != 5:
+            raise ModelConfigError(
+                f"backbone_channels={self.backbone_channels!r}: need exactly 5 widths (layer1..layer5)"
+            )
+        for i, c in enumerate(self.backbone_channels):
+            _check_int(f"backbone_channels[{i}]", c, 1, 4096)
+        for key in ("mining_dim", "embed_dim", "ffn_dim", "head_channels"):
+            _check_int(key, getattr(self, key), 1, 8192)
+        _check_int("mlp_ratio", self.mlp_ratio, 1, 16)
+        _check_int("num_heads", self.num_heads, 1, 64)
+        _check_int("head_groups", self.head_groups, 1, 1024)
+        _check_int("head_depth", self.head_depth, 0, 16)
+        _check_int("window_cells", self.window_cells, 4, 4)
+        if self.num_fine_windows not in FINE_WINDOW_CHOICES:
+            raise ModelConfigError(
+                f"num_fine_windows={self.num_fine_windows!r} is not allowed; choose one of "
+                f"{list(FINE_WINDOW_CHOICES)} (the patches must tile a square token map)"
+            )
+        _check_int("pos_table_size", self.pos_table_size, 16, 1024)
+        _check_float("gumbel_tau", self.gumbel_tau, 1e-3, 100.0)
+        _check_float("dropout", self.dropout, 0.0, 1.0)
+        _check_float("attn_dropout", self.attn_dropout, 0.0, 1.0)
+        if self.backbone_channels[-1] != self.embed_dim:
+            raise ModelConfigError(
+                f"backbone_channels[-1]={self.backbone_channels[-1]} must equal embed_dim={self.embed_dim} "
+                "(the raw template features are the Transformer's keys/values)"
+            )
+        if self.embed_dim % self.num_heads:
+            raise ModelConfigError(
+                f"embed_dim={self.embed_dim} must be divisible by num_heads={self.num_heads}"
+            )
+        if (self.embed_dim // 2) * 2 != self.embed_dim:
+            raise ModelConfigError(f"embed_dim={self.embed_dim} must be even (row + column position codes)")
+        if self.head_channels % self.head_groups:
+            raise ModelConfigError(
+                f"head_channels={self.head_channels} must be divisible by head_groups={self.head_groups}"
+            )
+
+    # -- derived sizes -----------------------------------------------------------------------------------------
+    @property
+    def num_windows(self) -> int:
+        return 16
+
+    @property
+    def num_coarse_windows(self) -> int:
+        return self.num_windows - self.num_fine_windows
+
+    @property
+    def num_tokens(self) -> int:
+        """Dynamic tokens per frame: 16 per fine window, 4 per coarse one (196 for the official split)."""
+        return self.num_fine_windows * 16 + self.num_coarse_windows * 4
+
+    # -- (de)serialisation -------------------------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        out = dataclasses.asdict(self)
+        out["backbone_channels"] = list(self.backbone_channels)
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "SGDViTConfig":
+        """Build from a plain dict (YAML / JSON); unknown keys are errors."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ModelConfigError(f"unknown model config keys {unknown}; allowed: {sorted(known)}")
+        values = dict(data)
+        if "backbone_channels" in values:
+            values["backbone_channels"] = tuple(values["backbone_channels"])
+        return cls(**values)
+
+
+def make_config(variant: str = "reference", **overrides: Any) -> SGDViTConfig:
+    """The named preset with `overrides` applied (each checked like any config value)."""
+    _check_choice("variant", variant, VARIANTS)
+    base = PRESETS[variant].to_dict()
+    known = set(base)
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise ModelConfigError(f"unknown model config keys {unknown}; allowed: {sorted(known)}")
+    base.update(overrides)
+    return SGDViTConfig.from_dict(base)
+
+
+def _check_choice(key: str, value: object, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise ModelConfigError(f"{key}={value!r} is not allowed; choose one of {list(allowed)}")
+
+
+def _check_int(key: str, value: object, lo: int, hi: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ModelConfigError(f"{key}={value!r} must be an integer in [{lo}, {hi}]")
+    if not lo <= value <= hi:
+        raise ModelConfigError(f"{key}={value} is out of range; allowed [{lo}, {hi}]")
+
+
+def _check_float(key: str, value: object, lo: float, hi: float) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ModelConfigError(f"{key}={value!r} must be a number in [{lo}, {hi}]")
+    if not lo <= float(value) <= hi:
+        raise ModelConfigError(f"{key}={value} is out of range; allowed [{lo}, {hi}]")
+
+
+REFERENCE = SGDViTConfig()
+
+TINY = SGDViTConfig(
+    variant="tiny",
+    backbone_channels=(8, 16, 24, 24, 32),
+    mining_dim=24,
+    mlp_ratio=2,
+    embed_dim=32,
+    num_heads=4,
+    ffn_dim=64,
+    head_channels=32,
+    head_groups=8,
+    head_depth=2,
+)
+
+PRESETS: dict[str, SGDViTConfig] = {"reference": REFERENCE, "tiny": TINY}

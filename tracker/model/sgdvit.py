@@ -1,0 +1,173 @@
+"""The SGDViT network: backbone -> saliency mining + adjustment sampling -> adaption embedding ->
+filtering Transformer -> heads. Template work runs once per target (`template_features`), the rest per frame.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import nn
+
+from tracker.model.adaption_embedding import SaliencyAdaptionEmbedding
+from tracker.model.adjustment_sampling import FeatureAdjustmentSampling
+from tracker.model.backbone import AlexNetBackbone
+from tracker.model.config import SGDViTConfig, make_config
+from tracker.model.filtering_transformer import SaliencyFilteringTransformer
+from tracker.model.heads import ClassificationRegressionHeads
+from tracker.model.saliency_mining import ObjectSaliencyMining
+from tracker.types import TrackerError
+
+log = logging.getLogger(__name__)
+
+ARCHITECTURE = "sgdvit"
+BACKBONE_LAYERS = frozenset({1, 2, 3, 4, 5})
+
+
+@dataclass(frozen=True)
+class TemplateFeatures:
+    """Everything the per-frame path needs from the template, computed once per target.
+
+    zf: backbone output [B,C,6,6]; kernel: adjusted template [B,D,2,2] (correlation kernel);
+    key / value: the template's projected attention heads [B,h,36,C/h].
+    """
+
+    zf: torch.Tensor
+    kernel: torch.Tensor
+    key: torch.Tensor
+    value: torch.Tensor
+
+    @property
+    def batch(self) -> int:
+        return int(self.zf.shape[0])
+
+    def to(self, *args: Any, **kwargs: Any) -> "TemplateFeatures":
+        return TemplateFeatures(*(t.to(*args, **kwargs) for t in (self.zf, self.kernel, self.key, self.value)))
+
+    def detach(self) -> "TemplateFeatures":
+        return TemplateFeatures(*(t.detach() for t in (self.zf, self.kernel, self.key, self.value)))
+
+
+class SGDViT(nn.Module):
+    """Saliency-guided dynamic vision Transformer (ICRA 2023) for a 127 template and a 287 search crop.
+
+    Inputs are raw BGR pixels, float32 in 0..255, no normalisation. In eval mode the saliency mask uses no
+    random noise (noise-free argmax), so inference is deterministic.
+    """
+
+    def __init__(self, config: SGDViTConfig) -> None:
+        super().__init__()
+        self.config = config
+        c = config
+        self.backbone = AlexNetBackbone(c.backbone_channels)
+        self.saliency_mining = ObjectSaliencyMining(c.backbone_channels[-1], c.mining_dim, c.mlp_ratio,
+                                                    c.embed_dim)
+        self.adjustment_sampling = FeatureAdjustmentSampling(c.mining_dim, c.embed_dim)
+        self.adaption_embedding = SaliencyAdaptionEmbedding(c.embed_dim, c.num_fine_windows, c.window_mode,
+                                                            c.gumbel_tau, c.window_cells)
+        self.filtering_transformer = SaliencyFilteringTransformer(c.embed_dim, c.num_heads, c.ffn_dim,
+                                                                  c.dropout, c.attn_dropout, c.pos_table_size)
+        self.heads = ClassificationRegressionHeads(c.embed_dim, c.head_channels, c.head_depth, c.head_groups)
+        self._trainable_backbone: frozenset[int] = BACKBONE_LAYERS
+
+    # -- training controls -------------------------------------------------------------------------------------
+    def set_backbone_trainable(self, layers: set[int] | frozenset[int]) -> None:
+        """Train only these backbone layers (1..5); the others get requires_grad off and BatchNorm in eval."""
+        layers = frozenset(int(i) for i in layers)
+        if not layers <= BACKBONE_LAYERS:
+            raise TrackerError(f"backbone layers must be a subset of {sorted(BACKBONE_LAYERS)}; "
+                               f"got {sorted(layers)}")
+        self._trainable_backbone = layers
+        for index, layer in self.backbone.layers().items():
+            for p in layer.parameters():
+                p.requires_grad_(index in layers)
+        self.train(self.training)
+
+    @property
+    def trainable_backbone_layers(self) -> frozenset[int]:
+        return self._trainable_backbone
+
+    def train(self, mode: bool = True) -> "SGDViT":
+        super().train(mode)
+        for index, layer in self.backbone.layers().items():
+            if index not in self._trainable_backbone:
+                layer.eval()  # frozen layers keep their BatchNorm running statistics
+        return self
+
+    # -- inference ---------------------------------------------------------------------------------------------
+    def _param_dtype(self) -> torch.dtype:
+        return self.backbone.layer1.conv.weight.dtype
+
+    def _check_crop(self, name: str, t: object, side: int) -> torch.Tensor:
+        expected = f"float tensor [B,3,{side},{side}] of dtype {self._param_dtype()}"
+        if not isinstance(t, torch.Tensor):
+            raise TrackerError(f"{name}: expected {expected}; received {type(t).__name__}")
+        if t.ndim != 4 or t.shape[1] != 3 or tuple(t.shape[2:]) != (side, side) or t.shape[0] < 1:
+            raise TrackerError(f"{name}: expected shape [B,3,{side},{side}]; received {list(t.shape)}")
+        if t.dtype != self._param_dtype():
+            raise TrackerError(f"{name}: expected dtype {self._param_dtype()}; received {t.dtype}")
+        return t
+
+    def template_features(self, z: torch.Tensor) -> TemplateFeatures:
+        """Template crop [B,3,127,127] (raw BGR 0..255) -> cached TemplateFeatures."""
+        z = self._check_crop("template z", z, self.config.template_size_px)
+        zf = self.backbone(z)
+        kernel = self.saliency_mining.adjust(zf)
+        key, value = self.filtering_transformer.template_kv(zf)
+        return TemplateFeatures(zf, kernel, key, value)
+
+    def _as_template(self, zf: TemplateFeatures | torch.Tensor) -> TemplateFeatures:
+        if isinstance(zf, TemplateFeatures):
+            return zf
+        c = self.config.embed_dim
+        if not isinstance(zf, torch.Tensor) or zf.ndim != 4 or tuple(zf.shape[1:]) != (c, 6, 6):
+            got = list(zf.shape) if isinstance(zf, torch.Tensor) else type(zf).__name__
+            raise TrackerError(f"template features: expected TemplateFeatures or a tensor [B,{c},6,6]; "
+                               f"received {got}")
+        kernel = self.saliency_mining.adjust(zf)
+        key, value = self.filtering_transformer.template_kv(zf)
+        return TemplateFeatures(zf, kernel, key, value)
+
+    def track_features(self, zf: TemplateFeatures | torch.Tensor, x: torch.Tensor,
+                       return_extras: bool = False, window_order: torch.Tensor | None = None
+                       ) -> dict[str, torch.Tensor]:
+        """Per-frame path: cached template + search crop [B,3,287,287] -> dict(loc, cls1, cls2) (fp32).
+
+        `return_extras` adds "saliency" (M), "mask" (P) and "window_order" for inspection;
+        `window_order` [B,16] forces the saliency-adaption window order (analysis / precision tests).
+        """
+        x = self._check_crop("search x", x, self.config.search_size_px)
+        tf = self._as_template(zf)
+        if tf.batch not in (1, x.shape[0]):
+            raise TrackerError(f"template batch {tf.batch} does not match search batch {x.shape[0]} "
+                               "(expected equal, or a template batch of 1)")
+        xf = self.backbone(x)
+        adjusted = self.saliency_mining.adjust(xf)
+        saliency_features, saliency = self.saliency_mining(adjusted, tf.kernel)
+        fine_features = self.adjustment_sampling(adjusted)
+        tokens, mask, order = self.adaption_embedding(fine_features, saliency, window_order)
+        side = self.adaption_embedding.map_side
+        refined = self.filtering_transformer(tokens, side, saliency_features, (tf.key, tf.value))
+        b, _, c = refined.shape
+        token_map = refined.reshape(b, side, side, c).permute(0, 3, 1, 2)
+        out = {k: v.float() for k, v in self.heads(token_map).items()}
+        if return_extras:
+            out["saliency"] = saliency.float()
+            out["mask"] = mask.float()
+            out["window_order"] = order
+        return out
+
+    def forward(self, z: torch.Tensor, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Training entry: template [B,3,127,127] and search [B,3,287,287] -> loc, cls1, cls2, saliency, mask."""
+        return self.track_features(self.template_features(z), x, return_extras=True)
+
+
+def build_sgdvit(variant: str = "reference", **overrides: Any) -> SGDViT:
+    """Build SGDViT from a preset ("reference" = the official model, "tiny" = narrow, for tests)."""
+    config = overrides.pop("config", None)
+    if config is not None:
+        if overrides:
+            raise TrackerError(f"pass either config= or overrides, not both (got {sorted(overrides)})")
+        return SGDViT(config)
+    return SGDViT(make_config(variant, **overrides))
