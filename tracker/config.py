@@ -1,0 +1,61 @@
+"""Hyper-parameters of the SGDViT tracking step (pre- and post-processing), with the reference values as defaults.
+
+Strict: unknown keys and out-of-range values raise `TrackerConfigError` naming the key, value and allowed range.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+from tracker.types import TrackerError
+
+
+class TrackerConfigError(TrackerError):
+    """A tracker hyper-parameter is unknown or out of range."""
+
+
+# key -> (low, high) allowed range, inclusive
+_RANGES: dict[str, tuple[float, float]] = {
+    "context_amount": (0.0, 4.0),
+    "penalty_k": (0.0, 10.0),
+    "window_influence": (0.0, 1.0),
+    "lr": (0.0, 1.0),
+    "cls1_weight": (0.0, 10.0),
+    "cls2_weight": (0.0, 10.0),
+    "min_size_px": (1.0, 1000.0),
+    "large_target_frac": (0.0, 1.0),
+}
+
+
+@dataclass(frozen=True)
+class SGDViTTrackerConfig:
+    """SGDViT tracker hyper-parameters (reference yaml values; facts section 4)."""
+
+    context_amount: float = 0.5  # template/search context around the box, fraction of (w + h)
+    penalty_k: float = 0.08  # scale/ratio-change penalty strength (TRACK.PENALTY_K)
+    window_influence: float = 0.45  # weight of the cosine (Hanning) window in the final score map
+    lr: float = 0.32  # size learning rate, multiplied by penalty * score of the chosen cell (TRACK.LR)
+    cls1_weight: float = 1.0  # weight of softmax(cls1) foreground probability in the fused score (w2)
+    cls2_weight: float = 1.0  # weight of the raw cls2 logit in the fused score (w3)
+    min_size_px: float = 10.0  # lower clip of the tracked box's width and height
+    large_target_frac: float = 0.5  # above this fraction of the image area the initial crop size is kept
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            lo, hi = _RANGES[f.name]
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise TrackerConfigError(f"{f.name}={value!r} must be a number in [{lo}, {hi}]")
+            if not lo <= float(value) <= hi:
+                raise TrackerConfigError(f"{f.name}={value} is out of range; allowed [{lo}, {hi}]")
+
+    @classmethod
+    def from_kwargs(cls, **kwargs: Any) -> "SGDViTTrackerConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(kwargs) - known)
+        if unknown:
+            raise TrackerConfigError(f"unknown SGDViT tracker hyper-parameters {unknown}; allowed: {sorted(known)}")
+        return cls(**kwargs)
+
+    def to_dict(self) -> dict[str, float]:
+        return asdict(self)

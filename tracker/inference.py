@@ -1,0 +1,242 @@
+"""SGDViTTracker: runs the SGDViT network on a video, one `track()` call per frame.
+
+Pre/post-processing follows the reference tracker (facts section 4): context-0.5 template crop with mean padding,
+287 search crop (one cv2.warpAffine into a preallocated buffer), fused score, scale/ratio penalty, cosine window,
+size learning rate, box decode and clipping to the frame.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from torch import nn
+
+from tracker.config import SGDViTTrackerConfig
+from tracker.types import BoxXYWH, TrackerError, TrackResult
+from tracker.validation import check_box, check_frame
+
+logger = logging.getLogger(__name__)
+
+DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "sgdvit_default.safetensors"
+STRIDE_PX = 16  # score-map cell spacing in search-crop pixels (cfg.ANCHOR.STRIDE)
+LOC_CLAMP = 0.99  # tanh-encoded distances outside (-1, 1) are clamped to +-0.99 before atanh
+
+
+def _change(r: np.ndarray) -> np.ndarray:
+    return np.maximum(r, 1.0 / r)
+
+
+def _sz(w: np.ndarray | float, h: np.ndarray | float) -> np.ndarray | float:
+    pad = (w + h) * 0.5
+    return np.sqrt((w + pad) * (h + pad))
+
+
+def crop_affine(
+    frame: np.ndarray, center_xy: tuple[float, float], crop_px: float, out_px: int, fill: tuple[float, ...], dst: np.ndarray
+) -> np.ndarray:
+    """Square crop of side round(crop_px) around `center_xy`, resized to out_px, in one warpAffine into `dst`.
+
+    Same pixels as the reference's pad-then-slice-then-resize: the crop starts at floor(c - (sz+1)/2 + 0.5),
+    spans sz pixels, and cv2's bilinear sampling at pixel centres; outside the frame is the channel mean.
+    """
+    sz = float(round(crop_px))
+    if sz < 1:
+        sz = 1.0
+    c = (sz + 1) / 2
+    xmin = math.floor(center_xy[0] - c + 0.5)
+    ymin = math.floor(center_xy[1] - c + 0.5)
+    a = sz / out_px
+    # output pixel u samples source x = xmin + (u + 0.5) * a - 0.5 (cv2.resize's pixel-centre convention)
+    m = np.array([[a, 0.0, xmin + 0.5 * a - 0.5], [0.0, a, ymin + 0.5 * a - 0.5]], dtype=np.float64)
+    cv2.warpAffine(
+        frame,
+        m,
+        (out_px, out_px),
+        dst=dst,
+        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=fill,
+    )
+    return dst
+
+
+def _resolve_device(device: str | torch.device) -> torch.device:
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError) as exc:
+        raise TrackerError(f"device={device!r} is not a torch device (use 'cpu' or 'cuda[:N]')") from exc
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise TrackerError(f"device={device!r} requested but CUDA is not available; use device='cpu'")
+    return dev
+
+
+def _load_model(checkpoint: str | Path | None, device: torch.device) -> nn.Module:
+    path = Path(checkpoint) if checkpoint is not None else DEFAULT_WEIGHTS
+    if not path.is_file():
+        if checkpoint is None:
+            raise TrackerError(
+                f"default SGDViT weights not found at {path}. Train them (`followme train config/train/<file>.yaml` "
+                f"writes this file) or pass checkpoint=PATH (a project .safetensors or the official .pth)"
+            )
+        raise TrackerError(f"checkpoint not found: {path}")
+    from tracker import checkpoint as ckpt
+
+    if path.suffix in (".pth", ".pt"):
+        return ckpt.load_official(path)
+    return ckpt.load(path, map_location=str(device))
+
+
+class SGDViTTracker:
+    """The SGDViT tracker behind the project's Tracker protocol.
+
+    `score` in TrackResult is a confidence in [0, 1]: the mean of the foreground softmax probability (cls1) and
+    the sigmoid of the cls2 logit at the chosen cell. The reference's raw fused score (probability + raw logit,
+    unbounded, used for the size learning rate as in the reference) is in `last_raw_score`.
+    """
+
+    name = "sgdvit"
+
+    def __init__(
+        self,
+        checkpoint: str | Path | None = None,
+        device: str | torch.device = "cpu",
+        precision: str = "bf16",
+        model: nn.Module | None = None,
+        **hyperparams: float,
+    ) -> None:
+        self.config = SGDViTTrackerConfig.from_kwargs(**hyperparams)
+        if precision not in ("bf16", "fp32"):
+            raise TrackerError(f"precision={precision!r} is not allowed; choose 'bf16' or 'fp32'")
+        self.device = _resolve_device(device)
+        if precision == "bf16" and self.device.type == "cpu":
+            from tracker.model import bf16_supported
+
+            if not bf16_supported():
+                logger.warning("bf16 requested but this CPU has no native bf16 (AMX / AVX512-BF16); using fp32")
+                precision = "fp32"
+        self.precision = precision
+        self.dtype = torch.bfloat16 if precision == "bf16" else torch.float32
+        net = model if model is not None else _load_model(checkpoint, self.device)
+        self.model = net.to(device=self.device, dtype=self.dtype).eval()
+        cfg = getattr(net, "config", None)
+        self.template_px = int(getattr(cfg, "template_size_px", 127))
+        self.search_px = int(getattr(cfg, "search_size_px", 287))
+        self._z_buf = np.empty((self.template_px, self.template_px, 3), np.uint8)
+        self._x_buf = np.empty((self.search_px, self.search_px, 3), np.uint8)
+        self._x_tensor = torch.empty((1, 3, self.search_px, self.search_px), dtype=self.dtype, device=self.device)
+        self._grid_n = 0
+        self._zf: object | None = None
+        self._frame_hw: tuple[int, int] | None = None
+        self._frame_index = 0
+        self.last_raw_score = math.nan
+
+    # -- geometry helpers ------------------------------------------------------------------------------------
+    def _prepare_grid(self, n: int) -> None:
+        """Cell centres (relative to the crop centre) and the cosine window for an n x n score map."""
+        offset = (self.search_px - 1 - STRIDE_PX * (n - 1)) / 2.0  # 63 for 287 / 11
+        coords = offset + STRIDE_PX * np.arange(n) - self.search_px // 2
+        self._cell_x = np.tile(coords, n)  # row-major: index = i * n + j, x from column j
+        self._cell_y = np.repeat(coords, n)
+        hanning = np.hanning(n)
+        self._window = np.outer(hanning, hanning).ravel()
+        self._grid_n = n
+
+    def _context_size(self, w: float, h: float) -> float:
+        pad = self.config.context_amount * (w + h)
+        return math.sqrt((w + pad) * (h + pad))
+
+    # -- protocol ----------------------------------------------------------------------------------------------
+    def initialize(self, frame_bgr: np.ndarray, box_xywh: "BoxXYWH | tuple[float, float, float, float]") -> None:
+        """Start tracking the object in `box_xywh` (pixels, top-left + size) of this frame."""
+        frame = check_frame(frame_bgr)
+        box = check_box(box_xywh, frame.shape[:2])
+        self._center = np.array([box.x + box.w / 2.0, box.y + box.h / 2.0])
+        self._size = np.array([box.w, box.h])
+        self._channel_mean = tuple(float(v) for v in frame.reshape(-1, 3).mean(axis=0))
+        self._s_z0 = float(round(self._context_size(box.w, box.h)))
+        crop_affine(frame, tuple(self._center), self._s_z0, self.template_px, self._channel_mean, self._z_buf)
+        z = torch.from_numpy(self._z_buf).permute(2, 0, 1).unsqueeze(0).to(device=self.device, dtype=self.dtype)
+        with torch.inference_mode():
+            self._zf = self.model.template_features(z)
+        self._frame_hw = frame.shape[:2]
+        self._frame_index = 0
+        self.last_raw_score = math.nan
+
+    def track(self, frame_bgr: np.ndarray, timestamp_s: float | None = None) -> TrackResult:
+        """Locate the target in the next frame. A non-finite network output gives ok=False and box=None."""
+        if self._zf is None or self._frame_hw is None:
+            raise TrackerError("sgdvit: track() called before initialize()")
+        frame = check_frame(frame_bgr, self._frame_hw)
+        self._frame_index += 1
+        height, width = self._frame_hw
+        w, h = float(self._size[0]), float(self._size[1])
+        if w * h > self.config.large_target_frac * width * height:
+            s_z = self._s_z0
+        else:
+            s_z = self._context_size(w, h)
+        scale_z = self.template_px / s_z
+        s_x = s_z * self.search_px / self.template_px
+        crop_affine(frame, (self._center[0], self._center[1]), s_x, self.search_px, self._channel_mean, self._x_buf)
+        self._x_tensor.copy_(torch.from_numpy(self._x_buf).permute(2, 0, 1).unsqueeze(0))
+        with torch.inference_mode():
+            out = self.model.track_features(self._zf, self._x_tensor)
+            loc = out["loc"][0].float().cpu().numpy()
+            cls1 = out["cls1"][0].float().cpu().numpy()
+            cls2 = out["cls2"][0].float().cpu().numpy()
+        if not (np.isfinite(loc).all() and np.isfinite(cls1).all() and np.isfinite(cls2).all()):
+            logger.warning("frame %d: non-finite network output; reporting a failed frame", self._frame_index)
+            return TrackResult(None, 0.0, self._frame_index, timestamp_s, ok=False, reason="non-finite network output")
+        return self._postprocess(loc, cls1, cls2, scale_z, timestamp_s)
+
+    def _postprocess(
+        self, loc: np.ndarray, cls1: np.ndarray, cls2: np.ndarray, scale_z: float, timestamp_s: float | None
+    ) -> TrackResult:
+        n = loc.shape[-1]
+        if n != self._grid_n:
+            self._prepare_grid(n)
+        cfg = self.config
+        logits = cls1.reshape(2, -1)
+        logits = logits - logits.max(axis=0, keepdims=True)
+        e = np.exp(logits)
+        p_fg = e[1] / e.sum(axis=0)
+        logit2 = cls2.reshape(-1)
+        score = (p_fg * cfg.cls1_weight + logit2 * cfg.cls2_weight) / 2.0
+
+        half = self.search_px // 2
+        d = np.clip(loc.reshape(4, -1), -LOC_CLAMP, LOC_CLAMP)
+        l, r, t, b = np.arctanh(d) * half
+        pred_cx = self._cell_x + (r - l) / 2.0
+        pred_cy = self._cell_y + (b - t) / 2.0
+        pred_w = l + r
+        pred_h = t + b
+
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            s_c = _change(_sz(pred_w, pred_h) / _sz(self._size[0] * scale_z, self._size[1] * scale_z))
+            r_c = _change((self._size[0] / self._size[1]) / (pred_w / pred_h))
+            penalty = np.exp(-(r_c * s_c - 1.0) * cfg.penalty_k)
+        penalty = np.where(np.isfinite(penalty), penalty, 0.0)  # degenerate (<= 0 size) cells are never picked
+        pscore = penalty * score * (1.0 - cfg.window_influence) + self._window * cfg.window_influence
+        best = int(np.argmax(pscore))
+
+        lr = float(penalty[best] * score[best] * cfg.lr)
+        cx = pred_cx[best] / scale_z + self._center[0]
+        cy = pred_cy[best] / scale_z + self._center[1]
+        new_w = self._size[0] * (1 - lr) + pred_w[best] / scale_z * lr
+        new_h = self._size[1] * (1 - lr) + pred_h[best] / scale_z * lr
+        height, width = self._frame_hw  # type: ignore[misc]
+        cx = float(np.clip(cx, 0, width))
+        cy = float(np.clip(cy, 0, height))
+        new_w = float(np.clip(new_w, cfg.min_size_px, width))
+        new_h = float(np.clip(new_h, cfg.min_size_px, height))
+        if not all(math.isfinite(v) for v in (cx, cy, new_w, new_h)):
+            return TrackResult(None, 0.0, self._frame_index, timestamp_s, ok=False, reason="non-finite box")
+        self._center = np.array([cx, cy])
+        self._size = np.array([new_w, new_h])
+        self.last_raw_score = float(score[best])
+        confidence = 0.5 * (float(p_fg[best]) + 1.0 / (1.0 + math.exp(-float(np.clip(logit2[best], -60, 60)))))
+        box = BoxXYWH(cx - new_w / 2.0, cy - new_h / 2.0, new_w, new_h)
+        return TrackResult(box, confidence, self._frame_index, timestamp_s)
