@@ -41,15 +41,32 @@ class LinkSection(_Strict):
     autopilot: Literal["px4", "ardupilot"] = "px4"
     backend: Literal["mavsdk", "pymavlink"] | None = None  # None: mavsdk for PX4, pymavlink for ArduPilot
     connect_timeout_s: float = Field(30.0, gt=0.0, le=600.0)  # wait for heartbeat + telemetry
-    setpoint_rate_hz: float = Field(20.0, ge=2.0, le=100.0)  # fixed-rate setpoint stream
-    command_timeout_s: float = Field(0.5, gt=0.0, le=5.0)  # older commands are replaced by zero velocity
-    link_loss_s: float = Field(1.5, gt=0.0, le=30.0)  # no heartbeat for this long = link lost
+    setpoint_rate_hz: float = Field(20.0, ge=2.5, le=100.0)  # fixed-rate setpoint stream
+    command_timeout_s: float = Field(0.5, ge=0.02, le=2.5)  # older commands are replaced by zero velocity
+    link_loss_s: float = Field(1.5, ge=0.1, le=30.0)  # no heartbeat for this long = link lost
     ardupilot_hold_mode: Literal["BRAKE", "LOITER"] = "BRAKE"
     max_forward_m_s: float = Field(5.0, ge=0.0, le=20.0)  # last-line clamp in the link
     max_backward_m_s: float = Field(3.0, ge=0.0, le=20.0)
     max_lateral_m_s: float = Field(3.0, ge=0.0, le=20.0)
     max_vertical_m_s: float = Field(1.0, ge=0.0, le=5.0)
     max_yawspeed_deg_s: float = Field(60.0, ge=0.0, le=360.0)
+
+    def link_config(self) -> Any:
+        """The flight link's LinkConfig from this section."""
+        from flight.link import LinkConfig
+
+        return LinkConfig(
+            setpoint_rate_hz=self.setpoint_rate_hz,
+            command_timeout_s=self.command_timeout_s,
+            link_loss_s=self.link_loss_s,
+            max_forward_m_s=self.max_forward_m_s,
+            max_backward_m_s=self.max_backward_m_s,
+            max_lateral_m_s=self.max_lateral_m_s,
+            max_vertical_m_s=self.max_vertical_m_s,
+            max_yawspeed_deg_s=self.max_yawspeed_deg_s,
+            ardupilot_hold_mode=self.ardupilot_hold_mode,
+            connect_timeout_s=min(self.connect_timeout_s, 600.0),
+        )
 
 
 class SourceSection(_Strict):
@@ -226,7 +243,10 @@ class StationConfig(_Strict):
 
     def follow_config(self) -> Any:
         """The controller's FollowConfig built from `control.follow` (raises flight ConfigError)."""
-        from flight.controller import FollowConfig
+        try:
+            from flight.controller import FollowConfig
+        except ImportError:
+            from flight.follow_config import FollowConfig
 
         return FollowConfig.from_dict(dict(self.control.follow))
 

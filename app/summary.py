@@ -1,0 +1,100 @@
+"""Figures of a run, computed from its flight-log records (so `followme report` and the live run agree).
+
+Centre and range figures count the frames while following (FOLLOWING/LOST); success AUC counts every frame
+after lock-on that has a ground-truth box (synthetic world) - the OPE success curve, IoU thresholds 0..1.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+
+def iou_xywh(a: list[float] | None, b: list[float] | None) -> float:
+    if a is None or b is None:
+        return 0.0
+    ax0, ay0, aw, ah = a
+    bx0, by0, bw, bh = b
+    ix = max(0.0, min(ax0 + aw, bx0 + bw) - max(ax0, bx0))
+    iy = max(0.0, min(ay0 + ah, by0 + bh) - max(ay0, by0))
+    inter = ix * iy
+    union = aw * ah + bw * bh - inter
+    return inter / union if union > 0 else 0.0
+
+
+def success_auc(ious: list[float]) -> float | None:
+    if not ious:
+        return None
+    values = np.asarray(ious, float)
+    thresholds = np.linspace(0.0, 1.0, 21)
+    return float(np.mean([(values > t).mean() for t in thresholds]))
+
+
+def _median(values: list[float]) -> float | None:
+    finite = [v for v in values if v is not None and math.isfinite(v)]
+    return float(np.median(finite)) if finite else None
+
+
+def _pct(values: list[float], q: float) -> float | None:
+    finite = [v for v in values if v is not None and math.isfinite(v)]
+    return float(np.percentile(finite, q)) if finite else None
+
+
+def summarize(records: list[dict]) -> dict[str, Any]:
+    """The run's summary figures (see the module docstring)."""
+    frames = [r for r in records if r.get("type") == "frame"]
+    end = next((r for r in reversed(records) if r.get("type") == "end"), {})
+    follow_states = ("FOLLOWING", "LOST")
+    ious: list[float] = []
+    centre_ok: list[bool] = []
+    range_err: list[float] = []
+    lat: list[float] = []
+    for r in frames:
+        if r.get("latency_ms") is not None:
+            lat.append(float(r["latency_ms"]))
+        locked = r.get("state") in ("TRACKING",) + follow_states
+        truth_known = "truth_box" in r
+        if locked and truth_known:
+            ious.append(iou_xywh(r.get("box"), r.get("truth_box")) if r.get("truth_box") is not None else 0.0)
+        if r.get("state") in follow_states:
+            if truth_known:
+                tb = r.get("truth_box")
+                w, h = r.get("width_px") or 1, r.get("height_px") or 1
+                if tb is None:
+                    centre_ok.append(False)
+                else:
+                    cx = (tb[0] + tb[2] / 2) / w - 0.5
+                    cy = (tb[1] + tb[3] / 2) / h - 0.5
+                    centre_ok.append(abs(cx) <= 0.15 and abs(cy) <= 0.15)
+            elif r.get("offset_x_norm") is not None:
+                centre_ok.append(abs(r["offset_x_norm"]) <= 0.15 and abs(r["offset_y_norm"]) <= 0.15)
+            if r.get("truth_range_m") is not None and r.get("desired_range_m"):
+                range_err.append(abs(r["truth_range_m"] - r["desired_range_m"]) / r["desired_range_m"])
+    link = end.get("link_stats") or {}
+    ingest = end.get("ingest_stats") or {}
+    duration = end.get("follow_wall_s")
+    summary: dict[str, Any] = {
+        "frames": len(frames),
+        "frames_following": len(centre_ok),
+        "success_auc": success_auc(ious),
+        "center_within_15pct_frac": float(np.mean(centre_ok)) if centre_ok else None,
+        "range_err_frac": _median(range_err),
+        "range_err_frac_p95": _pct(range_err, 95),
+        "range_within_20pct_frac": float(np.mean([e <= 0.2 for e in range_err])) if range_err else None,
+        "setpoint_hz": end.get("setpoint_hz", link.get("rate_hz")),
+        "latency_ms_median": _median(lat),
+        "latency_ms_p95": _pct(lat, 95),
+        "frames_dropped": ingest.get("frames_dropped"),
+        "frames_corrupt": ingest.get("frames_corrupt"),
+        "tracker_ms_median": _median([r.get("track_ms") for r in frames]),
+        "sim_speedup": end.get("speedup"),
+        "wall_s": end.get("wall_s"),
+        "follow_wall_s": duration,
+        "final_state": end.get("final_state"),
+        "transitions": sum(1 for r in records if r.get("type") == "state"),
+    }
+    return summary
+
+
+__all__ = ["iou_xywh", "success_auc", "summarize"]

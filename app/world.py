@@ -1,0 +1,268 @@
+"""The synthetic world of the demo and the closed-loop tests: a scripted target on the procedural ground of
+`tracker.synthetic.AerialScene`, distractors, occlusions, and a camera that rides on the simulated vehicle.
+
+Clocking (lock-step in simulated time): frame k is rendered when the simulated autopilot's clock reaches
+t0 + k / fps, from the vehicle pose at that instant, and the target's position at the same simulated time.
+The pipeline runs on the mission clock (wall time x the sim's speed-up), so a slower machine only means a
+smaller speed-up (chosen by calibration), not a different closed loop.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from app.ingest import Frame, FrameMailbox
+from flight.sim.vehicle import VehicleTruth
+from flight.types import CameraModel
+from tracker.synthetic import AerialScene, SceneObject, make_object, random_color_bgr
+from tracker.types import BoxXYWH
+
+log = logging.getLogger(__name__)
+
+_PATH_DT_S = 0.02
+
+
+@dataclass(frozen=True)
+class TargetPose:
+    north_m: float
+    east_m: float
+    heading_deg: float
+    speed_m_s: float
+    visible: bool  # False while occluded or after it has left for good
+
+
+class TargetPath:
+    """A scripted ground path: heading rate and speed as functions of time, integrated once on a fine grid."""
+
+    def __init__(self, kind: str, speed_m_s: float, start_north_m: float, start_east_m: float,
+                 start_heading_deg: float = 90.0) -> None:
+        self.kind = kind
+        self.speed_m_s = speed_m_s
+        self._t = [0.0]
+        self._n = [start_north_m]
+        self._e = [start_east_m]
+        self._h = [start_heading_deg]
+
+    def _heading_rate_deg_s(self, t_s: float) -> float:
+        v = max(self.speed_m_s, 1e-6)
+        if self.kind == "loop":  # a circle of radius 45 m
+            return math.degrees(v / 45.0)
+        if self.kind == "figure8":  # alternate circles of radius 35 m
+            lap_s = 2 * math.pi * 35.0 / v
+            return math.degrees(v / 35.0) * (1.0 if (t_s // lap_s) % 2 == 0 else -1.0)
+        if self.kind == "zigzag":  # turn 60 deg every 12 s, alternating
+            phase = t_s % 24.0
+            if 10.0 <= phase < 12.0:
+                return 30.0
+            if 22.0 <= phase < 24.0:
+                return -30.0
+            return 0.0
+        return 0.0  # straight
+
+    def _extend(self, t_s: float) -> None:
+        while self._t[-1] < t_s:
+            t = self._t[-1]
+            h = self._h[-1] + self._heading_rate_deg_s(t) * _PATH_DT_S
+            psi = math.radians(0.5 * (h + self._h[-1]))
+            self._n.append(self._n[-1] + self.speed_m_s * math.cos(psi) * _PATH_DT_S)
+            self._e.append(self._e[-1] + self.speed_m_s * math.sin(psi) * _PATH_DT_S)
+            self._h.append(h % 360.0)
+            self._t.append(t + _PATH_DT_S)
+
+    def at(self, t_s: float) -> tuple[float, float, float]:
+        """(north_m, east_m, heading_deg) at path time t_s (0 before the start)."""
+        t_s = max(0.0, t_s)
+        self._extend(t_s + _PATH_DT_S)
+        i = min(int(t_s / _PATH_DT_S), len(self._t) - 2)
+        f = (t_s - self._t[i]) / _PATH_DT_S
+        n = self._n[i] + f * (self._n[i + 1] - self._n[i])
+        e = self._e[i] + f * (self._e[i + 1] - self._e[i])
+        return n, e, self._h[i]
+
+
+class SyntheticWorld:
+    """Ground, target, distractors; renders the camera view of a vehicle pose at a simulated time."""
+
+    def __init__(self, config: object, camera: CameraModel, vehicle_start: tuple[float, float] = (0.0, 0.0),
+                 gimbal: bool = True) -> None:
+        self.config = config
+        self.camera = camera
+        self.gimbal = gimbal
+        rng = np.random.default_rng(config.seed)  # type: ignore[attr-defined]
+        self.scene = AerialScene(config.seed, extent_m=config.extent_m, px_per_m=config.px_per_m)  # type: ignore[attr-defined]
+        n0 = vehicle_start[0] + config.start_range_m  # type: ignore[attr-defined]
+        e0 = vehicle_start[1]
+        self.path = TargetPath(config.path, config.target_speed_m_s, n0, e0, 90.0)  # type: ignore[attr-defined]
+        self.target_kind = config.target_kind  # type: ignore[attr-defined]
+        self.target_color = (40, 40, 220) if self.target_kind == "car" else (30, 160, 230)
+        self._release_time_s: float | None = None
+        self._lock = threading.Lock()
+        # distractors: parked vehicles and people scattered around the first part of the path
+        self.distractors: list[SceneObject] = []
+        for _ in range(config.distractors):  # type: ignore[attr-defined]
+            kind = str(rng.choice(["car", "car", "truck", "person"]))
+            dn, de = rng.uniform(-35, 35), rng.uniform(-35, 35)
+            if math.hypot(dn, de) < 9.0:
+                dn += 12.0 * np.sign(dn or 1.0)
+            self.distractors.append(
+                make_object(kind, n0 + dn, e0 + de, float(rng.uniform(0, 360)), random_color_bgr(rng))
+            )
+
+    def release_target(self, sim_time_s: float) -> None:
+        """The target starts moving along its path at this simulated time (it waits until then)."""
+        with self._lock:
+            if self._release_time_s is None:
+                self._release_time_s = sim_time_s
+
+    def target_pose(self, sim_time_s: float) -> TargetPose:
+        with self._lock:
+            release = self._release_time_s
+        path_t = 0.0 if release is None else max(0.0, sim_time_s - release)
+        n, e, h = self.path.at(path_t)
+        visible = True
+        if release is not None:
+            for occ in self.config.occlusions:  # type: ignore[attr-defined]
+                if occ.start_s <= path_t < occ.start_s + occ.duration_s:
+                    visible = False
+            leave = self.config.leave_at_s  # type: ignore[attr-defined]
+            if leave is not None and path_t >= leave:
+                visible = False
+        speed = self.path.speed_m_s if release is not None else 0.0
+        return TargetPose(n, e, h, speed, visible)
+
+    def render(self, truth: VehicleTruth, sim_time_s: float | None = None) -> tuple[np.ndarray, dict]:
+        """The camera image from `truth` and the ground truth of the frame (target box, range, bearing)."""
+        t = truth.time_s if sim_time_s is None else sim_time_s
+        pose = self.target_pose(t)
+        objects = list(self.distractors)
+        target_index = None
+        if pose.visible:
+            target_index = len(objects)
+            objects.append(make_object(self.target_kind, pose.north_m, pose.east_m, pose.heading_deg,
+                                       self.target_color))
+        pitch_down = self.camera.mount_pitch_down_deg
+        roll = 0.0
+        if not self.gimbal:
+            pitch_down -= truth.pitch_deg
+            roll = truth.roll_deg
+        alt = max(truth.altitude_m, 0.3)
+        image, boxes = self.scene.render(
+            objects, truth.north_m, truth.east_m, alt, truth.yaw_deg, pitch_down, self.camera.hfov_deg,
+            self.camera.width_px, self.camera.height_px, cam_roll_deg=roll,
+        )
+        box: BoxXYWH | None = boxes[target_index] if target_index is not None else None
+        dn, de = pose.north_m - truth.north_m, pose.east_m - truth.east_m
+        info = {
+            "sim_time_s": t,
+            "box": None if box is None else list(box.as_tuple()),
+            "target_visible": pose.visible,
+            "target_ned_m": [pose.north_m, pose.east_m],
+            "vehicle_ned_m": [truth.north_m, truth.east_m, truth.down_m],
+            "vehicle_yaw_deg": truth.yaw_deg,
+            "range_m": math.hypot(dn, de),
+            "bearing_deg": (math.degrees(math.atan2(de, dn)) - truth.yaw_deg + 540.0) % 360.0 - 180.0,
+        }
+        return image, info
+
+
+class WorldSource:
+    """A frame source rendering the world at `fps` in simulated time, from the simulated autopilot's pose.
+
+    `truth_fn()` returns the vehicle truth (with its sim time); `clock()` is the pipeline's mission clock.
+    Frames that the pipeline has not taken when the next is ready are dropped and counted (latest-frame mailbox).
+    """
+
+    def __init__(self, world: SyntheticWorld, truth_fn: Callable[[], VehicleTruth], clock: Callable[[], float],
+                 speedup: float, fps: float = 30.0, duration_s: float | None = None,
+                 stall: Callable[[float], float] | None = None) -> None:
+        self.world = world
+        self.truth_fn = truth_fn
+        self.clock = clock
+        self.speedup = speedup
+        self.fps = fps
+        self.duration_s = duration_s
+        self.stall = stall  # fault injection: f(sim_time) -> seconds to freeze the stream (0 = none)
+        self.mailbox = FrameMailbox(lossless=False)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.frames_rendered = 0
+        self.render_s: list[float] = []
+        self.error = ""
+        self.ended = False
+        self.start_sim_time_s: float | None = None
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, name="world", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.mailbox.close()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=5.0)
+
+    def stats(self) -> dict:
+        return {
+            "frames_read": self.frames_rendered,
+            "frames_delivered": self.mailbox.delivered,
+            "frames_dropped": self.mailbox.dropped,
+            "frames_corrupt": 0,
+            "stalls": 0,
+            "reconnects": 0,
+            "ended": self.ended,
+            "error": self.error,
+            "render_ms_median": float(np.median(self.render_s) * 1000.0) if self.render_s else None,
+        }
+
+    def _wait_sim_time(self, target_s: float) -> bool:
+        while not self._stop.is_set():
+            now = self.truth_fn().time_s
+            if now >= target_s:
+                return True
+            self._stop.wait(min(0.05, max(0.0005, (target_s - now) / self.speedup)))
+        return False
+
+    def _run(self) -> None:
+        try:
+            t0 = self.truth_fn().time_s
+            self.start_sim_time_s = t0
+            k = 0
+            while not self._stop.is_set():
+                t_k = t0 + k / self.fps
+                if self.duration_s is not None and t_k - t0 > self.duration_s:
+                    break
+                if not self._wait_sim_time(t_k):
+                    break
+                if self.stall is not None:
+                    freeze_s = self.stall(t_k)
+                    if freeze_s > 0:
+                        if not self._wait_sim_time(t_k + freeze_s):
+                            break
+                        k += int(round(freeze_s * self.fps))
+                        continue
+                truth = self.truth_fn()
+                started = time.perf_counter()
+                image, info = self.world.render(truth)
+                self.render_s.append(time.perf_counter() - started)
+                capture = self.clock()
+                frame = Frame(image, k, capture, truth.time_s - t0, truth=info)
+                self.frames_rendered += 1
+                if not self.mailbox.put(frame):
+                    break
+                # skip the slots the render itself overran (the stream stays on the 1/fps grid)
+                k = max(k + 1, int(math.floor((self.truth_fn().time_s - t0) * self.fps)) + 0)
+        except Exception as exc:  # noqa: BLE001 - reported through stats, the pipeline stops safely
+            log.exception("world source failed")
+            self.error = f"{type(exc).__name__}: {exc}"
+        finally:
+            self.ended = True
+            self.mailbox.close()
+
+
+__all__ = ["SyntheticWorld", "TargetPath", "TargetPose", "WorldSource"]
