@@ -1,0 +1,196 @@
+"""Configuration of the follow controller: frozen dataclasses validated on construction, strict dict round trip.
+
+Every error is a `flight.types.ConfigError` naming the dotted key, the value and what is allowed.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from dataclasses import dataclass, field
+from typing import Any
+
+from flight.pid import PidGains, check_range
+from flight.safety import SafetyLimits
+from flight.types import ConfigError
+
+DISTANCE_MODES = ("box_height", "ground_range", "yaw_only")
+LOST_ACTIONS = ("hold", "rtl", "land")
+
+
+def _default_yaw_gains() -> PidGains:
+    # deg/s of yaw rate per degree of bearing error; tuned in flight/harness.py (docs/controller.md).
+    return PidGains(kp=2.2, ki=0.05, kd=0.12, d_filter_tau_s=0.1, i_limit=5.0)
+
+
+def _default_distance_gains() -> PidGains:
+    # m/s of forward speed per metre of range error.
+    return PidGains(kp=0.9, ki=0.12, kd=0.5, d_filter_tau_s=0.25, i_limit=4.0)
+
+
+def _default_altitude_gains() -> PidGains:
+    # m/s of climb per metre of altitude error.
+    return PidGains(kp=0.8, ki=0.05, kd=0.0, d_filter_tau_s=0.1, i_limit=0.5)
+
+
+@dataclass(frozen=True)
+class FollowGains:
+    """The three PID loops (bearing -> yaw rate, range -> forward speed, altitude -> climb rate) and the
+    feed-forward of the target's own motion, estimated frame to frame, that lets the PIDs work on small errors."""
+
+    yaw: PidGains = field(default_factory=_default_yaw_gains)  # bearing error (deg) -> yawspeed_deg_s
+    distance: PidGains = field(default_factory=_default_distance_gains)  # range error (m) -> forward_m_s
+    altitude: PidGains = field(default_factory=_default_altitude_gains)  # altitude error (m) -> climb m/s
+    yaw_feedforward: float = 1.0  # fraction of the target's estimated line-of-sight rate added to yawspeed
+    distance_feedforward: float = 1.0  # fraction of the target's estimated speed along the line of sight
+    rate_filter_tau_s: float = 0.3  # low-pass time constant of those two rate estimates (per frame)
+    max_los_rate_deg_s: float = 60.0  # frame-to-frame line-of-sight rates above this are box jumps: ignored
+    max_range_rate_m_s: float = 15.0  # frame-to-frame range rates above this are box jumps: ignored
+
+    def __post_init__(self) -> None:
+        self.validate("gains")
+
+    def validate(self, prefix: str) -> None:
+        for name in ("yaw", "distance", "altitude"):
+            gains = getattr(self, name)
+            if not isinstance(gains, PidGains):
+                raise ConfigError(f"{prefix}.{name}={gains!r} is not a PID gain set; allowed a PidGains mapping")
+            gains.validate(f"{prefix}.{name}")
+        check_range(f"{prefix}.yaw_feedforward", self.yaw_feedforward, 0.0, 1.5)
+        check_range(f"{prefix}.distance_feedforward", self.distance_feedforward, 0.0, 1.5)
+        check_range(f"{prefix}.rate_filter_tau_s", self.rate_filter_tau_s, 0.0, 10.0)
+        check_range(f"{prefix}.max_los_rate_deg_s", self.max_los_rate_deg_s, 1.0, 1000.0)
+        check_range(f"{prefix}.max_range_rate_m_s", self.max_range_rate_m_s, 0.5, 200.0)
+
+
+@dataclass(frozen=True)
+class LostTargetConfig:
+    """What happens while the target is not seen: hold the command, let it decay, hover, then act."""
+
+    coast_s: float = 0.5  # up to this long, keep the last follow command (short occlusions)
+    lost_hover_s: float = 1.5  # from coast_s to this, the command decays linearly to zero; then hover, LOST
+    lost_action_s: float = 10.0  # beyond this, `action` is requested from the link once
+    action: str = "hold"  # hold | rtl | land
+
+    def __post_init__(self) -> None:
+        self.validate("lost")
+
+    def validate(self, prefix: str) -> None:
+        check_range(f"{prefix}.coast_s", self.coast_s, 0.0, 60.0)
+        check_range(f"{prefix}.lost_hover_s", self.lost_hover_s, self.coast_s, 600.0)
+        check_range(f"{prefix}.lost_action_s", self.lost_action_s, self.lost_hover_s, 3600.0)
+        if self.action not in LOST_ACTIONS:
+            raise ConfigError(f"{prefix}.action={self.action!r} is not allowed; allowed {', '.join(LOST_ACTIONS)}")
+
+
+@dataclass(frozen=True)
+class FollowConfig:
+    """The follow controller's whole configuration (see docs/controller.md for each value and how to tune)."""
+
+    distance_mode: str = "box_height"  # box_height | ground_range | yaw_only
+    follow_distance_m: float = 10.0  # ground range to keep (ground_range); assumed lock-on range (box_height)
+    target_height_ratio: float | None = None  # box height / image height to hold; None = the lock-on height
+    altitude_m: float | None = None  # relative altitude to hold; None = the altitude at lock-on
+    score_threshold: float = 0.3  # tracker score below this counts as "target not seen"
+    reacquire_frames: int = 3  # consecutive frames above the threshold needed to resume following
+    max_obs_age_s: float = 0.5  # no new frame for this long while following counts as "not seen"
+    bearing_dead_band_deg: float = 1.0  # |bearing error| below this gives no proportional/integral yaw action
+    range_dead_band_frac: float = 0.03  # |range error| below this fraction of follow_distance_m: no action
+    min_depression_deg: float = 3.0  # ground_range: box bottom closer to the horizon than this gives no range
+    latency_compensation: bool = True  # subtract the yaw turned since the frame's capture from the bearing
+    max_dt_s: float = 0.25  # longest step the PIDs integrate over (a stalled pipeline must not wind them up)
+    gains: FollowGains = field(default_factory=FollowGains)  # PID gains
+    limits: SafetyLimits = field(default_factory=SafetyLimits)  # the safety envelope
+    lost: LostTargetConfig = field(default_factory=LostTargetConfig)  # lost-target timings and action
+
+    def __post_init__(self) -> None:
+        if self.distance_mode not in DISTANCE_MODES:
+            raise ConfigError(
+                f"distance_mode={self.distance_mode!r} is not allowed; allowed {', '.join(DISTANCE_MODES)}"
+            )
+        check_range("follow_distance_m", self.follow_distance_m, 1.0, 500.0)
+        if self.target_height_ratio is not None:
+            check_range("target_height_ratio", self.target_height_ratio, 0.005, 1.0)
+        check_range("score_threshold", self.score_threshold, 0.0, 1.0)
+        if isinstance(self.reacquire_frames, bool) or not isinstance(self.reacquire_frames, int):
+            raise ConfigError(f"reacquire_frames={self.reacquire_frames!r} is not an integer; allowed 1..100")
+        check_range("reacquire_frames", self.reacquire_frames, 1, 100)
+        check_range("max_obs_age_s", self.max_obs_age_s, 0.01, 10.0)
+        check_range("bearing_dead_band_deg", self.bearing_dead_band_deg, 0.0, 20.0)
+        check_range("range_dead_band_frac", self.range_dead_band_frac, 0.0, 0.5)
+        check_range("min_depression_deg", self.min_depression_deg, 0.1, 45.0)
+        if not isinstance(self.latency_compensation, bool):
+            raise ConfigError(f"latency_compensation={self.latency_compensation!r} is not allowed; allowed true, false")
+        check_range("max_dt_s", self.max_dt_s, 0.01, 5.0)
+        for name, cls in (("gains", FollowGains), ("limits", SafetyLimits), ("lost", LostTargetConfig)):
+            value = getattr(self, name)
+            if not isinstance(value, cls):
+                raise ConfigError(f"{name}={value!r} is not a {cls.__name__}; allowed a mapping of its keys")
+            value.validate(name)
+        if self.altitude_m is not None:
+            check_range("altitude_m", self.altitude_m, self.limits.altitude_floor_m, self.limits.altitude_ceiling_m)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> FollowConfig:
+        """Build from a plain mapping (YAML/JSON). Missing keys take defaults; unknown keys are errors."""
+        return _from_dict(cls, data, "")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain nested dict that `from_dict` accepts back unchanged."""
+        return dataclasses.asdict(self)
+
+
+def _allowed_types(cls: type, name: str) -> tuple[set[type], bool]:
+    hint = typing.get_type_hints(cls)[name]
+    args = typing.get_args(hint) or (hint,)
+    types = {a for a in args if a is not type(None)}
+    return types, type(None) in args
+
+
+def _from_dict(cls: type, data: Any, prefix: str) -> Any:
+    where = prefix.rstrip(".") or "follow config"
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}={data!r} is not a mapping; allowed keys: {', '.join(f.name for f in dataclasses.fields(cls))}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(map(str, data)) - set(fields))
+    if unknown:
+        raise ConfigError(
+            f"unknown key {prefix}{unknown[0]}={data[unknown[0]]!r}; allowed keys under {where}: {', '.join(fields)}"
+        )
+    kwargs: dict[str, Any] = {}
+    for name, value in data.items():
+        key = f"{prefix}{name}"
+        types, nullable = _allowed_types(cls, name)
+        nested = [t for t in types if dataclasses.is_dataclass(t)]
+        if nested:
+            kwargs[name] = _from_dict(nested[0], value, key + ".")
+            continue
+        if value is None:
+            if not nullable:
+                raise ConfigError(f"{key}=None is not allowed; allowed a value of type {'/'.join(t.__name__ for t in types)}")
+            kwargs[name] = None
+            continue
+        if bool in types:
+            if not isinstance(value, bool):
+                raise ConfigError(f"{key}={value!r} is not allowed; allowed true, false")
+        elif int in types and float not in types:
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ConfigError(f"{key}={value!r} is not an integer; allowed an integer")
+        elif float in types:
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ConfigError(f"{key}={value!r} is not a number; allowed a finite number")
+            value = float(value)
+            if not math.isfinite(value):
+                raise ConfigError(f"{key}={value!r} is not a finite number; allowed a finite number")
+        elif str in types and not isinstance(value, str):
+            raise ConfigError(f"{key}={value!r} is not a string; allowed a string")
+        kwargs[name] = value
+    try:
+        return cls(**kwargs)
+    except ConfigError:
+        raise
+    except TypeError as exc:  # a wrong argument the checks above missed; still a config error
+        raise ConfigError(f"{where}: {exc}") from exc
+
+
+__all__ = ["FollowConfig", "FollowGains", "LostTargetConfig", "DISTANCE_MODES", "LOST_ACTIONS"]
