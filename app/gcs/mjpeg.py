@@ -100,7 +100,11 @@ class MjpegEncoder:
             return self._seq, self._jpeg
 
 
+STREAM_START = f"--{BOUNDARY}\r\n".encode("ascii")
+
+
 def multipart_chunk(jpeg: bytes) -> bytes:
-    """One part of the multipart/x-mixed-replace stream."""
-    head = f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(jpeg)}\r\n\r\n".encode("ascii")
-    return head + jpeg + b"\r\n"
+    """One part of the multipart/x-mixed-replace stream (after STREAM_START). Each part ends with the next
+    boundary: browsers show a part only once they see the boundary after it, so this shows it at once."""
+    head = f"Content-Type: image/jpeg\r\nContent-Length: {len(jpeg)}\r\n\r\n".encode("ascii")
+    return head + jpeg + f"\r\n--{BOUNDARY}\r\n".encode("ascii")

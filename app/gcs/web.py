@@ -23,7 +23,7 @@ from typing import Any, Callable
 from urllib.parse import parse_qs, urlsplit
 
 from app.gcs.config import GcsError, WebConfig, read_secret_file
-from app.gcs.mjpeg import BOUNDARY, MjpegEncoder, multipart_chunk
+from app.gcs.mjpeg import BOUNDARY, STREAM_START, MjpegEncoder, multipart_chunk
 from app.operator import OperatorControl, OperatorStatus
 
 log = logging.getLogger(__name__)
@@ -306,16 +306,18 @@ def _make_handler(server: WebServer) -> type[BaseHTTPRequestHandler]:
                 self.send_header("Connection", "close")
                 self.end_headers()
                 self.close_connection = True
+                self.wfile.write(STREAM_START)
                 seq, jpeg = server._encoder.latest()
-                if jpeg is not None:
-                    self.wfile.write(multipart_chunk(jpeg))
-                    self.wfile.flush()
                 while not server._encoder.stopped:
-                    seq, jpeg = server._encoder.wait_next(seq, timeout_s=1.0)
-                    if jpeg is None:
-                        continue
-                    self.wfile.write(multipart_chunk(jpeg))
-                    self.wfile.flush()
+                    if jpeg is not None:
+                        self.wfile.write(multipart_chunk(jpeg))
+                        self.wfile.flush()
+                    new_seq, new_jpeg = server._encoder.wait_next(seq, timeout_s=1.0)
+                    if new_jpeg is not None:
+                        seq, jpeg = new_seq, new_jpeg
+                    # else: no new frame for 1 s (paused video): repeat the last one, which also notices a
+                    # client that went away
+
             finally:
                 server._video_slots.release()
 

@@ -114,6 +114,7 @@ def test_mjpeg_stream_sends_jpeg_parts(local) -> None:
         got += resp.read1(65536)
     conn.close()
     assert got.startswith(b"--frame\r\nContent-Type: image/jpeg")
+    assert b"\xff\xd9\r\n--frame\r\nContent-Type" in got  # each part ends with the next boundary
     assert got.count(b"\xff\xd8") >= 2, "two JPEG frames"
     code, body, _ = _request(gcs, "GET", "/snapshot.jpg")
     assert code == 200 and body[:2] == b"\xff\xd8"
