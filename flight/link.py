@@ -415,12 +415,14 @@ class FlightLink:
         self._last_send_time_s = math.nan
         self._send_times: deque[float] = deque(maxlen=8192)
         self._stop_threads = threading.Event()
+        self._wake = threading.Event()  # wakes the sender early (takeover: stop the library's re-send now)
         self._sender: threading.Thread | None = None
         if start_threads:
             self._sender = threading.Thread(target=self._sender_loop, name="flightlink-sender", daemon=True)
 
     # -- lifecycle ---------------------------------------------------------------------------------------------
-    def _open(self) -> None:
+    def open(self) -> None:
+        """Open the backend (waits for the first HEARTBEAT) and start the sender thread; `connect` calls this."""
         self._backend.open(self, self.config.connect_timeout_s)
         if self._sender is not None:
             self._sender.start()
@@ -446,6 +448,7 @@ class FlightLink:
                 self._closed = True
                 self._phase = _Phase.IDLE if self._phase != _Phase.TAKEN_OVER else self._phase
             self._stop_threads.set()
+            self._wake.set()
             if self._sender is not None and self._sender.is_alive() and self._sender is not threading.current_thread():
                 self._sender.join(timeout=2.0)
             try:
@@ -470,6 +473,7 @@ class FlightLink:
                 log.warning("pilot takeover: mode changed to %s without our request; follow stopped", flight_mode)
                 # The library's own re-send is stopped from the sender thread: this may be a library callback.
                 self._library_stream_live = True
+                self._wake.set()
             self._mode_seen.notify_all()
 
     def on_state(self, state: VehicleState) -> None:
@@ -482,17 +486,19 @@ class FlightLink:
         while not self._stop_threads.is_set():
             now = self._clock()
             if now < next_s:
-                self._stop_threads.wait(next_s - now)
+                if self._wake.wait(next_s - now):
+                    self._wake.clear()
+                    self.tick(self._clock(), send=False)
                 continue
             self.tick(now)
             next_s += period_s
             if now - next_s > period_s:  # fell behind (machine stalled): resynchronise instead of bursting
                 next_s = now + period_s
 
-    def tick(self, now_s: float) -> VelocityBodyCmd | None:
+    def tick(self, now_s: float, send: bool = True) -> VelocityBodyCmd | None:
         """One sender step at `now_s`: check link loss, then send the current setpoint if streaming.
 
-        Returns the setpoint sent, or None when nothing was sent.
+        Returns the setpoint sent, or None when nothing was sent. `send=False` only does the housekeeping.
         """
         self._check_link(now_s)
         with self._lock:
@@ -506,6 +512,8 @@ class FlightLink:
                 self._backend.stop_setpoints()
             except Exception as exc:  # noqa: BLE001 - the library error is logged; nothing else to do here
                 log.error("could not stop the library's setpoint stream: %s", exc)
+            return None
+        if not send:
             return None
         with self._lock:
             if self._phase not in (_Phase.PRIMING, _Phase.FOLLOWING, _Phase.STOPPING):
@@ -820,7 +828,7 @@ def connect(
         )
     link = FlightLink(make_backend(endpoint, autopilot, backend, cfg), cfg)
     try:
-        link._open()
+        link.open()
     except BaseException:
         link.close()
         raise

@@ -40,6 +40,26 @@ _ARDUPILOT_RATES = (
 )
 
 
+_LOGS_ROUTED = False
+_MAVSDK_LOG = logging.getLogger("mavsdk")
+
+
+def _route_mavsdk_logs() -> None:
+    """Send MAVSDK's own log lines to Python logging (once per process) instead of its coloured stdout."""
+    global _LOGS_ROUTED
+    if _LOGS_ROUTED:
+        return
+    levels = {mavsdk.LogLevel.DEBUG: logging.DEBUG, mavsdk.LogLevel.INFO: logging.INFO,
+              mavsdk.LogLevel.WARN: logging.WARNING, mavsdk.LogLevel.ERROR: logging.ERROR}
+
+    def handler(level: Any, message: str, file: str | None, line: int) -> bool:
+        _MAVSDK_LOG.log(levels.get(level, logging.INFO), "%s (%s:%d)", message, file or "?", line)
+        return True
+
+    mavsdk.log_subscribe(handler)
+    _LOGS_ROUTED = True
+
+
 def _raise_for(what: str, exc: ActionError | OffboardError) -> None:
     result = getattr(exc.result, "name", str(exc.result))
     if result in _NO_ANSWER:
@@ -77,6 +97,7 @@ class MavsdkBackend:
     def open(self, sink: TelemetrySink, timeout_s: float) -> None:
         self._sink = sink
         url = self._endpoint.mavsdk_url()
+        _route_mavsdk_logs()
         configuration = mavsdk.Configuration.create_manual(self._config.sysid, self._config.compid, True)
         self._mavsdk = mavsdk.Mavsdk(configuration)
         result = self._mavsdk.add_any_connection(url)

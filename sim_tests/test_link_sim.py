@@ -1,0 +1,239 @@
+"""The flight link against the simulated autopilot, per backend and the personalities it serves.
+
+mavsdk+px4, pymavlink+ardupilot and pymavlink+px4 on ephemeral loopback ports, with a 3x speed-up.
+"""
+from __future__ import annotations
+
+import math
+import socket
+import time
+
+import pytest
+
+from flight.history import wrap_deg
+from flight.link import FlightLink, LinkConfig, connect
+from flight.sim.autopilot import SimAutopilot, SimConfig
+from flight.types import BadUrl, CommandRejected, ConfigError, FlightMode, LinkTimeout, VelocityBodyCmd
+
+COMBOS = [("mavsdk", "px4"), ("pymavlink", "ardupilot"), ("pymavlink", "px4")]
+IDS = [f"{b}-{a}" for b, a in COMBOS]
+SPEEDUP = 3.0
+TAKEOFF_ALT_M = 3.0
+# The pilot's mode switch position for each autopilot, and the hold mode stop_follow must leave it in.
+PILOT_MODE = {"px4": "POSCTL", "ardupilot": "LOITER"}
+HOLD_MODE = {"px4": FlightMode.HOLD, "ardupilot": FlightMode.BRAKE}
+
+
+def start_sim(autopilot: str, listen: tuple[str, ...] = ("udp:127.0.0.1:0",)) -> SimAutopilot:
+    return SimAutopilot(SimConfig(autopilot=autopilot, listen=listen, speedup=SPEEDUP, boot_delay_s=0.2,
+                                  ekf_gps_delay_s=0.6)).start()
+
+
+@pytest.fixture(params=COMBOS, ids=IDS)
+def combo(request):
+    return request.param
+
+
+@pytest.fixture
+def sim(combo):
+    s = start_sim(combo[1])
+    yield s
+    s.stop()
+
+
+def open_link(sim: SimAutopilot, combo, **cfg) -> FlightLink:
+    backend, autopilot = combo
+    return connect(sim.url(backend=backend), autopilot=autopilot, backend=backend, connect_timeout_s=5.0, **cfg)
+
+
+@pytest.fixture
+def flying(sim, combo):
+    """A link to a simulated vehicle hovering at TAKEOFF_ALT_M, not yet following."""
+    link = open_link(sim, combo, link_loss_s=0.6)
+    link.wait_ready(10.0)
+    link.arm_and_takeoff(TAKEOFF_ALT_M, timeout_s=20.0)
+    yield link
+    link.close()
+
+
+def fly(link: FlightLink, cmd: VelocityBodyCmd, wall_s: float, rate_hz: float = 25.0) -> None:
+    """The application's side: a fresh command at rate_hz for wall_s seconds."""
+    end = time.monotonic() + wall_s
+    while time.monotonic() < end:
+        link.send(cmd)
+        time.sleep(1.0 / rate_hz)
+
+
+def horizontal_speed(sim: SimAutopilot) -> float:
+    t = sim.truth()
+    return math.hypot(t.vn_m_s, t.ve_m_s)
+
+
+def test_connect_and_telemetry(sim, combo):
+    with open_link(sim, combo) as link:
+        link.wait_ready(10.0)
+        assert sim.wait_until(lambda s: True, 0.1)
+        time.sleep(0.3)
+        st = link.state()
+        assert st.position_valid and st.home_valid
+        assert st.home_lat_deg == pytest.approx(sim.config.home_lat_deg, abs=1e-6)
+        assert all(math.isfinite(v) for v in st.ned_position_m + st.ned_velocity_m_s)
+        assert 0.0 <= st.yaw_deg < 360.0 and math.isfinite(st.roll_deg)
+        assert st.flight_mode == sim.mode and not st.armed and not st.in_air
+        assert st.gps_fix_type >= 3 and 0.0 < st.battery_remaining_frac <= 1.0
+        assert len(link.history) > 3
+        assert link.history.yaw_at(time.monotonic() - 0.1) == pytest.approx(sim.truth().yaw_deg, abs=1.0)
+
+
+def test_follow_moves_along_heading_and_positive_yaw_rate_turns_clockwise(flying, sim, combo):
+    link = flying
+    n_before = len(sim.setpoints)
+    link.start_follow()
+    assert link.following and sim.mode == link._backend.follow_mode
+    if combo[1] == "px4":  # setpoint-first: the sim's PX4 refuses OFFBOARD without them, and we sent them
+        assert len(sim.setpoints) > n_before
+    yaw0 = sim.truth().yaw_deg
+    fly(link, VelocityBodyCmd(yawspeed_deg_s=30.0), 1.0)
+    yaw1 = sim.truth().yaw_deg
+    assert wrap_deg(yaw1 - yaw0) > 30.0  # clockwise seen from above = heading increases
+    fly(link, VelocityBodyCmd(), 0.6)  # stop turning
+    t0 = sim.truth()
+    fly(link, VelocityBodyCmd(forward_m_s=2.0), 1.2)
+    t1 = sim.truth()
+    dn, de = t1.north_m - t0.north_m, t1.east_m - t0.east_m
+    assert math.hypot(dn, de) > 2.0
+    course_deg = math.degrees(math.atan2(de, dn)) % 360.0
+    assert abs(wrap_deg(course_deg - t0.yaw_deg)) < 15.0
+    assert abs(t1.down_m - t0.down_m) < 0.5
+
+
+def test_pilot_takeover_is_detected_fast_and_nothing_is_sent_after_it(flying, sim, combo):
+    link = flying
+    link.start_follow()
+    fly(link, VelocityBodyCmd(forward_m_s=1.0), 0.5)
+    t_change = time.monotonic()
+    assert sim.pilot_mode_change(PILOT_MODE[combo[1]])
+    assert link.events.pilot_takeover.wait(2.0)
+    t_detect = time.monotonic()
+    assert t_detect - t_change < 0.2
+    assert not link.following
+    fly(link, VelocityBodyCmd(forward_m_s=1.0), 0.6)  # the application keeps sending: nothing goes out
+    # Packets already in flight at detection may land a few ms later; a 50 ms allowance covers them.
+    late = [r for r in sim.setpoints if r.wall_time_s > t_detect + 0.05]
+    assert late == [], f"{len(late)} setpoints reached the vehicle after the takeover"
+    link.stop_follow()
+    link.close()  # neither may override the pilot
+    assert sim.mode == FlightMode.POSCTL if combo[1] == "px4" else sim.mode == FlightMode.LOITER
+
+
+def test_link_loss_is_detected_within_the_configured_time(flying, sim, combo):
+    link = flying
+    link.start_follow()
+    fly(link, VelocityBodyCmd(), 0.3)
+    sim.drop_link(1.2)
+    t_drop = time.monotonic()
+    assert link.events.link_lost.wait(2.0)
+    t_lost = time.monotonic()
+    last_heartbeat = link.stats()["last_heartbeat_s"]
+    assert t_lost - last_heartbeat <= link.config.link_loss_s + 0.2
+    assert t_lost - t_drop <= link.config.link_loss_s + 0.2
+    deadline = time.monotonic() + 3.0
+    while link.events.link_lost.is_set() and time.monotonic() < deadline:
+        link.send(VelocityBodyCmd())
+        time.sleep(0.05)
+    assert not link.events.link_lost.is_set()
+    assert link.stats()["link_losses"] == 1
+
+
+def test_stale_command_turns_into_zero_velocity(flying, sim, combo):
+    link = flying
+    link.start_follow()
+    fly(link, VelocityBodyCmd(forward_m_s=2.0), 0.8)
+    assert horizontal_speed(sim) > 1.0
+    t_last = time.monotonic()  # the application hangs from here on
+    time.sleep(link.config.command_timeout_s + 0.7)
+    after = [r for r in sim.setpoints if r.wall_time_s > t_last + link.config.command_timeout_s + 0.1]
+    assert after, "the stream must go on (zero velocity), not stop"
+    assert all(abs(r.fields.get("vx", 0.0)) < 1e-6 and abs(r.fields.get("vy", 0.0)) < 1e-6 for r in after)
+    assert sim.wait_until(lambda s: horizontal_speed(s) < 0.2, 3.0)
+    assert link.stats()["stale_decays"] >= 1
+    assert link.following and sim.mode == link._backend.follow_mode
+
+
+def test_stop_follow_leaves_the_vehicle_holding(flying, sim, combo):
+    link = flying
+    link.start_follow()
+    fly(link, VelocityBodyCmd(forward_m_s=2.0), 0.8)
+    link.stop_follow()
+    assert not link.following
+    assert sim.mode == HOLD_MODE[combo[1]]
+    assert sim.wait_until(lambda s: horizontal_speed(s) < 0.2, 3.0)
+    t0 = sim.truth()
+    n = len(sim.setpoints)
+    time.sleep(0.8)
+    t1 = sim.truth()
+    assert math.hypot(t1.north_m - t0.north_m, t1.east_m - t0.east_m) < 0.5
+    assert t1.down_m < -TAKEOFF_ALT_M + 0.8  # still up there
+    assert len(sim.setpoints) == n  # and nothing streams any more (nor MAVSDK's own re-send)
+
+
+def test_refused_mode_change_raises_command_rejected(flying, sim, combo):
+    link = flying
+    sim.reject_next_command(176)  # MAV_CMD_DO_SET_MODE
+    with pytest.raises(CommandRejected) as info:
+        link.start_follow()
+    assert "DENIED" in str(info.value.result)
+    assert link.events.command_rejected.is_set()
+    assert not link.following
+    link.start_follow()  # the next try is accepted
+    assert link.following
+
+
+@pytest.mark.parametrize("backend", ["mavsdk", "pymavlink"])
+def test_bad_url_names_the_url_and_the_accepted_forms(backend):
+    with pytest.raises(BadUrl) as info:
+        connect("udp//127.0.0.1:14540", autopilot="px4", backend=backend)
+    assert "'udp//127.0.0.1:14540'" in str(info.value) and "udpin://HOST:PORT" in str(info.value)
+
+
+def _free_port(kind: int) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.parametrize("backend", ["mavsdk", "pymavlink"])
+def test_unreachable_vehicle_times_out_naming_the_heartbeat(backend):
+    port = _free_port(socket.SOCK_DGRAM)
+    t0 = time.monotonic()
+    with pytest.raises(LinkTimeout, match="HEARTBEAT"):
+        connect(f"udpout://127.0.0.1:{port}", autopilot="px4", backend=backend, connect_timeout_s=0.8)
+    assert time.monotonic() - t0 < 5.0
+
+
+@pytest.mark.parametrize("backend", ["mavsdk", "pymavlink"])
+def test_closed_tcp_port_gives_a_clear_error(backend):
+    port = _free_port(socket.SOCK_STREAM)
+    with pytest.raises(LinkTimeout, match=str(port)):
+        connect(f"tcpout://127.0.0.1:{port}", autopilot="ardupilot", backend=backend, connect_timeout_s=0.8)
+
+
+def test_wrong_autopilot_is_named():
+    sim = start_sim("ardupilot")
+    try:
+        with pytest.raises(ConfigError, match="ARDUPILOT"):
+            connect(sim.url(backend="pymavlink"), autopilot="px4", backend="pymavlink", connect_timeout_s=3.0)
+    finally:
+        sim.stop()
+
+
+@pytest.mark.parametrize(("backend", "autopilot"), [("mavsdk", "px4"), ("pymavlink", "ardupilot")])
+def test_tcp_transport(backend, autopilot):
+    sim = start_sim(autopilot, listen=("tcp:127.0.0.1:0",))
+    try:
+        url = sim.url(backend=backend, transport="tcp")
+        with connect(url, autopilot=autopilot, backend=backend, config=LinkConfig(connect_timeout_s=5.0)) as link:
+            link.wait_ready(10.0)
+            assert link.state().home_valid
+    finally:
+        sim.stop()
