@@ -109,6 +109,7 @@ class TrackerSection(_Strict):
     precision: Literal["bf16", "fp32"] = "bf16"
     device: str = "cpu"
     min_box_px: float = Field(4.0, ge=1.0, le=1000.0)  # smaller selections are refused
+    nano_model_dir: str | None = None  # NanoTrack ONNX folder (None: $FOLLOWME_NANO_MODEL or ../shared/models)
 
 
 _BOX_RE = re.compile(r"^\s*([^,]+),([^,]+),([^,]+),([^,]+?)\s*(n?)\s*$")
@@ -153,6 +154,7 @@ class ControlSection(_Strict):
 
     schedule: Literal["fixed_rate", "per_frame"] = "fixed_rate"  # per_frame: one step per tracked frame
     rate_hz: float = Field(20.0, ge=2.0, le=200.0)  # fixed-rate controller loop
+    wake_on_frame: bool = True  # fixed_rate: also step at once when a new observation arrives (lower latency)
     video_stall_hover_s: float = Field(0.3, gt=0.0, le=10.0)  # no frame for this long: zero velocity
     video_stall_hold_s: float = Field(3.0, gt=0.0, le=120.0)  # no frame for this long: stop follow, hold
     follow: dict[str, Any] = Field(default_factory=dict)  # flight.controller.FollowConfig.from_dict

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import bisect
 import dataclasses
+import json
 import logging
 import math
 import threading
@@ -82,7 +83,21 @@ def build_tracker(section: Any) -> Any:
         return SGDViTTracker(**kwargs)
     from tracker.baselines import make_tracker
 
+    if section.name == "nano":
+        return make_tracker("nano", model_dir=nano_model_dir(section.nano_model_dir))
     return make_tracker(section.name)
+
+
+def nano_model_dir(configured: str | None = None) -> str | None:
+    """The NanoTrack model folder: configured, else $FOLLOWME_NANO_MODEL, else ../shared/models/nanotrack_v2."""
+    import os
+
+    if configured:
+        return configured
+    if os.environ.get("FOLLOWME_NANO_MODEL"):
+        return os.environ["FOLLOWME_NANO_MODEL"]
+    beside = Path(__file__).resolve().parents[2] / "shared" / "models" / "nanotrack_v2"
+    return str(beside) if beside.is_dir() else None
 
 
 @dataclass
@@ -129,6 +144,7 @@ class Pipeline:
         self.sm = StateMachine(self.clock)
         self._lock = threading.RLock()  # control state, operator calls
         self._stop = threading.Event()
+        self._new_obs = threading.Event()
         self._listeners: list[Callable[[OperatorStatus], None]] = []
         self._ctl_state = ctl.initial_state(self.follow_config)
         self._last_cmd: VelocityBodyCmd = ZERO_CMD
@@ -145,6 +161,7 @@ class Pipeline:
         self._frame_size = (self.camera.width_px, self.camera.height_px)
         self._pending: list[_Pending] = []
         self._pending_by_obs: dict[float, _Pending] = {}
+        self._early_handoff: dict[float, float] = {}
         self._fps_times: list[float] = []
         self._latencies_ms: list[float] = []
         self._stall_phase = ""
@@ -162,6 +179,7 @@ class Pipeline:
         self.video = VideoRecorder(self.out_dir / "video.mp4", config.recording.video_fps) if config.recording.video else None
         self.sm.add_listener(self._on_transition)
         self._control_thread: threading.Thread | None = None
+        self.summary: dict = {}
 
     # --- clocks ---------------------------------------------------------------------------------------------
     def clock(self) -> float:
@@ -236,6 +254,8 @@ class Pipeline:
                 raise
             self._ctl_state = engaged
             self._obs_used = obs
+            if self._last_frame_mission_s is not None:  # engaging took time; that is no video stall
+                self._last_frame_mission_s = max(self._last_frame_mission_s, self.clock())
             self._takeover_handled = False
             self._link_lost_handled = False
             self._stall_phase = ""
@@ -398,6 +418,8 @@ class Pipeline:
             pend = self._pending_by_obs.get(obs.capture_time_s)
             if pend is not None and pend.handoff_wall_s is None:
                 pend.handoff_wall_s = time.monotonic()
+            elif pend is None:
+                self._early_handoff[obs.capture_time_s] = time.monotonic()
 
     def _control_loop(self) -> None:
         period_wall = 1.0 / self.config.control.rate_hz / self.time_scale
@@ -417,7 +439,13 @@ class Pipeline:
             if delay < -period_wall:
                 next_t = time.monotonic()
                 delay = 0
-            self._stop.wait(max(0.0, delay))
+            if self.config.control.wake_on_frame:
+                # a new observation is acted on at once (latency); otherwise the fixed rate keeps ticking
+                if self._new_obs.wait(max(0.0, delay)):
+                    self._new_obs.clear()
+                    next_t = time.monotonic()
+            else:
+                self._stop.wait(max(0.0, delay))
 
     # --- tracking -------------------------------------------------------------------------------------------
     def _lock_on(self, frame: Frame, box_px: tuple[float, float, float, float], why: str) -> None:
@@ -497,12 +525,14 @@ class Pipeline:
                 obs = Observation((0.0, 0.0, 0.0, 0.0), float(result.score), frame.capture_time_s, valid=False)
             with self._lock:
                 self._obs = obs
+            self._new_obs.set()
         self.frames_processed += 1
-        self._record_frame(frame, result, track_ms)
         if self.config.control.schedule == "per_frame":
+            # one controller step per tracked frame, before recording, so the record carries its own command
             self.control_tick()
             if self.on_tick is not None:
                 self.on_tick(self)
+        self._record_frame(frame, result, track_ms)
         self._flush_pending()
 
     def _record_frame(self, frame: Frame, result: TrackResult | None, track_ms: float | None) -> None:
@@ -566,9 +596,11 @@ class Pipeline:
             if self.video is not None:
                 self.video.write(image)
         pend = _Pending(record, self.to_wall(frame.capture_time_s))
+        pend.handoff_wall_s = self._early_handoff.pop(frame.capture_time_s, None)
         self._pending.append(pend)
-        if result is not None:
+        if result is not None and pend.handoff_wall_s is None:
             self._pending_by_obs[frame.capture_time_s] = pend
+        self._early_handoff.clear()
         self._notify()
 
     def _flush_pending(self, final: bool = False) -> None:
@@ -601,8 +633,10 @@ class Pipeline:
     def connected(self) -> None:
         self.sm.to(S.CONNECTED, f"link up ({self.link.backend_name}/{self.link.autopilot})")
 
-    def run(self, duration_s: float | None = None, takeoff: Callable[[], None] | None = None) -> dict:
-        """Run until the source ends, `duration_s` of mission time has passed while following, or stop()."""
+    def run(self, duration_s: float | None = None, takeoff: Callable[[], None] | None = None,
+            end_action: str | None = None) -> dict:
+        """Run until the source ends, `duration_s` of mission time has passed while following, or stop();
+        then `end_action` (hold, land, rtl, none). Returns the summary (also in self.summary / summary.json)."""
         started_wall = time.monotonic()
         try:
             if self.sm.state == S.DISCONNECTED:
@@ -633,6 +667,12 @@ class Pipeline:
                     break
             if self._error is not None:
                 raise PipelineError(f"control loop failed: {self._error}") from self._error
+            self._stop.set()
+            self._new_obs.set()
+            if self._control_thread is not None:
+                self._control_thread.join(timeout=5.0)
+            if end_action is not None:
+                self.end_action(end_action)
         except BaseException as exc:
             self._error = self._error or exc
             log.error("run ended by %s: %s; safe stop", type(exc).__name__, exc)
@@ -642,11 +682,17 @@ class Pipeline:
             raise
         finally:
             self._stop.set()
+            self._new_obs.set()
             if self._control_thread is not None:
                 self._control_thread.join(timeout=5.0)
-            self.source.stop()
-            self._flush_pending(final=True)
-        return self.finish(started_wall)
+            if self.source is not None:
+                self.source.stop()
+            try:
+                self._flush_pending(final=True)
+                self.finish(started_wall)
+            except Exception:  # noqa: BLE001 - recording must not mask the run's own error
+                log.exception("writing the run's records failed")
+        return self.summary
 
     def _safe_stop(self, reason: str) -> None:
         try:
@@ -712,10 +758,15 @@ class Pipeline:
         summary["video"] = None if self.video is None else str(self.video.path)
         if self.config.recording.plots:
             summary["plots"] = [str(p) for p in plot_log(records, self.out_dir)]
-        import json
-
-        (self.out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str), encoding="utf-8")
+        self.summary = summary
+        self.write_summary()
         return summary
+
+    def write_summary(self) -> Path:
+        """(Re)write DIR/summary.json from self.summary."""
+        path = self.out_dir / "summary.json"
+        path.write_text(json.dumps(self.summary, indent=2, default=str), encoding="utf-8")
+        return path
 
     def stop(self) -> None:
         self._stop.set()

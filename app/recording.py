@@ -175,8 +175,8 @@ def plot_log(records: list[dict], out_dir: str | Path) -> list[Path]:
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    frames = [r for r in records if r.get("type") == "frame"]
-    states = [r for r in records if r.get("type") == "state"]
+    frames = sorted((r for r in records if r.get("type") == "frame"), key=lambda r: r.get("t_s") or 0.0)
+    states = sorted((r for r in records if r.get("type") == "state"), key=lambda r: r.get("t_s") or 0.0)
     paths: list[Path] = []
     t = np.array([r.get("t_s") if r.get("t_s") is not None else np.nan for r in frames], float)
 

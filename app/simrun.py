@@ -1,0 +1,168 @@
+"""Running the pipeline against the built-in simulated autopilot: speed-up calibration, sim + link start-up,
+and the closed-loop synthetic-world session used by `followme demo` and the sim tests.
+
+Clocking: the simulated autopilot runs `speedup` x wall time. The world renders frame k at sim time t0 + k/30
+from the vehicle pose at that instant; the pipeline's mission clock is wall time x speedup, so the controller
+sees simulated seconds. `speedup: auto` picks the largest speed-up at which the tracker + renderer keep up
+with 30 simulated fps on this machine (measured before the sim starts), so the closed loop is the same on a
+fast or a slow machine - only the wall time differs.
+"""
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import statistics
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+from app.config import StationConfig
+from app.recording import annotate
+from app.world import SyntheticWorld, WorldSource
+from flight.sim.vehicle import VehicleTruth
+
+log = logging.getLogger(__name__)
+
+WORLD_FPS = 30.0
+
+
+def calibrate_speedup(config: StationConfig, world: SyntheticWorld, tracker: Any, frames: int = 12,
+                      margin: float = 1.6) -> tuple[float, dict]:
+    """Time render + track + annotate on a few world frames; the speed-up at which 30 sim-fps keeps up."""
+    sim_cfg = config.sim
+    assert sim_cfg is not None
+    truth = VehicleTruth(down_m=-config.mission.takeoff_alt_m, armed=True)
+    costs = []
+    box = None
+    for i in range(frames):
+        started = time.perf_counter()
+        image, info = world.render(truth, 0.0)
+        if i == 0:
+            box = info["box"] or [world.camera.width_px * 0.45, world.camera.height_px * 0.45, 20, 20]
+            if hasattr(tracker, "observe_truth"):
+                tracker.observe_truth(info)
+            tracker.initialize(image, tuple(box))
+            continue
+        if hasattr(tracker, "observe_truth"):
+            tracker.observe_truth(info)
+        res = tracker.track(image)
+        annotate(image, box=None if res.box is None else list(res.box.as_tuple()), score=res.score,
+                 state="FOLLOWING", command={}, fps=30.0, latency_ms=30.0)
+        costs.append(time.perf_counter() - started)
+    cost_s = statistics.median(costs)
+    wanted = (1.0 / WORLD_FPS) / (cost_s * margin)
+    speedup = min(sim_cfg.max_speedup, max(sim_cfg.min_speedup, wanted))
+    speedup = float(f"{speedup:.2f}")
+    return speedup, {"frame_cost_ms_median": cost_s * 1000.0, "speedup_wanted": wanted, "speedup": speedup}
+
+
+@dataclass
+class SimSession:
+    """A running simulated autopilot and a link connected to it."""
+
+    sim: Any
+    link: Any
+    speedup: float
+    extras: dict = field(default_factory=dict)
+
+
+@contextlib.contextmanager
+def sim_session(config: StationConfig, speedup: float, connect_timeout_s: float = 30.0,
+                sim_overrides: dict | None = None) -> Iterator[SimSession]:
+    """Start the simulated autopilot (config.link.autopilot personality) and connect the flight link to it.
+
+    On exit: the link's safe stop (close), then the sim stops - also on exceptions.
+    """
+    import flight
+    from flight.sim.autopilot import SimAutopilot, SimConfig
+
+    sim_cfg = config.sim
+    boot = sim_cfg.boot_delay_s if sim_cfg else 0.3
+    ekf = sim_cfg.ekf_gps_delay_s if sim_cfg else 1.0
+    kwargs: dict[str, Any] = dict(autopilot=config.link.autopilot, listen=["udp:127.0.0.1:0"], speedup=speedup,
+                                  boot_delay_s=boot, ekf_gps_delay_s=ekf)
+    kwargs.update(sim_overrides or {})
+    sim = SimAutopilot(SimConfig(**kwargs))
+    sim.start()
+    link = None
+    try:
+        backend = config.link.backend or ("mavsdk" if config.link.autopilot == "px4" else "pymavlink")
+        url = sim.url(backend=backend)
+        link_cfg = config.link.link_config()
+        link = flight.connect(url, autopilot=config.link.autopilot, backend=backend, config=link_cfg)
+        link.wait_ready(timeout_s=connect_timeout_s)
+        yield SimSession(sim=sim, link=link, speedup=speedup)
+    finally:
+        if link is not None:
+            link.close()
+        sim.stop()
+
+
+def takeoff_fn(session: SimSession, alt_m: float) -> Callable[[], None]:
+    def _takeoff() -> None:
+        # timeouts are wall time; the sim climbs in sim time
+        session.link.arm_and_takeoff(alt_m, timeout_s=max(60.0, 40.0 / session.speedup))
+
+    return _takeoff
+
+
+def wait_landed(session: SimSession, timeout_sim_s: float = 60.0) -> bool:
+    """Wait (sim time) until the vehicle is on the ground; True when it landed."""
+    deadline = time.monotonic() + timeout_sim_s / session.speedup
+    while time.monotonic() < deadline:
+        if not session.sim.truth().in_air:
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def run_world(config: StationConfig, out_dir: Path, tracker: Any, *, seconds: float,
+              speedup: float | None = None, on_pipeline: Callable[[Any, SimSession, SyntheticWorld], None] | None = None,
+              stall: Callable[[float], float] | None = None, land: bool | None = None,
+              sim_overrides: dict | None = None, calibration: dict | None = None) -> dict:
+    """The closed loop: synthetic world + simulated autopilot + the full pipeline; returns the summary."""
+    from app.pipeline import Pipeline
+
+    assert config.world is not None, "a world: section is required"
+    camera = config.camera.model()
+    world = SyntheticWorld(config.world, camera)
+    cal = dict(calibration or {})
+    if speedup is None:
+        if config.sim is not None and config.sim.speedup != "auto":
+            speedup = float(config.sim.speedup)
+        else:
+            speedup, cal = calibrate_speedup(config, world, tracker)
+    log.info("simulation speed-up %.2f (%s)", speedup, cal or "configured")
+    with sim_session(config, speedup, sim_overrides=sim_overrides) as session:
+        extras = {"calibration": cal, "tracker": getattr(tracker, "name", type(tracker).__name__)}
+        pipe = Pipeline(config, link=session.link, source=None, tracker=tracker, out_dir=out_dir,  # type: ignore[arg-type]
+                        time_scale=speedup, auto_box_from_truth=True, extra_summary=lambda: extras)
+        source = WorldSource(world, session.sim.truth, pipe.clock, speedup, fps=WORLD_FPS, stall=stall)
+        pipe.source = source
+
+        def _release(tr: Any) -> None:
+            if tr.to_state.value == "FOLLOWING":
+                world.release_target(session.sim.truth().time_s)
+
+        pipe.sm.add_listener(_release)
+        if on_pipeline is not None:
+            on_pipeline(pipe, session, world)
+        takeoff = takeoff_fn(session, config.mission.takeoff_alt_m) if config.mission.takeoff else None
+        action = config.mission.end_action if land is None else ("land" if land else "hold")
+        summary = pipe.run(duration_s=seconds, takeoff=takeoff, end_action=action)
+        if action == "land":
+            summary["landed"] = wait_landed(session)
+        summary["render_ms_median"] = source.stats().get("render_ms_median")
+        summary["world_frames_dropped"] = source.stats().get("frames_dropped")
+        summary["sim_setpoints"] = len(getattr(session.sim, "setpoints", []) or [])
+        pipe.write_summary()
+        return summary
+
+
+def finite(value: Any) -> bool:
+    return isinstance(value, (int, float)) and math.isfinite(value)
+
+
+__all__ = ["SimSession", "WORLD_FPS", "calibrate_speedup", "run_world", "sim_session", "takeoff_fn", "wait_landed"]
