@@ -274,14 +274,22 @@ def _altitude_hold(
 
 
 def _follow_command(
-    state: ControllerState, vehicle: VehicleState, config: FollowConfig, dt_s: float, diag: dict[str, float]
+    state: ControllerState, vehicle: VehicleState, config: FollowConfig, dt_s: float, now_s: float,
+    diag: dict[str, float],
 ) -> tuple[ControllerState, VelocityBodyCmd]:
     """Run the yaw and distance PIDs on the latest bearing and range (new frame or propagated)."""
     limits = config.limits
     bearing = state.last_bearing_deg
     if config.latency_compensation and _finite(state.last_ref_yaw_deg) and _finite(vehicle.yaw_deg):
+        # What the frame saw, minus what we have turned since it was captured, plus how far the target's line
+        # of sight has moved meanwhile (its estimated rate times the frame's age).
         turned = wrap_deg(vehicle.yaw_deg - state.last_ref_yaw_deg)
         bearing = bearing - turned
+        age_s = now_s - state.last_good_capture_s if _finite(now_s) and _finite(state.last_good_capture_s) else 0.0
+        age_s = min(config.max_obs_age_s, max(0.0, age_s))
+        if _finite(state.los_rate_deg_s):
+            bearing += state.los_rate_deg_s * age_s
+        diag["yaw_compensation_deg"] = bearing - state.last_bearing_deg
     diag["bearing_err_deg"] = bearing
     yaw_pid, distance_pid = state.yaw_pid, state.distance_pid
     gains = config.gains
@@ -479,7 +487,7 @@ def step(
                 reason = frame_problem
 
         if state.phase == FOLLOWING:
-            state, raw = _follow_command(state, vehicle, config, dt, diag)
+            state, raw = _follow_command(state, vehicle, config, dt, now_s, diag)
             reason = reason or "following"
         else:
             lost_for = now_s - state.last_good_capture_s if _finite(now_s) and _finite(state.last_good_capture_s) else math.nan
