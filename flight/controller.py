@@ -427,7 +427,7 @@ def step(
     transitions: list[Transition] = list(state.pending)
     state = replace(state, pending=())
     dt_raw = now_s - state.last_time_s if (_finite(now_s) and _finite(state.last_time_s)) else 0.0
-    dt_raw = dt_raw if dt_raw > 0.0 else 0.0
+    dt_raw = max(0.0, dt_raw)
     dt = min(dt_raw, config.max_dt_s)
     diag: dict[str, float] = {}
     reason = ""
@@ -476,9 +476,8 @@ def step(
                     reason = msg
                 else:
                     if state.phase != REACQUIRING:
-                        transitions.append((state.phase, REACQUIRING,
-                                            f"target seen again (score {obs.score:.2f}); {count}/"
-                                            f"{config.reacquire_frames} frames"))
+                        seen = f"target seen again (score {obs.score:.2f}); {count}/{config.reacquire_frames} frames"
+                        transitions.append((state.phase, REACQUIRING, seen))
                     state = replace(state, phase=REACQUIRING, good_frames=count)
             elif bad:
                 if state.phase == REACQUIRING:
@@ -533,26 +532,26 @@ def step(
 
 
 __all__ = [
+    "COASTING",
+    "DECAYING",
+    "DISTANCE_MODES",
+    "FOLLOWING",
+    "IDLE",
+    "LOST_ACTION",
+    "LOST_ACTIONS",
+    "LOST_HOVER",
+    "PHASES",
+    "REACQUIRING",
+    "ControlStatus",
+    "ControllerState",
+    "EngageRefused",
     "FollowConfig",
     "FollowGains",
     "LostTargetConfig",
     "PidGains",
     "SafetyLimits",
-    "ControllerState",
-    "ControlStatus",
-    "EngageRefused",
-    "initial_state",
-    "engage",
     "disengage",
+    "engage",
+    "initial_state",
     "step",
-    "PHASES",
-    "DISTANCE_MODES",
-    "LOST_ACTIONS",
-    "IDLE",
-    "FOLLOWING",
-    "COASTING",
-    "DECAYING",
-    "LOST_HOVER",
-    "REACQUIRING",
-    "LOST_ACTION",
 ]

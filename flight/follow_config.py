@@ -193,4 +193,4 @@ def _from_dict(cls: type, data: Any, prefix: str) -> Any:
         raise ConfigError(f"{where}: {exc}") from exc
 
 
-__all__ = ["FollowConfig", "FollowGains", "LostTargetConfig", "DISTANCE_MODES", "LOST_ACTIONS"]
+__all__ = ["DISTANCE_MODES", "LOST_ACTIONS", "FollowConfig", "FollowGains", "LostTargetConfig"]

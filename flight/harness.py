@@ -12,6 +12,7 @@ import math
 import sys
 from collections import deque
 from dataclasses import dataclass, field, replace
+from itertools import pairwise
 
 from flight import controller as ctl
 from flight.follow_config import DISTANCE_MODES, FollowConfig
@@ -49,8 +50,8 @@ class Scenario:
 
 
 def _scenarios() -> dict[str, Scenario]:
-    walk = dict(speed_m_s=1.5, accel_m_s2=1.0, target_height_m=1.7, target_width_m=0.6)
-    drive = dict(speed_m_s=5.0, accel_m_s2=2.0, target_height_m=1.5, target_width_m=1.8)
+    walk = {"speed_m_s": 1.5, "accel_m_s2": 1.0, "target_height_m": 1.7, "target_width_m": 0.6}
+    drive = {"speed_m_s": 5.0, "accel_m_s2": 2.0, "target_height_m": 1.5, "target_width_m": 1.8}
     out = [Scenario("yaw_step", "yaw_step", duration_s=8.0, path="static", step_deg=30.0, step_at_s=1.0)]
     # Straight drives last 18 s: at 5 m/s a longer one would reach the default 100 m geofence, which then (rightly)
     # stops the vehicle.
@@ -59,7 +60,7 @@ def _scenarios() -> dict[str, Scenario]:
                             else 30.0, **motion))
         out.append(Scenario(f"{label}_circle", "follow", path="circle", circle_radius_m=radius, **motion))
     for label, motion, radius in (("walk", walk, 12.0), ("drive", drive, 30.0)):
-        slow = dict(obs_rate_hz=10.0, latency_s=0.15)
+        slow = {"obs_rate_hz": 10.0, "latency_s": 0.15}
         out.append(Scenario(f"{label}_straight_lat150_10hz", "follow", path="straight",
                             duration_s=18.0 if label == "drive" else 30.0, **motion, **slow))
         out.append(Scenario(f"{label}_circle_lat150_10hz", "follow", path="circle", circle_radius_m=radius,
@@ -205,7 +206,7 @@ def run_scenario(
     transitions: list[tuple[float, str, str, str]] = []
     actions: list[tuple[float, str]] = []
     hold_by_link = False
-    n_ticks = int(round(sc.duration_s * setup.control_rate_hz))
+    n_ticks = round(sc.duration_s * setup.control_rate_hz)
     for k in range(n_ticks + 1):
         t = k * dt
         if next_capture <= t + 1e-9:  # a frame is due: captured now, delivered after the latency
@@ -297,7 +298,7 @@ def _metrics(
     ok_limits = all(within_limits(r.cmd, limits) for r in trace)
     dt = 1.0 / setup.control_rate_hz
     tol = 1e-6
-    for a, b in zip(trace, trace[1:]):
+    for a, b in pairwise(trace):
         ok_limits = ok_limits and (
             abs(b.cmd.forward_m_s - a.cmd.forward_m_s) <= limits.max_forward_accel_m_s2 * dt + tol
             and abs(b.cmd.right_m_s - a.cmd.right_m_s) <= limits.max_lateral_accel_m_s2 * dt + tol
@@ -455,15 +456,25 @@ def bench_main(argv: list[str]) -> int:
         print(f"follow controller, distance_mode={config.distance_mode} (simulated time)")
         print(f"{'scenario':<28} {'pass':<5} " + " ".join(f"{c:>15}" for c in cols))
         for name, m in results.items():
-            print(f"{name:<28} {str(m['pass']):<5} " + " ".join(f"{_fmt(m[c]):>15}" for c in cols))
+            print(f"{name:<28} {m['pass']!s:<5} " + " ".join(f"{_fmt(m[c]):>15}" for c in cols))
             failed = [k for k, ok in m["checks"].items() if not ok]  # type: ignore[union-attr]
             if failed:
                 print(f"{'':<28} missed: {', '.join(failed)}")
     return 1 if (args.strict and not all_pass) else 0
 
 
-__all__ = ["Scenario", "SCENARIOS", "HarnessSetup", "ScenarioResult", "TraceRow", "run_scenario", "run_all",
-           "project_target", "vehicle_state", "bench_main"]
+__all__ = [
+    "SCENARIOS",
+    "HarnessSetup",
+    "Scenario",
+    "ScenarioResult",
+    "TraceRow",
+    "bench_main",
+    "project_target",
+    "run_all",
+    "run_scenario",
+    "vehicle_state",
+]
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(bench_main(sys.argv[1:]))

@@ -116,4 +116,4 @@ def pid_step(
     return new_state, output, PidTerms(p, integral, d)
 
 
-__all__ = ["PidGains", "PidState", "PidTerms", "pid_step", "check_range"]
+__all__ = ["PidGains", "PidState", "PidTerms", "check_range", "pid_step"]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from itertools import pairwise
 
 import pytest
 from hypothesis import given, settings
@@ -143,7 +144,7 @@ def test_configured_altitude_is_held_and_clamped_at_lock_on() -> None:
 
 
 def test_commands_respect_the_limits() -> None:
-    cmd, status = _one_step(_box_at(cx=0.99, h=0.01))  # far right, tiny: everything saturates
+    cmd, _ = _one_step(_box_at(cx=0.99, h=0.01))  # far right, tiny: everything saturates
     limits = BASE.limits
     assert cmd.yawspeed_deg_s == pytest.approx(limits.max_yaw_rate_deg_s)
     assert 0 < cmd.forward_m_s <= limits.max_forward_m_s
@@ -198,7 +199,7 @@ LOST_CFG = replace(BASE, lost=replace(BASE.lost, coast_s=0.5, lost_hover_s=1.5, 
 def _drive(state: ctl.ControllerState, config: FollowConfig, t0: float, t1: float, score: float,
            rate_hz: float = 10.0, box: tuple = _box_at(cx=0.6, h=0.15)) -> tuple[ctl.ControllerState, list]:
     rows = []
-    n = int(round((t1 - t0) * rate_hz))
+    n = round((t1 - t0) * rate_hz)
     for k in range(1, n + 1):
         t = t0 + k / rate_hz
         state, cmd, status = step(state, _obs(box, score=score, t=t), _vehicle(t), 0.0, CAM, config, t)
@@ -224,7 +225,7 @@ def test_lost_sequence_in_order_with_reasons_and_one_action() -> None:
     # coasting holds the last command; decaying shrinks it; hover and action are zero
     assert all(c.forward_m_s == pytest.approx(following_cmd.forward_m_s) for _, c, _ in by_phase["COASTING"])
     decay = [c.forward_m_s for _, c, _ in by_phase["DECAYING"]]
-    assert all(a > b for a, b in zip(decay, decay[1:])) and decay[-1] < following_cmd.forward_m_s
+    assert all(a > b for a, b in pairwise(decay)) and decay[-1] < following_cmd.forward_m_s
     assert all(c.forward_m_s == 0 and c.yawspeed_deg_s == 0 for _, c, _ in by_phase["LOST_HOVER"])
     assert all(s.lost for _, _, s in by_phase["LOST_HOVER"] + by_phase["LOST_ACTION"])
     actions = [s.requested_action for _, _, s in lost_rows if s.requested_action]

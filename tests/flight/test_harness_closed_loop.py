@@ -9,7 +9,15 @@ from dataclasses import replace
 import pytest
 
 from flight.follow_config import FollowConfig
-from flight.harness import SCENARIOS, HarnessSetup, Scenario, bench_main, project_target, run_all, run_scenario
+from flight.harness import (
+    SCENARIOS,
+    HarnessSetup,
+    Scenario,
+    bench_main,
+    project_target,
+    run_all,
+    run_scenario,
+)
 from flight.sim.vehicle import VehicleTruth
 from flight.types import CameraModel
 
