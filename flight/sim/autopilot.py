@@ -62,7 +62,8 @@ _IGNORE_YAW_RATE = 1 << 11
 _POS_GAIN_1_S = 1.0  # position-hold P gain: m/s of velocity target per m of error
 _YAW_GAIN_1_S = 2.0
 _LAND_DETECT_S = 1.0  # time on the ground before the land detector says "landed"
-_HOLD_CAPTURE_SPEED_M_S = 0.3  # hold modes brake first, then hold where the vehicle stopped
+_HOLD_CAPTURE_SPEED_M_S = 0.3
+_FLYING_ALT_M = 0.5  # ArduCopter's land_complete clears once a take-off has really left the ground  # hold modes brake first, then hold where the vehicle stopped
 
 
 @dataclass(frozen=True)
@@ -225,6 +226,7 @@ class SimAutopilot:
         self._guided_timed_out = False
         self._ground_time_s = 0.0
         self._airborne_since_arm = False
+        self._flying = False  # has climbed clear of the ground since the last touch-down
         self._consumed_mah = 0.0
         self._energy_j = 0.0
         self._battery_warned = 0
@@ -880,8 +882,9 @@ class SimAutopilot:
 
     def _mode_refusal(self, spec: ModeSpec) -> str:
         px4 = self._p.name == PX4
-        if spec.needs_position and not self._position_valid:
-            return "Switching to " + spec.name + " is currently not available" if px4 else "Flight mode change failed"
+        # ArduCopter lets a disarmed vehicle enter any mode and leaves it to the arming checks; PX4 checks now.
+        if spec.needs_position and not self._position_valid and (px4 or self._truth.armed):
+            return f"Switching to {spec.name} is currently not available" if px4 else "Flight mode change failed"
         if spec.behaviour == MISSION:
             return "Mission rejected: no mission" if px4 else "Flight mode change failed: no mission"
         if spec.behaviour == OFFBOARD and not self._offboard_signal_ok():
@@ -977,6 +980,8 @@ class SimAutopilot:
                     return
                 self._takeoff_down_m = None
                 self._guided_timed_out = False
+            if behaviour in (OFFBOARD, GUIDED):
+                self._hold_point = None  # a later hold brakes and holds where the vehicle is then
             self._target = target
 
     def _decode_setpoint(self, msg, is_global: bool) -> _Target | None:
@@ -1052,6 +1057,7 @@ class SimAutopilot:
         if self._p.name == ARDUPILOT and behaviour == GUIDED and self._target is not None and self._target.has_velocity:
             if not self._guided_timed_out and t - self._target.time_s > self.params.get("GUID_TIMEOUT"):
                 self._guided_timed_out = True  # GUIDED_POSVEL_TIMEOUT: velocity goes to zero
+                self._hold_point = None
                 log.info("GUIDED velocity target timed out at t=%.2f s", t)
         self._check_battery()
 
@@ -1118,8 +1124,10 @@ class SimAutopilot:
         if behaviour == OFFBOARD or (behaviour == GUIDED and self._p.name == ARDUPILOT):
             if self._target is None:
                 return self._hold_target()
-            if behaviour == GUIDED and not t.in_air:
-                return VelocityTarget()  # ArduCopter does not take off on a velocity target: it needs NAV_TAKEOFF
+            if behaviour == GUIDED and not self._flying:
+                # ArduCopter does not take off on a target (land_complete keeps the motors down): it needs
+                # NAV_TAKEOFF, and a target arriving early in a take-off cancels it, so the vehicle settles back.
+                return VelocityTarget(vd_m_s=self._land_speed_m_s() if t.in_air else 0.0)
             if self._guided_timed_out:
                 return self._hold_target()
             return self._track_target(self._target)
@@ -1175,8 +1183,11 @@ class SimAutopilot:
         if t.in_air:
             self._airborne_since_arm = True
             self._ground_time_s = 0.0
+            if t.altitude_m > _FLYING_ALT_M:
+                self._flying = True
         else:
             self._ground_time_s += dt
+            self._flying = False
         behaviour = self._active_behaviour()
         # take-off finished
         if behaviour == TAKEOFF and self._takeoff_down_m is not None and t.down_m <= self._takeoff_down_m + 0.2:
