@@ -458,12 +458,35 @@ class CameraComponent:
             self._point_radius_norm = radius
         log.info("camera component: target selected %s (mode %d)", tuple(round(v, 4) for v in box_norm), mode)
         if self._cfg.follow_on_track:
-            try:
-                self._control.start_follow()
-            except Exception as exc:  # noqa: BLE001 - tracking stands; the pilot is told follow did not start
-                return Reply(mav2.MAV_RESULT_ACCEPTED, 0, f"tracking; follow refused: {exc}")
-            return Reply(mav2.MAV_RESULT_ACCEPTED, 0, "tracking and following")
+            # the pipeline locks on at its next frame: engage follow from a helper thread once it has
+            self._start_thread(self._follow_when_locked, "gcs-follow-on-track", self._links_snapshot())
+            return Reply(mav2.MAV_RESULT_ACCEPTED, 0, "tracking; follow starts at lock-on")
         return Reply(mav2.MAV_RESULT_ACCEPTED)
+
+    def _links_snapshot(self) -> list[_Link]:
+        with self._lock:
+            return list(self._links)
+
+    def _follow_when_locked(self, links: list[_Link], timeout_s: float = 3.0) -> None:
+        deadline = self._clock() + timeout_s
+        problem = "no lock-on within 3 s"
+        while self._clock() < deadline and not self._stop.is_set():
+            state = self._control.status().state
+            if state in ("FOLLOWING", "LOST"):
+                return
+            if state == "TRACKING":
+                try:
+                    self._control.start_follow()
+                    log.info("camera component: follow started after the ground station's selection")
+                    return
+                except Exception as exc:  # noqa: BLE001 - tell the pilot why follow did not start
+                    problem = f"follow refused: {exc}"
+                    break
+            self._stop.wait(0.02)
+        log.warning("camera component: %s", problem)
+        for link in links:
+            with self._lock:
+                link.encoder.statustext_send(mav2.MAV_SEVERITY_WARNING, problem[:50].encode("ascii", "replace"))
 
     def _stop_tracking(self) -> Reply:
         try:

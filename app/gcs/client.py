@@ -82,7 +82,14 @@ class GcsClient:
         return None
 
     def wait_ack(self, command: int, timeout_s: float = 3.0) -> object | None:
-        return self.wait_for(lambda m: m.get_type() == "COMMAND_ACK" and m.command == command, timeout_s)
+        """The COMMAND_ACK for `command` addressed to this client (acks reach every peer of a UDP link)."""
+        me = (self.mav.srcSystem, self.mav.srcComponent)
+
+        def mine(m: object) -> bool:
+            return (m.get_type() == "COMMAND_ACK" and m.command == command  # type: ignore[attr-defined]
+                    and m.target_system in (0, me[0]) and m.target_component in (0, me[1]))  # type: ignore
+
+        return self.wait_for(mine, timeout_s)
 
     def track_rectangle(self, x1: float, y1: float, x2: float, y2: float, **kw: int) -> None:
         self.command(mav2.MAV_CMD_CAMERA_TRACK_RECTANGLE, x1, y1, x2, y2, 0.0, **kw)

@@ -192,7 +192,28 @@ def test_follow_on_track_starts_follow() -> None:
     try:
         client.track_rectangle(0.1, 0.1, 0.4, 0.4)
         assert client.wait_ack(m.MAV_CMD_CAMERA_TRACK_RECTANGLE).result == m.MAV_RESULT_ACCEPTED
+        deadline = time.monotonic() + 5.0  # follow engages once the pipeline has locked on (asynchronous)
+        while control.status().state != "FOLLOWING" and time.monotonic() < deadline:
+            time.sleep(0.02)
         assert control.status().state == "FOLLOWING"
+        assert control.calls[-1] == ("start_follow",)
+    finally:
+        client.close()
+        component.stop()
+
+
+def test_follow_on_track_reports_a_refused_follow() -> None:
+    control = FakeControl()
+    control.start_follow = lambda: (_ for _ in ()).throw(RuntimeError("link lost"))  # type: ignore[method-assign]
+    component = _start(control, follow_on_track=True)
+    client = GcsClient(component._links[0].transport.local_address)
+    try:
+        client.heartbeat()
+        client.track_rectangle(0.1, 0.1, 0.4, 0.4)
+        assert client.wait_ack(m.MAV_CMD_CAMERA_TRACK_RECTANGLE).result == m.MAV_RESULT_ACCEPTED
+        text = client.wait_for(lambda x: x.get_type() == "STATUSTEXT" and "follow refused" in x.text, 5.0)
+        assert text is not None and "link lost" in text.text
+        assert control.status().state == "TRACKING"
     finally:
         client.close()
         component.stop()

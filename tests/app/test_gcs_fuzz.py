@@ -60,7 +60,7 @@ def test_fuzzed_frames_never_crash_or_stall(caplog) -> None:
                 attacker.poll(0.0)  # drain replies so our socket buffer does not fill
         # the component still lives: threads up, status stream flowing, a good command answered promptly
         assert all(t.is_alive() for t in component._threads)
-        observer = GcsClient(address)
+        observer = GcsClient(address, component_id=191)  # not the fuzzer's ids: its acks are not ours
         try:
             observer.heartbeat()
             t0 = time.monotonic()
