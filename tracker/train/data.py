@@ -108,7 +108,20 @@ class TrackSource:
         return len(self.tracks)
 
     def _load(self, frame: Frame) -> tuple[np.ndarray, tuple]:
-        return read_image(frame.path), frame.box_xywh
+        try:
+            return read_image(frame.path), frame.box_xywh
+        except CorruptImage:
+            self._drop(frame)
+            raise
+
+    def _drop(self, frame: Frame) -> None:
+        # a corrupt file is not drawn again (in this process); the caller draws a replacement pair
+        for t in self.tracks:
+            if frame in t.frames:
+                t.frames.remove(frame)
+        self.tracks = [t for t in self.tracks if t.frames]
+        if not self.tracks:
+            raise DatasetError(f"dataset {self.name!r}: every image is corrupt or unreadable")
 
     def sample(self, rng: np.random.Generator) -> tuple[np.ndarray, tuple, np.ndarray, tuple]:
         track = self.tracks[int(rng.integers(len(self.tracks)))]
@@ -343,7 +356,7 @@ class PairConfig:
     gray_prob: float = 0.0  # probability of a grey pair (both branches)
     template_aug: AugmentParams = TEMPLATE_AUG
     search_aug: AugmentParams = SEARCH_AUG
-    max_retries: int = 10  # replacement draws after corrupt images before giving up
+    max_retries: int = 50  # replacement draws after corrupt images before giving up
 
 
 class PairDataset(torch.utils.data.Dataset):
