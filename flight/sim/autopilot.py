@@ -3,6 +3,7 @@
 One loop thread owns the vehicle, the modes and the telemetry schedule; socket threads only parse and enqueue.
 Simulated time runs `speedup` x wall time; every autopilot timer and telemetry rate is in simulated time.
 """
+
 from __future__ import annotations
 
 import heapq
@@ -18,6 +19,7 @@ from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
+from typing_extensions import Self
 
 from flight.history import wrap_deg
 from flight.sim import telemetry
@@ -42,7 +44,14 @@ from flight.sim.personality import (
     px4_custom_mode,
 )
 from flight.sim.transport import Peer, TcpEndpoint, UdpEndpoint, parse_address
-from flight.sim.vehicle import VehicleParams, VehicleTruth, VelocityTarget, battery_voltage_v, body_to_ned, step
+from flight.sim.vehicle import (
+    VehicleParams,
+    VehicleTruth,
+    VelocityTarget,
+    battery_voltage_v,
+    body_to_ned,
+    step,
+)
 from flight.types import ConfigError
 
 log = logging.getLogger(__name__)
@@ -62,8 +71,8 @@ _IGNORE_YAW_RATE = 1 << 11
 _POS_GAIN_1_S = 1.0  # position-hold P gain: m/s of velocity target per m of error
 _YAW_GAIN_1_S = 2.0
 _LAND_DETECT_S = 1.0  # time on the ground before the land detector says "landed"
-_HOLD_CAPTURE_SPEED_M_S = 0.3
-_FLYING_ALT_M = 0.5  # ArduCopter's land_complete clears once a take-off has really left the ground  # hold modes brake first, then hold where the vehicle stopped
+_HOLD_CAPTURE_SPEED_M_S = 0.3  # hold modes brake first, then hold where the vehicle stopped
+_FLYING_ALT_M = 0.5  # ArduCopter's land_complete clears once a take-off has really left the ground
 
 
 @dataclass(frozen=True)
@@ -71,11 +80,17 @@ class SimConfig:
     """How to run the simulated autopilot. Times are simulated seconds from start()."""
 
     autopilot: str = PX4  # "px4" or "ardupilot"
-    listen: tuple[str, ...] = ("udp:127.0.0.1:0",)  # udp:HOST:PORT / tcp:HOST:PORT, loopback, port 0 = ephemeral
-    gcs_out: tuple[str, ...] = ()  # udp:127.0.0.1:PORT targets that get telemetry pushed unasked (QGC on 14550)
+    listen: tuple[str, ...] = (
+        "udp:127.0.0.1:0",
+    )  # udp:HOST:PORT / tcp:HOST:PORT, loopback, port 0 = ephemeral
+    gcs_out: tuple[
+        str, ...
+    ] = ()  # udp:127.0.0.1:PORT targets that get telemetry pushed unasked (QGC on 14550)
     speedup: float = 1.0  # simulated seconds per wall second, 0.1..100
     boot_delay_s: float = 1.2  # first HEARTBEAT after this long
-    ekf_gps_delay_s: float | None = None  # estimator uses GPS (arming in position modes allowed) after this; None = PX4 3 s, ArduPilot 35 s
+    ekf_gps_delay_s: float | None = (
+        None  # estimator uses GPS (arming in position modes allowed) after this; None = PX4 3 s, ArduPilot 35 s
+    )
     gps_fix_delay_s: float = 2.0  # GPS 3D fix after this (capped at ekf_gps_delay_s)
     home_lat_deg: float = 47.397742
     home_lon_deg: float = 8.545594
@@ -84,12 +99,16 @@ class SimConfig:
     seed: int = 0  # packet-loss random stream
     physics_dt_s: float = 0.01  # kinematic step, simulated seconds
     system_id: int = 1
-    params: dict[str, float] = field(default_factory=dict)  # overrides of the personality's parameter defaults
+    params: dict[str, float] = field(
+        default_factory=dict
+    )  # overrides of the personality's parameter defaults
     faults: tuple[ScheduledFault, ...] = ()  # applied when the simulated time reaches each one's at_s
 
     def __post_init__(self) -> None:
         if self.autopilot not in AUTOPILOTS:
-            raise ConfigError(f"autopilot={self.autopilot!r} is not supported; allowed: {', '.join(AUTOPILOTS)}")
+            raise ConfigError(
+                f"autopilot={self.autopilot!r} is not supported; allowed: {', '.join(AUTOPILOTS)}"
+            )
         for key in ("listen", "gcs_out", "faults"):
             value = getattr(self, key)
             if isinstance(value, str):
@@ -102,7 +121,9 @@ class SimConfig:
         for text in self.gcs_out:
             addr = parse_address(text, "gcs_out")
             if addr.kind != "udp" or addr.port == 0:
-                raise ConfigError(f"gcs_out={text!r}: must be udp:127.0.0.1:PORT with a fixed port (e.g. 14550)")
+                raise ConfigError(
+                    f"gcs_out={text!r}: must be udp:127.0.0.1:PORT with a fixed port (e.g. 14550)"
+                )
         ranges = {
             "speedup": (0.1, 100.0),
             "boot_delay_s": (0.0, 60.0),
@@ -122,7 +143,9 @@ class SimConfig:
         specs = {p.name for p in personality(self.autopilot).params}
         for name, value in self.params.items():
             if name not in specs:
-                raise ConfigError(f"sim.params: {name!r} is not a {self.autopilot} parameter of the simulator")
+                raise ConfigError(
+                    f"sim.params: {name!r} is not a {self.autopilot} parameter of the simulator"
+                )
             if not (isinstance(value, (int, float)) and math.isfinite(value)):
                 raise ConfigError(f"sim.params.{name}={value!r} is not a finite number")
 
@@ -139,7 +162,9 @@ class SetpointRecord(NamedTuple):
     sim_time_s: float
     wall_time_s: float  # time.monotonic() when the autopilot processed it
     frame: int  # MAV_FRAME_*
-    fields: dict  # type_mask and the fields not ignored by it (x, y, z, vx, vy, vz, yaw, yaw_rate, lat, lon, alt)
+    fields: (
+        dict  # type_mask and the fields not ignored by it (x, y, z, vx, vy, vz, yaw, yaw_rate, lat, lon, alt)
+    )
 
 
 @dataclass
@@ -243,14 +268,18 @@ class SimAutopilot:
             for text in self.config.listen:
                 addr = parse_address(text, "listen")
                 if addr.kind == "udp":
-                    ep: UdpEndpoint | TcpEndpoint = UdpEndpoint(addr.host, addr.port, self._on_data, self._on_peer)
+                    ep: UdpEndpoint | TcpEndpoint = UdpEndpoint(
+                        addr.host, addr.port, self._on_data, self._on_peer
+                    )
                 else:
                     ep = TcpEndpoint(addr.host, addr.port, self._on_data, self._on_peer, self._on_gone)
                 self._endpoints.append(ep)
                 self.endpoints.setdefault(ep.kind, tuple(ep.address))
             for text in self.config.gcs_out:
                 addr = parse_address(text, "gcs_out")
-                ep = UdpEndpoint("127.0.0.1", 0, self._on_data, self._on_peer, push_to=[(addr.host, addr.port)])
+                ep = UdpEndpoint(
+                    "127.0.0.1", 0, self._on_data, self._on_peer, push_to=[(addr.host, addr.port)]
+                )
                 self._endpoints.append(ep)
                 self.gcs_endpoints.append((addr.host, addr.port))
         except OSError:
@@ -264,7 +293,9 @@ class SimAutopilot:
             ep.start()
         self._thread = threading.Thread(target=self._run, name=f"sim-{self._p.name}", daemon=True)
         self._thread.start()
-        log.info("simulated %s listening on %s (speed-up %.3g)", self._p.name, self.endpoints, self.config.speedup)
+        log.info(
+            "simulated %s listening on %s (speed-up %.3g)", self._p.name, self.endpoints, self.config.speedup
+        )
         return self
 
     def stop(self) -> None:
@@ -275,7 +306,7 @@ class SimAutopilot:
             ep.stop()
         self._endpoints.clear()
 
-    def __enter__(self) -> SimAutopilot:
+    def __enter__(self) -> Self:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:
@@ -286,7 +317,9 @@ class SimAutopilot:
         if transport is None:
             transport = "udp" if "udp" in self.endpoints else "tcp"
         if transport not in self.endpoints:
-            raise ConfigError(f"transport={transport!r} is not listening; listening: {', '.join(self.endpoints) or 'none'}")
+            raise ConfigError(
+                f"transport={transport!r} is not listening; listening: {', '.join(self.endpoints) or 'none'}"
+            )
         host, port = self.endpoints[transport]
         if backend == "mavsdk":
             return f"{'udpout' if transport == 'udp' else 'tcpout'}://{host}:{port}"
@@ -444,7 +477,9 @@ class SimAutopilot:
             with self._lock:
                 try:
                     self._pass(now, max_sim_per_pass_s)
-                except Exception:  # keep the vehicle alive, but loudly: a sim bug must not look like a link loss
+                except (
+                    Exception
+                ):  # keep the vehicle alive, but loudly: a sim bug must not look like a link loss
                     log.exception("simulated autopilot loop error")
                 self._changed.notify_all()
                 wake = now + tick_wall_s
@@ -552,7 +587,17 @@ class SimAutopilot:
             base |= mav.MAV_MODE_FLAG_STABILIZE_ENABLED
         if behaviour in (TAKEOFF, LAND, RTL, MISSION, OFFBOARD, GUIDED):
             base |= mav.MAV_MODE_FLAG_GUIDED_ENABLED | mav.MAV_MODE_FLAG_AUTO_ENABLED
-        if self._mode.name in ("MANUAL", "ACRO", "STABILIZED", "STABILIZE", "ALT_HOLD", "ALTCTL", "POSCTL", "POSHOLD", "LOITER"):
+        if self._mode.name in (
+            "MANUAL",
+            "ACRO",
+            "STABILIZED",
+            "STABILIZE",
+            "ALT_HOLD",
+            "ALTCTL",
+            "POSCTL",
+            "POSHOLD",
+            "LOITER",
+        ):
             base |= mav.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
         return base
 
@@ -575,7 +620,9 @@ class SimAutopilot:
         t = self._truth
         vp = self.config.vehicle
         airborne = t.in_air
-        current = (vp.battery_hover_power_w if airborne else vp.battery_idle_power_w) / max(1.0, battery_voltage_v(t, vp))
+        current = (vp.battery_hover_power_w if airborne else vp.battery_idle_power_w) / max(
+            1.0, battery_voltage_v(t, vp)
+        )
         return telemetry.Snapshot(
             sim_time_s=self._sim_time_s,
             truth=t,
@@ -674,7 +721,11 @@ class SimAutopilot:
         elif mtype == "PARAM_REQUEST_READ":
             if self._for_me(msg):
                 pid = _param_name(msg.param_id)
-                entry = self.params.entry(pid) if msg.param_index < 0 or pid else self.params.entry_at(msg.param_index)
+                entry = (
+                    self.params.entry(pid)
+                    if msg.param_index < 0 or pid
+                    else self.params.entry_at(msg.param_index)
+                )
                 if entry is not None:
                     self._send_param(link, entry)
         elif mtype == "PARAM_SET":
@@ -688,11 +739,14 @@ class SimAutopilot:
                 link.encoder.send(mav.MAVLink_timesync_message(int(time.monotonic() * 1e9), msg.ts1))
         elif mtype == "PING":
             if msg.target_system == 0:
-                link.encoder.send(mav.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()))
-        elif mtype == "SET_MODE":
-            if msg.target_system == self.config.system_id:
-                result = self._request_mode_custom(msg.base_mode, msg.custom_mode, 0)
-                link.encoder.send(mav.MAVLink_command_ack_message(mav.MAV_CMD_DO_SET_MODE, result))
+                link.encoder.send(
+                    mav.MAVLink_ping_message(
+                        msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()
+                    )
+                )
+        elif mtype == "SET_MODE" and msg.target_system == self.config.system_id:
+            result = self._request_mode_custom(msg.base_mode, msg.custom_mode, 0)
+            link.encoder.send(mav.MAVLink_command_ack_message(mav.MAV_CMD_DO_SET_MODE, result))
 
     def _for_me(self, msg) -> bool:
         ts = getattr(msg, "target_system", 0)
@@ -702,7 +756,11 @@ class SimAutopilot:
     def _send_param(self, link: _Link, entry) -> None:
         link.encoder.send(
             mav.MAVLink_param_value_message(
-                entry.name.encode(), self.params.wire_value(entry), entry.param_type, len(self.params), entry.index
+                entry.name.encode(),
+                self.params.wire_value(entry),
+                entry.param_type,
+                len(self.params),
+                entry.index,
             )
         )
 
@@ -762,9 +820,11 @@ class SimAutopilot:
             mav.MAV_CMD_GET_MESSAGE_INTERVAL: lambda lk, p: self._cmd_get_interval(lk, p),
             mav.MAV_CMD_REQUEST_MESSAGE: lambda lk, p: self._cmd_request_message(lk, p, msg),
             mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: lambda lk, p: self._cmd_request_message(
-                lk, [mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION], msg),
+                lk, [mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION], msg
+            ),
             mav.MAV_CMD_GET_HOME_POSITION: lambda lk, p: self._cmd_request_message(
-                lk, [mav.MAVLINK_MSG_ID_HOME_POSITION], msg),
+                lk, [mav.MAVLINK_MSG_ID_HOME_POSITION], msg
+            ),
             mav.MAV_CMD_NAV_LOITER_UNLIM: lambda lk, p: self._request_mode(self._p.mode(self._p.hold_mode)),
             mav.MAV_CMD_DO_SET_HOME: lambda lk, p: (DENIED, ""),
         }.get(cmd)
@@ -801,7 +861,11 @@ class SimAutopilot:
                 if px4 and self._mode.behaviour == OFFBOARD and not self._offboard_signal_ok():
                     return TEMP_REJECTED, "Arming denied: offboard signal lost"
                 if self._truth.battery_frac < self._crit_threshold():
-                    return (TEMP_REJECTED, "Arming denied: low battery") if px4 else (FAILED, "PreArm: Battery 1 low voltage failsafe")
+                    return (
+                        (TEMP_REJECTED, "Arming denied: low battery")
+                        if px4
+                        else (FAILED, "PreArm: Battery 1 low voltage failsafe")
+                    )
             self._truth = replace(self._truth, armed=True)
             self._airborne_since_arm = False
             self._ground_time_s = 0.0
@@ -822,7 +886,11 @@ class SimAutopilot:
         if not self._truth.armed:
             return (TEMP_REJECTED, "Takeoff denied: disarmed") if px4 else (FAILED, "Takeoff: not armed")
         if not self._position_valid:
-            return (TEMP_REJECTED, "Takeoff denied: no global position") if px4 else (FAILED, "Takeoff: need position")
+            return (
+                (TEMP_REJECTED, "Takeoff denied: no global position")
+                if px4
+                else (FAILED, "Takeoff: need position")
+            )
         if px4:
             min_alt = self.params.get("MIS_TAKEOFF_ALT")
             alt_rel = min_alt
@@ -884,7 +952,9 @@ class SimAutopilot:
         px4 = self._p.name == PX4
         # ArduCopter lets a disarmed vehicle enter any mode and leaves it to the arming checks; PX4 checks now.
         if spec.needs_position and not self._position_valid and (px4 or self._truth.armed):
-            return f"Switching to {spec.name} is currently not available" if px4 else "Flight mode change failed"
+            return (
+                f"Switching to {spec.name} is currently not available" if px4 else "Flight mode change failed"
+            )
         if spec.behaviour == MISSION:
             return "Mission rejected: no mission" if px4 else "Flight mode change failed: no mission"
         if spec.behaviour == OFFBOARD and not self._offboard_signal_ok():
@@ -910,7 +980,9 @@ class SimAutopilot:
     def _cmd_get_interval(self, link: _Link, p: list) -> int:
         msg_id = int(p[0])
         interval = link.intervals_s.get(msg_id)
-        link.encoder.send(mav.MAVLink_message_interval_message(msg_id, int(interval * 1e6) if interval else -1))
+        link.encoder.send(
+            mav.MAVLink_message_interval_message(msg_id, int(interval * 1e6) if interval else -1)
+        )
         return ACCEPTED
 
     def _cmd_request_message(self, link: _Link, p: list, msg) -> None:
@@ -919,30 +991,39 @@ class SimAutopilot:
         if msg_id == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             self._ack(link, msg, cmd, ACCEPTED)
             link.encoder.send(self._autopilot_version())
-            return None
+            return
         if msg_id == mav.MAVLINK_MSG_ID_PARAM_VALUE:
             entry = self.params.entry_at(int(p[1]))
             self._ack(link, msg, cmd, ACCEPTED if entry else FAILED)
             if entry:
                 self._send_param(link, entry)
-            return None
+            return
         builder = telemetry.BUILDERS.get(msg_id)
         if builder is None or not self._producible(msg_id):
             self._ack(link, msg, cmd, UNSUPPORTED if self._p.name == PX4 else FAILED)
-            return None
+            return
         out = builder(self._snapshot())
         if out is None:  # e.g. HOME_POSITION before home is set
             self._ack(link, msg, cmd, FAILED)
-            return None
+            return
         self._ack(link, msg, cmd, ACCEPTED)
         link.encoder.send(out)
-        return None
+        return
 
     def _autopilot_version(self):
         uid = 0x53494D0000000000 | (self.config.system_id << 8) | (1 if self._p.name == PX4 else 3)
         return mav.MAVLink_autopilot_version_message(
-            self._p.capabilities, self._p.flight_sw_version, 0, 0, 0x00010000,
-            [0] * 8, [0] * 8, [0] * 8, 0x1209 if self._p.name == ARDUPILOT else 0x26AC, 0x5741 if self._p.name == ARDUPILOT else 0x0011, uid,
+            self._p.capabilities,
+            self._p.flight_sw_version,
+            0,
+            0,
+            0x00010000,
+            [0] * 8,
+            [0] * 8,
+            [0] * 8,
+            0x1209 if self._p.name == ARDUPILOT else 0x26AC,
+            0x5741 if self._p.name == ARDUPILOT else 0x0011,
+            uid,
         )
 
     # --- setpoints ------------------------------------------------------------------------------------------
@@ -989,16 +1070,28 @@ class SimAutopilot:
         px4 = self._p.name == PX4
         t = self._truth
         if is_global:
-            ok = frame in (mav.MAV_FRAME_GLOBAL_INT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mav.MAV_FRAME_GLOBAL,
-                           mav.MAV_FRAME_GLOBAL_RELATIVE_ALT)
+            ok = frame in (
+                mav.MAV_FRAME_GLOBAL_INT,
+                mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                mav.MAV_FRAME_GLOBAL,
+                mav.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+            )
         elif px4:
             ok = frame in (mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_BODY_NED)
         else:
-            ok = frame in (mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_LOCAL_OFFSET_NED, mav.MAV_FRAME_BODY_NED,
-                           mav.MAV_FRAME_BODY_OFFSET_NED)
+            ok = frame in (
+                mav.MAV_FRAME_LOCAL_NED,
+                mav.MAV_FRAME_LOCAL_OFFSET_NED,
+                mav.MAV_FRAME_BODY_NED,
+                mav.MAV_FRAME_BODY_OFFSET_NED,
+            )
         if not ok:
             return None
-        if (mask & (_IGNORE_POS | _IGNORE_VEL)) == (_IGNORE_POS | _IGNORE_VEL) and mask & _IGNORE_YAW and mask & _IGNORE_YAW_RATE:
+        if (
+            (mask & (_IGNORE_POS | _IGNORE_VEL)) == (_IGNORE_POS | _IGNORE_VEL)
+            and mask & _IGNORE_YAW
+            and mask & _IGNORE_YAW_RATE
+        ):
             return None  # nothing usable (e.g. acceleration-only)
         body = frame in (mav.MAV_FRAME_BODY_NED, mav.MAV_FRAME_BODY_OFFSET_NED)
         vals = [None, None, None]
@@ -1047,18 +1140,27 @@ class SimAutopilot:
             self._guided_timed_out = False
 
     def _offboard_signal_ok(self) -> bool:
-        return (self._sim_time_s - self._last_setpoint_s) <= self.params.get("COM_OF_LOSS_T") and self._target is not None
+        return (self._sim_time_s - self._last_setpoint_s) <= self.params.get(
+            "COM_OF_LOSS_T"
+        ) and self._target is not None
 
     def _failsafes(self, t: float) -> None:
         behaviour = self._mode.behaviour
         if self._p.name == PX4 and behaviour == OFFBOARD and not self._offboard_signal_ok():
             self._statustext(mav.MAV_SEVERITY_WARNING, "Failsafe activated: offboard signal lost, holding")
             self._set_mode(self._p.mode(self._p.hold_mode))
-        if self._p.name == ARDUPILOT and behaviour == GUIDED and self._target is not None and self._target.has_velocity:
-            if not self._guided_timed_out and t - self._target.time_s > self.params.get("GUID_TIMEOUT"):
-                self._guided_timed_out = True  # GUIDED_POSVEL_TIMEOUT: velocity goes to zero
-                self._hold_point = None
-                log.info("GUIDED velocity target timed out at t=%.2f s", t)
+        target = self._target
+        if (
+            self._p.name == ARDUPILOT
+            and behaviour == GUIDED
+            and target is not None
+            and target.has_velocity
+            and not self._guided_timed_out
+            and t - target.time_s > self.params.get("GUID_TIMEOUT")
+        ):
+            self._guided_timed_out = True  # GUIDED_POSVEL_TIMEOUT: velocity goes to zero
+            self._hold_point = None
+            log.info("GUIDED velocity target timed out at t=%.2f s", t)
         self._check_battery()
 
     def _active_behaviour(self) -> str:
@@ -1072,21 +1174,32 @@ class SimAutopilot:
         if self._hold_point is None:
             if not t.in_air:
                 self._hold_point = (t.north_m, t.east_m, 0.0)
-            elif math.hypot(t.vn_m_s, t.ve_m_s) < _HOLD_CAPTURE_SPEED_M_S and abs(t.vd_m_s) < _HOLD_CAPTURE_SPEED_M_S:
+            elif (
+                math.hypot(t.vn_m_s, t.ve_m_s) < _HOLD_CAPTURE_SPEED_M_S
+                and abs(t.vd_m_s) < _HOLD_CAPTURE_SPEED_M_S
+            ):
                 self._hold_point = (t.north_m, t.east_m, t.down_m)
             else:
                 return VelocityTarget()  # brake first
         return self._goto(self._hold_point, self._cruise_m_s())
 
-    def _goto(self, point: tuple[float, float, float], speed_m_s: float, vd_limit: tuple[float, float] | None = None,
-              yaw_rate_deg_s: float = 0.0) -> VelocityTarget:
+    def _goto(
+        self,
+        point: tuple[float, float, float],
+        speed_m_s: float,
+        vd_limit: tuple[float, float] | None = None,
+        yaw_rate_deg_s: float = 0.0,
+    ) -> VelocityTarget:
         t = self._truth
         vn = _POS_GAIN_1_S * (point[0] - t.north_m)
         ve = _POS_GAIN_1_S * (point[1] - t.east_m)
         h = math.hypot(vn, ve)
         if h > speed_m_s > 0:
             vn, ve = vn * speed_m_s / h, ve * speed_m_s / h
-        up, down = vd_limit or (self.config.vehicle.max_vertical_speed_m_s, self.config.vehicle.max_vertical_speed_m_s)
+        up, down = vd_limit or (
+            self.config.vehicle.max_vertical_speed_m_s,
+            self.config.vehicle.max_vertical_speed_m_s,
+        )
         vd = max(-up, min(down, _POS_GAIN_1_S * (point[2] - t.down_m)))
         return VelocityTarget(vn, ve, vd, yaw_rate_deg_s)
 
@@ -1158,7 +1271,9 @@ class SimAutopilot:
 
     def _rtl_target(self) -> VelocityTarget:
         t = self._truth
-        rtl_alt = self.params.get("RTL_RETURN_ALT") if self._p.name == PX4 else self.params.get("RTL_ALT") / 100.0
+        rtl_alt = (
+            self.params.get("RTL_RETURN_ALT") if self._p.name == PX4 else self.params.get("RTL_ALT") / 100.0
+        )
         if self._rtl_phase == "climb":
             if not t.in_air:
                 self._rtl_phase = "land"
@@ -1190,7 +1305,11 @@ class SimAutopilot:
             self._flying = False
         behaviour = self._active_behaviour()
         # take-off finished
-        if behaviour == TAKEOFF and self._takeoff_down_m is not None and t.down_m <= self._takeoff_down_m + 0.2:
+        if (
+            behaviour == TAKEOFF
+            and self._takeoff_down_m is not None
+            and t.down_m <= self._takeoff_down_m + 0.2
+        ):
             if self._p.name == PX4:
                 self._statustext(mav.MAV_SEVERITY_INFO, "Takeoff complete")
                 point = (t.north_m, t.east_m, self._takeoff_down_m)
@@ -1205,16 +1324,26 @@ class SimAutopilot:
         if t.in_air:
             return
         if self._p.name == PX4:
-            limit = self.params.get("COM_DISARM_LAND") + _LAND_DETECT_S if self._airborne_since_arm else self.params.get("COM_DISARM_PRFLT")
+            limit = (
+                self.params.get("COM_DISARM_LAND") + _LAND_DETECT_S
+                if self._airborne_since_arm
+                else self.params.get("COM_DISARM_PRFLT")
+            )
             if limit > 0 and self._ground_time_s >= limit and behaviour != TAKEOFF:
-                self._disarm("Disarmed by landing" if self._airborne_since_arm else "Disarmed by auto preflight disarming")
+                self._disarm(
+                    "Disarmed by landing"
+                    if self._airborne_since_arm
+                    else "Disarmed by auto preflight disarming"
+                )
         else:
             limit = _LAND_DETECT_S if landing else self.params.get("DISARM_DELAY")
             if limit > 0 and self._ground_time_s >= limit and behaviour != TAKEOFF:
                 self._disarm("Disarming motors")
 
     def _disarm(self, reason: str) -> None:
-        self._truth = replace(self._truth, armed=False, vn_m_s=0.0, ve_m_s=0.0, vd_m_s=0.0, yaw_rate_deg_s=0.0)
+        self._truth = replace(
+            self._truth, armed=False, vn_m_s=0.0, ve_m_s=0.0, vd_m_s=0.0, yaw_rate_deg_s=0.0
+        )
         self._takeoff_down_m = None
         self._hold_point = None
         self._ground_time_s = 0.0
@@ -1243,12 +1372,17 @@ class SimAutopilot:
             )
         else:
             volt = battery_voltage_v(self._truth, self.config.vehicle)
-            levels = ((0.10, 2, f"Battery 1 is critical {volt:.2f}V"), (0.20, 1, f"Battery 1 is low {volt:.2f}V"))
+            levels = (
+                (0.10, 2, f"Battery 1 is critical {volt:.2f}V"),
+                (0.20, 1, f"Battery 1 is low {volt:.2f}V"),
+            )
         for threshold, level, text in levels:
             if frac < threshold:
                 if self._battery_warned < level:
                     self._battery_warned = level
-                    self._statustext(mav.MAV_SEVERITY_CRITICAL if level > 1 else mav.MAV_SEVERITY_WARNING, text)
+                    self._statustext(
+                        mav.MAV_SEVERITY_CRITICAL if level > 1 else mav.MAV_SEVERITY_WARNING, text
+                    )
                 return
 
     # --- scheduled faults -----------------------------------------------------------------------------------
@@ -1274,4 +1408,4 @@ def _param_name(raw) -> str:
     return raw.split("\x00", 1)[0].strip()
 
 
-__all__ = ["SimAutopilot", "SimConfig", "SetpointRecord"]
+__all__ = ["SetpointRecord", "SimAutopilot", "SimConfig"]

@@ -2,6 +2,7 @@
 
 Prints where it listens, then a status line every few seconds until Ctrl-C or --duration-s.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -29,23 +30,52 @@ def build_parser() -> argparse.ArgumentParser:
         ),
     )
     parser.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
-    parser.add_argument("--listen", action="append", default=None, metavar="URL",
-                        help="udp:127.0.0.1:PORT or tcp:127.0.0.1:PORT, repeatable (default: px4 udp:127.0.0.1:14540, "
-                             "ardupilot tcp:127.0.0.1:5760)")
-    parser.add_argument("--gcs-out", action="append", default=[], metavar="URL",
-                        help="push telemetry unasked to udp:127.0.0.1:PORT (QGroundControl listens on 14550), repeatable")
-    parser.add_argument("--speedup", type=float, default=1.0, help="simulated seconds per wall second (0.1..100)")
+    parser.add_argument(
+        "--listen",
+        action="append",
+        default=None,
+        metavar="URL",
+        help="udp:127.0.0.1:PORT or tcp:127.0.0.1:PORT, repeatable (default: px4 udp:127.0.0.1:14540, "
+        "ardupilot tcp:127.0.0.1:5760)",
+    )
+    parser.add_argument(
+        "--gcs-out",
+        action="append",
+        default=[],
+        metavar="URL",
+        help="push telemetry unasked to udp:127.0.0.1:PORT (QGroundControl listens on 14550), repeatable",
+    )
+    parser.add_argument(
+        "--speedup", type=float, default=1.0, help="simulated seconds per wall second (0.1..100)"
+    )
     parser.add_argument("--boot-delay-s", type=float, default=1.2, help="first HEARTBEAT after this long")
-    parser.add_argument("--ekf-gps-delay-s", type=float, default=None,
-                        help="estimator uses GPS after this long (default px4 3 s, ardupilot 35 s as on SITL)")
-    parser.add_argument("--home", default="47.397742,8.545594,488.0", metavar="LAT,LON,ALT",
-                        help="home position, degrees and metres AMSL")
-    parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
-                        help="override a parameter default, e.g. MIS_TAKEOFF_ALT=10 or SR0_POSITION=10")
+    parser.add_argument(
+        "--ekf-gps-delay-s",
+        type=float,
+        default=None,
+        help="estimator uses GPS after this long (default px4 3 s, ardupilot 35 s as on SITL)",
+    )
+    parser.add_argument(
+        "--home",
+        default="47.397742,8.545594,488.0",
+        metavar="LAT,LON,ALT",
+        help="home position, degrees and metres AMSL",
+    )
+    parser.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="override a parameter default, e.g. MIS_TAKEOFF_ALT=10 or SR0_POSITION=10",
+    )
     parser.add_argument("--seed", type=int, default=0, help="random seed of the packet-loss fault")
-    parser.add_argument("--fault", action="append", default=[], metavar="AT_S:KIND[:ARG]", help="scheduled fault")
+    parser.add_argument(
+        "--fault", action="append", default=[], metavar="AT_S:KIND[:ARG]", help="scheduled fault"
+    )
     parser.add_argument("--latency-s", type=float, default=0.0, help="added one-way delay from the start")
-    parser.add_argument("--packet-loss", type=float, default=0.0, help="fraction of packets lost from the start")
+    parser.add_argument(
+        "--packet-loss", type=float, default=0.0, help="fraction of packets lost from the start"
+    )
     parser.add_argument("--duration-s", type=float, default=None, help="exit after this many wall seconds")
     parser.add_argument("--status-every-s", type=float, default=5.0, help="status line period (0 = quiet)")
     return parser
@@ -56,7 +86,9 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
     try:
         lat, lon, alt = (float(v) for v in args.home.split(","))
     except ValueError:
-        raise ConfigError(f"home={args.home!r}: expected LAT,LON,ALT (degrees, degrees, metres AMSL)") from None
+        raise ConfigError(
+            f"home={args.home!r}: expected LAT,LON,ALT (degrees, degrees, metres AMSL)"
+        ) from None
     params: dict[str, float] = {}
     for item in args.param:
         name, sep, value = item.partition("=")
@@ -113,7 +145,7 @@ def main(argv: list[str]) -> int:
     stop = threading.Event()
     previous = signal.getsignal(signal.SIGINT)
 
-    def on_signal(signum, frame) -> None:  # noqa: ARG001
+    def on_signal(signum, frame) -> None:
         stop.set()
 
     if threading.current_thread() is threading.main_thread():
@@ -121,8 +153,11 @@ def main(argv: list[str]) -> int:
         signal.signal(signal.SIGTERM, on_signal)
     try:
         for kind, (host, port) in sim.endpoints.items():
-            print(f"simulated {config.autopilot} listening on {kind}:{host}:{port}  "
-                  f"(MAVSDK: {sim.url('mavsdk', kind)}  pymavlink: {sim.url('pymavlink', kind)})", flush=True)
+            print(
+                f"simulated {config.autopilot} listening on {kind}:{host}:{port}  "
+                f"(MAVSDK: {sim.url('mavsdk', kind)}  pymavlink: {sim.url('pymavlink', kind)})",
+                flush=True,
+            )
         for host, port in sim.gcs_endpoints:
             print(f"pushing telemetry to udp:{host}:{port}", flush=True)
         for fault in config.faults:

@@ -2,6 +2,7 @@
 
 Network faults act on every packet in both directions; times here are wall-clock seconds (network properties).
 """
+
 from __future__ import annotations
 
 import math
@@ -29,7 +30,9 @@ class NetworkFaults:
     def drop_link(self, duration_s: float | None) -> None:
         """Silence both directions for duration_s (None = until restore_link)."""
         if duration_s is not None and not (math.isfinite(duration_s) and duration_s >= 0):
-            raise ConfigError(f"drop_link duration_s={duration_s!r} is out of range; allowed >= 0 or None (forever)")
+            raise ConfigError(
+                f"drop_link duration_s={duration_s!r} is out of range; allowed >= 0 or None (forever)"
+            )
         with self._lock:
             self._drop_until_s = math.inf if duration_s is None else self._clock() + duration_s
 
@@ -103,7 +106,9 @@ def parse_fault(text: str) -> ScheduledFault:
     """Parse 'AT_S:KIND[:ARG]', e.g. '30:drop:5', '10:mode:POSCTL', '60:battery:0.1', '20:reject:176'."""
     parts = text.split(":", 2)
     if len(parts) < 2:
-        raise ConfigError(f"fault={text!r}: expected AT_S:KIND[:ARG] with KIND one of {', '.join(FAULT_KINDS)}")
+        raise ConfigError(
+            f"fault={text!r}: expected AT_S:KIND[:ARG] with KIND one of {', '.join(FAULT_KINDS)}"
+        )
     at_text, kind = parts[0], parts[1].strip().lower()
     arg = parts[2].strip() if len(parts) > 2 else ""
     try:

@@ -2,6 +2,7 @@
 
 PX4 carries integer parameters bit-for-bit inside PARAM_VALUE's float ("bytewise"); ArduPilot casts them.
 """
+
 from __future__ import annotations
 
 import math
@@ -113,7 +114,7 @@ class ParamStore:
             ptype = self._types[name]
             if ptype in _INT_RANGES:
                 lo, hi = _INT_RANGES[ptype]
-                value = float(max(lo, min(hi, int(round(value)))))
+                value = float(max(lo, min(hi, round(value))))
             self._values[name] = float(value)
             return ParamEntry(name, ptype, self._values[name], self._order.index(name))
 

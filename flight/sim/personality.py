@@ -2,6 +2,7 @@
 
 Pure tables and small pure functions; the behaviour that uses them lives in `flight.sim.autopilot`.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -28,7 +29,15 @@ class ModeSpec:
 
 
 # behaviour names used by the autopilot loop
-HOLD, TAKEOFF, LAND, RTL, OFFBOARD, GUIDED, MISSION = "hold", "takeoff", "land", "rtl", "offboard", "guided", "mission"
+HOLD, TAKEOFF, LAND, RTL, OFFBOARD, GUIDED, MISSION = (
+    "hold",
+    "takeoff",
+    "land",
+    "rtl",
+    "offboard",
+    "guided",
+    "mission",
+)
 BEHAVIOURS = (HOLD, TAKEOFF, LAND, RTL, OFFBOARD, GUIDED, MISSION)
 
 
@@ -129,7 +138,18 @@ _PX4_PARAMS = (
     _f("BAT_EMERGEN_THR", 0.05),
 )
 
-_AP_STREAM_GROUPS = ("RAW_SENS", "EXT_STAT", "RC_CHAN", "RAW_CTRL", "POSITION", "EXTRA1", "EXTRA2", "EXTRA3", "PARAMS", "ADSB")
+_AP_STREAM_GROUPS = (
+    "RAW_SENS",
+    "EXT_STAT",
+    "RC_CHAN",
+    "RAW_CTRL",
+    "POSITION",
+    "EXTRA1",
+    "EXTRA2",
+    "EXTRA3",
+    "PARAMS",
+    "ADSB",
+)
 
 _AP_PARAMS = (
     _i16("SYSID_THISMAV", 1),
@@ -170,7 +190,11 @@ AP_STREAM_GROUP_MESSAGES: dict[str, tuple[int, ...]] = {
     "POSITION": (mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED),
     "EXTRA1": (mav.MAVLINK_MSG_ID_ATTITUDE,),
     "EXTRA2": (mav.MAVLINK_MSG_ID_VFR_HUD,),
-    "EXTRA3": (mav.MAVLINK_MSG_ID_BATTERY_STATUS, mav.MAVLINK_MSG_ID_EKF_STATUS_REPORT, mav.MAVLINK_MSG_ID_SYSTEM_TIME),
+    "EXTRA3": (
+        mav.MAVLINK_MSG_ID_BATTERY_STATUS,
+        mav.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
+        mav.MAVLINK_MSG_ID_SYSTEM_TIME,
+    ),
     "PARAMS": (),
     "ADSB": (),
 }

@@ -2,6 +2,7 @@
 
 Pure: each builder maps a `Snapshot` to a pymavlink message (or None when the autopilot would not send it yet).
 """
+
 from __future__ import annotations
 
 import math
@@ -33,9 +34,7 @@ SENSOR_GPS = mav.MAV_SYS_STATUS_SENSOR_GPS
 SENSOR_PREARM = mav.MAV_SYS_STATUS_PREARM_CHECK
 
 # EKF_STATUS_REPORT flags (ArduPilot)
-EKF_BEFORE_GPS = (
-    mav.EKF_ATTITUDE | mav.EKF_VELOCITY_VERT | mav.EKF_POS_VERT_ABS | mav.EKF_CONST_POS_MODE
-)
+EKF_BEFORE_GPS = mav.EKF_ATTITUDE | mav.EKF_VELOCITY_VERT | mav.EKF_POS_VERT_ABS | mav.EKF_CONST_POS_MODE
 EKF_USING_GPS = (
     mav.EKF_ATTITUDE
     | mav.EKF_VELOCITY_HORIZ
@@ -113,22 +112,48 @@ def sys_status(s: Snapshot) -> mav.MAVLink_message:
     present = SENSORS_BASE | SENSOR_GPS | SENSOR_PREARM
     health = SENSORS_BASE | (SENSOR_GPS if s.gps_fix else 0) | (SENSOR_PREARM if s.prearm_ok else 0)
     return mav.MAVLink_sys_status_message(
-        present, present, health, 250, int(s.battery_voltage_v * 1000), int(s.battery_current_a * 100),
-        int(round(s.truth.battery_frac * 100)), 0, 0, 0, 0, 0, 0,
+        present,
+        present,
+        health,
+        250,
+        int(s.battery_voltage_v * 1000),
+        int(s.battery_current_a * 100),
+        round(s.truth.battery_frac * 100),
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
     )
 
 
 def gps_raw_int(s: Snapshot) -> mav.MAVLink_message:
     t = s.truth
     if not s.gps_fix:
-        return mav.MAVLink_gps_raw_int_message(s.time_usec, mav.GPS_FIX_TYPE_NO_FIX, 0, 0, 0, 9999, 9999, 0, 0, 0)
+        return mav.MAVLink_gps_raw_int_message(
+            s.time_usec, mav.GPS_FIX_TYPE_NO_FIX, 0, 0, 0, 9999, 9999, 0, 0, 0
+        )
     lat, lon = s.lat_lon_deg()
     ground_speed = math.hypot(t.vn_m_s, t.ve_m_s)
     cog = math.degrees(math.atan2(t.ve_m_s, t.vn_m_s)) % 360.0 if ground_speed > 0.2 else t.yaw_deg
     return mav.MAVLink_gps_raw_int_message(
-        s.time_usec, mav.GPS_FIX_TYPE_3D_FIX, int(lat * 1e7), int(lon * 1e7), int((s.home_alt_m - t.down_m) * 1000),
-        80, 120, int(ground_speed * 100), int(cog * 100) % 36000, 12,
-        int((s.home_alt_m - t.down_m + 47.0) * 1000), 300, 500, 100, 0, 0,
+        s.time_usec,
+        mav.GPS_FIX_TYPE_3D_FIX,
+        int(lat * 1e7),
+        int(lon * 1e7),
+        int((s.home_alt_m - t.down_m) * 1000),
+        80,
+        120,
+        int(ground_speed * 100),
+        int(cog * 100) % 36000,
+        12,
+        int((s.home_alt_m - t.down_m + 47.0) * 1000),
+        300,
+        500,
+        100,
+        0,
+        0,
     )
 
 
@@ -138,8 +163,15 @@ def global_position_int(s: Snapshot) -> mav.MAVLink_message | None:
     t = s.truth
     lat, lon = s.lat_lon_deg()
     return mav.MAVLink_global_position_int_message(
-        s.time_boot_ms, int(lat * 1e7), int(lon * 1e7), int((s.home_alt_m - t.down_m) * 1000), int(-t.down_m * 1000),
-        int(t.vn_m_s * 100), int(t.ve_m_s * 100), int(t.vd_m_s * 100), int(t.yaw_deg * 100) % 36000,
+        s.time_boot_ms,
+        int(lat * 1e7),
+        int(lon * 1e7),
+        int((s.home_alt_m - t.down_m) * 1000),
+        int(-t.down_m * 1000),
+        int(t.vn_m_s * 100),
+        int(t.ve_m_s * 100),
+        int(t.vd_m_s * 100),
+        int(t.yaw_deg * 100) % 36000,
     )
 
 
@@ -155,8 +187,13 @@ def local_position_ned(s: Snapshot) -> mav.MAVLink_message | None:
 def attitude(s: Snapshot) -> mav.MAVLink_message:
     t = s.truth
     return mav.MAVLink_attitude_message(
-        s.time_boot_ms, math.radians(t.roll_deg), math.radians(t.pitch_deg), _yaw_rad_signed(t.yaw_deg),
-        0.0, 0.0, math.radians(t.yaw_rate_deg_s),
+        s.time_boot_ms,
+        math.radians(t.roll_deg),
+        math.radians(t.pitch_deg),
+        _yaw_rad_signed(t.yaw_deg),
+        0.0,
+        0.0,
+        math.radians(t.yaw_rate_deg_s),
     )
 
 
@@ -164,8 +201,15 @@ def attitude_quaternion(s: Snapshot) -> mav.MAVLink_message:
     t = s.truth
     r, p, y = math.radians(t.roll_deg) / 2, math.radians(t.pitch_deg) / 2, math.radians(t.yaw_deg) / 2
     cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
-    q = (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
-    return mav.MAVLink_attitude_quaternion_message(s.time_boot_ms, *q, 0.0, 0.0, math.radians(t.yaw_rate_deg_s))
+    q = (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
+    return mav.MAVLink_attitude_quaternion_message(
+        s.time_boot_ms, *q, 0.0, 0.0, math.radians(t.yaw_rate_deg_s)
+    )
 
 
 def altitude(s: Snapshot) -> mav.MAVLink_message | None:
@@ -184,8 +228,17 @@ def home_position(s: Snapshot) -> mav.MAVLink_message | None:
     if not s.home_valid:
         return None
     return mav.MAVLink_home_position_message(
-        int(s.home_lat_deg * 1e7), int(s.home_lon_deg * 1e7), int(s.home_alt_m * 1000), 0.0, 0.0, 0.0,
-        (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, s.time_usec,
+        int(s.home_lat_deg * 1e7),
+        int(s.home_lon_deg * 1e7),
+        int(s.home_alt_m * 1000),
+        0.0,
+        0.0,
+        0.0,
+        (1.0, 0.0, 0.0, 0.0),
+        0.0,
+        0.0,
+        0.0,
+        s.time_usec,
     )
 
 
@@ -193,15 +246,24 @@ def battery_status(s: Snapshot) -> mav.MAVLink_message:
     # Cell count unknown to the receiver: the total goes in the first cell, the rest are UINT16_MAX (spec).
     voltages = [min(65534, int(s.battery_voltage_v * 1000))] + [65535] * 9
     return mav.MAVLink_battery_status_message(
-        0, mav.MAV_BATTERY_FUNCTION_ALL, mav.MAV_BATTERY_TYPE_LIPO, 2500, voltages, int(s.battery_current_a * 100),
-        int(s.battery_consumed_mah), int(s.battery_energy_hj), int(round(s.truth.battery_frac * 100)),
+        0,
+        mav.MAV_BATTERY_FUNCTION_ALL,
+        mav.MAV_BATTERY_TYPE_LIPO,
+        2500,
+        voltages,
+        int(s.battery_current_a * 100),
+        int(s.battery_consumed_mah),
+        int(s.battery_energy_hj),
+        round(s.truth.battery_frac * 100),
     )
 
 
 def vfr_hud(s: Snapshot) -> mav.MAVLink_message:
     t = s.truth
     gs = math.hypot(t.vn_m_s, t.ve_m_s)
-    return mav.MAVLink_vfr_hud_message(gs, gs, int(t.yaw_deg) % 360, s.throttle_pct, s.home_alt_m - t.down_m, -t.vd_m_s)
+    return mav.MAVLink_vfr_hud_message(
+        gs, gs, int(t.yaw_deg) % 360, s.throttle_pct, s.home_alt_m - t.down_m, -t.vd_m_s
+    )
 
 
 def system_time(s: Snapshot) -> mav.MAVLink_message:

@@ -2,6 +2,7 @@
 
 Raw bytes only: MAVLink parsing, faults and scheduling are the autopilot's. Only 127.0.0.0/8 is ever used.
 """
+
 from __future__ import annotations
 
 import ipaddress
@@ -35,7 +36,9 @@ def _check_loopback(host: str, text: str, key: str) -> str:
     try:
         ip = ipaddress.ip_address(host)
     except ValueError:
-        raise ConfigError(f"{key}={text!r}: host {host!r} is not an IP address; allowed: 127.0.0.0/8 or localhost") from None
+        raise ConfigError(
+            f"{key}={text!r}: host {host!r} is not an IP address; allowed: 127.0.0.0/8 or localhost"
+        ) from None
     if not ip.is_loopback or ip.version != 4:
         raise ConfigError(f"{key}={text!r}: host {host} is not loopback; allowed: 127.0.0.0/8 or localhost")
     return host
@@ -47,7 +50,7 @@ def parse_address(text: str, key: str = "listen") -> Address:
     scheme, sep, rest = text.partition(":")
     if not sep:
         raise ConfigError(f"{key}={original!r}: expected udp:HOST:PORT or tcp:HOST:PORT")
-    rest = rest[2:] if rest.startswith("//") else rest
+    rest = rest.removeprefix("//")
     scheme = scheme.lower()
     kinds = {"udp": "udp", "udpin": "udp", "udpout": "udp", "tcp": "tcp", "tcpin": "tcp"}
     if scheme not in kinds:
@@ -60,7 +63,9 @@ def parse_address(text: str, key: str = "listen") -> Address:
     except ValueError:
         raise ConfigError(f"{key}={original!r}: port {port_text!r} is not a number") from None
     if not 0 <= port <= 65535:
-        raise ConfigError(f"{key}={original!r}: port {port} is out of range; allowed 0..65535 (0 = ephemeral)")
+        raise ConfigError(
+            f"{key}={original!r}: port {port} is out of range; allowed 0..65535 (0 = ephemeral)"
+        )
     return Address(kinds[scheme], _check_loopback(host, original, key), port)
 
 
@@ -69,7 +74,9 @@ class Peer:
 
     def __init__(self, key: str, sender: Callable[[bytes], None], pushed: bool = False) -> None:
         self.key = key
-        self.pushed = pushed  # a configured GCS target (telemetry pushed unasked), not a client that called in
+        self.pushed = (
+            pushed  # a configured GCS target (telemetry pushed unasked), not a client that called in
+        )
         self._sender = sender
         self.alive = True
         self.created_wall_s = time.monotonic()
@@ -94,8 +101,14 @@ PeerHandler = Callable[[Peer], None]
 class UdpEndpoint:
     """A bound UDP socket. Every address that sends us a datagram becomes a peer; `push_to` adds fixed peers."""
 
-    def __init__(self, host: str, port: int, on_data: DataHandler, on_peer: PeerHandler,
-                 push_to: list[tuple[str, int]] | None = None) -> None:
+    def __init__(
+        self,
+        host: str,
+        port: int,
+        on_data: DataHandler,
+        on_peer: PeerHandler,
+        push_to: list[tuple[str, int]] | None = None,
+    ) -> None:
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.bind((host, port))
         self.address = self._sock.getsockname()
@@ -117,7 +130,9 @@ class UdpEndpoint:
             peer = self._peers.get(addr)
             if peer is not None:
                 return peer
-            peer = Peer(f"udp:{addr[0]}:{addr[1]}", lambda data, a=addr: self._sock.sendto(data, a), pushed=pushed)
+            peer = Peer(
+                f"udp:{addr[0]}:{addr[1]}", lambda data, a=addr: self._sock.sendto(data, a), pushed=pushed
+            )
             self._peers[addr] = peer
         self._on_peer(peer)
         return peer
@@ -153,8 +168,9 @@ class UdpEndpoint:
 class TcpEndpoint:
     """A listening TCP socket; each accepted client is its own peer and stream."""
 
-    def __init__(self, host: str, port: int, on_data: DataHandler, on_peer: PeerHandler,
-                 on_gone: PeerHandler) -> None:
+    def __init__(
+        self, host: str, port: int, on_data: DataHandler, on_peer: PeerHandler, on_gone: PeerHandler
+    ) -> None:
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self._sock.bind((host, port))
@@ -166,7 +182,9 @@ class TcpEndpoint:
         self._stop = threading.Event()
         self._clients: list[tuple[socket.socket, Peer, threading.Thread]] = []
         self._lock = threading.Lock()
-        self._thread = threading.Thread(target=self._accept_loop, name=f"sim-tcp-{self.address[1]}", daemon=True)
+        self._thread = threading.Thread(
+            target=self._accept_loop, name=f"sim-tcp-{self.address[1]}", daemon=True
+        )
 
     @property
     def kind(self) -> str:
@@ -194,8 +212,9 @@ class TcpEndpoint:
                     c.sendall(data)
 
             peer = Peer(f"tcp:{addr[0]}:{addr[1]}", sender)
-            thread = threading.Thread(target=self._client_loop, args=(conn, peer), name=f"sim-tcp-client-{addr[1]}",
-                                      daemon=True)
+            thread = threading.Thread(
+                target=self._client_loop, args=(conn, peer), name=f"sim-tcp-client-{addr[1]}", daemon=True
+            )
             with self._lock:
                 self._clients.append((conn, peer, thread))
             log.info("tcp client %s connected", peer.key)

@@ -1,6 +1,8 @@
 """The ArduCopter personality of the simulated autopilot, through raw pymavlink on ephemeral loopback ports."""
+
 from __future__ import annotations
 
+import itertools
 import math
 import statistics
 
@@ -41,11 +43,11 @@ def test_sim_ardupilot_streams_nothing_but_heartbeat_until_asked(ap):
 
 
 def test_sim_ardupilot_set_message_interval_rate_in_sim_time(ap):
-    sim, client = ap
+    _sim, client = ap
     assert client.recv("HEARTBEAT", 5.0)
     assert client.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_ATTITUDE, 100_000) == 0
     times = [m.time_boot_ms for m in client.collect(0.6, "ATTITUDE")]
-    gaps = [b - a for a, b in zip(times, times[1:])]
+    gaps = [b - a for a, b in itertools.pairwise(times)]
     assert len(gaps) >= 10 and statistics.median(gaps) == pytest.approx(100, abs=3)
     assert client.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_ATTITUDE, -1) == 0
     client.collect(0.2)
@@ -91,7 +93,7 @@ def test_sim_ardupilot_guided_velocity_times_out_after_3_s(ap):
     assert sim.wait_until(lambda s: len(s.setpoints) == 1, 5.0)
     t0 = sim.setpoints[0].sim_time_s
     wait_sim(sim, 5.5)
-    at = dict((round(t - t0, 2), v) for t, v in speeds)
+    at = {round(t - t0, 2): v for t, v in speeds}
     moving = [v for dt, v in at.items() if 1.5 <= dt <= 2.9]
     stopped = [v for dt, v in at.items() if 4.8 <= dt <= 5.4]
     assert min(moving) > 1.5, "the target must hold for GUID_TIMEOUT"

@@ -1,5 +1,6 @@
 """Fault injection of the simulated autopilot (link drop, latency, loss, pilot mode switch, battery, rejection),
 plus GCS push, configuration errors and the `followme sim-autopilot` command line."""
+
 from __future__ import annotations
 
 import socket
@@ -29,7 +30,10 @@ def test_sim_fault_drop_link_silences_both_directions_then_recovers(px4):
     sim, client = px4
     sim.drop_link(1.5)
     client.collect(0.05)  # what was already on the wire
-    assert client.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, timeout_s=0.3) is None
+    assert (
+        client.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, timeout_s=0.3)
+        is None
+    )
     assert client.collect(0.2) == []
     assert client.recv("HEARTBEAT", 5.0) is not None  # back after the drop
     assert client.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == 0
@@ -116,7 +120,9 @@ def test_sim_fault_reject_next_command(px4):
     sim, client = px4
     assert sim.wait_until(lambda s: s.position_valid, 10.0)
     sim.reject_next_command(mav.MAV_CMD_COMPONENT_ARM_DISARM)
-    assert client.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == 0  # other id: fine
+    assert (
+        client.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == 0
+    )  # other id: fine
     assert client.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_DENIED
     assert not sim.armed
     assert client.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0 and sim.armed
@@ -146,15 +152,15 @@ def test_sim_gcs_out_pushes_telemetry_unasked():
 @pytest.mark.parametrize(
     "kwargs",
     [
-        dict(autopilot="inav"),
-        dict(listen=("udp:192.168.1.2:14540",)),
-        dict(gcs_out=("udp:10.0.0.5:14550",)),
-        dict(gcs_out=("tcp:127.0.0.1:14550",)),
-        dict(listen=("serial:/dev/ttyUSB0",)),
-        dict(speedup=0.0),
-        dict(boot_delay_s=-1.0),
-        dict(params={"NOT_A_PARAM": 1.0}),
-        dict(listen=()),
+        {"autopilot": "inav"},
+        {"listen": ("udp:192.168.1.2:14540",)},
+        {"gcs_out": ("udp:10.0.0.5:14550",)},
+        {"gcs_out": ("tcp:127.0.0.1:14550",)},
+        {"listen": ("serial:/dev/ttyUSB0",)},
+        {"speedup": 0.0},
+        {"boot_delay_s": -1.0},
+        {"params": {"NOT_A_PARAM": 1.0}},
+        {"listen": ()},
     ],
 )
 def test_sim_config_rejects_bad_values_naming_the_key(kwargs):
@@ -195,8 +201,22 @@ def test_sim_scheduled_fault_applies_at_its_sim_time():
 
 
 def test_sim_cli_runs_for_a_duration(capsys):
-    rc = cli.main(["--autopilot", "ardupilot", "--listen", "udp:127.0.0.1:0", "--speedup", "5",
-                   "--duration-s", "0.5", "--status-every-s", "0", "--param", "SR0_POSITION=4"])
+    rc = cli.main(
+        [
+            "--autopilot",
+            "ardupilot",
+            "--listen",
+            "udp:127.0.0.1:0",
+            "--speedup",
+            "5",
+            "--duration-s",
+            "0.5",
+            "--status-every-s",
+            "0",
+            "--param",
+            "SR0_POSITION=4",
+        ]
+    )
     out = capsys.readouterr().out
     assert rc == 0
     assert "simulated ardupilot listening on udp:127.0.0.1:" in out and "mode=" in out

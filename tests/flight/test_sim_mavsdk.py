@@ -2,6 +2,7 @@
 
 A minimal check that the sim answers what MAVSDK asks for on connect (AUTOPILOT_VERSION, acks, params).
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -12,10 +13,10 @@ import pytest
 from tests.flight.test_sim_support import make_sim
 
 mavsdk_asyncio = pytest.importorskip("mavsdk.asyncio")
-from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
-from mavsdk.asyncio.plugins.offboard import OffboardAsync  # noqa: E402
-from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
-from mavsdk.plugins.offboard import VelocityBodyYawspeed  # noqa: E402
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.offboard import OffboardAsync
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+from mavsdk.plugins.offboard import VelocityBodyYawspeed
 
 
 async def _until(predicate, timeout_s: float, period_s: float = 0.05) -> bool:
@@ -29,7 +30,9 @@ async def _until(predicate, timeout_s: float, period_s: float = 0.05) -> bool:
 
 
 async def _connect(url: str):
-    config = mavsdk_asyncio.Configuration.create_with_component_type(mavsdk_asyncio.ComponentType.GROUND_STATION)
+    config = mavsdk_asyncio.Configuration.create_with_component_type(
+        mavsdk_asyncio.ComponentType.GROUND_STATION
+    )
     mavsdk = mavsdk_asyncio.Mavsdk(config)
     await mavsdk.add_any_connection(url)
     system = await mavsdk.first_autopilot(timeout_s=10.0)

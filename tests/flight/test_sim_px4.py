@@ -1,6 +1,8 @@
 """The PX4 personality of the simulated autopilot, through raw pymavlink on ephemeral loopback ports."""
+
 from __future__ import annotations
 
+import itertools
 import math
 import statistics
 import struct
@@ -29,7 +31,9 @@ def _takeoff(sim, client, alt_m: float = 3.0) -> None:
     assert client.recv("PARAM_VALUE", 5.0, cond=lambda m: m.param_id == "MIS_TAKEOFF_ALT") is not None
     assert client.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
     assert client.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, math.nan) == 0
-    assert sim.wait_until(lambda s: s.autopilot_mode == "AUTO.LOITER" and s.truth().altitude_m > alt_m - 0.3, 20.0)
+    assert sim.wait_until(
+        lambda s: s.autopilot_mode == "AUTO.LOITER" and s.truth().altitude_m > alt_m - 0.3, 20.0
+    )
 
 
 def test_sim_px4_heartbeat_identity_and_default_telemetry(px4):
@@ -42,27 +46,39 @@ def test_sim_px4_heartbeat_identity_and_default_telemetry(px4):
     assert hb.custom_mode == LOITER  # main mode in byte 2, sub mode in byte 3
     assert sim.wait_until(lambda s: s.position_valid, 10.0)
     seen = client.count(1.0)  # no rate request at all: PX4 streams by default
-    for name in ("SYS_STATUS", "GPS_RAW_INT", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "ATTITUDE",
-                 "EXTENDED_SYS_STATE", "BATTERY_STATUS", "HOME_POSITION"):
+    for name in (
+        "SYS_STATUS",
+        "GPS_RAW_INT",
+        "GLOBAL_POSITION_INT",
+        "LOCAL_POSITION_NED",
+        "ATTITUDE",
+        "EXTENDED_SYS_STATE",
+        "BATTERY_STATUS",
+        "HOME_POSITION",
+    ):
         assert seen[name] > 0, f"{name} not streamed by default: {seen}"
     gpi = client.fresh("GLOBAL_POSITION_INT", 2.0)
     assert gpi.lat == pytest.approx(47.397742e7, abs=20) and gpi.lon == pytest.approx(8.545594e7, abs=20)
     assert gpi.alt == pytest.approx(488000, abs=10)
     status = client.fresh("SYS_STATUS", 2.0)
-    for bit in (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO, mav.MAV_SYS_STATUS_SENSOR_GPS, mav.MAV_SYS_STATUS_PREARM_CHECK):
+    for bit in (
+        mav.MAV_SYS_STATUS_SENSOR_3D_GYRO,
+        mav.MAV_SYS_STATUS_SENSOR_GPS,
+        mav.MAV_SYS_STATUS_PREARM_CHECK,
+    ):
         assert status.onboard_control_sensors_health & bit
 
 
 def test_sim_px4_attitude_rate_is_in_simulated_time(px4):
-    sim, client = px4
+    _sim, client = px4
     times = [m.time_boot_ms for m in client.collect(0.5, "ATTITUDE")]
-    gaps = [b - a for a, b in zip(times, times[1:])]
+    gaps = [b - a for a, b in itertools.pairwise(times)]
     assert len(gaps) > 20
     assert statistics.median(gaps) == pytest.approx(20, abs=2)  # 50 Hz of simulated time
 
 
 def test_sim_px4_autopilot_version_on_request_and_unknown_command(px4):
-    sim, client = px4
+    _sim, client = px4
     assert client.recv("HEARTBEAT", 5.0)
     assert client.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == 0
     version = client.recv("AUTOPILOT_VERSION", 2.0)

@@ -2,6 +2,7 @@
 
 Imported by the tests/flight/test_sim_*.py files; it holds no tests itself.
 """
+
 from __future__ import annotations
 
 import math
@@ -18,14 +19,14 @@ mav = mavutil.mavlink
 
 def make_sim(autopilot: str, **overrides) -> SimAutopilot:
     """A started sim on ephemeral loopback ports, fast boot and estimator, 10x speed-up unless overridden."""
-    settings = dict(
-        autopilot=autopilot,
-        listen=("udp:127.0.0.1:0", "tcp:127.0.0.1:0"),
-        speedup=10.0,
-        boot_delay_s=0.2,
-        ekf_gps_delay_s=0.5,
-        gps_fix_delay_s=0.3,
-    )
+    settings = {
+        "autopilot": autopilot,
+        "listen": ("udp:127.0.0.1:0", "tcp:127.0.0.1:0"),
+        "speedup": 10.0,
+        "boot_delay_s": 0.2,
+        "ekf_gps_delay_s": 0.5,
+        "gps_fix_delay_s": 0.3,
+    }
     settings.update(overrides)
     return SimAutopilot(SimConfig(**settings)).start()
 
@@ -34,8 +35,9 @@ class RawClient:
     """A GCS-like pymavlink connection: sends one heartbeat so the sim knows us, then asks and listens."""
 
     def __init__(self, sim: SimAutopilot, transport: str = "udp") -> None:
-        self.conn = mavutil.mavlink_connection(sim.url("pymavlink", transport), source_system=255,
-                                               source_component=190, autoreconnect=False)
+        self.conn = mavutil.mavlink_connection(
+            sim.url("pymavlink", transport), source_system=255, source_component=190, autoreconnect=False
+        )
         self.heartbeat()
         self._lock = threading.Lock()
 
@@ -83,7 +85,9 @@ class RawClient:
     def command_int(self, command: int, *params: float, frame: int = 0, timeout_s: float = 5.0) -> int | None:
         p = list(params) + [0.0] * (7 - len(params))
         self.drain()
-        self.conn.mav.command_int_send(1, 1, frame, command, 0, 0, p[0], p[1], p[2], p[3], int(p[4]), int(p[5]), p[6])
+        self.conn.mav.command_int_send(
+            1, 1, frame, command, 0, 0, p[0], p[1], p[2], p[3], int(p[4]), int(p[5]), p[6]
+        )
         ack = self.recv("COMMAND_ACK", timeout_s, cond=lambda m: m.command == command)
         return None if ack is None else ack.result
 
@@ -93,15 +97,21 @@ class RawClient:
     def set_mode_ap(self, number: int) -> int | None:
         return self.command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, number)
 
-    def velocity(self, frame: int, vx: float = 0.0, vy: float = 0.0, vz: float = 0.0, yaw_rate_deg_s: float = 0.0):
-        mask = 0b0000_0111_1100_0111 | (1 << 10)  # ignore position, acceleration, yaw; use velocity + yaw rate
+    def velocity(
+        self, frame: int, vx: float = 0.0, vy: float = 0.0, vz: float = 0.0, yaw_rate_deg_s: float = 0.0
+    ):
+        mask = 0b0000_0111_1100_0111 | (
+            1 << 10
+        )  # ignore position, acceleration, yaw; use velocity + yaw rate
         self.conn.mav.set_position_target_local_ned_send(
             0, 1, 1, frame, mask, 0, 0, 0, vx, vy, vz, 0, 0, 0, 0, math.radians(yaw_rate_deg_s)
         )
 
     def position(self, frame: int, x: float, y: float, z: float):
         mask = 0b0000_1111_1111_1000  # position only
-        self.conn.mav.set_position_target_local_ned_send(0, 1, 1, frame, mask, x, y, z, 0, 0, 0, 0, 0, 0, 0, 0)
+        self.conn.mav.set_position_target_local_ned_send(
+            0, 1, 1, frame, mask, x, y, z, 0, 0, 0, 0, 0, 0, 0, 0
+        )
 
     def close(self) -> None:
         self.conn.close()
