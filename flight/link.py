@@ -326,7 +326,7 @@ class LinkBackend(Protocol):
         """Switch to a FlightMode name (OFFBOARD, GUIDED, HOLD, BRAKE, LOITER, RTL, LAND); CommandRejected on refusal."""
 
     def arm(self) -> None:
-        """Arm; CommandRejected on refusal."""
+        """Arm, in the mode the backend takes off from (pymavlink+ArduPilot: GUIDED); CommandRejected on refusal."""
 
     def takeoff(self, alt_m: float) -> None:
         """Command a take-off to alt_m above home; CommandRejected on refusal."""
@@ -632,8 +632,6 @@ class FlightLink:
                     f"flag / 'is using GPS' message); the autopilot refuses to arm in GUIDED until then"
                 )
             time.sleep(0.1)
-        if self._backend.autopilot == "ardupilot":
-            self._command("set GUIDED", lambda: self._backend.set_mode(FlightMode.GUIDED))
         if not self.state().armed:
             self._command("arm", self._backend.arm)
         self._command("takeoff", lambda: self._backend.takeoff(alt_m))
@@ -651,7 +649,7 @@ class FlightLink:
             time.sleep(0.05)
 
     def start_follow(self) -> None:
-        """Engage follow: PX4 streams setpoints first, then switches to OFFBOARD; ArduPilot switches to GUIDED.
+        """Engage follow: stream setpoints first, then switch to OFFBOARD (PX4) or GUIDED (ArduPilot).
 
         Requires an armed vehicle in the air. Raises CommandRejected (carrying the autopilot's answer) on refusal.
         Follow is never re-engaged after a pilot takeover unless the application calls this again.
@@ -676,8 +674,9 @@ class FlightLink:
             sent_before = self._setpoints_sent
         follow_mode = self._backend.follow_mode
         try:
-            if self._backend.autopilot == "px4":
-                self._wait_primed(sent_before)
+            # PX4 refuses OFFBOARD without a setpoint stream, MAVSDK refuses to start without one; ArduPilot
+            # ignores setpoints outside GUIDED, so streaming first is right for both.
+            self._wait_primed(sent_before)
             self._command(f"set {follow_mode}", lambda: self._backend.set_mode(follow_mode))
             if not self._wait_mode(follow_mode, self.config.mode_change_timeout_s):
                 raise LinkTimeout(

@@ -85,6 +85,7 @@ class PymavlinkBackend:
         self._target_component = 0
         self._heartbeat_seen = threading.Event()
         self._last_local_position_s = -math.inf
+        self._last_attitude_s = -math.inf
         self._last_global_position_s = -math.inf
         self._seen_extended_sys_state = False
         self._ekf_flags: int | None = None
@@ -172,6 +173,7 @@ class PymavlinkBackend:
     # -- receive -------------------------------------------------------------------------------------------
     def _read_loop(self) -> None:
         last_gcs_heartbeat = 0.0
+        last_request = self._clock()
         while not self._stop.is_set():
             conn = self._conn
             if conn is None:
@@ -180,6 +182,11 @@ class PymavlinkBackend:
             if now - last_gcs_heartbeat >= 1.0:
                 self._send_gcs_heartbeat()
                 last_gcs_heartbeat = now
+            if self._target_system and now - last_request >= 2.0 and self._needs_streams(now):
+                # Home is set only after the GPS fix; an ArduPilot that rebooted has forgotten our rates.
+                log.info("telemetry incomplete: asking again for message rates / home")
+                self._request_streams()
+                last_request = now
             try:
                 msg = conn.recv_match(blocking=True, timeout=0.05)
             except (OSError, ValueError) as exc:
@@ -228,6 +235,7 @@ class PymavlinkBackend:
         now = self._clock()
         st = None
         if mtype == "ATTITUDE":
+            self._last_attitude_s = now
             st = self._state.update(
                 roll_deg=math.degrees(msg.roll), pitch_deg=math.degrees(msg.pitch),
                 yaw_deg=math.degrees(msg.yaw) % 360.0,
@@ -274,6 +282,11 @@ class PymavlinkBackend:
         if st is not None and self._sink is not None:
             self._sink.on_state(st)
 
+    def _needs_streams(self, now: float) -> bool:
+        if not self._state.get().home_valid:
+            return True
+        return self.autopilot == "ardupilot" and now - self._last_attitude_s > 3.0
+
     def _position_ok(self, now: float) -> bool:
         return (now - self._last_local_position_s < _POSITION_STALE_S
                 and now - self._last_global_position_s < _POSITION_STALE_S)
@@ -284,7 +297,7 @@ class PymavlinkBackend:
             waiter = self._ack_waiters.get(command)
         if waiter is None:
             if result != mavlink.MAV_RESULT_ACCEPTED:
-                log.warning("%s answered %s", command_name(command), result_name(result))
+                log.debug("%s answered %s", command_name(command), result_name(result))
             return
         if result == mavlink.MAV_RESULT_IN_PROGRESS:
             waiter.in_progress = True
@@ -373,6 +386,8 @@ class PymavlinkBackend:
                               copter_mode_number(mode))
 
     def arm(self) -> None:
+        if self.autopilot == "ardupilot":  # ArduCopter takes off on NAV_TAKEOFF only in GUIDED
+            self.set_mode(FlightMode.GUIDED)
         self.command_long("arm", mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
 
     def takeoff(self, alt_m: float) -> None:

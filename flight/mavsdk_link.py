@@ -15,7 +15,7 @@ from typing import Any
 
 import mavsdk
 from mavsdk.plugins.action import Action, ActionError, ActionResult
-from mavsdk.plugins.mavlink_direct import MavlinkDirect
+from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkDirectError, MavlinkMessage
 from mavsdk.plugins.offboard import Offboard, OffboardError, OffboardResult, VelocityBodyYawspeed
 from mavsdk.plugins.telemetry import Telemetry, TelemetryError
 
@@ -24,6 +24,9 @@ from flight.types import CommandRejected, ConfigError, FlightLinkError, FlightMo
 
 log = logging.getLogger(__name__)
 
+_EKF_STATUS_REPORT_ID = 193
+_EKF_POS_HORIZ_ABS = 16  # EKF_STATUS_FLAGS
+_EKF_CONST_POS_MODE = 128
 _AUTOPILOTS = {"px4": mavsdk.Autopilot.PX4, "ardupilot": mavsdk.Autopilot.ARDUPILOT}
 # Results that mean "no answer" rather than "refused"
 _NO_ANSWER = {"TIMEOUT", "NO_SYSTEM", "CONNECTION_ERROR"}
@@ -91,6 +94,9 @@ class MavsdkBackend:
         self._heartbeat_seen = False
         self._health: Any = None
         self._target_system = 0
+        self._ekf_flags: int | None = None
+        self._ekf_gps_text = False
+        self._last_global_position_s = -math.inf
         self._closed = False
 
     # -- connection ----------------------------------------------------------------------------------------
@@ -123,6 +129,9 @@ class MavsdkBackend:
         self._direct.subscribe_message("HEARTBEAT", self._on_heartbeat)
         self._subscribe_telemetry()
         if self.autopilot == "ardupilot":
+            # MAVSDK's health flags stay false on ArduPilot: read the EKF report and STATUSTEXT ourselves.
+            self._direct.subscribe_message("EKF_STATUS_REPORT", self._on_ekf_status)
+            self._telemetry.subscribe_status_text(self._on_status_text)
             self._request_ardupilot_rates()
 
     def _subscribe_telemetry(self) -> None:
@@ -146,6 +155,22 @@ class MavsdkBackend:
                 getattr(self._telemetry, setter)(hz)
             except TelemetryError as exc:
                 log.warning("MAVSDK %s(%.1f) failed: %s", setter, hz, exc)
+        ekf_hz = float(rates.get("EKF_STATUS_REPORT", 0.0))
+        if ekf_hz > 0:
+            self._set_message_interval(_EKF_STATUS_REPORT_ID, ekf_hz)
+
+    def _set_message_interval(self, message_id: int, hz: float) -> None:
+        """MAV_CMD_SET_MESSAGE_INTERVAL for a message MAVSDK has no set_rate_* for (fire and forget)."""
+        command = {"target_system": self._target_system, "target_component": 1, "command": 511, "confirmation": 0,
+                   "param1": float(message_id), "param2": 1e6 / hz, "param3": 0.0, "param4": 0.0, "param5": 0.0,
+                   "param6": 0.0, "param7": 0.0}
+        message = MavlinkMessage(message_name="COMMAND_LONG", system_id=self._config.sysid,
+                                 component_id=self._config.compid, target_system_id=self._target_system,
+                                 target_component_id=1, fields_json=json.dumps(command))
+        try:
+            self._direct.send_message(message)
+        except MavlinkDirectError as exc:
+            log.warning("MAVSDK could not request message %d at %.1f Hz: %s", message_id, hz, exc)
 
     def close(self) -> None:
         if self._closed:
@@ -181,6 +206,18 @@ class MavsdkBackend:
             self._sink.on_heartbeat(st.time_s, mode)
             self._sink.on_state(st)
 
+    def _on_ekf_status(self, message: Any, _ud: Any) -> None:
+        if message.system_id != self._target_system:
+            return
+        try:
+            self._ekf_flags = int(json.loads(message.fields_json)["flags"])
+        except (ValueError, KeyError, TypeError) as exc:
+            log.debug("unreadable EKF_STATUS_REPORT: %s", exc)
+
+    def _on_status_text(self, status: Any, _ud: Any) -> None:
+        if "using GPS" in str(status.text):
+            self._ekf_gps_text = True
+
     def _on_position_velocity_ned(self, pv: Any, _ud: Any) -> None:
         p, v = pv.position, pv.velocity
         self._update(ned_position_m=(p.north_m, p.east_m, p.down_m), ned_velocity_m_s=(v.north_m_s, v.east_m_s, v.down_m_s))
@@ -189,6 +226,8 @@ class MavsdkBackend:
         self._update(roll_deg=e.roll_deg, pitch_deg=e.pitch_deg, yaw_deg=e.yaw_deg % 360.0)
 
     def _on_position(self, p: Any, _ud: Any) -> None:
+        if math.isfinite(p.latitude_deg) and math.isfinite(p.longitude_deg) and (p.latitude_deg or p.longitude_deg):
+            self._last_global_position_s = self._clock()
         self._update(relative_alt_m=p.relative_altitude_m)
 
     def _on_battery(self, b: Any, _ud: Any) -> None:
@@ -209,16 +248,28 @@ class MavsdkBackend:
         self._update(position_valid=bool(h.is_local_position_ok and h.is_global_position_ok))
 
     # -- LinkBackend ---------------------------------------------------------------------------------------
+    def _position_ok(self) -> bool:
+        h = self._health
+        if self.autopilot == "ardupilot":  # MAVSDK's health stays false there: a recent global position will do
+            st = self._state.get()
+            recent = self._clock() - self._last_global_position_s < 3.0
+            return recent and all(math.isfinite(v) for v in st.ned_position_m)
+        return bool(h is not None and h.is_local_position_ok and h.is_global_position_ok)
+
     def readiness(self) -> dict[str, bool]:
         h = self._health
         st = self._state.get()
         return {
             "heartbeat": self._heartbeat_seen,
-            "position": bool(h is not None and h.is_local_position_ok and h.is_global_position_ok),
+            "position": self._position_ok(),
             "home": bool((h is not None and h.is_home_position_ok) or st.home_valid),
         }
 
     def ekf_uses_gps(self) -> bool:
+        if self.autopilot == "ardupilot":
+            flags = self._ekf_flags
+            ekf_ok = flags is not None and bool(flags & _EKF_POS_HORIZ_ABS) and not flags & _EKF_CONST_POS_MODE
+            return ekf_ok or self._ekf_gps_text
         h = self._health
         return bool(h is not None and h.is_global_position_ok and h.is_home_position_ok)
 

@@ -1,6 +1,6 @@
 """The flight link against the simulated autopilot, per backend and the personalities it serves.
 
-mavsdk+px4, pymavlink+ardupilot and pymavlink+px4 on ephemeral loopback ports, with a 3x speed-up.
+mavsdk+px4, pymavlink+ardupilot, pymavlink+px4 (and mavsdk+ardupilot) on ephemeral loopback ports, with a 3x speed-up.
 """
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from flight.link import FlightLink, LinkConfig, connect
 from flight.sim.autopilot import SimAutopilot, SimConfig
 from flight.types import BadUrl, CommandRejected, ConfigError, FlightMode, LinkTimeout, VelocityBodyCmd
 
-COMBOS = [("mavsdk", "px4"), ("pymavlink", "ardupilot"), ("pymavlink", "px4")]
+COMBOS = [("mavsdk", "px4"), ("pymavlink", "ardupilot"), ("pymavlink", "px4"), ("mavsdk", "ardupilot")]
 IDS = [f"{b}-{a}" for b, a in COMBOS]
 SPEEDUP = 3.0
 TAKEOFF_ALT_M = 3.0
