@@ -5,6 +5,7 @@ The simulated autopilot runs in a child process so that the CPU time measured he
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import logging
 import math
@@ -61,7 +62,7 @@ def interval_stats(times_s: list[float], rate_hz: float) -> dict[str, float]:
     if len(times_s) < 2:
         return {"rate_hz": 0.0, "p50_ms": math.nan, "p99_ms": math.nan, "jitter_p50_ms": math.nan,
                 "jitter_p99_ms": math.nan}
-    intervals = [b - a for a, b in zip(times_s, times_s[1:])]
+    intervals = [b - a for a, b in itertools.pairwise(times_s)]
     nominal = 1.0 / rate_hz
     jitter = [abs(dt - nominal) for dt in intervals]
     span = times_s[-1] - times_s[0]

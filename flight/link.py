@@ -427,7 +427,7 @@ class FlightLink:
         if self._sender is not None:
             self._sender.start()
 
-    def __enter__(self) -> FlightLink:
+    def __enter__(self) -> FlightLink:  # noqa: PYI034 - no typing_extensions dependency
         return self
 
     def __exit__(self, exc_type: object, exc: object, tb: object) -> None:

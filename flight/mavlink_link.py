@@ -24,7 +24,14 @@ from flight.link import (
     decode_mode,
     px4_mode_numbers,
 )
-from flight.types import CommandRejected, ConfigError, FlightLinkError, FlightMode, LinkTimeout, VelocityBodyCmd
+from flight.types import (
+    CommandRejected,
+    ConfigError,
+    FlightLinkError,
+    FlightMode,
+    LinkTimeout,
+    VelocityBodyCmd,
+)
 
 log = logging.getLogger(__name__)
 mavlink = mavutil.mavlink

@@ -20,7 +20,14 @@ from mavsdk.plugins.offboard import Offboard, OffboardError, OffboardResult, Vel
 from mavsdk.plugins.telemetry import Telemetry, TelemetryError
 
 from flight.link import Endpoint, LinkConfig, StateAssembler, TelemetrySink, decode_mode
-from flight.types import CommandRejected, ConfigError, FlightLinkError, FlightMode, LinkTimeout, VelocityBodyCmd
+from flight.types import (
+    CommandRejected,
+    ConfigError,
+    FlightLinkError,
+    FlightMode,
+    LinkTimeout,
+    VelocityBodyCmd,
+)
 
 log = logging.getLogger(__name__)
 
@@ -336,4 +343,4 @@ class MavsdkBackend:
             _raise_for("takeoff", exc)
 
 
-__all__ = ["MavsdkBackend", "ActionResult", "OffboardResult"]
+__all__ = ["ActionResult", "MavsdkBackend", "OffboardResult"]

@@ -102,7 +102,7 @@ def test_nothing_is_sent_before_start_follow():
 
 
 def test_px4_streams_setpoints_before_switching_to_offboard():
-    link, backend, clock = make_link("px4", prime_setpoints=4)
+    link, backend, _clock = make_link("px4", prime_setpoints=4)
     link.start_follow()
     first_mode_change = backend.index(("set_mode", FlightMode.OFFBOARD))
     setpoints_before = [c for c in backend.calls[:first_mode_change] if c[0] == "setpoint"]
@@ -120,7 +120,7 @@ def test_ardupilot_switches_to_guided_and_streams_body_velocity():
 
 
 def test_stale_command_decays_to_zero_and_is_never_resent():
-    link, backend, clock = make_link(command_timeout_s=0.5)
+    link, _backend, clock = make_link(command_timeout_s=0.5)
     link.start_follow()
     link.send(VelocityBodyCmd(forward_m_s=3.0, yawspeed_deg_s=20.0))
     sent = [link.tick(clock.advance(0.05)) for _ in range(9)]  # 0.45 s: still fresh
@@ -135,7 +135,7 @@ def test_stale_command_decays_to_zero_and_is_never_resent():
 
 
 def test_commands_are_clamped_and_counted():
-    link, backend, clock = make_link(max_forward_m_s=4.0, max_backward_m_s=1.0, max_lateral_m_s=2.0,
+    link, _backend, clock = make_link(max_forward_m_s=4.0, max_backward_m_s=1.0, max_lateral_m_s=2.0,
                                      max_vertical_m_s=0.5, max_yawspeed_deg_s=30.0)
     link.start_follow()
     link.send(VelocityBodyCmd(forward_m_s=10.0, right_m_s=-5.0, down_m_s=2.0, yawspeed_deg_s=-90.0))
@@ -166,7 +166,7 @@ def test_pilot_takeover_stops_sending_and_never_reengages():
 
 
 def test_our_own_mode_changes_are_not_takeovers():
-    link, backend, clock = make_link("ardupilot", ardupilot_hold_mode="LOITER")
+    link, backend, _clock = make_link("ardupilot", ardupilot_hold_mode="LOITER")
     link.start_follow()
     link.request_action("rtl")
     assert not link.events.pilot_takeover.is_set()
@@ -220,18 +220,17 @@ def test_start_follow_refuses_on_the_ground():
 
 
 def test_exception_in_with_block_runs_the_safe_stop():
-    link, backend, clock = make_link()
-    with pytest.raises(RuntimeError):
-        with link:
-            link.start_follow()
-            link.send(VelocityBodyCmd(forward_m_s=2.0))
-            raise RuntimeError("application crashed")
+    link, backend, _clock = make_link()
+    with pytest.raises(RuntimeError), link:
+        link.start_follow()
+        link.send(VelocityBodyCmd(forward_m_s=2.0))
+        raise RuntimeError("application crashed")
     assert ("set_mode", FlightMode.HOLD) in backend.calls
     assert backend.calls[-1] == ("close",)
 
 
 def test_wait_ready_names_what_is_missing():
-    link, backend, clock = make_link()
+    link, backend, _clock = make_link()
     backend.ready["home"] = False
     with pytest.raises(LinkTimeout, match="home"):
         link.wait_ready(timeout_s=0.0)
