@@ -173,6 +173,7 @@ class Pipeline:
         self.commands_sent = 0
         self.max_abs_cmd = {"forward_m_s": 0.0, "right_m_s": 0.0, "down_m_s": 0.0, "yawspeed_deg_s": 0.0}
         self.follow_started_wall_s: float | None = None
+        self.follow_started_mission_s: float | None = None
         self.out_dir.mkdir(parents=True, exist_ok=True)
         (self.out_dir / "config.yaml").write_text(config.to_yaml(), encoding="utf-8")
         self.flog = FlightLog(self.out_dir / "log.jsonl")
@@ -260,6 +261,8 @@ class Pipeline:
             self._link_lost_handled = False
             self._stall_phase = ""
             self.follow_started_wall_s = self.follow_started_wall_s or time.monotonic()
+            if self.follow_started_mission_s is None:
+                self.follow_started_mission_s = self.clock()
             self.sm.to(S.FOLLOWING, reason)
 
     def stop_follow(self) -> None:
@@ -648,7 +651,6 @@ class Pipeline:
             if self.config.control.schedule == "fixed_rate":
                 self._control_thread = threading.Thread(target=self._control_loop, name="control", daemon=True)
                 self._control_thread.start()
-            follow_t0: float | None = None
             while not self._stop.is_set():
                 frame = self.source.mailbox.get(timeout_s=0.1)
                 if frame is None:
@@ -658,11 +660,10 @@ class Pipeline:
                     if self.config.control.schedule == "per_frame":
                         self.control_tick()  # no frames: stall handling still runs
                     self._flush_pending()
-                    continue
-                self.process_frame(frame)
-                if self.sm.state in (S.FOLLOWING, S.LOST) and follow_t0 is None:
-                    follow_t0 = frame.capture_time_s
-                if duration_s is not None and follow_t0 is not None and frame.capture_time_s - follow_t0 >= duration_s:
+                else:
+                    self.process_frame(frame)
+                t0 = self.follow_started_mission_s
+                if duration_s is not None and t0 is not None and self.clock() - t0 >= duration_s:
                     log.info("mission time %.1f s reached", duration_s)
                     break
             if self._error is not None:
