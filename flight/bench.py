@@ -24,7 +24,8 @@ from flight.types import FlightLinkError, VelocityBodyCmd
 
 log = logging.getLogger(__name__)
 
-COMBOS = ("mavsdk:px4", "pymavlink:ardupilot", "pymavlink:px4")
+COMBOS = ("mavsdk:px4", "pymavlink:ardupilot", "pymavlink:px4")  # the default runs
+ALLOWED_COMBOS = (*COMBOS, "mavsdk:ardupilot")
 
 
 @dataclass(frozen=True)
@@ -195,8 +196,8 @@ def link_main(argv: list[str]) -> int:
         parser.error(f"--rates={args.rates!r}: expected numbers like 20,50")
     combos = [c.strip() for c in args.combos.split(",") if c.strip()]
     for combo in combos:
-        if combo not in COMBOS:
-            parser.error(f"--combos: {combo!r} is not allowed; allowed {', '.join(COMBOS)}")
+        if combo not in ALLOWED_COMBOS:
+            parser.error(f"--combos: {combo!r} is not allowed; allowed {', '.join(ALLOWED_COMBOS)}")
     if not 1.0 <= args.seconds <= 3600.0:
         parser.error(f"--seconds={args.seconds} is out of range; allowed 1..3600")
     results = []

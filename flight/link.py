@@ -718,14 +718,14 @@ class FlightLink:
             if self._phase not in (_Phase.PRIMING, _Phase.FOLLOWING):
                 log.info("stop_follow: not following (%s); nothing to do", self._phase)
                 return
-        self._leave_follow(self._hold_mode(), "stop_follow")
+        self._leave_follow(self._hold_mode(), "stop_follow", override_pilot=False)
 
     def _hold_mode(self) -> str:
         return FlightMode.HOLD if self._backend.autopilot == "px4" else self.config.ardupilot_hold_mode
 
-    def _leave_follow(self, mode: str, why: str) -> None:
+    def _leave_follow(self, mode: str, why: str, override_pilot: bool) -> None:
         with self._lock:
-            if self._phase == _Phase.TAKEN_OVER:
+            if self._phase == _Phase.TAKEN_OVER and not override_pilot:
                 log.info("%s: the pilot has control; no mode change sent", why)
                 return
             was_streaming = self._phase in (_Phase.PRIMING, _Phase.FOLLOWING)
@@ -750,11 +750,14 @@ class FlightLink:
         log.info("%s: %s", why, mode)
 
     def request_action(self, action: str) -> None:
-        """Operator action: "hold" (= stop_follow), "rtl" or "land". Leaves follow first; CommandRejected on refusal."""
+        """Operator action: "hold", "rtl" or "land". Leaves follow first (zero velocity), then changes mode.
+
+        An explicit operator request is sent even after a pilot takeover. CommandRejected on refusal.
+        """
         modes = {"hold": self._hold_mode(), "rtl": FlightMode.RTL, "land": FlightMode.LAND}
         if action not in modes:
             raise ConfigError(f"request_action: action={action!r} is not allowed; allowed {sorted(modes)}")
-        self._leave_follow(modes[action], f"request_action({action})")
+        self._leave_follow(modes[action], f"request_action({action})", override_pilot=True)
 
     def stats(self) -> dict[str, Any]:
         """Counters of the sender: setpoints_sent, clamped, stale_decays, last_send_time_s, rate_hz, ..."""

@@ -10,7 +10,7 @@ import time
 import pytest
 
 from flight.link import FlightLink, LinkConfig
-from flight.types import CommandRejected, FlightMode, LinkTimeout, VehicleState, VelocityBodyCmd
+from flight.types import CommandRejected, ConfigError, FlightMode, LinkTimeout, VehicleState, VelocityBodyCmd
 
 
 class FakeClock:
@@ -250,3 +250,15 @@ def test_sender_thread_streams_at_the_configured_rate():
         assert 35.0 < rate < 55.0  # generous: the test machine is loaded
     finally:
         link.close()
+
+
+def test_operator_action_is_sent_even_after_a_takeover():
+    link, backend, clock = make_link()
+    link.start_follow()
+    backend.heartbeat(FlightMode.POSCTL)
+    assert link.events.pilot_takeover.is_set()
+    link.request_action("land")
+    assert backend.calls[-2:] == [("set_mode", FlightMode.LAND), ("stop_setpoints",)]
+    assert all(c[0] != "setpoint" for c in backend.calls[backend.index(("set_mode", FlightMode.LAND)):])
+    with pytest.raises(ConfigError, match="'hold', 'land', 'rtl'"):
+        link.request_action("flip")
