@@ -162,6 +162,7 @@ class CameraComponent:
         )
         self._mode = mav2.CAMERA_TRACKING_MODE_NONE
         self._point_radius_norm = _NAN
+        self._follow_pending = False
 
     # --- links ------------------------------------------------------------------------------------------------
     def _encoder(self, send: Callable[[bytes], None]) -> mav2.MAVLink:
@@ -381,6 +382,9 @@ class CameraComponent:
                      reply.result, reply.text)
         if after is not None:
             after(link)
+        if self._follow_pending:
+            self._follow_pending = False
+            self._start_thread(self._follow_when_locked, "gcs-follow-on-track", self._links_snapshot())
 
     # --- commands ---------------------------------------------------------------------------------------------
     def _dispatch(self, command: int, msg: object) -> tuple[Reply | None, Callable[[_Link], None] | None]:
@@ -459,7 +463,8 @@ class CameraComponent:
         log.info("camera component: target selected %s (mode %d)", tuple(round(v, 4) for v in box_norm), mode)
         if self._cfg.follow_on_track:
             # the pipeline locks on at its next frame: engage follow from a helper thread once it has
-            self._start_thread(self._follow_when_locked, "gcs-follow-on-track", self._links_snapshot())
+            # (started after the ACK went out, so the pilot sees ACK first, then any follow problem)
+            self._follow_pending = True
             return Reply(mav2.MAV_RESULT_ACCEPTED, 0, "tracking; follow starts at lock-on")
         return Reply(mav2.MAV_RESULT_ACCEPTED)
 
