@@ -221,8 +221,11 @@ class Trainer:
         if not batches:
             return iter(())
         workers = self.cfg.data.workers
+        # its own generator: creating an iterator draws a seed, which must not consume the global RNG
+        # (the Gumbel noise and dropout use it), or a resumed run would diverge
+        gen = torch.Generator().manual_seed(self.cfg.seed * 1000 + self.state.epoch)
         return iter(torch.utils.data.DataLoader(self.dataset, batch_sampler=batches, collate_fn=_collate,
-                                                num_workers=workers, persistent_workers=False,
+                                                num_workers=workers, persistent_workers=False, generator=gen,
                                                 prefetch_factor=2 if workers else None))
 
     # -- checkpoints ------------------------------------------------------------------------------------------
@@ -294,6 +297,8 @@ class Trainer:
     def train_step(self, net: torch.nn.Module, batch: dict[str, torch.Tensor]) -> tuple[bool, dict[str, float]]:
         """Forward, backward, clip and step; returns (stepped, loss terms). Skips a non-finite / huge loss."""
         batch = {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
+        # BatchNorm statistics move in the forward pass: keep a copy so that a skipped step changes nothing
+        buffers = {k: b.detach().clone() for k, b in self.model.named_buffers()}
         with self._autocast():
             out = net(batch["template"], batch["search"])
         losses = sgdvit_loss(out, batch)
@@ -315,6 +320,9 @@ class Trainer:
             self.optimizer.step()
         else:
             self.optimizer.zero_grad(set_to_none=True)
+            with torch.no_grad():
+                for k, b in self.model.named_buffers():
+                    b.copy_(buffers[k])
         terms = {k: float(v.detach()) for k, v in losses.items()}
         terms["grad_norm"] = float(grad_norm)
         return ok, terms
