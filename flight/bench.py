@@ -168,6 +168,70 @@ def run_one(backend: str, autopilot: str, rate_hz: float, seconds: float) -> Lin
     )
 
 
+@dataclass(frozen=True)
+class LinkEventsResult:
+    """Detection latencies of one (backend, autopilot) over `repeats` injected faults (in-process simulator)."""
+
+    backend: str
+    autopilot: str
+    repeats: int
+    takeover_detect_ms_median: float  # pilot mode change in the simulator -> events.pilot_takeover set
+    takeover_detect_ms_max: float
+    setpoints_after_takeover: int  # reaching the vehicle later than 50 ms after detection, all repeats
+    link_loss_s: float
+    link_loss_detect_s_median: float  # last HEARTBEAT -> events.link_lost set (should be ~link_loss_s)
+    link_loss_detect_s_max: float
+
+
+_PILOT_MODE = {"px4": "POSCTL", "ardupilot": "LOITER"}
+
+
+def run_events(backend: str, autopilot: str, repeats: int, link_loss_s: float = 1.0) -> LinkEventsResult:
+    """Inject pilot takeovers and link drops into an in-process simulator and time their detection."""
+    from flight.sim.autopilot import SimAutopilot, SimConfig
+
+    takeover_ms: list[float] = []
+    late = 0
+    loss_s: list[float] = []
+    sim = SimAutopilot(SimConfig(autopilot=autopilot, speedup=3.0, boot_delay_s=0.2, ekf_gps_delay_s=0.6)).start()
+    try:
+        with connect(sim.url(backend=backend), autopilot=autopilot, backend=backend, connect_timeout_s=10.0,
+                     link_loss_s=link_loss_s) as link:
+            link.wait_ready(20.0)
+            link.arm_and_takeoff(3.0, timeout_s=30.0)
+            for _ in range(repeats):
+                link.start_follow()
+                time.sleep(0.3)
+                t_change = time.monotonic()
+                sim.pilot_mode_change(_PILOT_MODE[autopilot])
+                if not link.events.pilot_takeover.wait(2.0):
+                    raise FlightLinkError(f"{backend}/{autopilot}: takeover not detected within 2 s")
+                t_detect = time.monotonic()
+                takeover_ms.append(1e3 * (t_detect - t_change))
+                time.sleep(0.5)
+                late += sum(1 for r in sim.setpoints if r.wall_time_s > t_detect + 0.05)
+            for _ in range(repeats):
+                link.start_follow()
+                time.sleep(0.3)
+                sim.drop_link(link_loss_s + 0.8)
+                if not link.events.link_lost.wait(link_loss_s + 2.0):
+                    raise FlightLinkError(f"{backend}/{autopilot}: link loss not detected")
+                loss_s.append(time.monotonic() - float(link.stats()["last_heartbeat_s"]))
+                deadline = time.monotonic() + 5.0
+                while link.events.link_lost.is_set() and time.monotonic() < deadline:
+                    time.sleep(0.05)
+                time.sleep(0.3)  # PX4 has left OFFBOARD meanwhile (no setpoints arrived): a takeover
+                link.stop_follow()
+    finally:
+        sim.stop()
+    return LinkEventsResult(
+        backend=backend, autopilot=autopilot, repeats=repeats,
+        takeover_detect_ms_median=statistics.median(takeover_ms), takeover_detect_ms_max=max(takeover_ms),
+        setpoints_after_takeover=late, link_loss_s=link_loss_s,
+        link_loss_detect_s_median=statistics.median(loss_s), link_loss_detect_s_max=max(loss_s),
+    )
+
+
 def _format(results: list[LinkBenchResult]) -> str:
     head = (f"{'backend':<10} {'autopilot':<10} {'rate':>5} {'achieved':>9} {'int p50':>8} {'int p99':>8} "
             f"{'jit p50':>8} {'jit p99':>8} {'recv Hz':>8} {'recv p99':>9} {'CPU':>6}")
@@ -189,6 +253,8 @@ def link_main(argv: list[str]) -> int:
     parser.add_argument("--combos", default=",".join(COMBOS),
                         help=f"backend:autopilot pairs, comma-separated (default {','.join(COMBOS)})")
     parser.add_argument("--json", action="store_true", help="print the results as JSON")
+    parser.add_argument("--events", type=int, default=0, metavar="N",
+                        help="instead of the rate runs: time N pilot takeovers and N link drops per backend")
     args = parser.parse_args(argv)
     try:
         rates = [float(r) for r in args.rates.split(",") if r.strip()]
@@ -200,13 +266,27 @@ def link_main(argv: list[str]) -> int:
             parser.error(f"--combos: {combo!r} is not allowed; allowed {', '.join(ALLOWED_COMBOS)}")
     if not 1.0 <= args.seconds <= 3600.0:
         parser.error(f"--seconds={args.seconds} is out of range; allowed 1..3600")
+    machine = {"machine": platform.node(), "cpus": os.cpu_count(), "python": platform.python_version()}
+    if args.events:
+        if not 1 <= args.events <= 100:
+            parser.error(f"--events={args.events} is out of range; allowed 1..100")
+        events = [run_events(*combo.split(":"), repeats=args.events) for combo in combos]
+        if args.json:
+            print(json.dumps({"machine": machine, "events": [asdict(e) for e in events]}, indent=2))
+        else:
+            print(f"machine: {machine['machine']} ({machine['cpus']} CPUs)")
+            for e in events:
+                print(f"{e.backend:<10} {e.autopilot:<10} takeover detect median {e.takeover_detect_ms_median:6.1f} ms "
+                      f"max {e.takeover_detect_ms_max:6.1f} ms, setpoints after {e.setpoints_after_takeover}; "
+                      f"link loss ({e.link_loss_s:.1f} s) detect median {e.link_loss_detect_s_median:.2f} s "
+                      f"max {e.link_loss_detect_s_max:.2f} s")
+        return 0
     results = []
     for combo in combos:
         backend, autopilot = combo.split(":")
         for rate in rates:
             log.info("bench link: %s/%s at %.0f Hz for %.0f s", backend, autopilot, rate, args.seconds)
             results.append(run_one(backend, autopilot, rate, args.seconds))
-    machine = {"machine": platform.node(), "cpus": os.cpu_count(), "python": platform.python_version()}
     if args.json:
         print(json.dumps({"machine": machine, "results": [asdict(r) for r in results]}, indent=2))
     else:
