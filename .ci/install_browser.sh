@@ -2,7 +2,7 @@
 # Installs what the web operator-page browser test needs: Debian's chromium (apt-get) and the Python
 # playwright package in the active venv. Idempotent: quiet and instant when both are already present.
 set -euo pipefail
-PYTHON="${PYTHON:-python}"
+PYTHON="${PYTHON:-python3}"
 if [ -n "${VIRTUAL_ENV:-}" ] && [ -x "$VIRTUAL_ENV/bin/python" ]; then PYTHON="$VIRTUAL_ENV/bin/python"; fi
 
 if [ ! -x /usr/bin/chromium ]; then

@@ -30,7 +30,10 @@ CAMERA_INFORMATION_ID = mav2.MAVLINK_MSG_ID_CAMERA_INFORMATION  # 259
 TRACKING_STATUS_ID = mav2.MAVLINK_MSG_ID_CAMERA_TRACKING_IMAGE_STATUS  # 275
 VIDEO_STREAM_INFORMATION_ID = mav2.MAVLINK_MSG_ID_VIDEO_STREAM_INFORMATION  # 269
 HEARTBEAT_ID = mav2.MAVLINK_MSG_ID_HEARTBEAT
-CAMERA_MESSAGE_IDS = (CAMERA_INFORMATION_ID, TRACKING_STATUS_ID, VIDEO_STREAM_INFORMATION_ID)
+CAMERA_SETTINGS_ID = mav2.MAVLINK_MSG_ID_CAMERA_SETTINGS  # 260: QGroundControl asks for these two at discovery
+CAMERA_CAPTURE_STATUS_ID = mav2.MAVLINK_MSG_ID_CAMERA_CAPTURE_STATUS  # 262
+CAMERA_MESSAGE_IDS = (CAMERA_INFORMATION_ID, TRACKING_STATUS_ID, VIDEO_STREAM_INFORMATION_ID, CAMERA_SETTINGS_ID,
+                      CAMERA_CAPTURE_STATUS_ID)
 TRACKING_FLAGS = mav2.CAMERA_CAP_FLAGS_HAS_TRACKING_RECTANGLE | mav2.CAMERA_CAP_FLAGS_HAS_TRACKING_POINT
 ACTIVE_STATES = ("TRACKING", "FOLLOWING", "LOST")
 MAX_PEERS_PER_LINK = 32
@@ -39,6 +42,8 @@ _TRACK_COMMANDS = (
     mav2.MAV_CMD_CAMERA_TRACK_POINT,
     mav2.MAV_CMD_CAMERA_STOP_TRACKING,
     mav2.MAV_CMD_REQUEST_CAMERA_INFORMATION,
+    mav2.MAV_CMD_REQUEST_CAMERA_SETTINGS,
+    mav2.MAV_CMD_REQUEST_CAMERA_CAPTURE_STATUS,
 )
 _GENERIC_COMMANDS = (mav2.MAV_CMD_SET_MESSAGE_INTERVAL, mav2.MAV_CMD_REQUEST_MESSAGE)
 _NAN = float("nan")
@@ -411,6 +416,10 @@ class CameraComponent:
             if p[0] == 0.0:
                 return Reply(mav2.MAV_RESULT_ACCEPTED), None
             return Reply(mav2.MAV_RESULT_DENIED, 1, "camera info: param1 must be 0 or 1"), None
+        if command == mav2.MAV_CMD_REQUEST_CAMERA_SETTINGS:
+            return Reply(mav2.MAV_RESULT_ACCEPTED), self._send_camera_settings
+        if command == mav2.MAV_CMD_REQUEST_CAMERA_CAPTURE_STATUS:
+            return Reply(mav2.MAV_RESULT_ACCEPTED), self._send_capture_status
         if command == mav2.MAV_CMD_REQUEST_MESSAGE:
             return self._request_message(p[0])
         if command == mav2.MAV_CMD_SET_MESSAGE_INTERVAL:
@@ -510,6 +519,8 @@ class CameraComponent:
             CAMERA_INFORMATION_ID: self._send_camera_information,
             TRACKING_STATUS_ID: self._send_tracking_status,
             HEARTBEAT_ID: self._send_heartbeat,
+            CAMERA_SETTINGS_ID: self._send_camera_settings,
+            CAMERA_CAPTURE_STATUS_ID: self._send_capture_status,
         }
         if self._video_stream is not None:
             senders[VIDEO_STREAM_INFORMATION_ID] = self._send_video_stream_information
@@ -560,6 +571,14 @@ class CameraComponent:
                 list(self._cfg.model_name.encode("ascii", "replace")[:32].ljust(32, b"\0")),
                 0, _NAN, _NAN, _NAN, width_px & 0xFFFF, height_px & 0xFFFF, 0, flags, 0, b"", 0, 0,
             )
+
+    def _send_camera_settings(self, link: _Link) -> None:
+        with self._lock:  # a video camera without zoom or focus control
+            link.encoder.camera_settings_send(self._time_boot_ms(), mav2.CAMERA_MODE_VIDEO, _NAN, _NAN)
+
+    def _send_capture_status(self, link: _Link) -> None:
+        with self._lock:  # never capturing: the application records on its own
+            link.encoder.camera_capture_status_send(self._time_boot_ms(), 0, 0, 0.0, 0, _NAN, 0)
 
     def _send_video_stream_information(self, link: _Link) -> None:
         info = self._video_stream

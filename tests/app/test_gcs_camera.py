@@ -62,6 +62,18 @@ def test_heartbeat_and_camera_information_advertise_tracking(rig) -> None:
     assert client.wait_for(lambda x: x.get_type() == "CAMERA_INFORMATION", 3.0) is not None
 
 
+def test_qgroundcontrol_discovery_requests_are_answered(rig) -> None:
+    _, _, client = rig
+    for command, message in ((m.MAV_CMD_REQUEST_CAMERA_SETTINGS, "CAMERA_SETTINGS"),
+                             (m.MAV_CMD_REQUEST_CAMERA_CAPTURE_STATUS, "CAMERA_CAPTURE_STATUS")):
+        client.command(command, 1)
+        assert client.wait_ack(command).result == m.MAV_RESULT_ACCEPTED
+        assert client.wait_for(lambda x, name=message: x.get_type() == name, 3.0) is not None
+    client.command(m.MAV_CMD_REQUEST_MESSAGE, m.MAVLINK_MSG_ID_STORAGE_INFORMATION)
+    ack = client.wait_ack(m.MAV_CMD_REQUEST_MESSAGE)
+    assert ack.result == m.MAV_RESULT_DENIED and ack.result_param2 == 1
+
+
 def test_track_rectangle_selects_and_status_reports_the_box(rig) -> None:
     control, _, client = rig
     client.track_rectangle(0.25, 0.5, 0.5, 0.75)
