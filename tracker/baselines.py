@@ -2,6 +2,7 @@
 
 `make_tracker("sgdvit" | "nano" | "mil", **kwargs)` is how the app and the evaluation toolkit build any tracker.
 """
+
 from __future__ import annotations
 
 import logging
@@ -24,8 +25,8 @@ TRACKER_NAMES = ("sgdvit", "nano", "mil")
 
 def _int_rect(box: BoxXYWH, frame_hw: tuple[int, int]) -> tuple[int, int, int, int]:
     """OpenCV trackers take an integer rect; keep it at least 1 px."""
-    x, y = int(round(box.x)), int(round(box.y))
-    w, h = max(1, int(round(box.w))), max(1, int(round(box.h)))
+    x, y = round(box.x), round(box.y)
+    w, h = max(1, round(box.w)), max(1, round(box.h))
     return x, y, w, h
 
 
@@ -39,13 +40,15 @@ class _OpenCVTracker:
         self._frame_hw: tuple[int, int] | None = None
         self._frame_index = 0
 
-    def _create(self) -> "cv2.Tracker":  # pragma: no cover - overridden
+    def _create(self) -> cv2.Tracker:  # pragma: no cover - overridden
         raise NotImplementedError
 
     def _score(self, ok: bool) -> float:  # pragma: no cover - overridden
         raise NotImplementedError
 
-    def initialize(self, frame_bgr: np.ndarray, box_xywh: "BoxXYWH | tuple[float, float, float, float]") -> None:
+    def initialize(
+        self, frame_bgr: np.ndarray, box_xywh: BoxXYWH | tuple[float, float, float, float]
+    ) -> None:
         frame = check_frame(frame_bgr)
         box = check_box(box_xywh, frame.shape[:2])
         self._impl = self._create()
@@ -62,7 +65,9 @@ class _OpenCVTracker:
         values = [float(v) for v in rect]
         score = self._score(bool(ok))
         if not np.all(np.isfinite(values)) or values[2] <= 0 or values[3] <= 0:
-            return TrackResult(None, score, self._frame_index, timestamp_s, ok=False, reason="no box from OpenCV")
+            return TrackResult(
+                None, score, self._frame_index, timestamp_s, ok=False, reason="no box from OpenCV"
+            )
         return TrackResult(BoxXYWH(*values), score, self._frame_index, timestamp_s)
 
 
@@ -98,7 +103,7 @@ class NanoTracker(_OpenCVTracker):
         self._params.neckhead = str(folder / NANO_HEAD_FILE)
         self.model_dir = folder
 
-    def _create(self) -> "cv2.Tracker":
+    def _create(self) -> cv2.Tracker:
         try:
             return cv2.TrackerNano_create(self._params)
         except cv2.error as exc:
@@ -122,7 +127,7 @@ class MILTracker(_OpenCVTracker):
         super().__init__()
         self.seed = seed
 
-    def _create(self) -> "cv2.Tracker":
+    def _create(self) -> cv2.Tracker:
         cv2.setRNGSeed(self.seed)
         return cv2.TrackerMIL_create()
 

@@ -2,6 +2,7 @@
 
 Strict: unknown keys and out-of-range values raise `TrackerConfigError` naming the key, value and allowed range.
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
@@ -50,11 +51,13 @@ class SGDViTTrackerConfig:
                 raise TrackerConfigError(f"{f.name}={value} is out of range; allowed [{lo}, {hi}]")
 
     @classmethod
-    def from_kwargs(cls, **kwargs: Any) -> "SGDViTTrackerConfig":
+    def from_kwargs(cls, **kwargs: Any) -> SGDViTTrackerConfig:
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(kwargs) - known)
         if unknown:
-            raise TrackerConfigError(f"unknown SGDViT tracker hyper-parameters {unknown}; allowed: {sorted(known)}")
+            raise TrackerConfigError(
+                f"unknown SGDViT tracker hyper-parameters {unknown}; allowed: {sorted(known)}"
+            )
         return cls(**kwargs)
 
     def to_dict(self) -> dict[str, float]:

@@ -4,6 +4,7 @@ Pre/post-processing follows the reference tracker (facts section 4): context-0.5
 287 search crop (one cv2.warpAffine into a preallocated buffer), fused score, scale/ratio penalty, cosine window,
 size learning rate, box decode and clipping to the frame.
 """
+
 from __future__ import annotations
 
 import logging
@@ -36,7 +37,12 @@ def _sz(w: np.ndarray | float, h: np.ndarray | float) -> np.ndarray | float:
 
 
 def crop_affine(
-    frame: np.ndarray, center_xy: tuple[float, float], crop_px: float, out_px: int, fill: tuple[float, ...], dst: np.ndarray
+    frame: np.ndarray,
+    center_xy: tuple[float, float],
+    crop_px: float,
+    out_px: int,
+    fill: tuple[float, ...],
+    dst: np.ndarray,
 ) -> np.ndarray:
     """Square crop of side round(crop_px) around `center_xy`, resized to out_px, in one warpAffine into `dst`.
 
@@ -116,7 +122,9 @@ class SGDViTTracker:
             from tracker.model import bf16_supported
 
             if not bf16_supported():
-                logger.warning("bf16 requested but this CPU has no native bf16 (AMX / AVX512-BF16); using fp32")
+                logger.warning(
+                    "bf16 requested but this CPU has no native bf16 (AMX / AVX512-BF16); using fp32"
+                )
                 precision = "fp32"
         self.precision = precision
         self.dtype = torch.bfloat16 if precision == "bf16" else torch.float32
@@ -127,7 +135,9 @@ class SGDViTTracker:
         self.search_px = int(getattr(cfg, "search_size_px", 287))
         self._z_buf = np.empty((self.template_px, self.template_px, 3), np.uint8)
         self._x_buf = np.empty((self.search_px, self.search_px, 3), np.uint8)
-        self._x_tensor = torch.empty((1, 3, self.search_px, self.search_px), dtype=self.dtype, device=self.device)
+        self._x_tensor = torch.empty(
+            (1, 3, self.search_px, self.search_px), dtype=self.dtype, device=self.device
+        )
         self._grid_n = 0
         self._zf: object | None = None
         self._frame_hw: tuple[int, int] | None = None
@@ -150,7 +160,9 @@ class SGDViTTracker:
         return math.sqrt((w + pad) * (h + pad))
 
     # -- protocol ----------------------------------------------------------------------------------------------
-    def initialize(self, frame_bgr: np.ndarray, box_xywh: "BoxXYWH | tuple[float, float, float, float]") -> None:
+    def initialize(
+        self, frame_bgr: np.ndarray, box_xywh: BoxXYWH | tuple[float, float, float, float]
+    ) -> None:
         """Start tracking the object in `box_xywh` (pixels, top-left + size) of this frame."""
         frame = check_frame(frame_bgr)
         box = check_box(box_xywh, frame.shape[:2])
@@ -159,7 +171,12 @@ class SGDViTTracker:
         self._channel_mean = tuple(float(v) for v in frame.reshape(-1, 3).mean(axis=0))
         self._s_z0 = float(round(self._context_size(box.w, box.h)))
         crop_affine(frame, tuple(self._center), self._s_z0, self.template_px, self._channel_mean, self._z_buf)
-        z = torch.from_numpy(self._z_buf).permute(2, 0, 1).unsqueeze(0).to(device=self.device, dtype=self.dtype)
+        z = (
+            torch.from_numpy(self._z_buf)
+            .permute(2, 0, 1)
+            .unsqueeze(0)
+            .to(device=self.device, dtype=self.dtype)
+        )
         with torch.inference_mode():
             self._zf = self.model.template_features(z)
         self._frame_hw = frame.shape[:2]
@@ -180,7 +197,9 @@ class SGDViTTracker:
             s_z = self._context_size(w, h)
         scale_z = self.template_px / s_z
         s_x = s_z * self.search_px / self.template_px
-        crop_affine(frame, (self._center[0], self._center[1]), s_x, self.search_px, self._channel_mean, self._x_buf)
+        crop_affine(
+            frame, (self._center[0], self._center[1]), s_x, self.search_px, self._channel_mean, self._x_buf
+        )
         self._x_tensor.copy_(torch.from_numpy(self._x_buf).permute(2, 0, 1).unsqueeze(0))
         with torch.inference_mode():
             out = self.model.track_features(self._zf, self._x_tensor)
@@ -189,7 +208,9 @@ class SGDViTTracker:
             cls2 = out["cls2"][0].float().cpu().numpy()
         if not (np.isfinite(loc).all() and np.isfinite(cls1).all() and np.isfinite(cls2).all()):
             logger.warning("frame %d: non-finite network output; reporting a failed frame", self._frame_index)
-            return TrackResult(None, 0.0, self._frame_index, timestamp_s, ok=False, reason="non-finite network output")
+            return TrackResult(
+                None, 0.0, self._frame_index, timestamp_s, ok=False, reason="non-finite network output"
+            )
         return self._postprocess(loc, cls1, cls2, scale_z, timestamp_s)
 
     def _postprocess(
@@ -218,7 +239,9 @@ class SGDViTTracker:
             s_c = _change(_sz(pred_w, pred_h) / _sz(self._size[0] * scale_z, self._size[1] * scale_z))
             r_c = _change((self._size[0] / self._size[1]) / (pred_w / pred_h))
             penalty = np.exp(-(r_c * s_c - 1.0) * cfg.penalty_k)
-        penalty = np.where(np.isfinite(penalty), penalty, 0.0)  # degenerate (<= 0 size) cells are never picked
+        penalty = np.where(
+            np.isfinite(penalty), penalty, 0.0
+        )  # degenerate (<= 0 size) cells are never picked
         pscore = penalty * score * (1.0 - cfg.window_influence) + self._window * cfg.window_influence
         best = int(np.argmax(pscore))
 
@@ -237,6 +260,8 @@ class SGDViTTracker:
         self._center = np.array([cx, cy])
         self._size = np.array([new_w, new_h])
         self.last_raw_score = float(score[best])
-        confidence = 0.5 * (float(p_fg[best]) + 1.0 / (1.0 + math.exp(-float(np.clip(logit2[best], -60, 60)))))
+        confidence = 0.5 * (
+            float(p_fg[best]) + 1.0 / (1.0 + math.exp(-float(np.clip(logit2[best], -60, 60))))
+        )
         box = BoxXYWH(cx - new_w / 2.0, cy - new_h / 2.0, new_w, new_h)
         return TrackResult(box, confidence, self._frame_index, timestamp_s)

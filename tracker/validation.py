@@ -2,6 +2,7 @@
 
 Each check raises `TrackerError` with a message that says what was wrong and what was expected.
 """
+
 from __future__ import annotations
 
 import math

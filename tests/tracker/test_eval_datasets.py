@@ -1,4 +1,5 @@
 """Dataset-layout readers on small fake layouts: OTB folder, UAV123@10fps (configSeqs), DTB70, UAVTrack112."""
+
 from __future__ import annotations
 
 from pathlib import Path

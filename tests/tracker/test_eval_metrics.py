@@ -1,4 +1,5 @@
 """Hand-computed cases for the OPE metrics, including the toolkit's invalid-ground-truth conventions."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -18,7 +19,11 @@ from tracker.eval.metrics import (
 
 
 def test_threshold_grids_match_toolkit():
-    assert len(SUCCESS_THRESHOLDS) == 21 and SUCCESS_THRESHOLDS[0] == 0 and SUCCESS_THRESHOLDS[-1] == pytest.approx(1.0)
+    assert (
+        len(SUCCESS_THRESHOLDS) == 21
+        and SUCCESS_THRESHOLDS[0] == 0
+        and SUCCESS_THRESHOLDS[-1] == pytest.approx(1.0)
+    )
     assert len(PRECISION_THRESHOLDS_PX) == 51 and PRECISION_THRESHOLDS_PX[20] == 20
 
 

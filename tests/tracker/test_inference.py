@@ -1,4 +1,5 @@
 """SGDViTTracker pre/post-processing with a fake network, bad-input errors, NaN handling, checkpoints."""
+
 from __future__ import annotations
 
 import logging
@@ -70,7 +71,9 @@ def _reference_crop(img: np.ndarray, center, original_sz: float, model_sz: int, 
     return cv2.resize(patch, (model_sz, model_sz))
 
 
-@pytest.mark.parametrize("center,size", [((160.0, 120.0), 100.4), ((10.0, 230.0), 287.0), ((300.5, 5.2), 57.0)])
+@pytest.mark.parametrize(
+    "center,size", [((160.0, 120.0), 100.4), ((10.0, 230.0), 287.0), ((300.5, 5.2), 57.0)]
+)
 def test_warp_crop_matches_pad_slice_resize(center, size):
     img = cv2.GaussianBlur(_frame(1), (7, 7), 2)  # smooth so bilinear rounding differences stay tiny
     fill = tuple(float(v) for v in img.reshape(-1, 3).mean(axis=0))
@@ -194,7 +197,9 @@ def test_reinitialize_restarts_frame_index():
 def test_hyperparameters_are_strict():
     with pytest.raises(TrackerConfigError, match="unknown SGDViT tracker hyper-parameters"):
         _tracker(windw_influence=0.3)
-    with pytest.raises(TrackerConfigError, match=r"window_influence=1.5 is out of range; allowed \[0.0, 1.0\]"):
+    with pytest.raises(
+        TrackerConfigError, match=r"window_influence=1.5 is out of range; allowed \[0.0, 1.0\]"
+    ):
         _tracker(window_influence=1.5)
     with pytest.raises(TrackerError, match="precision"):
         SGDViTTracker(model=FakeNet(), precision="fp16")

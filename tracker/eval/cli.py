@@ -2,6 +2,7 @@
 
 Writes per-sequence result files (pysot layout), a JSON summary, and success / precision plots under --out.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -23,9 +24,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dataset", required=True, type=Path, help="dataset folder")
     p.add_argument("--format", default="auto", choices=FORMATS, help="dataset layout (default: auto-detect)")
     p.add_argument(
-        "--tracker", action="append", choices=("sgdvit", "nano", "mil"), help="tracker to evaluate (repeatable)"
+        "--tracker",
+        action="append",
+        choices=("sgdvit", "nano", "mil"),
+        help="tracker to evaluate (repeatable)",
     )
-    p.add_argument("--checkpoint", type=Path, help="SGDViT weights (default: tracker/weights/sgdvit_default.safetensors)")
+    p.add_argument(
+        "--checkpoint", type=Path, help="SGDViT weights (default: tracker/weights/sgdvit_default.safetensors)"
+    )
     p.add_argument("--precision", default="bf16", choices=("bf16", "fp32"), help="SGDViT compute precision")
     p.add_argument("--device", default="cpu", help="SGDViT torch device (default cpu)")
     p.add_argument("--nano-model", type=Path, help="NanoTrack ONNX folder (default: $FOLLOWME_NANO_MODEL)")
@@ -97,7 +103,10 @@ def main(argv: list[str]) -> int:
     attrs = sorted({a for r in reports.values() for a in r.by_attribute})
     for a in attrs:
         plots += plot_all(
-            {k: r.by_attribute[a] for k, r in reports.items() if a in r.by_attribute}, out / "attributes", dataset_name, a
+            {k: r.by_attribute[a] for k, r in reports.items() if a in r.by_attribute},
+            out / "attributes",
+            dataset_name,
+            a,
         )
     print(format_table(summary))
     print(f"\nresults, summary.json and {len(plots)} plots in {out}")

@@ -3,6 +3,7 @@
 Each reader returns `Sequence`s (frame paths, ground truth, attributes). A layout that does not match raises
 `DatasetError` naming the offending file (and line, for annotation files).
 """
+
 from __future__ import annotations
 
 import logging
@@ -76,7 +77,9 @@ def read_attributes(path: Path, names: tuple[str, ...]) -> tuple[str, ...]:
     text = Path(path).read_text(encoding="utf-8", errors="replace").strip()
     parts = [p for p in re.split(r"[,\s]+", text) if p]
     if len(parts) != len(names):
-        raise DatasetError(f"{path}:1: expected {len(names)} attribute flags ({','.join(names)}), got {len(parts)}")
+        raise DatasetError(
+            f"{path}:1: expected {len(names)} attribute flags ({','.join(names)}), got {len(parts)}"
+        )
     flags = []
     for p in parts:
         try:
@@ -222,7 +225,7 @@ def read_uav123(root: Path) -> list[Sequence]:
     subs = [p.name for p in anno_root.iterdir() if p.is_dir() and p.name != "att"]
     sub = subs[0] if len(subs) == 1 else None
     if len(subs) > 1:
-        sub = "UAV123_10fps" if "UAV123_10fps" in subs else sorted(subs)[0]
+        sub = "UAV123_10fps" if "UAV123_10fps" in subs else min(subs)
         logger.info("%s has several sets %s; reading %s", anno_root, subs, sub)
     anno_dir = anno_root / sub if sub else anno_root
     data_dir = _first_dir(data_root / sub) if sub else None
@@ -244,7 +247,9 @@ def read_uav123(root: Path) -> list[Sequence]:
         elif (data_dir / name).is_dir():
             video_dir, start, end = data_dir / name, 1, len(gt)
         else:
-            where = f"{config_path} has no entry for it" if config_path else f"{root / 'configSeqs.m'} is missing"
+            where = (
+                f"{config_path} has no entry for it" if config_path else f"{root / 'configSeqs.m'} is missing"
+            )
             raise DatasetError(f"{gt_path}: no frame folder {data_dir / name} and {where}")
         if not video_dir.is_dir():
             raise DatasetError(f"frame folder missing: {video_dir} (for {gt_path})")

@@ -8,6 +8,7 @@ normalised precision 0..0.5 (reported at 0.2). Invalid ground truth follows the 
 - the denominator is always the number of frames.
 A predicted box that is not finite (a tracker's failed frame, written as NaN) is a miss for every metric.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass

@@ -2,6 +2,7 @@
 
 All compared trackers share one figure; each legend entry carries the tracker's score ([AUC] or [value@20px]).
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -9,9 +10,9 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")  # headless: the toolkit only writes files
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
-from tracker.eval.metrics import (  # noqa: E402
+from tracker.eval.metrics import (
     NORM_PRECISION_THRESHOLDS,
     PRECISION_THRESHOLDS_PX,
     SUCCESS_THRESHOLDS,
@@ -20,8 +21,8 @@ from tracker.eval.metrics import (  # noqa: E402
 
 
 def _plot(
-    curves: dict[str, tuple[float, "list[float]"]],
-    x: "list[float]",
+    curves: dict[str, tuple[float, list[float]]],
+    x: list[float],
     xlabel: str,
     ylabel: str,
     title: str,
@@ -46,7 +47,9 @@ def _plot(
     return path
 
 
-def plot_all(results: dict[str, AggregateScores], out_dir: Path, dataset: str, suffix: str = "") -> list[Path]:
+def plot_all(
+    results: dict[str, AggregateScores], out_dir: Path, dataset: str, suffix: str = ""
+) -> list[Path]:
     """Write success, precision and normalised-precision PNGs for the given trackers; return the paths."""
     out_dir = Path(out_dir)
     tag = f" - {suffix}" if suffix else ""

@@ -3,16 +3,18 @@
 A tracker is described by a picklable `TrackerSpec` (name + make_tracker kwargs) so that each worker process
 builds its own instance. Results are written in the pysot layout, one `x,y,w,h` line per frame.
 """
+
 from __future__ import annotations
 
 import logging
 import math
+import multiprocessing
 import os
 import time
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import cv2
 import numpy as np
@@ -89,18 +91,19 @@ def run_sequence(tracker: Tracker, seq: Sequence, on_frame: Callable[[], None] |
 def write_boxes(path: Path, boxes: np.ndarray) -> None:
     """pysot result file: `x,y,w,h` per frame; failed frames are written as `nan,nan,nan,nan`."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    lines = [",".join("nan" if not np.isfinite(v) else f"{v:.4f}".rstrip("0").rstrip(".") for v in row) for row in boxes]
+    lines = [
+        ",".join("nan" if not np.isfinite(v) else f"{v:.4f}".rstrip("0").rstrip(".") for v in row)
+        for row in boxes
+    ]
     path.write_text("\n".join(lines) + "\n")
 
 
-def _worker_init(threads: int) -> None:
+def _worker_init(threads: int, needs_torch: bool) -> None:
     cv2.setNumThreads(threads)
-    try:
+    if needs_torch:  # importing torch costs seconds per worker; only the SGDViT tracker needs it
         import torch
 
         torch.set_num_threads(threads)
-    except ImportError:  # pragma: no cover - torch is a dependency, but baselines do not need it
-        pass
 
 
 def _worker(spec: TrackerSpec, seq: Sequence) -> SequenceRun:
@@ -170,9 +173,18 @@ def evaluate(
             # Build each tracker once in the parent first so that a bad option fails fast, not in N workers.
             for spec in specs:
                 spec.build()
-            with ProcessPoolExecutor(max_workers=workers, initializer=_worker_init, initargs=(threads,)) as pool:
+            # spawn, not fork: forking a process that holds OpenCV / OpenMP thread pools can deadlock the child.
+            ctx = multiprocessing.get_context("spawn")
+            with ProcessPoolExecutor(
+                max_workers=workers,
+                mp_context=ctx,
+                initializer=_worker_init,
+                initargs=(threads, any(s.name == "sgdvit" for s in specs)),
+            ) as pool:
                 futures = {
-                    pool.submit(_worker, spec, seq): (spec.display, seq) for spec in specs for seq in sequences
+                    pool.submit(_worker, spec, seq): (spec.display, seq)
+                    for spec in specs
+                    for seq in sequences
                 }
                 for fut in as_completed(futures):
                     label, seq = futures[fut]

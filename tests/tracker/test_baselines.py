@@ -1,0 +1,73 @@
+"""Nano / MIL baselines behind the Tracker protocol, and make_tracker."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tracker.baselines import NANO_MODEL_ENV, MILTracker, NanoTracker, make_tracker
+from tracker.types import Tracker, TrackerError
+
+
+def _scene(k: int) -> np.ndarray:
+    """A textured square moving 3 px right per frame on a noisy background."""
+    rng = np.random.default_rng(0)
+    frame = rng.integers(90, 110, (160, 240, 3), dtype=np.uint8)
+    patch = np.random.default_rng(1).integers(0, 255, (30, 30, 3), dtype=np.uint8)
+    frame[60:90, 50 + 3 * k : 80 + 3 * k] = patch
+    return frame
+
+
+def test_nano_needs_a_model_folder(monkeypatch, tmp_path):
+    monkeypatch.delenv(NANO_MODEL_ENV, raising=False)
+    with pytest.raises(TrackerError, match=NANO_MODEL_ENV):
+        NanoTracker()
+    with pytest.raises(TrackerError, match=r"NanoTrack model file missing: .*nanotrack_backbone_sim\.onnx"):
+        NanoTracker(tmp_path)
+    monkeypatch.setenv(NANO_MODEL_ENV, str(tmp_path / "elsewhere"))
+    with pytest.raises(TrackerError, match="elsewhere"):
+        make_tracker("nano")
+
+
+def test_make_tracker_names_and_options():
+    with pytest.raises(TrackerError, match="unknown tracker 'kcf'"):
+        make_tracker("kcf")
+    with pytest.raises(TrackerError, match="unknown options"):
+        make_tracker("mil", speed=3)
+    t = make_tracker("MIL")
+    assert isinstance(t, MILTracker) and isinstance(t, Tracker) and t.name == "mil"
+
+
+def test_mil_follows_a_moving_square():
+    t = make_tracker("mil")
+    t.initialize(_scene(0), (50, 60, 30, 30))
+    for k in range(1, 6):
+        res = t.track(_scene(k), timestamp_s=k * 0.1)
+    assert res.frame_index == 5 and res.timestamp_s == pytest.approx(0.5)
+    assert res.ok and res.score in (0.0, 1.0)
+    assert abs(res.box.center[0] - (65 + 15)) < 8  # true centre x = 50 + 15 + 3*5
+
+
+def test_opencv_trackers_reject_bad_input():
+    t = MILTracker()
+    with pytest.raises(TrackerError, match="before initialize"):
+        t.track(_scene(0))
+    with pytest.raises(TrackerError, match="uint8"):
+        t.initialize(_scene(0).astype(np.float32), (50, 60, 30, 30))
+    with pytest.raises(TrackerError, match="positive width"):
+        t.initialize(_scene(0), (50, 60, 0, 30))
+    with pytest.raises(TrackerError, match="outside"):
+        t.initialize(_scene(0), (500, 60, 10, 30))
+    t.initialize(_scene(0), (50, 60, 30, 30))
+    with pytest.raises(TrackerError, match="frame size changed"):
+        t.track(_scene(1)[:100])
+    with pytest.raises(TrackerError, match="HxWx3"):
+        t.track(_scene(1)[:, :, 0])
+
+
+def test_nano_tracks_and_scores_in_unit_range(shared):
+    model = shared("models/nanotrack_v2")
+    t = make_tracker("nano", model_dir=str(model))
+    t.initialize(_scene(0), (50, 60, 30, 30))
+    res = t.track(_scene(1))
+    assert res.ok and 0.0 <= res.score <= 1.0 and res.frame_index == 1
