@@ -205,7 +205,7 @@ class Trainer:
             # The saliency map gets no gradient by design (SGDVIT_FACTS 7.1), hence find_unused_parameters.
             self._ddp = torch.nn.parallel.DistributedDataParallel(
                 self.model, device_ids=[self.local_rank] if self.device.type == "cuda" else None,
-                find_unused_parameters=True)
+                find_unused_parameters=True, broadcast_buffers=False)
         self._ddp_layers = layers
         return self._ddp if self.distributed else self.model
 
@@ -318,6 +318,8 @@ class Trainer:
             ok = bool(flag.item() > 0.5)
         if ok:
             self.optimizer.step()
+            if self.distributed:
+                self._average_buffers()
         else:
             self.optimizer.zero_grad(set_to_none=True)
             with torch.no_grad():
@@ -326,6 +328,15 @@ class Trainer:
         terms = {k: float(v.detach()) for k, v in losses.items()}
         terms["grad_norm"] = float(grad_norm)
         return ok, terms
+
+    def _average_buffers(self) -> None:
+        # each rank's BatchNorm running statistics saw only its own batch: average them so that every rank
+        # holds the same model (and the statistics approximate the global batch)
+        with torch.no_grad():
+            for b in self.model.buffers():
+                if b.is_floating_point():
+                    dist.all_reduce(b)
+                    b.div_(self.world)
 
     # -- the loop ---------------------------------------------------------------------------------------------
     def fit(self, on_step: Callable[["Trainer", dict], None] | None = None) -> TrainSummary:
