@@ -234,7 +234,9 @@ class SimAutopilot:
         self._scheduled = sorted(self.config.faults, key=lambda f: f.at_s)
         self.endpoints: dict[str, tuple[str, int]] = {}
         self.gcs_endpoints: list[tuple[str, int]] = []
-        self.commands_received: list[tuple[float, int, int]] = []  # (sim_time_s, MAV_CMD, MAV_RESULT sent)
+        self.commands_received: deque[tuple[float, int, int]] = deque(
+            maxlen=10_000
+        )  # (sim_time_s, MAV_CMD, MAV_RESULT)
 
         self._truth = VehicleTruth(yaw_deg=0.0)
         self._sim_time_s = 0.0
@@ -737,6 +739,9 @@ class SimAutopilot:
         elif mtype == "TIMESYNC":
             if msg.tc1 == 0:
                 link.encoder.send(mav.MAVLink_timesync_message(int(time.monotonic() * 1e9), msg.ts1))
+        elif mtype in ("MISSION_REQUEST_LIST", "MISSION_COUNT", "MISSION_CLEAR_ALL"):
+            if self._for_me(msg):
+                self._handle_mission(link, msg)
         elif mtype == "PING":
             if msg.target_system == 0:
                 link.encoder.send(
@@ -747,6 +752,18 @@ class SimAutopilot:
         elif mtype == "SET_MODE" and msg.target_system == self.config.system_id:
             result = self._request_mode_custom(msg.base_mode, msg.custom_mode, 0)
             link.encoder.send(mav.MAVLink_command_ack_message(mav.MAV_CMD_DO_SET_MODE, result))
+
+    def _handle_mission(self, link: _Link, msg) -> None:
+        # No mission storage: the vehicle reports an empty plan (so a GCS finishes its download) and refuses uploads.
+        mission_type = getattr(msg, "mission_type", 0)
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if msg.get_type() == "MISSION_REQUEST_LIST":
+            link.encoder.send(mav.MAVLink_mission_count_message(*src, 0, mission_type))
+        elif msg.get_type() == "MISSION_COUNT":
+            result = mav.MAV_MISSION_ACCEPTED if msg.count == 0 else mav.MAV_MISSION_UNSUPPORTED
+            link.encoder.send(mav.MAVLink_mission_ack_message(*src, result, mission_type))
+        else:
+            link.encoder.send(mav.MAVLink_mission_ack_message(*src, mav.MAV_MISSION_ACCEPTED, mission_type))
 
     def _for_me(self, msg) -> bool:
         ts = getattr(msg, "target_system", 0)

@@ -220,3 +220,17 @@ def test_sim_px4_tcp_serves_several_clients(px4):
     finally:
         first.close()
         second.close()
+
+
+def test_sim_px4_answers_gcs_housekeeping_mission_timesync_ping(px4):
+    sim, client = px4
+    assert client.recv("HEARTBEAT", 5.0)
+    client.conn.mav.mission_request_list_send(1, 1)
+    count = client.recv("MISSION_COUNT", 2.0)
+    assert count is not None and count.count == 0 and count.target_system == 255
+    client.conn.mav.timesync_send(0, 123456789)
+    sync = client.recv("TIMESYNC", 2.0, cond=lambda m: m.ts1 == 123456789)
+    assert sync is not None and sync.tc1 > 0
+    client.conn.mav.ping_send(42, 7, 0, 0)
+    pong = client.recv("PING", 2.0, cond=lambda m: m.seq == 7)
+    assert pong is not None and pong.target_system == 255 and pong.time_usec == 42

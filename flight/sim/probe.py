@@ -1,0 +1,105 @@
+"""Measure what the simulated autopilot costs and delivers: CPU share, telemetry rate, command round trip.
+
+`python -m flight.sim.probe px4:1 px4:10 ardupilot:1 [--seconds 10]`; one raw pymavlink client per run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import statistics
+import threading
+import time
+
+from pymavlink import mavutil
+
+from flight.sim.autopilot import SimAutopilot, SimConfig
+
+mav = mavutil.mavlink
+
+
+def _cpu_s() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
+def probe(autopilot: str, speedup: float, seconds: float) -> dict:
+    """Run one sim with one client for `seconds` wall seconds; CPU covers the sim and the client's reader."""
+    sim = SimAutopilot(SimConfig(autopilot=autopilot, speedup=speedup, boot_delay_s=0.2, ekf_gps_delay_s=0.5))
+    sim.start()
+    conn = mavutil.mavlink_connection(sim.url("pymavlink"), source_system=255)
+    try:
+        conn.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        if conn.wait_heartbeat(timeout=10) is None:
+            raise RuntimeError("no heartbeat from the simulated autopilot")
+        if autopilot == "ardupilot":
+            conn.mav.request_data_stream_send(1, 1, mav.MAV_DATA_STREAM_ALL, 10, 1)
+        acks: dict[int, float] = {}
+        received = [0]
+        stop = threading.Event()
+
+        def reader() -> None:
+            while not stop.is_set():
+                msg = conn.recv_msg()
+                if msg is None:
+                    time.sleep(0.001)
+                    continue
+                received[0] += 1
+                if msg.get_type() == "COMMAND_ACK":
+                    acks[msg.command] = time.monotonic()
+
+        thread = threading.Thread(target=reader, daemon=True)
+        thread.start()
+        time.sleep(0.5)
+        cpu0, wall0, n0, sim0 = _cpu_s(), time.monotonic(), received[0], sim.sim_time_s
+        round_trips_ms = []
+        while time.monotonic() - wall0 < seconds:
+            acks.pop(mav.MAV_CMD_REQUEST_MESSAGE, None)
+            sent = time.monotonic()
+            conn.mav.command_long_send(
+                1, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0
+            )
+            deadline = sent + 1.0
+            while mav.MAV_CMD_REQUEST_MESSAGE not in acks and time.monotonic() < deadline:
+                time.sleep(0.0005)
+            if mav.MAV_CMD_REQUEST_MESSAGE in acks:
+                round_trips_ms.append((acks[mav.MAV_CMD_REQUEST_MESSAGE] - sent) * 1000.0)
+            time.sleep(0.2)
+        cpu1, wall1 = _cpu_s(), time.monotonic()
+        stop.set()
+        thread.join(timeout=2.0)
+        return {
+            "autopilot": autopilot,
+            "speedup": speedup,
+            "cpu_pct_one_core": 100.0 * (cpu1 - cpu0) / (wall1 - wall0),
+            "msgs_per_wall_s": (received[0] - n0) / (wall1 - wall0),
+            "sim_per_wall": (sim.sim_time_s - sim0) / (wall1 - wall0),
+            "command_round_trip_ms_p50": statistics.median(round_trips_ms)
+            if round_trips_ms
+            else float("nan"),
+        }
+    finally:
+        conn.close()
+        sim.stop()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m flight.sim.probe", description=__doc__)
+    parser.add_argument(
+        "runs", nargs="*", default=["px4:1", "px4:10", "ardupilot:1"], help="AUTOPILOT:SPEEDUP"
+    )
+    parser.add_argument("--seconds", type=float, default=10.0)
+    args = parser.parse_args(argv)
+    for run in args.runs:
+        autopilot, _, speed = run.partition(":")
+        r = probe(autopilot, float(speed or 1.0), args.seconds)
+        print(
+            f"{r['autopilot']:<9} x{r['speedup']:<4g} CPU {r['cpu_pct_one_core']:5.1f}% of a core (sim + reader), "
+            f"{r['msgs_per_wall_s']:6.0f} msg/s, sim/wall {r['sim_per_wall']:.2f}, "
+            f"command round trip p50 {r['command_round_trip_ms_p50']:.1f} ms"
+        )
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
