@@ -223,7 +223,7 @@ def test_sim_px4_tcp_serves_several_clients(px4):
 
 
 def test_sim_px4_answers_gcs_housekeeping_mission_timesync_ping(px4):
-    sim, client = px4
+    _sim, client = px4
     assert client.recv("HEARTBEAT", 5.0)
     client.conn.mav.mission_request_list_send(1, 1)
     count = client.recv("MISSION_COUNT", 2.0)
