@@ -22,7 +22,6 @@ from flight.types import (
     BadUrl,
     CommandRejected,
     ConfigError,
-    FlightLinkError,
     FlightMode,
     LinkLost,
     LinkTimeout,
@@ -441,8 +440,8 @@ class FlightLink:
         try:
             if self.following:
                 self.stop_follow()
-        except FlightLinkError as exc:
-            log.error("safe stop on close failed: %s", exc)
+        except Exception:  # close runs in __exit__: raising here would hide the original error
+            log.exception("safe stop on close failed")
         finally:
             with self._lock:
                 self._closed = True
@@ -455,7 +454,10 @@ class FlightLink:
                 self._backend.stop_setpoints()
             except Exception as exc:  # noqa: BLE001 - close must not raise; the library's own error is logged
                 log.warning("stopping the library's setpoint stream failed: %s", exc)
-            self._backend.close()
+            try:
+                self._backend.close()
+            except Exception:  # as above
+                log.exception("closing the %s backend failed", self._backend.name)
 
     # -- telemetry sink (backend thread) -----------------------------------------------------------------------
     def on_heartbeat(self, time_s: float, flight_mode: str) -> None:
