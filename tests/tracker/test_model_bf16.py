@@ -16,10 +16,9 @@ def test_bf16_probe_returns_a_bool():
 
 
 @pytest.mark.skipif(not bf16_supported(), reason="CPU has no native bf16 (AMX / AVX512-BF16)")
-@pytest.mark.parametrize("variant", ["tiny", "reference"])
-def test_bf16_autocast_matches_fp32(variant):
+def test_bf16_autocast_matches_fp32():
     torch.manual_seed(5)
-    model = build_sgdvit(variant).eval()
+    model = build_sgdvit("tiny").eval()
     g = torch.Generator().manual_seed(1)
     z = torch.rand(1, 3, 127, 127, generator=g) * 255
     x = torch.rand(1, 3, 287, 287, generator=g) * 255

@@ -79,7 +79,8 @@ class ObjectSaliencyMining(nn.Module):
         """Return (F_l [B,C,16,16], M [B,1,16,16])."""
         similarity = depthwise_xcorr(search_adjusted, template_kernel)
         fused = self.channel_fusion(self.spatial_fusion(similarity))
-        # M decides the window order through an argmax: keep its 1x1 projection in fp32 under autocast
+        # M decides the window order through an argmax: its 1x1 projection runs at the head's own weight
+        # precision (fp32 unless the whole model was cast), also under autocast
         with torch.autocast(fused.device.type, enabled=False):
-            saliency = self.saliency_map_head(fused.float())
+            saliency = self.saliency_map_head(fused.to(self.saliency_map_head.conv.weight.dtype))
         return self.saliency_feature_head(fused), saliency

@@ -16,6 +16,7 @@ from tracker.model.backbone import AlexNetBackbone
 from tracker.model.config import SGDViTConfig, make_config
 from tracker.model.filtering_transformer import SaliencyFilteringTransformer
 from tracker.model.heads import ClassificationRegressionHeads
+from tracker.model.inference import build_twin, weights_key
 from tracker.model.saliency_mining import ObjectSaliencyMining
 from tracker.types import TrackerError
 
@@ -40,7 +41,7 @@ class TemplateFeatures:
 
     @property
     def batch(self) -> int:
-        return int(self.zf.shape[0])
+        return int(self.kernel.shape[0])
 
     def to(self, *args: Any, **kwargs: Any) -> "TemplateFeatures":
         return TemplateFeatures(*(t.to(*args, **kwargs) for t in (self.zf, self.kernel, self.key, self.value)))
@@ -70,6 +71,10 @@ class SGDViT(nn.Module):
                                                                   c.dropout, c.attn_dropout, c.pos_table_size)
         self.heads = ClassificationRegressionHeads(c.embed_dim, c.head_channels, c.head_depth, c.head_groups)
         self._trainable_backbone: frozenset[int] = BACKBONE_LAYERS
+        self.is_inference_twin = False
+        self.use_inference_twin = True  # eval + no grad: run a BN-folded channels_last copy (see inference.py)
+        # plain dict, not a registered submodule: twins never appear in state_dict() or parameters()
+        object.__setattr__(self, "_twins", {})
 
     # -- training controls -------------------------------------------------------------------------------------
     def set_backbone_trainable(self, layers: set[int] | frozenset[int]) -> None:
@@ -129,6 +134,24 @@ class SGDViT(nn.Module):
         key, value = self.filtering_transformer.template_kv(zf)
         return TemplateFeatures(zf, kernel, key, value)
 
+    def _twin_for_call(self) -> "SGDViT | None":
+        """The inference twin to run this call on, or None to run this module itself."""
+        if self.is_inference_twin or not self.use_inference_twin or self.training or torch.is_grad_enabled():
+            return None
+        device = self.backbone.layer1.conv.weight.device.type
+        dtype = self._param_dtype()
+        if torch.is_autocast_enabled(device):
+            dtype = torch.get_autocast_dtype(device)
+            if dtype not in (torch.bfloat16, torch.float16):
+                return None
+        key = weights_key(self)
+        cached = self._twins.get(dtype)
+        if cached is None or cached[0] != key:
+            self._twins.clear() if cached is not None else None
+            with torch.autocast(device, enabled=False):
+                self._twins[dtype] = (key, build_twin(self, dtype))
+        return self._twins[dtype][1]
+
     def track_features(self, zf: TemplateFeatures | torch.Tensor, x: torch.Tensor,
                        return_extras: bool = False, window_order: torch.Tensor | None = None
                        ) -> dict[str, torch.Tensor]:
@@ -138,7 +161,15 @@ class SGDViT(nn.Module):
         `window_order` [B,16] forces the saliency-adaption window order (analysis / precision tests).
         """
         x = self._check_crop("search x", x, self.config.search_size_px)
-        tf = self._as_template(zf)
+        twin = self._twin_for_call()
+        if twin is not None:
+            if not isinstance(zf, TemplateFeatures):
+                zf = self._as_template(zf)
+            return twin._track(zf, x.contiguous(memory_format=torch.channels_last), return_extras, window_order)
+        return self._track(self._as_template(zf), x, return_extras, window_order)
+
+    def _track(self, tf: TemplateFeatures, x: torch.Tensor, return_extras: bool,
+               window_order: torch.Tensor | None) -> dict[str, torch.Tensor]:
         if tf.batch not in (1, x.shape[0]):
             raise TrackerError(f"template batch {tf.batch} does not match search batch {x.shape[0]} "
                                "(expected equal, or a template batch of 1)")

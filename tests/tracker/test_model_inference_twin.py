@@ -1,0 +1,77 @@
+"""The eval-time inference twin (folded BatchNorm, channels_last, pre-cast weights) matches the model."""
+from __future__ import annotations
+
+import pytest
+import torch
+
+from tracker.model import bf16_supported, build_sgdvit
+
+
+def _io(seed: int = 4):
+    g = torch.Generator().manual_seed(seed)
+    return torch.rand(1, 3, 127, 127, generator=g) * 255, torch.rand(1, 3, 287, 287, generator=g) * 255
+
+
+def _plain(model, tf, x, **kw):
+    model.use_inference_twin = False
+    try:
+        return model.track_features(tf, x, **kw)
+    finally:
+        model.use_inference_twin = True
+
+
+def test_fp32_twin_matches_the_plain_graph_and_stays_out_of_the_state_dict():
+    torch.manual_seed(0)
+    model = build_sgdvit("tiny").eval()
+    z, x = _io()
+    keys = set(model.state_dict())
+    with torch.inference_mode():
+        tf = model.template_features(z)
+        fast = model.track_features(tf, x, return_extras=True)
+        slow = _plain(model, tf, x, return_extras=True)
+    assert model._twins  # a twin was built and used
+    assert set(model.state_dict()) == keys
+    assert torch.equal(fast["window_order"], slow["window_order"])
+    for key in ("loc", "cls1", "cls2"):
+        assert torch.allclose(fast[key], slow[key], atol=1e-4, rtol=1e-4), key
+
+
+def test_twin_is_rebuilt_when_weights_change():
+    torch.manual_seed(0)
+    model = build_sgdvit("tiny").eval()
+    z, x = _io()
+    with torch.no_grad():
+        tf = model.template_features(z)
+        before = model.track_features(tf, x)
+        model.heads.cls2.bias.add_(1.0)  # in place, as an optimizer step would
+        after = model.track_features(tf, x)
+        plain = _plain(model, tf, x)
+    assert torch.allclose(after["cls2"], before["cls2"] + 1.0, atol=1e-4)
+    assert torch.allclose(after["cls2"], plain["cls2"], atol=1e-4)
+
+
+def test_training_and_grad_mode_bypass_the_twin():
+    model = build_sgdvit("tiny").eval()
+    z, x = _io()
+    out = model.track_features(model.template_features(z), x)  # grad enabled: the module itself runs
+    assert out["loc"].requires_grad
+    assert not model._twins
+
+
+@pytest.mark.skipif(not bf16_supported(), reason="CPU has no native bf16 (AMX / AVX512-BF16)")
+def test_model_cast_to_bf16_runs_with_bf16_inputs():
+    torch.manual_seed(0)
+    model = build_sgdvit("tiny").eval()
+    z, x = _io()
+    with torch.inference_mode():
+        tf = model.template_features(z)
+        ref = model.track_features(tf, x, return_extras=True)
+    low_model = build_sgdvit("tiny")
+    low_model.load_state_dict(model.state_dict())
+    low_model = low_model.to(torch.bfloat16).eval()
+    with torch.inference_mode():
+        low_tf = low_model.template_features(z.bfloat16())
+        low = low_model.track_features(low_tf, x.bfloat16(), window_order=ref["window_order"])
+    for key in ("loc", "cls1", "cls2"):
+        assert low[key].dtype == torch.float32
+        assert (low[key] - ref[key]).abs().max() <= 0.05 * ref[key].abs().max() + 1e-3, key
