@@ -1,15 +1,17 @@
 # The project's default weights: reference SGDViT from scratch on ../shared/data/train + synthetic pairs,
 # sized for a ~80-minute bf16 run on a shared 2-core CPU (run with OMP_WAIT_POLICY=PASSIVE). Deviations from the paper recipe (why: no ImageNet
 # backbone exists here and the budget is ~20k pairs, not 60M): backbone trained from step 0 at the full
-# learning rate, a 2x higher peak lr with a 1-epoch warm-up, a per-step schedule, small epochs.
+# learning rate, a 2x higher peak lr with a short warm-up, a per-step schedule, small epochs, and the
+# loc head initialised to 48-px boxes (loc_init_px).
 run_dir: runs/train_default
 seed: 123456
 variant: reference
 precision: auto        # bf16 autocast on CPUs with AMX/AVX512-BF16, AMP on CUDA
 threads: 2
-checkpoint_every_steps: 100
+checkpoint_every_steps: 50
+loc_init_px: 24.0     # start each cell's box as a 48-px square: from scratch the IoU loss is flat otherwise
 data:
-  pairs_per_epoch: 1600
+  pairs_per_epoch: 1200
   min_box_px: 4.0
   neg_prob: 0.05
   gray_prob: 0.0
@@ -20,14 +22,14 @@ data:
     - {kind: otb, name: uav123_train, path: ../../../shared/data/train, weight: 0.4, frame_range: 50}
     - {kind: synthetic, name: synthetic, weight: 0.6, n_scenes: 16}
 optim:
-  epochs: 9
+  epochs: 4
   batch_size: 8
   base_lr: 0.01
   backbone_lr_mult: 1.0
   momentum: 0.9
   weight_decay: 0.0001
   grad_clip: 10.0
-  warmup_epochs: 1
+  warmup_epochs: 0.3
   warmup_start: 0.001
   schedule_peak: 0.01
   schedule_end: 0.0005
@@ -38,7 +40,7 @@ optim:
 validation:
   sequences: ../../../shared/data/sequences
   every_epochs: 1
-  max_frames: 80
-  synthetic_sequences: 5
-  synthetic_frames: 60
+  max_frames: 60
+  synthetic_sequences: 4
+  synthetic_frames: 50
   precision: bf16

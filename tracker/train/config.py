@@ -100,6 +100,7 @@ class TrainConfig:
     precision: str = "auto"  # auto (bf16 on CPU with bf16 support, AMP on CUDA) | fp32 | bf16 | amp
     threads: int = 0  # torch.set_num_threads per process; 0 = leave [0, 1024]
     checkpoint_every_steps: int = 0  # extra mid-epoch checkpoints; 0 = per epoch only [0, 1e9]
+    loc_init_px: float = 24.0  # from scratch: initial half-size of every cell's box, px; 0 = plain init [0, 143]
     init: str = ""  # start from these weights (project .safetensors); relative to the config file
     data: DataConfig = DataConfig()
     optim: OptimConfig = OptimConfig()
@@ -120,7 +121,7 @@ RANGES: dict[str, tuple[float, float]] = {
     "OptimConfig.max_loss": (1, 1e12), "OptimConfig.max_steps": (0, 1e9),
     "ValidationConfig.every_epochs": (1, 10000), "ValidationConfig.max_frames": (0, 1e6),
     "ValidationConfig.synthetic_sequences": (0, 1000), "ValidationConfig.synthetic_frames": (2, 10000),
-    "TrainConfig.seed": (0, 2**31 - 1), "TrainConfig.threads": (0, 1024),
+    "TrainConfig.seed": (0, 2**31 - 1), "TrainConfig.loc_init_px": (0, 143), "TrainConfig.threads": (0, 1024),
     "TrainConfig.checkpoint_every_steps": (0, 1e9),
 }
 CHOICES: dict[str, tuple[str, ...]] = {

@@ -30,8 +30,10 @@ def multiplier(cfg: ScheduleConfig, epoch: float) -> float:
     decay_epochs = cfg.epochs - cfg.warmup_epochs
     if decay_epochs <= 1:
         return cfg.peak
-    # log-space from peak (first decay epoch) to end (last epoch)
-    t = min(max((e - cfg.warmup_epochs) / (decay_epochs - 1), 0.0), 1.0)
+    # log-space from peak (first decay epoch) to end: the last epoch's value (per epoch, as the reference)
+    # or the very end of training (per step)
+    span = decay_epochs if cfg.per_step else decay_epochs - 1
+    t = min(max((e - cfg.warmup_epochs) / span, 0.0), 1.0)
     return 10 ** (math.log10(cfg.peak) + t * (math.log10(cfg.end) - math.log10(cfg.peak)))
 
 

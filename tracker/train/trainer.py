@@ -100,6 +100,22 @@ def build_sources(cfg: TrainConfig) -> tuple[list, list[float]]:
     return sources, weights
 
 
+def init_loc_head(model: torch.nn.Module, box_half_px: float) -> None:
+    """Start every cell's box as a (2 * box_half_px)-square around the cell (0 = keep the default init).
+
+    With random init the decoded boxes are often inverted or far off, so the 1 - IoU loss is flat at 1 with no
+    gradient and the regression never starts when training from scratch (deviation from the reference,
+    which relied on its ImageNet backbone).
+    """
+    heads = getattr(model, "heads", None)
+    conv = getattr(heads, "loc_out", None)
+    if box_half_px <= 0 or not isinstance(conv, torch.nn.Conv2d):
+        return
+    with torch.no_grad():
+        conv.weight.mul_(0.02)
+        conv.bias.fill_(math.tanh(box_half_px / 143.0))
+
+
 def _aug(a) -> AugmentParams:
     return AugmentParams(shift_px=a.shift_px, scale=a.scale, blur=a.blur, flip=a.flip, color=a.color, gray=0.0)
 
@@ -139,6 +155,7 @@ class Trainer:
             from tracker.model import build_sgdvit
 
             model = build_sgdvit(cfg.variant)
+            init_loc_head(model, cfg.loc_init_px)
             if cfg.init:
                 from tracker.checkpoint import load
 
