@@ -626,13 +626,15 @@ class FlightLink:
         """
         _check_range("arm_and_takeoff.alt_m", alt_m, 0.5, 500.0)
         deadline = self._clock() + timeout_s
-        self.wait_ready(timeout_s)
-        while not self._backend.ekf_uses_gps():
+        while True:
+            missing = [name for name, ok in self._backend.readiness().items() if not ok]
+            if not self._backend.ekf_uses_gps():
+                missing.append("EKF using GPS (EKF_STATUS_REPORT absolute horizontal position or an 'is using GPS' "
+                               "message; ArduPilot refuses to arm in GUIDED before)")
+            if not missing:
+                break
             if self._clock() >= deadline:
-                raise LinkTimeout(
-                    f"EKF not using GPS after {timeout_s:.1f} s (no EKF_STATUS_REPORT horizontal-position-absolute "
-                    f"flag / 'is using GPS' message); the autopilot refuses to arm in GUIDED until then"
-                )
+                raise LinkTimeout(f"arm_and_takeoff: after {timeout_s:.1f} s still missing {', '.join(missing)}")
             time.sleep(0.1)
         if not self.state().armed:
             self._command("arm", self._backend.arm)

@@ -237,3 +237,14 @@ def test_tcp_transport(backend, autopilot):
             assert link.state().home_valid
     finally:
         sim.stop()
+
+
+def test_ardupilot_arming_waits_for_the_ekf_and_names_it():
+    sim = SimAutopilot(SimConfig(autopilot="ardupilot", speedup=SPEEDUP, boot_delay_s=0.2, ekf_gps_delay_s=600.0)).start()
+    try:
+        with connect(sim.url(backend="pymavlink"), autopilot="ardupilot", connect_timeout_s=5.0) as link:
+            with pytest.raises(LinkTimeout, match="EKF using GPS"):
+                link.arm_and_takeoff(TAKEOFF_ALT_M, timeout_s=1.5)
+            assert not sim.armed
+    finally:
+        sim.stop()
