@@ -248,3 +248,20 @@ def test_ardupilot_arming_waits_for_the_ekf_and_names_it():
             assert not sim.armed
     finally:
         sim.stop()
+
+
+@pytest.mark.parametrize("backend", ["mavsdk", "pymavlink"])
+def test_udpin_like_px4_sitl_pushing_to_us(backend):
+    port = _free_port(socket.SOCK_DGRAM)  # the sim pushes to it, as PX4 SITL pushes to 14540
+    sim = SimAutopilot(SimConfig(autopilot="px4", gcs_out=(f"udp:127.0.0.1:{port}",), speedup=SPEEDUP,
+                                 boot_delay_s=0.2, ekf_gps_delay_s=0.6)).start()
+    try:
+        with connect(f"udpin://127.0.0.1:{port}", autopilot="px4", backend=backend, connect_timeout_s=5.0) as link:
+            link.wait_ready(10.0)
+            link.arm_and_takeoff(TAKEOFF_ALT_M, timeout_s=20.0)
+            link.start_follow()
+            assert sim.mode == FlightMode.OFFBOARD
+            link.stop_follow()
+            assert sim.mode == FlightMode.HOLD
+    finally:
+        sim.stop()
