@@ -245,12 +245,28 @@ class StationConfig(_Strict):
 
     def follow_config(self) -> Any:
         """The controller's FollowConfig built from `control.follow` (raises flight ConfigError)."""
+        import dataclasses
+
         try:
             from flight.controller import FollowConfig
         except ImportError:
             from flight.follow_config import FollowConfig
 
-        return FollowConfig.from_dict(dict(self.control.follow))
+        config = FollowConfig.from_dict(dict(self.control.follow))
+        # The controller plans within the tighter of its own limits and the link's last-line clamp, so that it
+        # never integrates against a clamp it does not know about.
+        lim = config.limits
+        link = self.link
+        tighter = dataclasses.replace(
+            lim,
+            max_forward_m_s=min(lim.max_forward_m_s, link.max_forward_m_s),
+            max_backward_m_s=min(lim.max_backward_m_s, link.max_backward_m_s),
+            max_lateral_m_s=min(lim.max_lateral_m_s, link.max_lateral_m_s),
+            max_up_m_s=min(lim.max_up_m_s, link.max_vertical_m_s),
+            max_down_m_s=min(lim.max_down_m_s, link.max_vertical_m_s),
+            max_yaw_rate_deg_s=min(lim.max_yaw_rate_deg_s, link.max_yawspeed_deg_s),
+        )
+        return dataclasses.replace(config, limits=tighter)
 
     def gcs_config(self) -> Any | None:
         if self.gcs is None:

@@ -491,7 +491,7 @@ class Pipeline:
         """Track one frame, publish its observation, record it (and step the controller when per_frame)."""
         h, w = frame.image_bgr.shape[:2]
         self._frame_size = (w, h)
-        self._last_frame_mission_s = frame.capture_time_s
+        self._last_frame_mission_s = self.clock()  # stall detection: when frames arrive, not when captured
         if hasattr(self.tracker, "observe_truth"):
             self.tracker.observe_truth(frame.truth)
         self._fps_times.append(time.monotonic())

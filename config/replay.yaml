@@ -27,7 +27,9 @@ target:
 control:
   schedule: per_frame
   rate_hz: 20
-  follow: {}
+  follow:
+    # open loop: the recorded camera does not turn with the simulated vehicle, so no yaw compensation
+    latency_compensation: false
 mission:
   takeoff: true
   takeoff_alt_m: 10
