@@ -1,0 +1,122 @@
+"""Training-side tools: export a training checkpoint as shipped fp16 weights; OPE on seeded synthetic clips.
+
+`python -m tracker.train.tools export RUN/checkpoints/best.pt tracker/weights/sgdvit_default.safetensors`
+`python -m tracker.train.tools synthetic-eval --checkpoint W --sequences 10 --frames 100 [--tracker mil]`
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from tracker.types import TrackerError
+
+log = logging.getLogger(__name__)
+
+SYNTHETIC_EVAL_SEED0 = 0  # the benchmark's clips: seeds 0..n-1 (validation during training uses 900000+)
+
+
+def model_from_training_checkpoint(path: Path) -> tuple[torch.nn.Module, dict]:
+    """Rebuild the SGDViT model stored in a `followme train` checkpoint; returns (model, checkpoint blob)."""
+    from tracker.model import build_sgdvit
+    from tracker.train.trainer import CHECKPOINT_FORMAT
+
+    if not Path(path).is_file():
+        raise TrackerError(f"checkpoint not found: {path}")
+    blob = torch.load(path, map_location="cpu", weights_only=False)
+    if not isinstance(blob, dict) or blob.get("format") != CHECKPOINT_FORMAT:
+        raise TrackerError(f"{path} is not a `followme train` checkpoint")
+    model = build_sgdvit(blob.get("variant") or blob["config"]["variant"])
+    model.load_state_dict(blob["model"])
+    return model.eval(), blob
+
+
+def export_weights(checkpoint: Path, out: Path, extra_meta: dict | None = None) -> Path:
+    """Training checkpoint -> fp16 safetensors with the run's provenance in the metadata."""
+    from tracker.checkpoint import save
+
+    model, blob = model_from_training_checkpoint(checkpoint)
+    state = blob["state"]
+    meta = {"source_checkpoint": str(checkpoint), "epoch": state["epoch"], "global_step": state["global_step"],
+            "pairs_seen": state["pairs_seen"], "wall_s": round(state["wall_s"], 1),
+            "skipped_steps": state["skipped_steps"], "train_config": blob["config"], **(extra_meta or {})}
+    path = save(model, out, extra_meta=meta, dtype=torch.float16)
+    size_mb = path.stat().st_size / 1e6
+    if size_mb > 50:
+        raise TrackerError(f"{path} is {size_mb:.1f} MB; shipped weights must be <= 50 MB")
+    log.info("exported %s -> %s (%.1f MB, fp16)", checkpoint, path, size_mb)
+    return path
+
+
+def synthetic_eval(make_tracker, n_sequences: int, n_frames: int) -> dict:
+    """Success AUC / precision@20 of a tracker factory over seeded synthetic clips (seeds 0..n-1)."""
+    from tracker.eval.metrics import score_sequence
+    from tracker.synthetic import synthetic_sequence
+    from tracker.train.validate import track_frames
+
+    rows = []
+    t0 = time.perf_counter()
+    for k in range(n_sequences):
+        frames, gt = synthetic_sequence(SYNTHETIC_EVAL_SEED0 + k, n_frames)
+        t1 = time.perf_counter()
+        pred = track_frames(make_tracker(), frames, gt[0])
+        s = score_sequence(gt, pred)
+        rows.append({"seed": SYNTHETIC_EVAL_SEED0 + k, "success_auc": s.success_auc,
+                     "precision_20px": s.precision_20px, "fps": n_frames / (time.perf_counter() - t1)})
+        log.info("synthetic seed %d: AUC %.3f, P@20 %.3f", k, s.success_auc, s.precision_20px)
+    return {"sequences": rows, "success_auc": float(np.mean([r["success_auc"] for r in rows])),
+            "precision_20px": float(np.mean([r["precision_20px"] for r in rows])),
+            "n_frames": n_frames, "seconds": time.perf_counter() - t0}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m tracker.train.tools")
+    sub = p.add_subparsers(dest="cmd", required=True)
+    e = sub.add_parser("export", help="training checkpoint -> fp16 safetensors")
+    e.add_argument("checkpoint")
+    e.add_argument("out")
+    s = sub.add_parser("synthetic-eval", help="OPE on seeded synthetic sequences")
+    s.add_argument("--tracker", default="sgdvit", choices=["sgdvit", "mil", "nano"])
+    s.add_argument("--checkpoint", default=None, help="SGDViT weights: .safetensors or a training .pt")
+    s.add_argument("--precision", default="bf16", choices=["bf16", "fp32"])
+    s.add_argument("--sequences", type=int, default=10)
+    s.add_argument("--frames", type=int, default=100)
+    s.add_argument("--json", default=None)
+    args = p.parse_args(sys.argv[1:] if argv is None else argv)
+    if not logging.getLogger().handlers:
+        logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        if args.cmd == "export":
+            print(export_weights(Path(args.checkpoint), Path(args.out)))
+            return 0
+        if args.tracker == "sgdvit":
+            from tracker.inference import SGDViTTracker
+
+            if args.checkpoint and args.checkpoint.endswith(".pt"):
+                net = model_from_training_checkpoint(Path(args.checkpoint))[0]
+                factory = lambda: SGDViTTracker(model=net, precision=args.precision)  # noqa: E731
+            else:
+                factory = lambda: SGDViTTracker(checkpoint=args.checkpoint, precision=args.precision)  # noqa: E731
+        else:
+            from tracker.baselines import make_tracker
+
+            factory = lambda: make_tracker(args.tracker)  # noqa: E731
+        result = synthetic_eval(factory, args.sequences, args.frames)
+    except TrackerError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"{args.tracker}: synthetic success AUC {result['success_auc']:.3f}, P@20 {result['precision_20px']:.3f} "
+          f"over {args.sequences} sequences x {args.frames} frames")
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
