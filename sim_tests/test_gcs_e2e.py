@@ -85,7 +85,10 @@ def test_ground_station_selects_follows_and_stops_the_target(tmp_path) -> None:
             assert ack is not None and ack.result == m.MAV_RESULT_ACCEPTED, ack
             _wait(lambda: pipe.status().state == "FOLLOWING", 20.0, "FOLLOWING after TRACK_RECTANGLE")
 
-            # the status stream follows the (moving) target
+            # the status stream follows the (moving) target; first skip the IDLE ones queued before lock-on
+            first = client.wait_for(lambda x: x.get_type() == "CAMERA_TRACKING_IMAGE_STATUS"
+                                    and x.tracking_status & m.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE, 5.0)
+            assert first is not None, "no ACTIVE tracking status after lock-on"
             errors, centres = [], []
             deadline = time.monotonic() + 4.0
             while time.monotonic() < deadline:

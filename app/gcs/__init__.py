@@ -65,11 +65,11 @@ class GroundStation:
             if part is not None:
                 try:
                     part.stop()
-                except Exception:  # noqa: BLE001 - stop everything else even if one part fails
+                except Exception:
                     log.exception("ground station: stopping %s failed", type(part).__name__)
         log.info("ground station stopped")
 
-    def __enter__(self) -> "GroundStation":
+    def __enter__(self) -> GroundStation:  # noqa: PYI034 - py310 target: no typing.Self
         return self
 
     def __exit__(self, *_exc: object) -> None:

@@ -14,8 +14,8 @@ import math
 import queue
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 from pymavlink.dialects.v20 import common as mav2
 
@@ -315,6 +315,11 @@ class CameraComponent:
                 log.debug("camera component: parse error from %s: %s", peer, exc)
                 link.parsers.pop(peer, None)
                 return
+            if link.transport is not None and link.transport.datagram and parser.buf_len() > 0:
+                # a UDP datagram ended inside a packet: it was garbled or truncated. Forget the partial packet
+                # so that it cannot swallow the next datagram's good packets.
+                self.counters.bad_packets += 1
+                link.parsers.pop(peer, None)
         for msg in messages:
             self.handle_message(link, msg)
 
@@ -322,7 +327,7 @@ class CameraComponent:
         """Act on one decoded message; never raises."""
         try:
             self._handle_message(link, msg)
-        except Exception:  # noqa: BLE001 - a bug or a hostile message must not end the component
+        except Exception:
             self.counters.handler_errors += 1
             log.exception("camera component: error handling %s on %s", getattr(msg, "get_type", lambda: "?")(),
                           link.name)
@@ -441,9 +446,9 @@ class CameraComponent:
             return Reply(mav2.MAV_RESULT_DENIED, 4, "track rect: bottom edge not below top")
         status = self._control.status()
         width_px, height_px = self._frame_size(status)
-        if width_px > 0 and height_px > 0:
-            if (x2 - x1) * width_px < self._cfg.min_box_px or (y2 - y1) * height_px < self._cfg.min_box_px:
-                return Reply(mav2.MAV_RESULT_DENIED, 3, f"track rect: under {self._cfg.min_box_px} px")
+        too_small = (x2 - x1) * width_px < self._cfg.min_box_px or (y2 - y1) * height_px < self._cfg.min_box_px
+        if width_px > 0 and height_px > 0 and too_small:
+            return Reply(mav2.MAV_RESULT_DENIED, 3, f"track rect: under {self._cfg.min_box_px} px")
         return self._select((x1, y1, x2 - x1, y2 - y1), mav2.CAMERA_TRACKING_MODE_RECTANGLE, _NAN)
 
     def _track_point(self, x: float, y: float, radius: float) -> Reply:
@@ -599,9 +604,10 @@ class CameraComponent:
                 if status.state not in ACTIVE_STATES:
                     self._mode = mav2.CAMERA_TRACKING_MODE_NONE
                 nan = _NAN
-                return dict(tracking_status=mav2.CAMERA_TRACKING_STATUS_FLAGS_IDLE,
-                            tracking_mode=mav2.CAMERA_TRACKING_MODE_NONE, target_data=0, point_x=nan, point_y=nan,
-                            radius=nan, rec_top_x=nan, rec_top_y=nan, rec_bottom_x=nan, rec_bottom_y=nan)
+                return {"tracking_status": mav2.CAMERA_TRACKING_STATUS_FLAGS_IDLE,
+                        "tracking_mode": mav2.CAMERA_TRACKING_MODE_NONE, "target_data": 0, "point_x": nan,
+                        "point_y": nan, "radius": nan, "rec_top_x": nan, "rec_top_y": nan, "rec_bottom_x": nan,
+                        "rec_bottom_y": nan}
             if self._mode == mav2.CAMERA_TRACKING_MODE_NONE:
                 self._mode = mav2.CAMERA_TRACKING_MODE_RECTANGLE  # selected elsewhere (web page, config)
             mode, radius = self._mode, self._point_radius_norm
@@ -609,13 +615,13 @@ class CameraComponent:
         flags = mav2.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE
         if status.state == "LOST":
             flags |= mav2.CAMERA_TRACKING_STATUS_FLAGS_COASTING
-        return dict(
-            tracking_status=flags, tracking_mode=mode,
-            target_data=mav2.CAMERA_TRACKING_TARGET_DATA_IN_STATUS | mav2.CAMERA_TRACKING_TARGET_DATA_RENDERED,
-            point_x=min(1.0, x + w / 2), point_y=min(1.0, y + h / 2),
-            radius=radius if mode == mav2.CAMERA_TRACKING_MODE_POINT else _NAN,
-            rec_top_x=x, rec_top_y=y, rec_bottom_x=min(1.0, x + w), rec_bottom_y=min(1.0, y + h),
-        )
+        return {
+            "tracking_status": flags, "tracking_mode": mode,
+            "target_data": mav2.CAMERA_TRACKING_TARGET_DATA_IN_STATUS | mav2.CAMERA_TRACKING_TARGET_DATA_RENDERED,
+            "point_x": min(1.0, x + w / 2), "point_y": min(1.0, y + h / 2),
+            "radius": radius if mode == mav2.CAMERA_TRACKING_MODE_POINT else _NAN,
+            "rec_top_x": x, "rec_top_y": y, "rec_bottom_x": min(1.0, x + w), "rec_bottom_y": min(1.0, y + h),
+        }
 
     def _send_tracking_status(self, link: _Link) -> None:
         fields = self.tracking_status_fields(self._control.status())

@@ -8,7 +8,7 @@ from __future__ import annotations
 import logging
 import socket
 import time
-from typing import Callable
+from collections.abc import Callable
 
 from pymavlink.dialects.v20 import common as mav2
 
@@ -65,7 +65,7 @@ class GcsClient:
         out = []
         try:
             data, addr = self.sock.recvfrom(65535)
-        except (socket.timeout, BlockingIOError):
+        except (TimeoutError, BlockingIOError):
             return out
         if self.target is None:
             self.target = addr  # a udpout component: answer where it sends from

@@ -124,7 +124,7 @@ class WebConfig(_Strict):
         return self.token_file is not None
 
     @model_validator(mode="after")
-    def _token_off_loopback(self) -> "WebConfig":
+    def _token_off_loopback(self) -> WebConfig:
         if self.enabled and self.bind not in LOOPBACK_ONLY_BIND and self.token_file is None:
             raise ValueError(f"bind={self.bind!r} listens beyond 127.0.0.1 and needs web.token_file (an access token)")
         return self
@@ -138,7 +138,7 @@ class GcsConfig(_Strict):
     web: WebConfig = WebConfig()
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any] | None) -> "GcsConfig":
+    def from_dict(cls, data: dict[str, Any] | None) -> GcsConfig:
         """Validate a plain mapping (a YAML section); errors name key, value and allowed range."""
         try:
             return cls.model_validate(data or {})

@@ -8,7 +8,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import cv2
 import numpy as np
@@ -59,7 +59,7 @@ class MjpegEncoder:
             started = time.monotonic()
             try:
                 self.encode_once()
-            except Exception:  # noqa: BLE001 - a bad frame must not end the video for everyone
+            except Exception:
                 log.exception("MJPEG: encoding a frame failed")
             self._stop.wait(max(0.0, self._period_s - (time.monotonic() - started)))
 

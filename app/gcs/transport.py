@@ -57,6 +57,7 @@ class Transport:
     """Base: `recv(timeout_s)` -> list of (peer, bytes); `send(bytes)` to every current peer; `close()`."""
 
     name: str = "?"
+    datagram: bool = False  # True: every datagram holds whole MAVLink packets (UDP), so a parse never spans two
 
     def recv(self, timeout_s: float) -> list[tuple[object, bytes]]:  # pragma: no cover - interface
         raise NotImplementedError
@@ -73,6 +74,8 @@ class Transport:
 
 
 class UdpTransport(Transport):
+    datagram = True
+
     def __init__(self, url: LinkUrl) -> None:
         self.name = f"{url.scheme}:{url.host}:{url.port}"
         self._listen = url.scheme == "udpin"
@@ -200,7 +203,7 @@ class TcpTransport(Transport):
                 continue
             try:
                 data = sock.recv(_RECV_BYTES)
-            except (BlockingIOError, InterruptedError, socket.timeout):
+            except (TimeoutError, BlockingIOError, InterruptedError):
                 continue
             except OSError:
                 data = b""

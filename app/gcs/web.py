@@ -16,10 +16,11 @@ import math
 import socket
 import threading
 import time
+from collections.abc import Callable
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
-from typing import Any, Callable
+from typing import Any
 from urllib.parse import parse_qs, urlsplit
 
 from app.gcs.config import GcsError, WebConfig, read_secret_file
@@ -251,10 +252,10 @@ def _make_handler(server: WebServer) -> type[BaseHTTPRequestHandler]:
             return True
 
         # --- GET ----------------------------------------------------------------------------------------------
-        def do_HEAD(self) -> None:  # noqa: N802 - http.server naming
+        def do_HEAD(self) -> None:
             self.do_GET()
 
-        def do_GET(self) -> None:  # noqa: N802
+        def do_GET(self) -> None:
             path = urlsplit(self.path).path
             view_needs_token = server.token_required and not server._cfg.public_video
             try:
@@ -284,7 +285,7 @@ def _make_handler(server: WebServer) -> type[BaseHTTPRequestHandler]:
                         self._stream()
                 else:
                     self._json(HTTPStatus.NOT_FOUND, {"ok": False, "error": "not found"})
-            except (BrokenPipeError, ConnectionResetError, socket.timeout):
+            except (TimeoutError, BrokenPipeError, ConnectionResetError):
                 pass
 
         def _static(self, name: str) -> None:
@@ -322,7 +323,7 @@ def _make_handler(server: WebServer) -> type[BaseHTTPRequestHandler]:
                 server._video_slots.release()
 
         # --- POST ---------------------------------------------------------------------------------------------
-        def do_POST(self) -> None:  # noqa: N802
+        def do_POST(self) -> None:
             path = urlsplit(self.path).path
             try:
                 length = int(self.headers.get("Content-Length", "0"))
@@ -334,7 +335,7 @@ def _make_handler(server: WebServer) -> type[BaseHTTPRequestHandler]:
                 return
             try:
                 raw = self.rfile.read(length) if length else b""
-            except (socket.timeout, ConnectionResetError):
+            except (TimeoutError, ConnectionResetError):
                 return
             if path not in CONTROL_PATHS:
                 self._json(HTTPStatus.NOT_FOUND, {"ok": False, "error": "not found"})
@@ -351,7 +352,7 @@ def _make_handler(server: WebServer) -> type[BaseHTTPRequestHandler]:
             try:
                 body = json.loads(raw.decode("utf-8")) if raw else {}
                 if not isinstance(body, dict):
-                    raise ValueError("the body must be a JSON object")
+                    raise ValueError("the body must be a JSON object")  # noqa: TRY004 - answered as 400
             except (ValueError, UnicodeDecodeError) as exc:
                 self._json(HTTPStatus.BAD_REQUEST, {"ok": False, "error": f"bad JSON: {exc}"})
                 return

@@ -76,7 +76,7 @@ def test_drag_follow_abort_in_the_browser(browser_page) -> None:
         page.mouse.move(x1, y1, steps=5)
         page.mouse.up()
         page.wait_for_function("document.getElementById('st-state').textContent === 'TRACKING'")
-        name, selected = next(c for c in control.calls if c[0] == "select_target")
+        _, selected = next(c for c in control.calls if c[0] == "select_target")
         assert selected == pytest.approx((150 / 320, 80 / 180, 40 / 320, 30 / 180), abs=0.01)
         page.click("#btn-follow")
         page.wait_for_function("document.getElementById('st-state').textContent === 'FOLLOWING'")

@@ -5,9 +5,8 @@ import hashlib
 
 import pytest
 
-from app.gcs.config import GcsConfig, GcsConfigError, GcsError
+from app.gcs.config import GcsConfig, GcsConfigError, GcsError, RtpConfig
 from app.gcs.rtp import RtpStreamer, parse_gstreamer_support, rtp_pipeline
-from app.gcs.config import RtpConfig
 from app.gcs.signing import load_signing_key
 from app.gcs.transport import parse_url
 

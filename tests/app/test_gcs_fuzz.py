@@ -95,3 +95,23 @@ def test_parser_survives_every_truncation_of_every_frame() -> None:
             component.handle_bytes(link, "peer", frame[cut:])
     assert component.counters.handler_errors == 0
     assert replies, "the intact halves were still understood and answered"
+
+
+def test_a_truncated_udp_datagram_cannot_swallow_the_next_command() -> None:
+    control = FakeControl()
+    component = CameraComponent(control, MavlinkConfig(gcs_url="udpin:127.0.0.1:0"))
+    component.add_transport(open_transport("udpin:127.0.0.1:0"))
+    component.start()
+    client = GcsClient(component._links[0].transport.local_address)
+    try:
+        enc = m.MAVLink(None, srcSystem=255, srcComponent=190)
+        frame = bytes(m.MAVLink_command_long_message(1, 100, m.MAV_CMD_CAMERA_TRACK_RECTANGLE, 0,
+                                                     0.1, 0.1, 0.3, 0.3, 0, 0, 0).pack(enc))
+        client.send_raw(b"\xfd\xff" + frame[2:10])  # a header announcing 255 bytes, then nothing
+        client.track_rectangle(0.1, 0.1, 0.3, 0.3)
+        ack = client.wait_ack(m.MAV_CMD_CAMERA_TRACK_RECTANGLE, timeout_s=3.0)
+        assert ack is not None and ack.result == m.MAV_RESULT_ACCEPTED
+        assert component.counters.bad_packets >= 1
+    finally:
+        client.close()
+        component.stop()
