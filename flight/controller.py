@@ -69,6 +69,7 @@ class ControllerState:
     lost_stage: str = ""  # COASTING..LOST_ACTION while the target is lost (phase may say REACQUIRING)
     ref_box_h_norm: float = math.nan  # box height (fraction of image height) that means "at follow distance"
     ref_alt_m: float = math.nan  # relative altitude to hold (already inside floor/ceiling)
+    ref_center_norm: tuple[float, float] = (0.5, 0.5)  # box centre at lock-on (image geometry of ref_box_h_norm)
     yaw_pid: PidState = field(default_factory=PidState)
     distance_pid: PidState = field(default_factory=PidState)
     altitude_pid: PidState = field(default_factory=PidState)
@@ -82,7 +83,9 @@ class ControllerState:
     last_size_ratio: float = math.nan  # that frame's box height / reference height
     los_deg: float = math.nan  # world direction (heading + bearing) to the target at the last frame's capture
     los_rate_deg_s: float = math.nan  # low-passed rate of los_deg (the target's motion seen from the vehicle)
-    range_rate_m_s: float = math.nan  # low-passed rate of the range estimate
+    target_ne_m: tuple[float, float] = (math.nan, math.nan)  # filtered ground position of the target (NED)
+    target_vel_ne_m_s: tuple[float, float] = (math.nan, math.nan)  # its filtered ground velocity
+    target_rejects: int = 0  # consecutive target fixes rejected as box jumps
     good_frames: int = 0  # consecutive frames above the threshold while lost
     requested_action: str | None = None  # the lost action once requested (LOST_ACTION)
     pending: tuple[Transition, ...] = ()  # transitions made outside step() (engage), reported by the next step
@@ -169,6 +172,10 @@ def engage(
     return ControllerState(
         phase=FOLLOWING,
         ref_box_h_norm=ref_h,
+        ref_center_norm=(
+            (float(obs.box_norm[0] + obs.box_norm[2] / 2.0), float(obs.box_norm[1] + obs.box_norm[3] / 2.0))
+            if config.target_height_ratio is None else (0.5, 0.5)
+        ),
         ref_alt_m=ref_alt,
         last_time_s=now_s if _finite(now_s) else math.nan,
         cmd=state.cmd,  # the slew limiter continues from what the vehicle was last told
@@ -232,16 +239,31 @@ def horizontal_bearing_deg(camera: CameraModel, x_norm: float, y_norm: float) ->
     return math.degrees(math.atan2(right, fwd))
 
 
+def _height_geometry(camera: CameraModel, x_norm: float, y_norm: float) -> float:
+    """Ground range x image height of an upright target, up to its real height, for a box centred here.
+
+    For a vertical segment of height H whose centre is seen along the ray r (unit depth along the optical axis,
+    level-body components fwd, right), the image height is fy * H * fwd_r / depth, and the ground range is
+    depth * |(fwd_r, right_r)|: so range = fy * H * fwd_r * |(fwd_r, right_r)| / height.
+    """
+    fwd, right, _ = _level_ray(camera, x_norm, y_norm)
+    return fwd * math.hypot(fwd, right)
+
+
 def _range_estimate(
-    obs: Observation, vehicle: VehicleState, camera: CameraModel, config: FollowConfig, ref_h: float
+    obs: Observation, vehicle: VehicleState, camera: CameraModel, config: FollowConfig, ref_h: float,
+    ref_center: tuple[float, float] = (0.5, 0.5),
 ) -> tuple[float, float]:
     """(range_m, size_ratio) from one box; NaN where the mode gives none."""
     x, y, w, h = obs.box_norm
     size_ratio = max(_MIN_SIZE_RATIO, h / ref_h) if _finite(ref_h) and ref_h > 0 else math.nan
     if config.distance_mode == "box_height":
-        # Range is inversely proportional to the box height; at lock-on the target is taken to be at
-        # follow_distance_m, which only scales the error into metres so the same gains serve both modes.
-        range_m = config.follow_distance_m / size_ratio if _finite(size_ratio) else math.nan
+        # A box's height is not inversely proportional to the ground range when the camera is tilted: correct it
+        # with the ray geometry of the box centre, now and at lock-on (_height_geometry). At lock-on the target is
+        # taken to be at follow_distance_m, which only scales the error into metres (the same gains serve both
+        # modes); no altitude is needed.
+        geometry = _height_geometry(camera, x + w / 2.0, y + h / 2.0) / _height_geometry(camera, *ref_center)
+        range_m = config.follow_distance_m * geometry / size_ratio if _finite(size_ratio) else math.nan
     elif config.distance_mode == "ground_range":
         # The box bottom is where the target meets the (flat) ground: intersect its ray with the ground plane.
         fwd, right, down = _level_ray(camera, x + w / 2.0, y + h)
@@ -311,12 +333,13 @@ def _follow_command(
         diag["range_err_m"] = error_m
         band_m = config.range_dead_band_frac * config.follow_distance_m
         # Feed-forward: the target's speed along the line of sight = range rate + our own speed along it.
+        # Estimated from the target's filtered ground track, so our own motion does not feed back into it.
         fwd_ff = 0.0
-        vn, ve, _ = vehicle.ned_velocity_m_s
+        tvn, tve = state.target_vel_ne_m_s
         los_now = vehicle.yaw_deg + bearing if _finite(bearing) else vehicle.yaw_deg
-        if _finite(state.range_rate_m_s) and all(_finite(v) for v in (vn, ve, los_now)):
-            own_los_m_s = vn * math.cos(math.radians(los_now)) + ve * math.sin(math.radians(los_now))
-            fwd_ff = gains.distance_feedforward * (state.range_rate_m_s + own_los_m_s)
+        if all(_finite(v) for v in (tvn, tve, los_now)):
+            target_los_m_s = tvn * math.cos(math.radians(los_now)) + tve * math.sin(math.radians(los_now))
+            fwd_ff = gains.distance_feedforward * target_los_m_s
             fwd_ff = min(limits.max_forward_m_s, max(-limits.max_backward_m_s, fwd_ff))
         diag["forward_ff_m_s"] = fwd_ff
         # Process variable -range (closeness), set point -follow distance: farther -> positive forward.
@@ -380,18 +403,20 @@ def _take_frame(
     state: ControllerState, obs: Observation, vehicle: VehicleState, yaw_at_capture_deg: float,
     camera: CameraModel, config: FollowConfig,
 ) -> ControllerState:
-    """Store a good frame's bearing (relative to the heading at capture) and range; update the rate estimates."""
+    """Store a good frame's bearing (relative to the heading at capture) and range; update the LOS-rate estimate
+    and the target's ground track."""
     x, y, w, h = obs.box_norm
     bearing = horizontal_bearing_deg(camera, x + w / 2.0, y + h / 2.0)
     if config.latency_compensation and _finite(yaw_at_capture_deg):
         ref_yaw = yaw_at_capture_deg
     else:
         ref_yaw = vehicle.yaw_deg if _finite(vehicle.yaw_deg) else math.nan
-    range_m, size_ratio = _range_estimate(obs, vehicle, camera, config, state.ref_box_h_norm)
+    prev_range_m = state.last_range_m
+    range_m, size_ratio = _range_estimate(obs, vehicle, camera, config, state.ref_box_h_norm, state.ref_center_norm)
     los = (ref_yaw + bearing) % 360.0 if _finite(ref_yaw) else math.nan
     dt_frames = obs.capture_time_s - state.last_good_capture_s if _finite(state.last_good_capture_s) else 0.0
     g = config.gains
-    return replace(
+    state = replace(
         state,
         last_good_capture_s=obs.capture_time_s,
         last_bearing_deg=bearing,
@@ -401,8 +426,36 @@ def _take_frame(
         los_deg=los,
         los_rate_deg_s=_filtered_rate(state.los_rate_deg_s, state.los_deg, los, dt_frames, g.rate_filter_tau_s,
                                       g.max_los_rate_deg_s, angle=True),
-        range_rate_m_s=_filtered_rate(state.range_rate_m_s, state.last_range_m, range_m, dt_frames,
-                                      g.rate_filter_tau_s, g.max_range_rate_m_s, angle=False),
+    )
+    on, oe, _ = vehicle.ned_position_m
+    if all(_finite(v) for v in (on, oe, los, range_m)):
+        fix = (on + range_m * math.cos(math.radians(los)), oe + range_m * math.sin(math.radians(los)))
+        if all(math.isfinite(v) for v in fix):
+            state = _track_target(state, fix, dt_frames, prev_range_m if _finite(prev_range_m) else range_m, g)
+    return state
+
+
+def _track_target(
+    state: ControllerState, fix: tuple[float, float], dt_s: float, range_m: float, gains: FollowGains
+) -> ControllerState:
+    """Alpha-beta filter (Benedict-Bordner gains) of the target's ground position from one fix."""
+    (pn, pe), (vn, ve) = state.target_ne_m, state.target_vel_ne_m_s
+    if not (_finite(pn) and _finite(pe)) or not dt_s > 0.0:
+        return replace(state, target_ne_m=fix, target_vel_ne_m_s=(0.0, 0.0), target_rejects=0)
+    vn, ve = (vn, ve) if _finite(vn) and _finite(ve) else (0.0, 0.0)
+    pred_n, pred_e = pn + vn * dt_s, pe + ve * dt_s
+    res_n, res_e = fix[0] - pred_n, fix[1] - pred_e
+    if math.hypot(res_n, res_e) > max(gains.target_jump_m, 0.2 * range_m):
+        if state.target_rejects + 1 >= 3:  # it really is there now: restart the track
+            return replace(state, target_ne_m=fix, target_vel_ne_m_s=(0.0, 0.0), target_rejects=0)
+        return replace(state, target_ne_m=(pred_n, pred_e), target_rejects=state.target_rejects + 1)
+    alpha = 1.0 - math.exp(-dt_s / gains.target_filter_tau_s)
+    beta = alpha * alpha / (2.0 - alpha)
+    return replace(
+        state,
+        target_ne_m=(pred_n + alpha * res_n, pred_e + alpha * res_e),
+        target_vel_ne_m_s=(vn + beta / dt_s * res_n, ve + beta / dt_s * res_e),
+        target_rejects=0,
     )
 
 
@@ -410,7 +463,8 @@ def _reset_pids(state: ControllerState) -> ControllerState:
     """Fresh PIDs and rate estimators (re-acquisition: the old target motion is stale)."""
     return replace(
         state, yaw_pid=PidState(), distance_pid=PidState(), altitude_pid=PidState(), los_deg=math.nan,
-        los_rate_deg_s=math.nan, range_rate_m_s=math.nan, last_range_m=math.nan,
+        los_rate_deg_s=math.nan, last_range_m=math.nan, target_ne_m=(math.nan, math.nan),
+        target_vel_ne_m_s=(math.nan, math.nan), target_rejects=0,
     )
 
 

@@ -25,7 +25,7 @@ def _default_yaw_gains() -> PidGains:
 
 def _default_distance_gains() -> PidGains:
     # m/s of forward speed per metre of range error.
-    return PidGains(kp=0.9, ki=0.12, kd=0.5, d_filter_tau_s=0.25, i_limit=4.0)
+    return PidGains(kp=0.9, ki=0.0, kd=0.0, d_filter_tau_s=0.25, i_limit=2.0)
 
 
 def _default_altitude_gains() -> PidGains:
@@ -43,9 +43,11 @@ class FollowGains:
     altitude: PidGains = field(default_factory=_default_altitude_gains)  # altitude error (m) -> climb m/s
     yaw_feedforward: float = 1.0  # fraction of the target's estimated line-of-sight rate added to yawspeed
     distance_feedforward: float = 1.0  # fraction of the target's estimated speed along the line of sight
-    rate_filter_tau_s: float = 0.3  # low-pass time constant of those two rate estimates (per frame)
+    rate_filter_tau_s: float = 0.3  # low-pass time constant of the line-of-sight rate estimate (per frame)
     max_los_rate_deg_s: float = 60.0  # frame-to-frame line-of-sight rates above this are box jumps: ignored
-    max_range_rate_m_s: float = 15.0  # frame-to-frame range rates above this are box jumps: ignored
+    target_filter_tau_s: float = 0.2  # alpha-beta filter of the target's ground position (distance feed-forward)
+    target_jump_m: float = 3.0  # a target fix farther than max(this, 20 % of the range) from the prediction is
+    #                             a box jump: ignored (three in a row restart the filter there)
 
     def __post_init__(self) -> None:
         self.validate("gains")
@@ -60,7 +62,8 @@ class FollowGains:
         check_range(f"{prefix}.distance_feedforward", self.distance_feedforward, 0.0, 1.5)
         check_range(f"{prefix}.rate_filter_tau_s", self.rate_filter_tau_s, 0.0, 10.0)
         check_range(f"{prefix}.max_los_rate_deg_s", self.max_los_rate_deg_s, 1.0, 1000.0)
-        check_range(f"{prefix}.max_range_rate_m_s", self.max_range_rate_m_s, 0.5, 200.0)
+        check_range(f"{prefix}.target_filter_tau_s", self.target_filter_tau_s, 0.01, 10.0)
+        check_range(f"{prefix}.target_jump_m", self.target_jump_m, 0.1, 1000.0)
 
 
 @dataclass(frozen=True)

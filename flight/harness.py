@@ -9,6 +9,7 @@ import argparse
 import json
 import logging
 import math
+import random
 import sys
 from collections import deque
 from dataclasses import dataclass, field, replace
@@ -84,6 +85,8 @@ class HarnessSetup:
     altitude_m: float = 6.0  # starting (lock-on) altitude
     control_rate_hz: float = 50.0  # controller / setpoint rate
     vehicle_substeps: int = 2  # kinematic integration steps per control tick
+    box_noise_frac: float = 0.0  # std-dev of Gaussian jitter on each box edge, fraction of the image size
+    seed: int = 0  # of that jitter (runs are deterministic)
 
 
 @dataclass(frozen=True)
@@ -96,6 +99,7 @@ class TraceRow:
     bearing_deg: float  # true horizontal bearing of the target from the heading (right positive)
     cmd: VelocityBodyCmd
     phase: str
+    diagnostics: dict[str, float] = field(default_factory=dict)  # the controller's, this tick
 
 
 @dataclass
@@ -190,8 +194,16 @@ def run_scenario(
     d_m = config.follow_distance_m
     truth = VehicleTruth(armed=True, down_m=-setup.altitude_m, yaw_deg=0.0)
 
+    rng = random.Random(setup.seed)
+
     def frame(t_capture: float, at: VehicleTruth) -> Observation:
         box = project_target(at, _target_ne(sc, d_m, t_capture), sc.target_height_m, sc.target_width_m, camera)
+        if box is not None and setup.box_noise_frac > 0:
+            # jitter the edges (not the size directly), as a tracker's box wobbles
+            x0, y0 = box[0] + rng.gauss(0, setup.box_noise_frac), box[1] + rng.gauss(0, setup.box_noise_frac)
+            x1 = box[0] + box[2] + rng.gauss(0, setup.box_noise_frac)
+            y1 = box[1] + box[3] + rng.gauss(0, setup.box_noise_frac)
+            box = (x0, y0, max(1e-4, x1 - x0), max(1e-4, y1 - y0))
         hidden = sc.kind == "lost" and sc.lost_at_s <= t_capture < sc.lost_at_s + sc.lost_for_s
         if box is None:
             return Observation(box_norm=(0.0, 0.0, 0.0, 0.0), score=0.0, capture_time_s=t_capture, valid=False)
@@ -238,6 +250,7 @@ def run_scenario(
             bearing_deg=math.degrees(math.atan2(right, fwd)),
             cmd=cmd,
             phase=status.phase,
+            diagnostics=status.diagnostics,
         ))
 
         if hold_by_link:

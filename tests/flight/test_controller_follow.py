@@ -54,8 +54,10 @@ def _one_step(box: tuple, config: FollowConfig = BASE, alt: float = 10.0, vehicl
 @pytest.mark.parametrize(
     ("box", "yaw_sign", "forward_sign"),
     [
-        (_box_at(cx=0.8), +1, 0),  # right of centre -> clockwise
-        (_box_at(cx=0.2), -1, 0),  # left -> counter-clockwise
+        # right of centre -> clockwise; left -> counter-clockwise. (The same box height off-axis means a smaller
+        # depth along the optical axis for the same size, i.e. a target farther away: forward.)
+        (_box_at(cx=0.8), +1, +1),
+        (_box_at(cx=0.2), -1, +1),
         (_box_at(cx=0.5), 0, 0),  # centred, same size -> nothing
         (_box_at(h=0.10), 0, +1),  # smaller than at lock-on -> forward
         (_box_at(h=0.30), 0, -1),  # bigger -> backward
@@ -393,3 +395,42 @@ def test_property_command_is_finite_and_within_limits(mode: str, inputs: list) -
         assert all(math.isfinite(v) for v in status.diagnostics.values())
         if not math.isfinite(now):
             now = 0.0
+
+
+# --- target motion estimate (feed-forward) ---------------------------------------------------------------------
+def _walker(config: FollowConfig, speed_m_s: float, own_speed_m_s: float, seconds: float,
+            jump_at: float | None = None) -> ctl.ControllerState:
+    """A target straight ahead moving away at speed_m_s while we fly after it at own_speed_m_s (10 Hz frames)."""
+    from flight.harness import project_target
+    from flight.sim.vehicle import VehicleTruth
+
+    state = _engaged(config, box=project_target(VehicleTruth(armed=True, down_m=-6.0), (10.0, 0.0), 1.7, 0.6, CAM),
+                     alt=6.0)
+    for k in range(1, round(seconds * 10) + 1):
+        t = k / 10.0
+        own_n = own_speed_m_s * t
+        target_n = 10.0 + speed_m_s * t + (5.0 if jump_at is not None and t >= jump_at else 0.0)
+        truth = VehicleTruth(armed=True, north_m=own_n, down_m=-6.0)
+        box = project_target(truth, (target_n, 0.0), 1.7, 0.6, CAM)
+        vehicle = VehicleState(time_s=t, ned_position_m=(own_n, 0.0, -6.0), ned_velocity_m_s=(own_speed_m_s, 0, 0),
+                               yaw_deg=0.0, relative_alt_m=6.0)
+        state, _, _ = step(state, _obs(box, t=t), vehicle, 0.0, CAM, config, t)
+    return state
+
+
+@pytest.mark.parametrize("mode", ["ground_range", "box_height"])
+@pytest.mark.parametrize(("target", "own"), [(2.0, 0.0), (2.0, 2.0), (0.0, 1.5)])
+def test_target_velocity_estimate_is_the_targets_not_ours(mode: str, target: float, own: float) -> None:
+    config = replace(FollowConfig(), distance_mode=mode)
+    state = _walker(config, target, own, 4.0)
+    vn, ve = state.target_vel_ne_m_s
+    assert vn == pytest.approx(target, abs=0.05) and ve == pytest.approx(0.0, abs=0.05)
+    # and the range itself is metric in both modes (box_height: given that lock-on was at follow_distance_m)
+    assert state.last_range_m == pytest.approx(10.0 + 4.0 * (target - own), rel=0.01)
+
+
+def test_a_box_jump_does_not_kick_the_velocity_estimate() -> None:
+    config = replace(FollowConfig(), distance_mode="ground_range")
+    state = _walker(config, 1.0, 0.0, 3.05, jump_at=3.0)  # the fix jumped 5 m on the last frame
+    assert state.target_rejects == 1
+    assert state.target_vel_ne_m_s[0] == pytest.approx(1.0, abs=0.15)

@@ -125,3 +125,13 @@ def test_bench_table_and_strict_exit(capsys: pytest.CaptureFixture[str], tmp_pat
 def test_custom_scenario() -> None:
     sc = Scenario("slow_walk", "follow", duration_s=12.0, speed_m_s=0.8)
     assert run_scenario(sc).metrics["pass"]
+
+
+@pytest.mark.parametrize(("mode", "noise"), [("box_height", 0.002), ("ground_range", 0.004)])
+@pytest.mark.parametrize("name", ["drive_straight", "walk_circle_lat150_10hz", "drive_circle_lat150_10hz"])
+def test_targets_hold_with_box_jitter(mode: str, noise: float, name: str) -> None:
+    # Gaussian jitter per box edge, as a fraction of the image (0.002 = 1.3 px at 640 x 360); fixed seed.
+    # Box height is the noisier range cue (a 1 px error on a 45 px box is 2 % of range).
+    setup = HarnessSetup(box_noise_frac=noise, seed=1)
+    metrics = run_scenario(SCENARIOS[name], FollowConfig(distance_mode=mode), setup).metrics
+    assert metrics["pass"], metrics
