@@ -107,6 +107,15 @@ def start_ground_station(
                     raise
                 gcs.rtp_error = str(exc)
                 log.warning("%s", exc)
+        signing = config.mavlink.signing
+        if signing.sign_vehicle_link:
+            if vehicle_mavlink is None or not hasattr(vehicle_mavlink, "mav"):
+                raise GcsConfigError("gcs.mavlink.signing.sign_vehicle_link=true but the vehicle link is not "
+                                     "pymavlink (no mavutil connection was passed)")
+            from app.gcs.signing import apply_signing, load_signing_key
+
+            apply_signing(vehicle_mavlink.mav, load_signing_key(signing.key_file), signing.link_id)
+            log.info("MAVLink 2 signing on for the vehicle link (key from %s)", signing.key_file)
         if config.mavlink.enabled:
             component = CameraComponent(control, config.mavlink, video_stream=video_info)
             if config.mavlink.gcs_url:

@@ -36,6 +36,13 @@ class SigningConfig(_Strict):
     key_file: Path | None = None  # file holding the 32-byte secret (raw, 64 hex chars, or a passphrase line)
     require_signed_commands: bool = True  # with a key: unsigned / badly signed commands are dropped and logged
     link_id: int = Field(default=0, ge=0, le=255)  # MAVLink signing link id of our outgoing packets
+    sign_vehicle_link: bool = False  # also sign what the application sends on its pymavlink vehicle connection
+
+    @model_validator(mode="after")
+    def _vehicle_needs_key(self) -> SigningConfig:
+        if self.sign_vehicle_link and self.key_file is None:
+            raise ValueError("sign_vehicle_link=true needs key_file (the key shared with the autopilot)")
+        return self
 
 
 class MavlinkConfig(_Strict):

@@ -203,3 +203,37 @@ def test_on_vehicle_link_without_a_connection_is_a_clear_error() -> None:
     cfg = GcsConfig.from_dict({"mavlink": {"gcs_url": None, "on_vehicle_link": True}, "web": {"enabled": False}})
     with pytest.raises(GcsConfigError, match="on_vehicle_link"):
         start_ground_station(FakeControl(), cfg)
+
+
+def test_sign_vehicle_link_signs_the_applications_connection(tmp_path) -> None:
+    from pymavlink.dialects.v20 import common as mav2
+
+    key_file = tmp_path / "vehicle.key"
+    key_file.write_bytes(bytes(range(32)))
+
+    class FakeMavutil:
+        def __init__(self) -> None:
+            self.written: list[bytes] = []
+            self.message_hooks: list = []
+            self.mav = mav2.MAVLink(self, srcSystem=245, srcComponent=191)
+
+        def write(self, data: bytes) -> None:
+            self.written.append(bytes(data))
+
+    conn = FakeMavutil()
+    cfg = GcsConfig.from_dict({"mavlink": {"gcs_url": None, "signing": {"key_file": str(key_file),
+                                                                        "sign_vehicle_link": True}},
+                               "web": {"enabled": False}})
+    gcs = start_ground_station(FakeControl(), cfg, vehicle_mavlink=conn)
+    try:
+        conn.mav.heartbeat_send(6, 8, 0, 0, 4)  # what the application's link sends is now signed
+        checker = mav2.MAVLink(None)
+        checker.signing.secret_key = bytes(range(32))
+        decoded = checker.parse_buffer(conn.written[-1])
+        assert decoded and decoded[0].get_signed()
+    finally:
+        gcs.stop()
+    with pytest.raises(Exception, match="sign_vehicle_link"):
+        GcsConfig.from_dict({"mavlink": {"signing": {"sign_vehicle_link": True}}})
+    with pytest.raises(Exception, match="sign_vehicle_link"):
+        start_ground_station(FakeControl(), cfg)
