@@ -134,6 +134,15 @@ def run_world(config: StationConfig, out_dir: Path, tracker: Any, *, seconds: fl
             speedup = float(config.sim.speedup)
         else:
             speedup, cal = calibrate_speedup(config, world, tracker)
+            budget = config.sim.wall_budget_s if config.sim is not None else None
+            if budget is not None:
+                # boot + take-off (~12 sim s) + the follow + landing (~12 sim s) within the wall budget; a tracker
+                # too slow for that then drops frames, as it would on a slow companion computer
+                needed = (seconds + 25.0 + config.mission.takeoff_alt_m) / budget
+                if needed > speedup:
+                    cal["speedup_for_wall_budget"] = needed
+                    speedup = float(f"{min(config.sim.max_speedup, needed):.2f}")
+                    cal["speedup"] = speedup
     log.info("simulation speed-up %.2f (%s)", speedup, cal or "configured")
     with sim_session(config, speedup, sim_overrides=sim_overrides) as session:
         extras = {"calibration": cal, "tracker": getattr(tracker, "name", type(tracker).__name__)}

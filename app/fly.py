@@ -1,0 +1,141 @@
+"""`followme fly --config config/STATION.yaml`: follow with a real vehicle (or PX4 / ArduPilot SITL).
+
+The config is validated before anything connects. The vehicle link's safety behaviour applies throughout:
+pilot takeover disengages for good, link loss stops commanding, any error ends in the safe stop. Without a
+ground station (gcs:) and without `target.auto_follow`, the operator confirms on the terminal.
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from app.config import StationConfig, StationConfigError, load, parse_box, station_path
+
+log = logging.getLogger(__name__)
+
+TERMINAL_HELP = "keys + Enter: f = start follow, s = stop follow (hold), c = clear target, a = abort, q = quit"
+
+
+def _terminal_operator(pipe: Any, stop: threading.Event) -> None:
+    """A minimal operator console on stdin (used when no ground station is configured)."""
+    print(TERMINAL_HELP, file=sys.stderr)
+    while not stop.is_set():
+        line = sys.stdin.readline()
+        if not line:
+            return
+        key = line.strip().lower()[:1]
+        try:
+            if key == "f":
+                pipe.start_follow()
+            elif key == "s":
+                pipe.stop_follow()
+            elif key == "c":
+                pipe.clear_target()
+            elif key == "a":
+                pipe.abort()
+            elif key == "q":
+                pipe.stop()
+                return
+            else:
+                print(TERMINAL_HELP, file=sys.stderr)
+        except (ValueError, RuntimeError) as exc:
+            print(f"refused: {exc}", file=sys.stderr)
+        print(f"state: {pipe.sm.state.value} ({pipe.sm.reason})", file=sys.stderr)
+
+
+def out_dir_for(config: StationConfig) -> Path:
+    pattern = config.recording.out_dir
+    return Path(pattern.format(station=config.station, time=time.strftime("%Y%m%d-%H%M%S")))
+
+
+def fly(config: StationConfig, out_dir: Path, tracker: Any, *, stdin_operator: bool = True) -> dict:
+    """Connect, (take off when configured), follow until the video ends, the duration passes or the operator quits."""
+    import flight
+    from app.ingest import source_from_config
+    from app.pipeline import Pipeline
+
+    link_cfg = config.link.link_config()
+    log.info("connecting to %s (%s) at %s", config.link.autopilot, config.link.backend or "default", config.link.url)
+    with flight.connect(config.link.url, autopilot=config.link.autopilot, backend=config.link.backend,
+                        config=link_cfg) as link:
+        link.wait_ready(timeout_s=config.link.connect_timeout_s)
+        pipe = Pipeline(config, link=link, source=None, tracker=tracker, out_dir=out_dir)  # type: ignore[arg-type]
+        pipe.source = source_from_config(config.source, clock=pipe.clock)
+        gcs = None
+        gcs_cfg = config.gcs_config()
+        if gcs_cfg is not None:
+            from app.gcs import start_ground_station
+
+            gcs = start_ground_station(pipe, gcs_cfg)
+            log.info("ground station: web %s, MAVLink camera %s", gcs.web_url, gcs.mavlink_address)
+        stop_console = threading.Event()
+        if stdin_operator and gcs is None and not config.target.auto_follow:
+            threading.Thread(target=_terminal_operator, args=(pipe, stop_console), daemon=True,
+                             name="operator-console").start()
+        takeoff = None
+        if config.mission.takeoff:
+            def takeoff() -> None:
+                link.arm_and_takeoff(config.mission.takeoff_alt_m)
+        try:
+            return pipe.run(duration_s=config.mission.duration_s, takeoff=takeoff,
+                            end_action=config.mission.end_action)
+        finally:
+            stop_console.set()
+            if gcs is not None:
+                gcs.stop()
+
+
+def main(argv: list[str]) -> int:
+    from app.demo import make_tracker_or_fallback, print_summary
+
+    parser = argparse.ArgumentParser(prog="followme fly", description=__doc__)
+    parser.add_argument("--config", required=True, help="station file, e.g. config/field_px4.yaml")
+    parser.add_argument("--url", help="override link.url")
+    parser.add_argument("--source", help="override source.uri (file, folder, camera index, stream URL)")
+    parser.add_argument("--box", help="target box X,Y,W,H (pixels) or X,Y,W,Hn (normalized)")
+    parser.add_argument("--at", type=float, help="apply --box at this stream time (s)")
+    parser.add_argument("--auto-follow", action="store_true", help="follow right after lock-on (no confirmation)")
+    parser.add_argument("--out", help="output folder (default from recording.out_dir)")
+    args = parser.parse_args(argv)
+    overrides: dict[str, Any] = {}
+    if args.url:
+        overrides.setdefault("link", {})["url"] = args.url
+    if args.source:
+        overrides.setdefault("source", {})["uri"] = args.source
+    if args.box:
+        overrides.setdefault("target", {})["box"] = args.box
+    if args.at is not None:
+        overrides.setdefault("target", {})["at_time_s"] = args.at
+    if args.auto_follow:
+        overrides.setdefault("target", {})["auto_follow"] = True
+    try:
+        config = load(station_path(args.config), overrides)
+        if config.target.box:
+            parse_box(config.target.box)
+        config.gcs_config()
+    except (StationConfigError, ValueError) as exc:
+        print(f"followme fly: invalid configuration, nothing connected:\n{exc}", file=sys.stderr)
+        return 2
+    if config.link.url == "sim":
+        print("followme fly: link.url 'sim' is the built-in simulator; use `followme demo` or `followme replay`",
+              file=sys.stderr)
+        return 2
+    out = Path(args.out) if args.out else out_dir_for(config)
+    tracker, name = make_tracker_or_fallback(config.tracker)
+    try:
+        summary = fly(config, out, tracker)
+    except KeyboardInterrupt:
+        print("followme fly: interrupted; the safe stop ran", file=sys.stderr)
+        return 130
+    except Exception as exc:  # noqa: BLE001 - the CLI reports any failure; the link's safe stop has run
+        log.exception("fly failed")
+        print(f"followme fly: failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
+    print_summary(summary, out)
+    print(f"  {'tracker':<26} {name}")
+    return 0
