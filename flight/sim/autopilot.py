@@ -429,7 +429,6 @@ class SimAutopilot:
                 return False
             log.info("fault: pilot switched mode to %s", spec.name)
             self._set_mode(spec)
-            self._send_heartbeat_now()
             return True
 
     # --- socket side (other threads) ------------------------------------------------------------------------
@@ -857,8 +856,6 @@ class SimAutopilot:
         if result is None:  # the handler already answered (message requests answer after their ack)
             return
         self._ack(link, msg, cmd, result, text)
-        if result == ACCEPTED:
-            self._send_heartbeat_now()
 
     # --- commands -------------------------------------------------------------------------------------------
     def _cmd_arm(self, link: _Link, p: list) -> tuple[int, str]:
@@ -1148,6 +1145,8 @@ class SimAutopilot:
             return
         log.info("%s mode %s -> %s at t=%.2f s", self._p.name, self._mode.name, spec.name, self._sim_time_s)
         self._mode = spec
+        if self._p.heartbeat_on_mode_change:
+            self._send_heartbeat_now()  # ArduPilot (since 2019, PR 11659); PX4 only beats at its stream rate
         self._hold_point = None
         self._rtl_phase = "climb"
         if spec.behaviour != TAKEOFF:
@@ -1367,7 +1366,6 @@ class SimAutopilot:
         if self._p.name == ARDUPILOT and self._mode.behaviour == GUIDED:
             self._target = None
         self._statustext(mav.MAV_SEVERITY_INFO, reason)
-        self._send_heartbeat_now()
 
     # --- battery --------------------------------------------------------------------------------------------
     def _crit_threshold(self) -> float:

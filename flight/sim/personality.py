@@ -242,6 +242,7 @@ class Personality:
     flight_sw_version: int = 0
     capabilities: int = 0
     param_bytewise: bool = False  # PX4 sends int params bit-for-bit in the float; ArduPilot casts
+    heartbeat_on_mode_change: bool = False  # ArduPilot sends a HEARTBEAT at once on every mode change
 
     def mode(self, name: str) -> ModeSpec:
         for spec in self.modes:
@@ -309,6 +310,7 @@ ARDUPILOT_PERSONALITY = Personality(
     flight_sw_version=_version(4, 6, 0),
     capabilities=_COMMON_CAPS | mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST,
     param_bytewise=False,
+    heartbeat_on_mode_change=True,
 )
 
 

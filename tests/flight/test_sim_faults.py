@@ -238,3 +238,34 @@ def test_sim_start_twice_on_the_same_port_fails_cleanly():
             second.start()
     finally:
         first.stop()
+
+
+@pytest.mark.parametrize(
+    ("autopilot", "modes"), [("px4", ("POSCTL", "ALTCTL")), ("ardupilot", ("ALT_HOLD", "ACRO"))]
+)
+def test_sim_heartbeat_on_mode_change_only_where_the_autopilot_does(autopilot, modes):
+    sim = make_sim(autopilot, speedup=1.0)
+    client = RawClient(sim)
+    try:
+        assert client.recv("HEARTBEAT", 5.0) is not None
+        assert sim.wait_until(lambda s: s.position_valid, 5.0)
+        client.drain()
+        for i in range(6):
+            assert sim.pilot_mode_change(modes[i % 2])
+            time.sleep(0.15)
+        beats = [m for m in client.collect(0.1) if m.get_type() == "HEARTBEAT"]
+        if autopilot == "ardupilot":
+            assert len(beats) >= 6  # one at once per change (ArduPilot since 2019)
+        else:
+            assert len(beats) <= 2  # PX4 beats at 1 Hz whatever happens
+    finally:
+        client.close()
+        sim.stop()
+
+
+def test_sim_heartbeat_rate_can_be_raised_with_set_message_interval(px4):
+    _sim, client = px4
+    assert client.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_HEARTBEAT, 100_000) == 0
+    client.collect(0.05)
+    beats = client.collect(0.5, "HEARTBEAT")
+    assert len(beats) >= 25  # 10 Hz of simulated time at 10x

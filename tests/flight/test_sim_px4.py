@@ -25,6 +25,16 @@ def px4():
     sim.stop()
 
 
+@pytest.fixture
+def px4_streaming():
+    """4x only: a setpoint stream stalled for COM_OF_LOSS_T / speed-up wall seconds on a loaded machine ends OFFBOARD."""
+    sim = make_sim("px4", speedup=4.0)
+    client = RawClient(sim)
+    yield sim, client
+    client.close()
+    sim.stop()
+
+
 def _takeoff(sim, client, alt_m: float = 3.0) -> None:
     assert sim.wait_until(lambda s: s.position_valid, 10.0)
     client.conn.mav.param_set_send(1, 1, b"MIS_TAKEOFF_ALT", alt_m, mav.MAV_PARAM_TYPE_REAL32)
@@ -108,8 +118,8 @@ def test_sim_px4_param_protocol_float_and_bytewise_int(px4):
     assert echo.param_value == pytest.approx(2.5) and sim.params.get("COM_OF_LOSS_T") == pytest.approx(2.5)
 
 
-def test_sim_px4_offboard_needs_setpoints_then_falls_back_to_hold(px4):
-    sim, client = px4
+def test_sim_px4_offboard_needs_setpoints_then_falls_back_to_hold(px4_streaming):
+    sim, client = px4_streaming
     assert sim.wait_until(lambda s: s.position_valid, 10.0)
     assert client.set_mode_px4(6) == mav.MAV_RESULT_DENIED  # no setpoint yet
     assert sim.autopilot_mode == "AUTO.LOITER"
@@ -142,8 +152,8 @@ def test_sim_px4_takeoff_climbs_to_mis_takeoff_alt_then_holds(px4):
     assert state.landed_state == mav.MAV_LANDED_STATE_IN_AIR
 
 
-def test_sim_px4_positive_yaw_rate_turns_clockwise_and_forward_follows_heading(px4):
-    sim, client = px4
+def test_sim_px4_positive_yaw_rate_turns_clockwise_and_forward_follows_heading(px4_streaming):
+    sim, client = px4_streaming
     _takeoff(sim, client, 3.0)
     stream = Streamer(client, mav.MAV_FRAME_BODY_NED).start()
     try:
@@ -191,8 +201,8 @@ def test_sim_px4_arm_denied_before_position_and_disarm_in_air_denied():
         sim.stop()
 
 
-def test_sim_px4_rtl_returns_home_and_lands(px4):
-    sim, client = px4
+def test_sim_px4_rtl_returns_home_and_lands(px4_streaming):
+    sim, client = px4_streaming
     sim.params.set("RTL_RETURN_ALT", 4.0)
     _takeoff(sim, client, 3.0)
     stream = Streamer(client, mav.MAV_FRAME_LOCAL_NED).start()
