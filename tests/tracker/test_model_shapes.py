@@ -73,3 +73,16 @@ def test_forward_matches_template_then_track(reference):
 
 def test_only_square_fine_counts_are_valid():
     assert valid_fine_counts() == [0, 3, 11, 16]
+
+
+def test_depthwise_xcorr_is_the_per_channel_correlation():
+    from tracker.model.saliency_mining import depthwise_xcorr
+
+    torch.manual_seed(0)
+    search = torch.randn(3, 5, 7, 7)
+    kernel = torch.randn(3, 5, 2, 2)
+    want = sum(search[:, :, i:i + 6, j:j + 6] * kernel[:, :, i:i + 1, j:j + 1] for i in range(2) for j in range(2))
+    assert torch.allclose(depthwise_xcorr(search, kernel), want, atol=1e-5)
+    shared = sum(search[:, :, i:i + 6, j:j + 6] * kernel[:1, :, i:i + 1, j:j + 1] for i in range(2) for j in range(2))
+    assert torch.allclose(depthwise_xcorr(search.contiguous(memory_format=torch.channels_last), kernel[:1]),
+                          shared, atol=1e-5)

@@ -20,13 +20,14 @@ class LearnedPosition2D(nn.Module):
         nn.init.uniform_(self.row_embed.weight)
         nn.init.uniform_(self.col_embed.weight)
 
-    def forward(self, height: int, width: int) -> torch.Tensor:
-        """[height*width, dim]."""
+    def forward(self, height: int, width: int, dtype: torch.dtype | None = None) -> torch.Tensor:
+        """[height*width, dim], in `dtype` when given."""
         cols = self.col_embed.weight[:width]  # [W, d/2]
         rows = self.row_embed.weight[:height]  # [H, d/2]
         pos = torch.cat([cols.unsqueeze(0).expand(height, -1, -1), rows.unsqueeze(1).expand(-1, width, -1)],
                         dim=-1)
-        return pos.reshape(height * width, -1)
+        pos = pos.reshape(height * width, -1)
+        return pos if dtype is None else pos.to(dtype)
 
 
 class SharedMultiheadAttention(nn.Module):
@@ -119,8 +120,8 @@ class SaliencyFilteringTransformer(nn.Module):
         """tokens [B,N,C] (N = token_side**2), F_l [B,C,H,W] -> refined tokens [B,N,C]."""
         b, c, h, w = saliency_features.shape
         memory = saliency_features.permute(0, 2, 3, 1).reshape(b, h * w, c)
-        pos_tokens = self.position(token_side, token_side).to(tokens.dtype)
-        pos_memory = self.position(h, w).to(memory.dtype)
+        pos_tokens = self.position(token_side, token_side, tokens.dtype)
+        pos_memory = self.position(h, w, memory.dtype)
         a = self.attention(tokens + pos_tokens, memory + pos_memory, memory)
         t1 = self.norm1(tokens + self.drop1(a))
         b2 = self.attention.attend(self.attention.project_q(t1), *template_kv)

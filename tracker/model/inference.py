@@ -13,7 +13,8 @@ from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from tracker.model.backbone import ConvBN
 from tracker.model.blocks import ConvBNReLU
-from tracker.model.filtering_transformer import SharedMultiheadAttention
+from tracker.model.filtering_transformer import LearnedPosition2D, SharedMultiheadAttention
+from tracker.model.heads import ClassificationRegressionHeads
 
 log = logging.getLogger(__name__)
 
@@ -39,6 +40,57 @@ def _fold_batchnorm(model: nn.Module) -> None:
             module.bn = nn.Identity()
 
 
+class MergedHeads(nn.Module):
+    """The two towers of ClassificationRegressionHeads run side by side as one tower of twice the width.
+
+    Block 0 concatenates the two convs' output channels; later blocks are 2-group convs (block-diagonal), and
+    GroupNorm with twice the groups normalises exactly the same channel groups. Same maths, half the ops.
+    """
+
+    def __init__(self, heads: ClassificationRegressionHeads) -> None:
+        super().__init__()
+        blocks = []
+        for i, (a, b) in enumerate(zip(heads.loc_tower.blocks, heads.cls_tower.blocks)):
+            groups = 1 if i == 0 else 2
+            conv = nn.Conv2d(a.conv.in_channels * groups, a.conv.out_channels * 2, a.conv.kernel_size,
+                             padding=a.conv.padding, groups=groups)
+            conv.weight.data = torch.cat([a.conv.weight.data, b.conv.weight.data], 0)
+            conv.bias.data = torch.cat([a.conv.bias.data, b.conv.bias.data], 0)
+            norm = nn.GroupNorm(a.norm.num_groups * 2, a.norm.num_channels * 2, eps=a.norm.eps)
+            norm.weight.data = torch.cat([a.norm.weight.data, b.norm.weight.data], 0)
+            norm.bias.data = torch.cat([a.norm.bias.data, b.norm.bias.data], 0)
+            blocks += [conv, norm, nn.ReLU(inplace=True)]
+        self.tower = nn.Sequential(*blocks)
+        width = heads.loc_out.in_channels
+        self.out = nn.Conv2d(2 * width, 8, 3, padding=1, groups=2)  # [loc 4 | cls1 2, cls2 1, unused 1]
+        weight = torch.zeros(8, width, 3, 3)
+        bias = torch.zeros(8)
+        weight[0:4], bias[0:4] = heads.loc_out.weight.data, heads.loc_out.bias.data
+        weight[4:6], bias[4:6] = heads.cls1.weight.data, heads.cls1.bias.data
+        weight[6:7], bias[6:7] = heads.cls2.weight.data, heads.cls2.bias.data
+        self.out.weight.data = weight
+        self.out.bias.data = bias
+
+    def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        out = self.out(self.tower(x))
+        return {"loc": out[:, 0:4], "cls1": out[:, 4:6], "cls2": out[:, 6:7]}
+
+
+class CachedPosition2D(nn.Module):
+    """Position codes of a frozen LearnedPosition2D, computed once per (height, width, dtype)."""
+
+    def __init__(self, source: LearnedPosition2D) -> None:
+        super().__init__()
+        self.source = source
+        self._cache: dict[tuple[int, int, torch.dtype | None], torch.Tensor] = {}
+
+    def forward(self, height: int, width: int, dtype: torch.dtype | None = None) -> torch.Tensor:
+        key = (height, width, dtype)
+        if key not in self._cache:
+            self._cache[key] = self.source(height, width, dtype).detach().clone()
+        return self._cache[key]
+
+
 def build_twin(source: nn.Module, dtype: torch.dtype) -> nn.Module:
     """A detached eval-only copy of `source` with folded BatchNorm, channels_last and `dtype` weights."""
     from tracker.model.sgdvit import SGDViT
@@ -48,6 +100,8 @@ def build_twin(source: nn.Module, dtype: torch.dtype) -> nn.Module:
     twin.eval().requires_grad_(False)
     twin.is_inference_twin = True
     _fold_batchnorm(twin)
+    twin.heads = MergedHeads(twin.heads)
+    twin.filtering_transformer.position = CachedPosition2D(twin.filtering_transformer.position)
     if dtype != torch.float32:
         for name, module in twin.named_modules():
             if any(name == keep or name.startswith(keep + ".") for keep in FP32_MODULES):

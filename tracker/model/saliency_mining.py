@@ -6,6 +6,7 @@ two 1x1 branches give the saliency features F_l (C x 16 x 16) and the saliency m
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from tracker.model.blocks import ConvBNReLU
@@ -14,19 +15,16 @@ from tracker.model.blocks import ConvBNReLU
 def depthwise_xcorr(search: torch.Tensor, kernel: torch.Tensor) -> torch.Tensor:
     """Per-channel cross-correlation: search [B,C,H,W] with kernel [B or 1,C,kh,kw] -> [B,C,H-kh+1,W-kw+1].
 
-    Written as a sum of kh*kw shifted products (4 for the 2x2 template kernel): no per-sample grouped conv,
-    layout-agnostic (works on channels_last) and exports to ONNX as plain Mul/Add.
+    One grouped convolution over the batch folded into channels (groups = B*C): a single oneDNN call,
+    differentiable in both inputs, and an ONNX Conv with a non-constant weight.
     """
+    b, c, h, w = search.shape
     kh, kw = int(kernel.shape[-2]), int(kernel.shape[-1])
-    out_h, out_w = search.shape[-2] - kh + 1, search.shape[-1] - kw + 1
-    kernel = kernel.to(search.dtype)
-    out = None
-    for i in range(kh):
-        for j in range(kw):
-            term = search[:, :, i:i + out_h, j:j + out_w] * kernel[:, :, i:i + 1, j:j + 1]
-            out = term if out is None else out + term
-    assert out is not None
-    return out
+    if kernel.shape[0] != b:
+        kernel = kernel.expand(b, -1, -1, -1)
+    weight = kernel.to(search.dtype).reshape(b * c, 1, kh, kw)
+    out = F.conv2d(search.reshape(1, b * c, h, w), weight, groups=b * c)
+    return out.reshape(b, c, h - kh + 1, w - kw + 1)
 
 
 class SpatialFusionMLP(nn.Module):
