@@ -1,0 +1,120 @@
+"""Ground-station figures on this machine: command round trip (TRACK_RECTANGLE -> COMMAND_ACK) over loopback UDP,
+the CAMERA_TRACKING_IMAGE_STATUS rate achieved, MJPEG encode time, and hostile-input throughput.
+
+Run: `python -m app.gcs.bench [--json]` (a stand-in pipeline; nothing is flown).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import random
+import statistics
+import threading
+import time
+from dataclasses import replace
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mav2
+
+from app.gcs.camera_component import CameraComponent
+from app.gcs.client import GcsClient
+from app.gcs.config import MavlinkConfig
+from app.gcs.mjpeg import MjpegEncoder
+from app.gcs.transport import open_transport
+from app.operator import OperatorStatus
+
+
+class _StandIn:
+    """The smallest OperatorControl: accepts every selection at once."""
+
+    def __init__(self, width_px: int, height_px: int) -> None:
+        self._lock = threading.Lock()
+        self._status = OperatorStatus(state="AWAITING_TARGET", frame_width_px=width_px, frame_height_px=height_px)
+        rng = np.random.default_rng(0)
+        self.frame = rng.integers(0, 255, (height_px, width_px, 3), dtype=np.uint8)
+
+    def select_target(self, box_norm: tuple[float, float, float, float]) -> None:
+        with self._lock:
+            self._status = replace(self._status, state="TRACKING", box_norm=tuple(box_norm))
+
+    def start_follow(self) -> None: ...
+    def stop_follow(self) -> None: ...
+    def abort(self) -> None: ...
+
+    def clear_target(self) -> None:
+        with self._lock:
+            self._status = replace(self._status, state="AWAITING_TARGET", box_norm=None)
+
+    def status(self) -> OperatorStatus:
+        with self._lock:
+            return self._status
+
+    def latest_annotated_frame(self) -> np.ndarray:
+        return self.frame
+
+    def add_status_listener(self, callback: object) -> None: ...
+
+
+def run(rounds: int = 50, width_px: int = 640, height_px: int = 360) -> dict:
+    control = _StandIn(width_px, height_px)
+    component = CameraComponent(control, MavlinkConfig(gcs_url="udpin:127.0.0.1:0"))
+    transport = open_transport("udpin:127.0.0.1:0")
+    component.add_transport(transport)
+    component.start()
+    client = GcsClient(transport.local_address)
+    out: dict = {}
+    try:
+        client.heartbeat()
+        rtts = []
+        for i in range(rounds):
+            x = 0.1 + 0.5 * (i % 10) / 10
+            time.sleep(0.02)  # a pilot's commands come one at a time: measure from an idle component
+            t0 = time.perf_counter()
+            client.track_rectangle(x, 0.2, x + 0.2, 0.5)
+            if client.wait_ack(mav2.MAV_CMD_CAMERA_TRACK_RECTANGLE, 2.0) is not None:
+                rtts.append((time.perf_counter() - t0) * 1000.0)
+        out["track_rectangle_ack_ms_median"] = statistics.median(rtts)
+        out["track_rectangle_ack_ms_p95"] = sorted(rtts)[int(0.95 * (len(rtts) - 1))]
+        count, t0 = 0, time.monotonic()
+        while time.monotonic() - t0 < 3.0:
+            count += sum(1 for x in client.poll(0.05) if x.get_type() == "CAMERA_TRACKING_IMAGE_STATUS")
+        out["tracking_status_hz"] = count / (time.monotonic() - t0)
+        rng = random.Random(1)
+        junk = [bytes(rng.randrange(256) for _ in range(rng.randrange(10, 280))) for _ in range(500)]
+        link = component._links[0]
+        t0 = time.perf_counter()
+        for data in junk:
+            component.handle_bytes(link, "bench", data)
+        out["garbage_datagrams_per_s"] = len(junk) / (time.perf_counter() - t0)
+    finally:
+        client.close()
+        component.stop()
+    encoder = MjpegEncoder(control.latest_annotated_frame, quality=80)
+    times = []
+    for _ in range(30):
+        control.frame = control.frame.copy()
+        encoder.encode_once()
+        times.append(encoder.encode_ms)
+    out["mjpeg_encode_ms_median"] = statistics.median(times)
+    out["mjpeg_frame_kib"] = len(encoder.latest()[1]) / 1024
+    out["frame"] = f"{width_px}x{height_px} (random noise: the worst case for JPEG)"
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m app.gcs.bench", description=__doc__)
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING)
+    result = run()
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        for key, value in result.items():
+            print(f"{key:32s} {value:.2f}" if isinstance(value, float) else f"{key:32s} {value}")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
