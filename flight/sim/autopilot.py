@@ -749,8 +749,11 @@ class SimAutopilot:
                     )
                 )
         elif mtype == "SET_MODE" and msg.target_system == self.config.system_id:
-            result = self._request_mode_custom(msg.base_mode, msg.custom_mode, 0)
-            link.encoder.send(mav.MAVLink_command_ack_message(mav.MAV_CMD_DO_SET_MODE, result))
+            result, text = self._request_mode_custom(msg.base_mode, msg.custom_mode, 0)
+            # ArduPilot acks the SET_MODE message with its message id (11) as "command"; PX4 turns it into
+            # DO_SET_MODE and acks that.
+            acked = mav.MAVLINK_MSG_ID_SET_MODE if self._p.name == ARDUPILOT else mav.MAV_CMD_DO_SET_MODE
+            self._ack(link, msg, acked, result, text)
 
     def _handle_mission(self, link: _Link, msg) -> None:
         # No mission storage: the vehicle reports an empty plan (so a GCS finishes its download) and refuses uploads.
@@ -843,6 +846,10 @@ class SimAutopilot:
             ),
             mav.MAV_CMD_NAV_LOITER_UNLIM: lambda lk, p: self._request_mode(self._p.mode(self._p.hold_mode)),
             mav.MAV_CMD_DO_SET_HOME: lambda lk, p: (DENIED, ""),
+            mav.MAV_CMD_DO_CHANGE_SPEED: self._cmd_change_speed,
+            mav.MAV_CMD_DO_REPOSITION: lambda lk, p: self._cmd_reposition(
+                p, is_int, getattr(msg, "frame", 0)
+            ),
         }.get(cmd)
         if handler is None:
             log.info("command %d unsupported", cmd)
@@ -927,6 +934,48 @@ class SimAutopilot:
         self._hold_point = (self._truth.north_m, self._truth.east_m, -alt_rel)
         return ACCEPTED, ""
 
+    def _cmd_change_speed(self, link: _Link, p: list) -> tuple[int, str]:
+        speed = p[1]
+        if not math.isfinite(speed) or speed < 0:
+            return ACCEPTED, ""  # -1: no change
+        if self._p.name == PX4:
+            self.params.set("MPC_XY_CRUISE", min(speed, self.params.get("MPC_XY_VEL_MAX")))
+        else:
+            self.params.set("WPNAV_SPEED", speed * 100.0)
+        return ACCEPTED, ""
+
+    def _cmd_reposition(self, p: list, is_int: bool, frame: int) -> tuple[int, str]:
+        """Fly to a global point and hold there (PX4: in AUTO.LOITER; ArduPilot: a GUIDED position target)."""
+        t = self._truth
+        if not (t.armed and t.in_air and self._position_valid):
+            return (TEMP_REJECTED if self._p.name == PX4 else FAILED), "Reposition: not flying"
+        lat = p[4] * 1e-7 if is_int else p[4]
+        lon = p[5] * 1e-7 if is_int else p[5]
+        if is_int and (p[4] == 0 and p[5] == 0):
+            lat = lon = math.nan
+        north, east = t.north_m, t.east_m
+        if math.isfinite(lat) and math.isfinite(lon):
+            north, east = telemetry.lat_lon_to_ne(
+                lat, lon, self.config.home_lat_deg, self.config.home_lon_deg
+            )
+        down = t.down_m
+        if math.isfinite(p[6]):
+            relative = frame in (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+            down = -(p[6] if relative else p[6] - self.config.home_alt_m)
+        point = (north, east, min(down, -0.5))
+        if self._p.name == PX4:
+            self._set_mode(self._p.mode("AUTO.LOITER"))
+            self._hold_point = point
+            return ACCEPTED, ""
+        if self._mode.behaviour != GUIDED:
+            if not int(p[1]) & mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE:
+                return FAILED, "Reposition: mode must be GUIDED"
+            self._set_mode(self._p.mode("GUIDED"))
+        self._target = _Target(point, (None, None, None), None, None, self._sim_time_s)
+        self._takeoff_down_m = None
+        self._guided_timed_out = False
+        return ACCEPTED, ""
+
     def _cmd_land(self, link: _Link, p: list) -> int | tuple[int, str]:
         spec = self._p.mode("AUTO.LAND" if self._p.name == PX4 else "LAND")
         return self._request_mode(spec)
@@ -945,7 +994,7 @@ class SimAutopilot:
             custom = int(p[1])
         return self._request_mode_custom(int(p[0]), custom, 0)
 
-    def _request_mode_custom(self, base_mode: int, custom_mode: int, _unused: int) -> int | tuple[int, str]:
+    def _request_mode_custom(self, base_mode: int, custom_mode: int, _unused: int) -> tuple[int, str]:
         if not base_mode & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return UNSUPPORTED, ""
         spec = self._p.mode_by_custom(custom_mode)

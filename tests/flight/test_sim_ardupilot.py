@@ -190,3 +190,40 @@ def test_sim_ardupilot_arming_refused_in_land_mode(ap):
     assert client.set_mode_ap(LAND) == 0
     assert client.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_FAILED
     assert client.set_mode_ap(99) == mav.MAV_RESULT_FAILED  # no such mode
+
+
+def test_sim_ardupilot_set_mode_message_is_acked_with_its_message_id(ap):
+    sim, client = ap
+    assert client.recv("HEARTBEAT", 5.0)
+    client.drain()
+    client.conn.mav.set_mode_send(1, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, LOITER)
+    ack = client.recv("COMMAND_ACK", 3.0)
+    assert ack is not None and ack.command == mav.MAVLINK_MSG_ID_SET_MODE and ack.result == 0
+    assert sim.autopilot_mode == "LOITER"
+    hb = client.recv("HEARTBEAT", 1.0, cond=lambda m: m.custom_mode == LOITER)
+    assert hb is not None
+
+
+def test_sim_ardupilot_reposition_flies_to_a_global_point_in_guided(ap):
+    sim, client = ap
+    _guided_takeoff(sim, client)
+    lat, lon = 47.397742 + 9e-5, 8.545594  # ~10 m north of home
+    assert (
+        client.command_int(
+            mav.MAV_CMD_DO_REPOSITION,
+            -1,
+            0,
+            0,
+            math.nan,
+            int(lat * 1e7),
+            int(lon * 1e7),
+            4.0,
+            frame=mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        )
+        == 0
+    )
+    assert sim.wait_until(
+        lambda s: abs(s.truth().north_m - 10.0) < 0.5 and abs(s.truth().altitude_m - 4.0) < 0.3, 20.0
+    )
+    assert client.command(mav.MAV_CMD_DO_CHANGE_SPEED, 0, 3.0, -1) == 0
+    assert sim.params.get("WPNAV_SPEED") == 300.0

@@ -244,3 +244,29 @@ def test_sim_px4_answers_gcs_housekeeping_mission_timesync_ping(px4):
     client.conn.mav.ping_send(42, 7, 0, 0)
     pong = client.recv("PING", 2.0, cond=lambda m: m.seq == 7)
     assert pong is not None and pong.target_system == 255 and pong.time_usec == 42
+
+
+def test_sim_px4_reposition_holds_at_the_new_point_and_set_mode_message_works(px4):
+    sim, client = px4
+    _takeoff(sim, client, 3.0)
+    lat, lon = 47.397742, 8.545594 + 1.33e-4  # ~10 m east of home
+    result = client.command_int(
+        mav.MAV_CMD_DO_REPOSITION,
+        -1,
+        1,
+        0,
+        math.nan,
+        int(lat * 1e7),
+        int(lon * 1e7),
+        493.0,
+        frame=mav.MAV_FRAME_GLOBAL_INT,
+    )
+    assert result == 0
+    assert sim.wait_until(
+        lambda s: abs(s.truth().east_m - 10.0) < 0.5 and abs(s.truth().altitude_m - 5.0) < 0.3, 20.0
+    )
+    assert sim.autopilot_mode == "AUTO.LOITER"
+    client.drain()
+    client.conn.mav.set_mode_send(1, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, px4_custom_mode(3))
+    ack = client.recv("COMMAND_ACK", 3.0)
+    assert ack.command == mav.MAV_CMD_DO_SET_MODE and ack.result == 0 and sim.autopilot_mode == "POSCTL"
