@@ -34,7 +34,12 @@ function say(text, bad) {
 function startVideo() {
   const needToken = info.token_required && !info.public_video;
   const q = needToken && token ? "?token=" + encodeURIComponent(token) : "";
-  $("video").src = "/video.mjpg" + q;
+  $("video").src = "/video.mjpg" + q + (q ? "&" : "?") + "t=" + Date.now();
+}
+
+function setupVideoReconnect() {
+  // the stream ends when the application restarts or the network drops: try again every 2 s
+  $("video").addEventListener("error", () => setTimeout(startVideo, 2000));
 }
 
 async function control(path, body) {
@@ -171,6 +176,7 @@ async function init() {
   $("btn-clear").addEventListener("click", () => control("/api/clear"));
   $("btn-abort").addEventListener("click", () => control("/api/abort"));
   setupDrag();
+  setupVideoReconnect();
   window.addEventListener("resize", drawDrag);
   startVideo();
   poll();
