@@ -72,6 +72,18 @@ _POS_GAIN_1_S = 1.0  # position-hold P gain: m/s of velocity target per m of err
 _YAW_GAIN_1_S = 2.0
 _LAND_DETECT_S = 1.0  # time on the ground before the land detector says "landed"
 _HOLD_CAPTURE_SPEED_M_S = 0.3  # hold modes brake first, then hold where the vehicle stopped
+_AUTO_BEHAVIOURS = (TAKEOFF, LAND, RTL, MISSION, OFFBOARD, GUIDED)
+_MANUAL_INPUT_MODES = (
+    "MANUAL",
+    "ACRO",
+    "STABILIZED",
+    "STABILIZE",
+    "ALT_HOLD",
+    "ALTCTL",
+    "POSCTL",
+    "POSHOLD",
+    "LOITER",
+)
 _FLYING_ALT_M = 0.5  # ArduCopter's land_complete clears once a take-off has really left the ground
 
 
@@ -478,9 +490,7 @@ class SimAutopilot:
             with self._lock:
                 try:
                     self._pass(now, max_sim_per_pass_s)
-                except (
-                    Exception
-                ):  # keep the vehicle alive, but loudly: a sim bug must not look like a link loss
+                except Exception:
                     log.exception("simulated autopilot loop error")
                 self._changed.notify_all()
                 wake = now + tick_wall_s
@@ -586,19 +596,9 @@ class SimAutopilot:
         behaviour = self._mode.behaviour
         if self._mode.needs_position or behaviour != HOLD:
             base |= mav.MAV_MODE_FLAG_STABILIZE_ENABLED
-        if behaviour in (TAKEOFF, LAND, RTL, MISSION, OFFBOARD, GUIDED):
+        if behaviour in _AUTO_BEHAVIOURS or self._mode.name.startswith("AUTO."):
             base |= mav.MAV_MODE_FLAG_GUIDED_ENABLED | mav.MAV_MODE_FLAG_AUTO_ENABLED
-        if self._mode.name in (
-            "MANUAL",
-            "ACRO",
-            "STABILIZED",
-            "STABILIZE",
-            "ALT_HOLD",
-            "ALTCTL",
-            "POSCTL",
-            "POSHOLD",
-            "LOITER",
-        ):
+        if self._mode.name in _MANUAL_INPUT_MODES:
             base |= mav.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
         return base
 
@@ -722,11 +722,9 @@ class SimAutopilot:
         elif mtype == "PARAM_REQUEST_READ":
             if self._for_me(msg):
                 pid = _param_name(msg.param_id)
-                entry = (
-                    self.params.entry(pid)
-                    if msg.param_index < 0 or pid
-                    else self.params.entry_at(msg.param_index)
-                )
+                # param_index -1 means "by name"; otherwise the index wins (MAVLink parameter protocol)
+                entry = self.params.entry_at(msg.param_index) if msg.param_index >= 0 else None
+                entry = entry or self.params.entry(pid)
                 if entry is not None:
                     self._send_param(link, entry)
         elif mtype == "PARAM_SET":
@@ -794,7 +792,7 @@ class SimAutopilot:
             self._send_param(other, entry)
         if name.startswith("SR0_"):
             for other in list(self._links.values()):
-                self._apply_sr_params(other, only_defaults=False)
+                self._apply_sr_params(other, only_defaults=True)  # SET_MESSAGE_INTERVAL choices stay
 
     def _handle_request_data_stream(self, link: _Link, msg) -> None:
         groups = AP_DATA_STREAM_GROUPS.get(msg.req_stream_id, ())
@@ -855,7 +853,12 @@ class SimAutopilot:
             log.info("command %d unsupported", cmd)
             self._ack(link, msg, cmd, UNSUPPORTED)
             return
-        outcome = handler(link, p)
+        try:
+            outcome = handler(link, p)
+        except (ValueError, OverflowError) as exc:  # e.g. NaN where the command needs an integer
+            log.info("command %d with unusable parameters %s: %s", cmd, p, exc)
+            self._ack(link, msg, cmd, DENIED)
+            return
         if isinstance(outcome, tuple):
             result, text = outcome
         else:
@@ -922,7 +925,7 @@ class SimAutopilot:
                     text = f"Using minimum takeoff altitude: {min_alt:.2f} m"
                     alt_rel = min_alt
             self._set_mode(self._p.mode("AUTO.TAKEOFF"))
-            self._takeoff_down_m = self._truth.down_m - alt_rel if self._truth.in_air else -alt_rel
+            self._takeoff_down_m = -alt_rel  # above home, also when already flying
             return ACCEPTED, text
         if self._mode.behaviour != GUIDED:
             return FAILED, "Takeoff: mode must be GUIDED"
