@@ -324,9 +324,11 @@ def _metrics(
     )
     eval_rows = [i for i, t in enumerate(times) if t >= sc.eval_from_s]
     if sc.kind == "lost":
-        # Range/centre targets are for following: count only the time before the loss and 5 s after it ends.
+        # Range/centre targets are for following: count only the time before the loss and from 5 s after it
+        # ends, and only while FOLLOWING (after the lost action the vehicle stays put).
         back = sc.lost_at_s + sc.lost_for_s
-        eval_rows = [i for i in eval_rows if times[i] < sc.lost_at_s or times[i] >= back + 5.0]
+        eval_rows = [i for i in eval_rows if (times[i] < sc.lost_at_s or times[i] >= back + 5.0)
+                     and trace[i].phase == ctl.FOLLOWING]
     range_err = max((abs(range_frac[i]) for i in eval_rows), default=math.nan)
     center_err = max((abs(center[i]) for i in eval_rows if math.isfinite(center[i])), default=math.nan)
 
