@@ -24,9 +24,11 @@ PILOT_MODE = {"px4": "POSCTL", "ardupilot": "LOITER"}
 HOLD_MODE = {"px4": FlightMode.HOLD, "ardupilot": FlightMode.BRAKE}
 
 
-def start_sim(autopilot: str, listen: tuple[str, ...] = ("udp:127.0.0.1:0",)) -> SimAutopilot:
-    return SimAutopilot(SimConfig(autopilot=autopilot, listen=listen, speedup=SPEEDUP, boot_delay_s=0.2,
-                                  ekf_gps_delay_s=0.6)).start()
+def start_sim(autopilot: str, listen: tuple[str, ...] = ("udp:127.0.0.1:0",), **extra) -> SimAutopilot:
+    # PX4's offboard-loss time is simulated time: 2 s at 3x leaves a loaded CI machine 0.67 s of sender stall.
+    params = {"COM_OF_LOSS_T": 2.0} if autopilot == "px4" else {}
+    cfg = {"speedup": SPEEDUP, "boot_delay_s": 0.2, "ekf_gps_delay_s": 0.6, "params": params, **extra}
+    return SimAutopilot(SimConfig(autopilot=autopilot, listen=listen, **cfg)).start()
 
 
 @pytest.fixture(params=COMBOS, ids=IDS)
@@ -240,7 +242,7 @@ def test_tcp_transport(backend, autopilot):
 
 
 def test_ardupilot_arming_waits_for_the_ekf_and_names_it():
-    sim = SimAutopilot(SimConfig(autopilot="ardupilot", speedup=SPEEDUP, boot_delay_s=0.2, ekf_gps_delay_s=600.0)).start()
+    sim = start_sim("ardupilot", ekf_gps_delay_s=600.0)
     try:
         with connect(sim.url(backend="pymavlink"), autopilot="ardupilot", connect_timeout_s=5.0) as link:
             with pytest.raises(LinkTimeout, match="EKF using GPS"):
@@ -253,8 +255,7 @@ def test_ardupilot_arming_waits_for_the_ekf_and_names_it():
 @pytest.mark.parametrize("backend", ["mavsdk", "pymavlink"])
 def test_udpin_like_px4_sitl_pushing_to_us(backend):
     port = _free_port(socket.SOCK_DGRAM)  # the sim pushes to it, as PX4 SITL pushes to 14540
-    sim = SimAutopilot(SimConfig(autopilot="px4", gcs_out=(f"udp:127.0.0.1:{port}",), speedup=SPEEDUP,
-                                 boot_delay_s=0.2, ekf_gps_delay_s=0.6)).start()
+    sim = start_sim("px4", gcs_out=(f"udp:127.0.0.1:{port}",))
     try:
         with connect(f"udpin://127.0.0.1:{port}", autopilot="px4", backend=backend, connect_timeout_s=5.0) as link:
             link.wait_ready(10.0)
