@@ -11,7 +11,7 @@ threads: 2
 checkpoint_every_steps: 50
 loc_init_px: 24.0     # start each cell's box as a 48-px square: from scratch the IoU loss is flat otherwise
 data:
-  pairs_per_epoch: 1200
+  pairs_per_epoch: 1600
   min_box_px: 4.0
   neg_prob: 0.05
   gray_prob: 0.0
@@ -22,7 +22,7 @@ data:
     - {kind: otb, name: uav123_train, path: ../../../shared/data/train, weight: 0.4, frame_range: 50}
     - {kind: synthetic, name: synthetic, weight: 0.6, n_scenes: 16}
 optim:
-  epochs: 4
+  epochs: 2
   batch_size: 8
   base_lr: 0.01
   backbone_lr_mult: 1.0

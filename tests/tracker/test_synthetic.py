@@ -98,3 +98,18 @@ def test_synthetic_sequence_is_seeded_and_boxes_are_in_frame():
     assert np.all(gt[:, 1] >= 0) and np.all(gt[:, 1] + gt[:, 3] <= 180)
     # the target moves between frames
     assert np.abs(np.diff(gt[:, :2], axis=0)).sum() > 1.0
+
+
+def test_pair_generator_is_seeded_and_targets_are_visible():
+    from tracker.train.data import SyntheticPairSource
+
+    src = SyntheticPairSource(n_scenes=1, width_px=320, height_px=180, min_box_px=5.0, extent_m=120.0, px_per_m=5.0)
+    a = src.sample(np.random.default_rng(11))
+    b = src.sample(np.random.default_rng(11))
+    c = src.sample(np.random.default_rng(12))
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[2], b[2]) and a[1] == b[1] and a[3] == b[3]
+    assert a[1] != c[1]
+    for img, box in ((a[0], a[1]), (a[2], a[3])):
+        x, y, w, h = box
+        assert img.shape == (180, 320, 3)
+        assert min(w, h) >= 5.0 and x > 0 and y > 0 and x + w < 320 and y + h < 180
