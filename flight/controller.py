@@ -394,7 +394,7 @@ def _filtered_rate(
     if not math.isfinite(sample) or abs(sample) > max_abs:
         return prev_rate
     if not _finite(prev_rate):
-        return sample
+        prev_rate = 0.0  # start from "not moving" rather than from one noisy difference
     alpha = dt_s / (tau_s + dt_s)
     return prev_rate + alpha * (sample - prev_rate)
 

@@ -434,3 +434,48 @@ def test_a_box_jump_does_not_kick_the_velocity_estimate() -> None:
     state = _walker(config, 1.0, 0.0, 3.05, jump_at=3.0)  # the fix jumped 5 m on the last frame
     assert state.target_rejects == 1
     assert state.target_vel_ne_m_s[0] == pytest.approx(1.0, abs=0.15)
+
+
+def test_interrupted_reacquisition_returns_to_the_lost_phase_with_a_reason() -> None:
+    state, _ = _drive(_engaged(LOST_CFG), LOST_CFG, 0.0, 0.5, 0.9)
+    state, _ = _drive(state, LOST_CFG, 0.5, 2.5, 0.1)  # now LOST_HOVER
+    state, _, s1 = step(state, _obs(score=0.9, t=2.6), _vehicle(2.6), 0.0, CAM, LOST_CFG, 2.6)
+    state, cmd, s2 = step(state, _obs(score=0.1, t=2.7), _vehicle(2.7), 0.0, CAM, LOST_CFG, 2.7)
+    assert [(a, b) for a, b, _ in s1.transitions] == [("LOST_HOVER", "REACQUIRING")]
+    assert s2.transitions == (("REACQUIRING", "LOST_HOVER", "re-acquisition interrupted: score 0.10 below "
+                                                            "threshold 0.30"),)
+    assert cmd.forward_m_s == 0.0 and cmd.yawspeed_deg_s == 0.0
+
+
+def test_a_long_gap_reports_every_phase_in_order() -> None:
+    state = _engaged(LOST_CFG)
+    state, _, status = step(state, _obs(score=0.1, t=30.0), _vehicle(30.0), 0.0, CAM, LOST_CFG, 30.0)
+    assert [b for _, b, _ in status.transitions] == ["FOLLOWING", "COASTING", "DECAYING", "LOST_HOVER", "LOST_ACTION"]
+    assert status.requested_action == "rtl" and status.phase == "LOST_ACTION"
+
+
+def test_the_lost_action_is_requested_even_while_reacquiring() -> None:
+    config = replace(LOST_CFG, reacquire_frames=50)
+    state, _ = _drive(_engaged(config), config, 0.0, 0.5, 0.9)
+    state, _ = _drive(state, config, 0.5, 2.0, 0.1)
+    state, rows = _drive(state, config, 2.0, 6.0, 0.9)  # seen again, but 50 frames are needed
+    actions = [s.requested_action for _, _, s in rows if s.requested_action]
+    assert actions == ["rtl"] and rows[-1][2].phase == "LOST_ACTION"
+
+
+def test_geofence_acts_through_the_controller() -> None:
+    state = _engaged()
+    outside = VehicleState(time_s=0.1, ned_position_m=(150.0, 0.0, -10.0), ned_velocity_m_s=(0.0, 0.0, 0.0),
+                           yaw_deg=0.0, relative_alt_m=10.0)  # facing away from home
+    _, cmd, status = step(state, _obs(_box_at(cx=0.7, h=0.1), t=0.1), outside, 0.0, CAM, BASE, 0.1)
+    assert cmd.forward_m_s == 0.0 and cmd.yawspeed_deg_s > 0  # may still turn, may not fly farther out
+    assert "geofence" in status.limited
+
+
+def test_state_is_an_immutable_value() -> None:
+    state = _engaged()
+    with pytest.raises(AttributeError):
+        state.phase = "IDLE"  # type: ignore[misc]
+    a = step(state, _obs(_box_at(cx=0.7), t=0.1), _vehicle(0.1), 0.0, CAM, BASE, 0.1)
+    b = step(state, _obs(_box_at(cx=0.7), t=0.1), _vehicle(0.1), 0.0, CAM, BASE, 0.1)
+    assert a[0] == b[0] and a[1] == b[1]  # same inputs, same outputs: replayable
