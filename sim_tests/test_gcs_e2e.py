@@ -1,6 +1,10 @@
-"""End to end: a pymavlink ground-station client against the real application (pipeline + simulated PX4 autopilot
-+ synthetic world) selects the target with MAV_CMD_CAMERA_TRACK_RECTANGLE, sees CAMERA_TRACKING_IMAGE_STATUS
-follow the moving target, survives a burst of garbage, and stops tracking with MAV_CMD_CAMERA_STOP_TRACKING."""
+"""End to end against the real application (pipeline + simulated PX4 autopilot + synthetic world):
+
+- a pymavlink ground-station client selects the target with MAV_CMD_CAMERA_TRACK_RECTANGLE, sees
+  CAMERA_TRACKING_IMAGE_STATUS follow the moving target, survives a burst of garbage, and stops tracking with
+  MAV_CMD_CAMERA_STOP_TRACKING;
+- the web operator page in headless chromium: drag a box around the target, Follow, FOLLOWING, Abort, safe stop.
+"""
 from __future__ import annotations
 
 import random
@@ -131,4 +135,64 @@ def test_ground_station_selects_follows_and_stops_the_target(tmp_path) -> None:
             gcs.stop()
             client.close()
             stranger.close()
+    assert not runner.is_alive()
+
+
+@pytest.mark.timeout(240)
+def test_web_page_drives_the_real_pipeline(tmp_path) -> None:
+    from tests.app.test_gcs_browser import CHROMIUM, LAUNCH_ARGS, _need_browser
+
+    sync_playwright = _need_browser()
+    config = station.load(station.station_path("demo"), overrides={
+        "tracker": {"name": "oracle"},
+        "target": {"box": None, "auto_follow": False},
+        "mission": {"takeoff": True, "takeoff_alt_m": 5.0},
+        "recording": {"video": False, "plots": False},
+        "sim": {"speedup": SPEEDUP, "boot_delay_s": 0.2, "ekf_gps_delay_s": 0.5},
+    })
+    world = SyntheticWorld(config.world, config.camera.model())
+    gcs_cfg = GcsConfig.from_dict({"mavlink": {"enabled": False}, "web": {"port": 0}})
+    with sim_session(config, SPEEDUP) as session:
+        pipe = Pipeline(config, link=session.link, source=None, tracker=OracleTracker(), out_dir=tmp_path,  # type: ignore[arg-type]
+                        time_scale=SPEEDUP, auto_box_from_truth=False)
+        pipe.source = WorldSource(world, session.sim.truth, pipe.clock, SPEEDUP, fps=WORLD_FPS)
+        gcs = start_ground_station(pipe, gcs_cfg)
+        runner = threading.Thread(target=pipe.run, kwargs={
+            "takeoff": takeoff_fn(session, config.mission.takeoff_alt_m), "end_action": "hold"}, daemon=True)
+        runner.start()
+        try:
+            with sync_playwright() as p:
+                context = p.chromium.launch_persistent_context(
+                    str(tmp_path / "profile"), executable_path=str(CHROMIUM), headless=True, args=LAUNCH_ARGS,
+                    viewport={"width": 1000, "height": 700}, bypass_csp=True)
+                context.set_default_timeout(60_000)
+                page = context.pages[0] if context.pages else context.new_page()
+                try:
+                    page.goto(gcs.web_url)
+                    page.wait_for_function("document.getElementById('st-state').textContent === 'AWAITING_TARGET'"
+                                           " && document.getElementById('video').naturalWidth > 0")
+                    box = _truth_box_norm(world, session.sim)
+                    assert box is not None, "the target is in view after take-off"
+                    bb = page.locator("#overlay").bounding_box()
+                    x0, y0 = bb["x"] + bb["width"] * box[0], bb["y"] + bb["height"] * box[1]
+                    x1 = bb["x"] + bb["width"] * (box[0] + box[2])
+                    y1 = bb["y"] + bb["height"] * (box[1] + box[3])
+                    page.mouse.move(x0, y0)
+                    page.mouse.down()
+                    page.mouse.move(x1, y1, steps=8)
+                    page.mouse.up()
+                    page.wait_for_function("document.getElementById('st-state').textContent === 'TRACKING'")
+                    page.click("#btn-follow")
+                    page.wait_for_function("document.getElementById('st-state').textContent === 'FOLLOWING'")
+                    _wait(lambda: session.link.state().flight_mode == "OFFBOARD", 10.0, "OFFBOARD while following")
+                    page.click("#btn-abort")
+                    page.wait_for_function("document.getElementById('st-state').textContent === 'HOLDING'")
+                    assert "safe stop" in page.text_content("#st-reason")
+                    _wait(lambda: session.link.state().flight_mode != "OFFBOARD", 10.0, "the vehicle holding")
+                finally:
+                    context.close()
+        finally:
+            pipe.stop()
+            runner.join(timeout=30.0)
+            gcs.stop()
     assert not runner.is_alive()
