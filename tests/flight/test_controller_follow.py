@@ -442,8 +442,8 @@ def test_interrupted_reacquisition_returns_to_the_lost_phase_with_a_reason() -> 
     state, _, s1 = step(state, _obs(score=0.9, t=2.6), _vehicle(2.6), 0.0, CAM, LOST_CFG, 2.6)
     state, cmd, s2 = step(state, _obs(score=0.1, t=2.7), _vehicle(2.7), 0.0, CAM, LOST_CFG, 2.7)
     assert [(a, b) for a, b, _ in s1.transitions] == [("LOST_HOVER", "REACQUIRING")]
-    assert s2.transitions == (("REACQUIRING", "LOST_HOVER", "re-acquisition interrupted: score 0.10 below "
-                                                            "threshold 0.30"),)
+    why = "re-acquisition interrupted: score 0.10 below threshold 0.30"
+    assert s2.transitions == (("REACQUIRING", "LOST_HOVER", why),)
     assert cmd.forward_m_s == 0.0 and cmd.yawspeed_deg_s == 0.0
 
 
