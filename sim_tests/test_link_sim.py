@@ -266,3 +266,20 @@ def test_udpin_like_px4_sitl_pushing_to_us(backend):
             assert sim.mode == FlightMode.HOLD
     finally:
         sim.stop()
+
+
+@pytest.mark.parametrize(("backend", "autopilot"), [("mavsdk", "px4"), ("pymavlink", "ardupilot")])
+def test_mode_changes_survive_packet_loss(backend, autopilot):
+    sim = start_sim(autopilot)
+    try:
+        with connect(sim.url(backend=backend), autopilot=autopilot, backend=backend, connect_timeout_s=5.0,
+                     command_ack_timeout_s=0.3, command_retries=5) as link:
+            link.wait_ready(10.0)
+            link.arm_and_takeoff(TAKEOFF_ALT_M, timeout_s=20.0)
+            sim.set_packet_loss(0.3)  # each COMMAND_LONG or its ACK lost 30 % of the time: retries must cope
+            link.start_follow()
+            assert sim.mode == link._backend.follow_mode
+            link.stop_follow()
+            assert sim.mode == HOLD_MODE[autopilot]
+    finally:
+        sim.stop()
