@@ -127,7 +127,9 @@ class SGDViTTracker:
                 )
                 precision = "fp32"
         self.precision = precision
-        self.dtype = torch.bfloat16 if precision == "bf16" else torch.float32
+        # Weights stay fp32; bf16 runs under autocast, so the model can keep its precision-critical
+        # parts (the saliency projection that feeds an argmax) in fp32 and use its cached bf16 twin.
+        self.dtype = torch.float32
         net = model if model is not None else _load_model(checkpoint, self.device)
         self.model = net.to(device=self.device, dtype=self.dtype).eval()
         cfg = getattr(net, "config", None)
@@ -143,6 +145,9 @@ class SGDViTTracker:
         self._frame_hw: tuple[int, int] | None = None
         self._frame_index = 0
         self.last_raw_score = math.nan
+
+    def _autocast(self) -> torch.autocast:
+        return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.precision == "bf16")
 
     # -- geometry helpers ------------------------------------------------------------------------------------
     def _prepare_grid(self, n: int) -> None:
@@ -177,7 +182,7 @@ class SGDViTTracker:
             .unsqueeze(0)
             .to(device=self.device, dtype=self.dtype)
         )
-        with torch.inference_mode():
+        with torch.inference_mode(), self._autocast():
             self._zf = self.model.template_features(z)
         self._frame_hw = frame.shape[:2]
         self._frame_index = 0
@@ -201,7 +206,7 @@ class SGDViTTracker:
             frame, (self._center[0], self._center[1]), s_x, self.search_px, self._channel_mean, self._x_buf
         )
         self._x_tensor.copy_(torch.from_numpy(self._x_buf).permute(2, 0, 1).unsqueeze(0))
-        with torch.inference_mode():
+        with torch.inference_mode(), self._autocast():
             out = self.model.track_features(self._zf, self._x_tensor)
             loc = out["loc"][0].float().cpu().numpy()
             cls1 = out["cls1"][0].float().cpu().numpy()

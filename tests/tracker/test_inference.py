@@ -27,6 +27,7 @@ class FakeNet(nn.Module):
         self.scale = nn.Parameter(torch.ones(1))  # gives the module a dtype to convert
         self.cell, self.box_px, self.nan = cell, box_px, nan
         self.seen_x: list[torch.Tensor] = []
+        self.autocast_seen: list[bool] = []
 
     def template_features(self, z: torch.Tensor) -> torch.Tensor:
         assert z.shape == (1, 3, 127, 127) and z.dtype == self.scale.dtype
@@ -35,6 +36,7 @@ class FakeNet(nn.Module):
     def track_features(self, zf: torch.Tensor, x: torch.Tensor) -> dict[str, torch.Tensor]:
         assert x.shape == (1, 3, 287, 287) and x.dtype == self.scale.dtype
         self.seen_x.append(x.clone())
+        self.autocast_seen.append(torch.is_autocast_enabled("cpu"))
         i, j = self.cell
         cls1 = torch.zeros(1, 2, 11, 11)
         cls1[0, 1, i, j] = 8.0
@@ -219,8 +221,19 @@ def test_bf16_falls_back_to_fp32_with_warning(monkeypatch, caplog):
     monkeypatch.setattr(tracker.model, "bf16_supported", lambda: False)
     with caplog.at_level(logging.WARNING):
         t = SGDViTTracker(model=FakeNet(), precision="bf16")
-    assert t.precision == "fp32" and t.model.scale.dtype == torch.float32
+    assert t.precision == "fp32" and not t._autocast()._enabled
     assert any("bf16" in r.message for r in caplog.records)
+    t.initialize(_frame(), (140.0, 100.0, 40.0, 40.0))
+    t.track(_frame())
+    assert t.model.autocast_seen == [False]
+
+
+def test_bf16_runs_the_network_under_autocast(monkeypatch):
+    monkeypatch.setattr(tracker.model, "bf16_supported", lambda: True)
+    t = SGDViTTracker(model=FakeNet(), precision="bf16")
+    t.initialize(_frame(), (140.0, 100.0, 40.0, 40.0))
+    assert t.track(_frame()).ok
+    assert t.model.autocast_seen == [True]
 
 
 def test_tiny_model_checkpoint_round_trip_tracks(tmp_path):
