@@ -77,7 +77,7 @@ def _value_noise(rng: np.random.Generator, size_px: int, cells: int) -> np.ndarr
 def _ground_texture(seed: int, extent_m: float, px_per_m: float) -> np.ndarray:
     """The ortho image (BGR uint8), north up, east right, the scene centre in the middle."""
     rng = np.random.default_rng(seed)
-    size = int(round(extent_m * px_per_m))
+    size = round(extent_m * px_per_m)
     if size < 16 or size > 8192:
         raise TrackerError(f"extent_m*px_per_m must give 16..8192 texture pixels; got {size}")
     # fields: a warped Voronoi partition computed at 1/8 resolution
@@ -254,7 +254,7 @@ class AerialScene:
         uv = (pc @ k.T)[:, :2] / safe[:, None]
         return uv, depth
 
-    def render(self, objects: "list[SceneObject] | tuple[SceneObject, ...]", cam_north_m: float,
+    def render(self, objects: list[SceneObject] | tuple[SceneObject, ...], cam_north_m: float,
                cam_east_m: float, cam_alt_m: float, cam_yaw_deg: float, cam_pitch_down_deg: float,
                hfov_deg: float, width_px: int, height_px: int,
                cam_roll_deg: float = 0.0) -> tuple[np.ndarray, list[BoxXYWH | None]]:

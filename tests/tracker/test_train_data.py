@@ -8,8 +8,14 @@ import cv2
 import numpy as np
 import pytest
 
-from tracker.train.data import (DatasetError, PairDataset, TrackSource, read_crop511, read_got10k_raw,
-                                read_otb_folder)
+from tracker.train.data import (
+    DatasetError,
+    PairDataset,
+    TrackSource,
+    read_crop511,
+    read_got10k_raw,
+    read_otb_folder,
+)
 
 
 def _img(path: Path, w: int = 96, h: int = 72) -> None:

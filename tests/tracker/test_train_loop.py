@@ -31,7 +31,7 @@ def make_moving_box_sequences(root: Path, n_seq: int = 2, n_frames: int = 6) -> 
     return root
 
 
-def tiny_config(tmp_path: Path, data_root: Path, **optim) -> "TrainConfig":  # noqa: F821
+def tiny_config(tmp_path: Path, data_root: Path, **optim) -> TrainConfig:  # noqa: F821
     raw = {
         "run_dir": str(tmp_path / "run"), "seed": 7, "variant": "tiny", "precision": "fp32", "threads": 1,
         "data": {"pairs_per_epoch": 8, "datasets": [{"kind": "otb", "path": str(data_root), "frame_range": 3}]},

@@ -7,8 +7,13 @@ import numpy as np
 import torch
 
 from tracker.train.labels import build_labels
-from tracker.train.losses import (balanced_cross_entropy, decode_boxes, sgdvit_loss, soft_bce,
-                                  weighted_iou_loss)
+from tracker.train.losses import (
+    balanced_cross_entropy,
+    decode_boxes,
+    sgdvit_loss,
+    soft_bce,
+    weighted_iou_loss,
+)
 
 
 def _label_batch(box):

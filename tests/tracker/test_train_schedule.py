@@ -1,6 +1,7 @@
 """Learning-rate schedule (reference values), strict config errors, the from-scratch loc-head init."""
 from __future__ import annotations
 
+import itertools
 import math
 
 import pytest
@@ -28,9 +29,9 @@ def test_per_step_schedule_is_smooth_and_ends_at_end():
     assert math.isclose(multiplier(cfg, 0.0), 0.001)
     assert math.isclose(multiplier(cfg, 0.5), 0.01)
     assert math.isclose(multiplier(cfg, 4.0), 0.0005)
-    values = [multiplier(cfg, k / 100) for k in range(0, 401)]
+    values = [multiplier(cfg, k / 100) for k in range(401)]
     assert max(values) <= 0.01 + 1e-12
-    assert all(b <= a + 1e-12 for a, b in zip(values[50:], values[51:]))
+    assert all(b <= a + 1e-12 for a, b in itertools.pairwise(values[50:]))
 
 
 @pytest.mark.parametrize("raw, message", [

@@ -142,7 +142,7 @@ def _build(cls: type, raw: Any, path: str) -> Any:
     if unknown:
         raise TrainConfigError(f"unknown key {path + '.' if path else ''}{unknown[0]} (allowed: {sorted(fields)})")
     values = {}
-    for name, f in fields.items():
+    for name in fields:
         key = f"{path}.{name}" if path else name
         if name not in raw:
             continue

@@ -19,8 +19,15 @@ import numpy as np
 import torch
 
 from tracker.synthetic import KIND_SIZE_M, AerialScene, SceneObject, random_color_bgr
-from tracker.train.augmentation import (EXEMPLAR_SIZE_PX, SEARCH_AUG, SEARCH_SIZE_PX, TEMPLATE_AUG, AugmentParams,
-                                        augmented_crop, context_size)
+from tracker.train.augmentation import (
+    EXEMPLAR_SIZE_PX,
+    SEARCH_AUG,
+    SEARCH_SIZE_PX,
+    TEMPLATE_AUG,
+    AugmentParams,
+    augmented_crop,
+    context_size,
+)
 from tracker.train.labels import build_labels
 from tracker.types import TrackerError
 

@@ -9,8 +9,8 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
-from tracker.types import TrackerError
 from tracker.train.labels import GRID_OFFSET_PX, GRID_STRIDE_PX, HALF_SEARCH_PX, OUTPUT_SIZE
+from tracker.types import TrackerError
 
 
 @dataclass(frozen=True)

@@ -100,13 +100,13 @@ def main(argv: list[str] | None = None) -> int:
 
             if args.checkpoint and args.checkpoint.endswith(".pt"):
                 net = model_from_training_checkpoint(Path(args.checkpoint))[0]
-                factory = lambda: SGDViTTracker(model=net, precision=args.precision)  # noqa: E731
+                factory = lambda: SGDViTTracker(model=net, precision=args.precision)
             else:
-                factory = lambda: SGDViTTracker(checkpoint=args.checkpoint, precision=args.precision)  # noqa: E731
+                factory = lambda: SGDViTTracker(checkpoint=args.checkpoint, precision=args.precision)
         else:
             from tracker.baselines import make_tracker
 
-            factory = lambda: make_tracker(args.tracker)  # noqa: E731
+            factory = lambda: make_tracker(args.tracker)
         result = synthetic_eval(factory, args.sequences, args.frames)
     except TrackerError as exc:
         print(f"error: {exc}", file=sys.stderr)

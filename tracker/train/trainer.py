@@ -6,7 +6,6 @@ validates by OPE and writes checkpoints; every rank agrees on skipping a step wh
 """
 from __future__ import annotations
 
-import copy
 import csv
 import dataclasses
 import json
@@ -15,19 +14,28 @@ import math
 import os
 import sys
 import time
+from collections.abc import Callable
 from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import torch
 import torch.distributed as dist
 
-from tracker.train.config import TrainConfig, to_dict
-from tracker.train.data import (DatasetError, PairConfig, PairDataset, SyntheticPairSource, TrackSource,
-                                read_crop511, read_got10k_raw, read_otb_folder)
 from tracker.train.augmentation import AugmentParams
+from tracker.train.config import TrainConfig, to_dict
+from tracker.train.data import (
+    DatasetError,
+    PairConfig,
+    PairDataset,
+    SyntheticPairSource,
+    TrackSource,
+    read_crop511,
+    read_got10k_raw,
+    read_otb_folder,
+)
 from tracker.train.losses import sgdvit_loss
 from tracker.train.schedule import ScheduleConfig, group_lr
 from tracker.types import TrackerError
@@ -73,8 +81,8 @@ class TrainSummary:
 
 def dist_env() -> tuple[int, int, int]:
     """(rank, world_size, local_rank) from the torchrun environment (0, 1, 0 when absent)."""
-    return (int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1)),
-            int(os.environ.get("LOCAL_RANK", 0)))
+    return (int(os.environ.get("RANK", "0")), int(os.environ.get("WORLD_SIZE", "1")),
+            int(os.environ.get("LOCAL_RANK", "0")))
 
 
 def build_sources(cfg: TrainConfig) -> tuple[list, list[float]]:
@@ -356,7 +364,7 @@ class Trainer:
                     b.div_(self.world)
 
     # -- the loop ---------------------------------------------------------------------------------------------
-    def fit(self, on_step: Callable[["Trainer", dict], None] | None = None) -> TrainSummary:
+    def fit(self, on_step: Callable[[Trainer, dict], None] | None = None) -> TrainSummary:
         o = self.cfg.optim
         t_start = time.perf_counter()
         wall_before = self.state.wall_s
