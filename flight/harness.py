@@ -9,6 +9,7 @@ import argparse
 import json
 import logging
 import math
+import os
 import random
 import sys
 from collections import deque
@@ -431,6 +432,48 @@ def run_all(
     return out
 
 
+def plot_result(result: ScenarioResult, config: FollowConfig, path: str) -> None:
+    """Write a PNG of one run: range, centre error, yaw rate and forward command against time, lost phases shaded."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = [r.time_s for r in result.trace]
+    fig, axes = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
+    d_m = config.follow_distance_m
+    axes[0].plot(t, [r.range_m for r in result.trace], label="range")
+    axes[0].axhline(d_m, color="k", lw=0.8)
+    for f in (0.85, 1.15):
+        axes[0].axhline(d_m * f, color="k", lw=0.5, ls="--")
+    axes[0].set_ylabel("range m")
+    axes[1].plot(t, [r.center_err_frac for r in result.trace])
+    for f in (-0.1, 0.1):
+        axes[1].axhline(f, color="k", lw=0.5, ls="--")
+    axes[1].set_ylabel("centre err (frac)")
+    axes[2].plot(t, [r.cmd.yawspeed_deg_s for r in result.trace])
+    axes[2].set_ylabel("yawspeed deg/s")
+    axes[3].plot(t, [r.cmd.forward_m_s for r in result.trace], label="forward")
+    axes[3].plot(t, [r.cmd.down_m_s for r in result.trace], label="down")
+    axes[3].set_ylabel("m/s")
+    axes[3].legend(loc="upper right")
+    axes[3].set_xlabel("simulated time s")
+    for ax in axes:
+        start = None
+        for r in result.trace + [TraceRow(math.inf, 0, 0, 0, VelocityBodyCmd(), ctl.FOLLOWING)]:
+            lost = r.phase not in (ctl.FOLLOWING, ctl.IDLE)
+            if lost and start is None:
+                start = r.time_s
+            elif not lost and start is not None:
+                ax.axvspan(start, min(r.time_s, t[-1]), color="orange", alpha=0.15)
+                start = None
+    verdict = "pass" if result.metrics["pass"] else "FAIL"
+    fig.suptitle(f"{result.scenario.name} ({config.distance_mode}): {verdict}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+
+
 def _fmt(v: object) -> str:
     if v is None:
         return "-"
@@ -440,13 +483,15 @@ def _fmt(v: object) -> str:
 
 
 def bench_main(argv: list[str]) -> int:
-    """`followme bench control [--json] [--scenario NAME ...] [--distance-mode M] [--config FILE] [--strict]`."""
+    """`followme bench control [--json] [--scenario NAME ...] [--distance-mode M] [--config FILE] [--strict]
+    [--plot DIR]`."""
     parser = argparse.ArgumentParser(prog="followme bench control", description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true", help='print one JSON object {"scenarios": {NAME: {...}}}')
     parser.add_argument("--scenario", action="append", choices=list(SCENARIOS), help="run only this (repeatable)")
     parser.add_argument("--distance-mode", choices=DISTANCE_MODES, help="override the config's distance_mode")
     parser.add_argument("--config", help="a YAML or JSON file with FollowConfig keys (strict)")
     parser.add_argument("--strict", action="store_true", help="exit 1 when any scenario misses a target")
+    parser.add_argument("--plot", metavar="DIR", help="write one PNG per scenario into DIR")
     args = parser.parse_args(argv)
 
     data: dict[str, object] = {}
@@ -462,7 +507,13 @@ def bench_main(argv: list[str]) -> int:
     if args.distance_mode:
         data = {**data, "distance_mode": args.distance_mode}
     config = FollowConfig.from_dict(data)
-    results = run_all(config, args.scenario)
+    results: dict[str, dict[str, object]] = {}
+    for name in args.scenario or list(SCENARIOS):
+        result = run_scenario(SCENARIOS[name], config)
+        results[name] = result.metrics
+        if args.plot:
+            os.makedirs(args.plot, exist_ok=True)
+            plot_result(result, config, os.path.join(args.plot, f"{name}.png"))
     all_pass = all(bool(m["pass"]) for m in results.values())
     if args.json:
         print(json.dumps({"scenarios": results, "distance_mode": config.distance_mode, "pass": all_pass}))

@@ -135,3 +135,9 @@ def test_targets_hold_with_box_jitter(mode: str, noise: float, name: str) -> Non
     setup = HarnessSetup(box_noise_frac=noise, seed=1)
     metrics = run_scenario(SCENARIOS[name], FollowConfig(distance_mode=mode), setup).metrics
     assert metrics["pass"], metrics
+
+
+def test_bench_plots(tmp_path) -> None:
+    assert bench_main(["--scenario", "lost_2s", "--plot", str(tmp_path / "plots")]) == 0
+    png = tmp_path / "plots" / "lost_2s.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
