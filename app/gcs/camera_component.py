@@ -35,7 +35,7 @@ CAMERA_CAPTURE_STATUS_ID = mav2.MAVLINK_MSG_ID_CAMERA_CAPTURE_STATUS  # 262
 CAMERA_MESSAGE_IDS = (CAMERA_INFORMATION_ID, TRACKING_STATUS_ID, VIDEO_STREAM_INFORMATION_ID, CAMERA_SETTINGS_ID,
                       CAMERA_CAPTURE_STATUS_ID)
 TRACKING_FLAGS = mav2.CAMERA_CAP_FLAGS_HAS_TRACKING_RECTANGLE | mav2.CAMERA_CAP_FLAGS_HAS_TRACKING_POINT
-ACTIVE_STATES = ("TRACKING", "FOLLOWING", "LOST")
+NO_TARGET_STATES = ("DISCONNECTED", "CONNECTED", "AWAITING_TARGET")  # the selection mode is forgotten here
 MAX_PEERS_PER_LINK = 32
 _TRACK_COMMANDS = (
     mav2.MAV_CMD_CAMERA_TRACK_RECTANGLE,
@@ -597,29 +597,32 @@ class CameraComponent:
             )
 
     def tracking_status_fields(self, status: OperatorStatus) -> dict[str, float | int]:
-        """CAMERA_TRACKING_IMAGE_STATUS fields for a pipeline status (public for tests and the web page)."""
+        """CAMERA_TRACKING_IMAGE_STATUS fields for a pipeline status: ACTIVE with the box while the pipeline has a
+        tracked box (also while holding), ACTIVE|COASTING while LOST, IDLE with NaN fields otherwise."""
+        nan = _NAN
+        box = status.box_norm
+        has_box = box is not None and len(box) == 4 and _finite(*box)
         with self._lock:
-            box = status.box_norm
-            if status.state not in ACTIVE_STATES or box is None or not _finite(*box):
-                if status.state not in ACTIVE_STATES:
-                    self._mode = mav2.CAMERA_TRACKING_MODE_NONE
-                nan = _NAN
-                return {"tracking_status": mav2.CAMERA_TRACKING_STATUS_FLAGS_IDLE,
-                        "tracking_mode": mav2.CAMERA_TRACKING_MODE_NONE, "target_data": 0, "point_x": nan,
-                        "point_y": nan, "radius": nan, "rec_top_x": nan, "rec_top_y": nan, "rec_bottom_x": nan,
-                        "rec_bottom_y": nan}
-            if self._mode == mav2.CAMERA_TRACKING_MODE_NONE:
+            if not has_box and status.state in NO_TARGET_STATES:
+                self._mode = mav2.CAMERA_TRACKING_MODE_NONE
+                self._point_radius_norm = nan
+            if has_box and self._mode == mav2.CAMERA_TRACKING_MODE_NONE:
                 self._mode = mav2.CAMERA_TRACKING_MODE_RECTANGLE  # selected elsewhere (web page, config)
             mode, radius = self._mode, self._point_radius_norm
-        x, y, w, h = (min(1.0, max(0.0, v)) for v in box)
-        flags = mav2.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE
+        flags = mav2.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE if (has_box or status.state == "LOST") \
+            else mav2.CAMERA_TRACKING_STATUS_FLAGS_IDLE
         if status.state == "LOST":
             flags |= mav2.CAMERA_TRACKING_STATUS_FLAGS_COASTING
+        if not has_box:
+            return {"tracking_status": flags, "tracking_mode": mode if flags else mav2.CAMERA_TRACKING_MODE_NONE,
+                    "target_data": 0, "point_x": nan, "point_y": nan, "radius": nan, "rec_top_x": nan,
+                    "rec_top_y": nan, "rec_bottom_x": nan, "rec_bottom_y": nan}
+        x, y, w, h = (min(1.0, max(0.0, float(v))) for v in box)  # type: ignore[union-attr]
         return {
             "tracking_status": flags, "tracking_mode": mode,
             "target_data": mav2.CAMERA_TRACKING_TARGET_DATA_IN_STATUS | mav2.CAMERA_TRACKING_TARGET_DATA_RENDERED,
             "point_x": min(1.0, x + w / 2), "point_y": min(1.0, y + h / 2),
-            "radius": radius if mode == mav2.CAMERA_TRACKING_MODE_POINT else _NAN,
+            "radius": radius if mode == mav2.CAMERA_TRACKING_MODE_POINT else nan,
             "rec_top_x": x, "rec_top_y": y, "rec_bottom_x": min(1.0, x + w), "rec_bottom_y": min(1.0, y + h),
         }
 

@@ -285,8 +285,8 @@ def _make_handler(server: WebServer) -> type[BaseHTTPRequestHandler]:
                         self._stream()
                 else:
                     self._json(HTTPStatus.NOT_FOUND, {"ok": False, "error": "not found"})
-            except (TimeoutError, BrokenPipeError, ConnectionResetError):
-                pass
+            except OSError as exc:  # the client went away or stopped reading (send timeout)
+                log.debug("web: %s to %s ended: %s", path, self._client(), exc)
 
         def _static(self, name: str) -> None:
             if name not in STATIC_FILES:

@@ -296,6 +296,34 @@ def test_vehicle_link_hook_serves_the_component() -> None:
 
 
 @pytest.mark.parametrize(
+    ("state", "box", "flags", "mode"),
+    [
+        ("AWAITING_TARGET", None, m.CAMERA_TRACKING_STATUS_FLAGS_IDLE, m.CAMERA_TRACKING_MODE_NONE),
+        ("TRACKING", (0.1, 0.2, 0.3, 0.4), m.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE, m.CAMERA_TRACKING_MODE_RECTANGLE),
+        ("FOLLOWING", (0.1, 0.2, 0.3, 0.4), m.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE, m.CAMERA_TRACKING_MODE_RECTANGLE),
+        ("HOLDING", (0.1, 0.2, 0.3, 0.4), m.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE, m.CAMERA_TRACKING_MODE_RECTANGLE),
+        ("LOST", None, m.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE | m.CAMERA_TRACKING_STATUS_FLAGS_COASTING,
+         m.CAMERA_TRACKING_MODE_RECTANGLE),
+        ("LOST", (0.1, 0.2, 0.3, 0.4), m.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE | m.CAMERA_TRACKING_STATUS_FLAGS_COASTING,
+         m.CAMERA_TRACKING_MODE_RECTANGLE),
+        ("TRACKING", (math.nan, 0.2, 0.3, 0.4), m.CAMERA_TRACKING_STATUS_FLAGS_IDLE, m.CAMERA_TRACKING_MODE_NONE),
+    ],
+)
+def test_tracking_status_fields_per_state(state, box, flags, mode) -> None:
+    from app.operator import OperatorStatus
+
+    component = CameraComponent(FakeControl(), MavlinkConfig(gcs_url=None))
+    component.tracking_status_fields(OperatorStatus(state="TRACKING", box_norm=(0.5, 0.5, 0.1, 0.1)))  # selected
+    fields = component.tracking_status_fields(OperatorStatus(state=state, box_norm=box))
+    assert fields["tracking_status"] == flags and fields["tracking_mode"] == mode
+    if box is not None and math.isfinite(box[0]):
+        assert fields["rec_top_x"] == pytest.approx(0.1) and fields["rec_bottom_y"] == pytest.approx(0.6)
+        assert fields["point_x"] == pytest.approx(0.25)
+    else:
+        assert math.isnan(fields["rec_top_x"])
+
+
+@pytest.mark.parametrize(
     ("x", "y", "r", "expected"),
     [
         (0.5, 0.5, 0.05, (0.45, 0.5 - 16 / 180, 0.1, 32 / 180)),

@@ -237,3 +237,23 @@ def test_sign_vehicle_link_signs_the_applications_connection(tmp_path) -> None:
         GcsConfig.from_dict({"mavlink": {"signing": {"sign_vehicle_link": True}}})
     with pytest.raises(Exception, match="sign_vehicle_link"):
         start_ground_station(FakeControl(), cfg)
+
+
+def test_a_port_in_use_is_a_clear_error_and_nothing_is_left_running() -> None:
+    import socket
+    import threading
+
+    busy = socket.socket()
+    busy.bind(("127.0.0.1", 0))
+    busy.listen(1)
+    port = busy.getsockname()[1]
+    before = {t.name for t in threading.enumerate()}
+    cfg = GcsConfig.from_dict({"mavlink": {"gcs_url": "udpin:127.0.0.1:0"}, "web": {"port": port}})
+    try:
+        with pytest.raises(GcsError, match=f"cannot listen on 127.0.0.1:{port}"):
+            start_ground_station(FakeControl(), cfg)
+    finally:
+        busy.close()
+    time.sleep(0.3)
+    leftover = {t.name for t in threading.enumerate() if t.is_alive()} - before
+    assert not {n for n in leftover if n.startswith("gcs-")}, leftover
