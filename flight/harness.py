@@ -516,7 +516,7 @@ def bench_main(argv: list[str]) -> int:
             plot_result(result, config, os.path.join(args.plot, f"{name}.png"))
     all_pass = all(bool(m["pass"]) for m in results.values())
     if args.json:
-        print(json.dumps({"scenarios": results, "distance_mode": config.distance_mode, "pass": all_pass}))
+        print(json.dumps({"scenarios": {k: {**m, "distance_mode": config.distance_mode} for k, m in results.items()}}))
     else:
         cols = ["settling_s", "overshoot_frac", "range_err_frac", "center_err_frac", "sign_changes", "within_limits"]
         print(f"follow controller, distance_mode={config.distance_mode} (simulated time)")

@@ -106,7 +106,7 @@ def test_runs_in_simulated_time_at_the_requested_rates() -> None:
 def test_bench_json_shape(capsys: pytest.CaptureFixture[str]) -> None:
     assert bench_main(["--json", "--scenario", "yaw_step", "--scenario", "lost_2s"]) == 0
     data = json.loads(capsys.readouterr().out)
-    assert set(data["scenarios"]) == {"yaw_step", "lost_2s"}
+    assert set(data) == {"scenarios"} and set(data["scenarios"]) == {"yaw_step", "lost_2s"}
     for metrics in data["scenarios"].values():
         for key in REQUIRED:
             assert key in metrics
