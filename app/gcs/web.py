@@ -13,6 +13,7 @@ import hmac
 import json
 import logging
 import math
+import re
 import socket
 import threading
 import time
@@ -203,7 +204,8 @@ def _make_handler(server: WebServer) -> type[BaseHTTPRequestHandler]:
         protocol_version = "HTTP/1.1"
 
         def log_message(self, fmt: str, *args: object) -> None:  # route http.server's lines to logging
-            log.debug("web %s: " + fmt, self.client_address[0], *args)
+            text = re.sub(r"token=[^&\s\"]*", "token=<redacted>", fmt % args)  # never log the token
+            log.debug("web %s: %s", self.client_address[0], text)
 
         # --- helpers ------------------------------------------------------------------------------------------
         def _client(self) -> str:

@@ -160,6 +160,12 @@ def test_beyond_loopback_every_control_request_needs_the_token(remote, caplog) -
                              headers={"Authorization": f"Bearer {TOKEN}"})
     assert code == 200 and control.status().state == "TRACKING"
     assert _request(gcs, "GET", "/api/info")[1]["token_required"] is True
+    import logging
+
+    with caplog.at_level(logging.DEBUG, logger="app.gcs.web"):
+        assert _request(gcs, "GET", f"/snapshot.jpg?token={TOKEN}")[0] in (200, 503)
+    assert not any(TOKEN in r.getMessage() for r in caplog.records), "the token must never reach the log"
+    assert any("token=<redacted>" in r.getMessage() for r in caplog.records)
 
 
 def test_public_video_opens_the_video_only(tmp_path) -> None:
