@@ -485,17 +485,36 @@ class FlightLink:
     def _sender_loop(self) -> None:
         period_s = 1.0 / self.config.setpoint_rate_hz
         next_s = self._clock()
-        while not self._stop_threads.is_set():
-            now = self._clock()
-            if now < next_s:
-                if self._wake.wait(next_s - now):
-                    self._wake.clear()
-                    self.tick(self._clock(), send=False)
-                continue
-            self.tick(now)
-            next_s += period_s
-            if now - next_s > period_s:  # fell behind (machine stalled): resynchronise instead of bursting
-                next_s = now + period_s
+        failures = 0
+        try:
+            while not self._stop_threads.is_set():
+                now = self._clock()
+                try:
+                    if now < next_s:
+                        if self._wake.wait(next_s - now):
+                            self._wake.clear()
+                            self.tick(self._clock(), send=False)
+                        continue
+                    self.tick(now)
+                    failures = 0
+                except Exception:  # a bug here must not leave MAVSDK re-sending the last command for ever
+                    failures += 1
+                    log.exception("setpoint sender step failed (%d in a row)", failures)
+                    if failures >= 10:
+                        break
+                next_s += period_s
+                if now - next_s > period_s:  # fell behind (machine stalled): resynchronise instead of bursting
+                    next_s = now + period_s
+        finally:
+            if not self._stop_threads.is_set():
+                log.critical("setpoint sender stopped unexpectedly: stopping the stream")
+                with self._lock:
+                    if self._phase in (_Phase.PRIMING, _Phase.FOLLOWING, _Phase.STOPPING):
+                        self._phase = _Phase.IDLE
+                try:
+                    self._backend.stop_setpoints()
+                except Exception as exc:  # noqa: BLE001 - last resort; logged
+                    log.error("could not stop the library's setpoint stream: %s", exc)
 
     def tick(self, now_s: float, send: bool = True) -> VelocityBodyCmd | None:
         """One sender step at `now_s`: check link loss, then send the current setpoint if streaming.

@@ -253,7 +253,7 @@ def test_sender_thread_streams_at_the_configured_rate():
 
 
 def test_operator_action_is_sent_even_after_a_takeover():
-    link, backend, clock = make_link()
+    link, backend, _clock = make_link()
     link.start_follow()
     backend.heartbeat(FlightMode.POSCTL)
     assert link.events.pilot_takeover.is_set()
@@ -262,3 +262,23 @@ def test_operator_action_is_sent_even_after_a_takeover():
     assert all(c[0] != "setpoint" for c in backend.calls[backend.index(("set_mode", FlightMode.LAND)):])
     with pytest.raises(ConfigError, match="'hold', 'land', 'rtl'"):
         link.request_action("flip")
+
+
+def test_a_dying_sender_stops_the_library_stream():
+    class SteppingClock(FakeClock):
+        def __call__(self) -> float:  # every reading is one sender period later: the loop never waits
+            return self.advance(0.05)
+
+    clock = SteppingClock()
+    backend = FakeBackend(clock, "px4")
+    link = FlightLink(backend, LinkConfig(), clock=clock, start_threads=False)
+    link.open()
+    link.start_follow()
+
+    def broken_tick(now_s, send=True):
+        raise RuntimeError("bug in the sender")
+
+    link.tick = broken_tick  # the loop keeps going a few times, then gives up and stops the stream
+    link._sender_loop()
+    assert backend.calls[-1] == ("stop_setpoints",)
+    assert not link.following
