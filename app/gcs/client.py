@@ -99,3 +99,65 @@ class GcsClient:
 
     def stop_tracking(self, **kw: int) -> None:
         self.command(mav2.MAV_CMD_CAMERA_STOP_TRACKING, 0.0, **kw)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m app.gcs.client HOST:PORT track X1 Y1 X2 Y2 | point X Y R | stop | watch [SECONDS]`."""
+    import argparse
+
+    from pymavlink.dialects.v20 import common as m
+
+    parser = argparse.ArgumentParser(prog="python -m app.gcs.client",
+                                     description="Send camera-tracking commands to a followme camera component.")
+    parser.add_argument("target", help="HOST:PORT of the component's udpin link")
+    parser.add_argument("action", choices=["track", "point", "stop", "watch"])
+    parser.add_argument("values", nargs="*", type=float)
+    parser.add_argument("--system-id", type=int, default=255)
+    parser.add_argument("--camera-system-id", type=int, default=1)
+    parser.add_argument("--key-file", default=None, help="MAVLink signing key file")
+    args = parser.parse_args(argv)
+    host, _, port = args.target.rpartition(":")
+    key = None
+    if args.key_file:
+        from app.gcs.signing import load_signing_key
+
+        key = load_signing_key(args.key_file)
+    client = GcsClient((host, int(port)), system_id=args.system_id, key=key)
+    need = {"track": 4, "point": 3, "stop": 0, "watch": None}[args.action]
+    if need is not None and len(args.values) != need:
+        parser.error(f"{args.action} takes {need} numbers")
+    try:
+        client.heartbeat()
+        kw = {"target_system": args.camera_system_id}
+        if args.action == "watch":
+            end = time.monotonic() + (args.values[0] if args.values else 5.0)
+            while time.monotonic() < end:
+                for msg in client.poll(0.2):
+                    if msg.get_type() in ("CAMERA_TRACKING_IMAGE_STATUS", "STATUSTEXT", "HEARTBEAT"):
+                        print(msg)
+            return 0
+        if args.action == "track":
+            client.track_rectangle(*args.values, **kw)
+            command = m.MAV_CMD_CAMERA_TRACK_RECTANGLE
+        elif args.action == "point":
+            client.track_point(*args.values, **kw)
+            command = m.MAV_CMD_CAMERA_TRACK_POINT
+        else:
+            client.stop_tracking(**kw)
+            command = m.MAV_CMD_CAMERA_STOP_TRACKING
+        ack = client.wait_ack(command, 3.0)
+        if ack is None:
+            print("no answer (wrong address, system id not allowed, or signing required)")
+            return 1
+        result = m.enums["MAV_RESULT"][ack.result].name
+        print(f"{result} (result_param2={ack.result_param2})")
+        text = client.wait_for(lambda x: x.get_type() == "STATUSTEXT", 0.3)
+        if text is not None:
+            print(text.text)
+        return 0 if ack.result == m.MAV_RESULT_ACCEPTED else 1
+    finally:
+        client.close()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

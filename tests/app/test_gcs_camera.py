@@ -333,3 +333,16 @@ def test_tracking_status_fields_per_state(state, box, flags, mode) -> None:
 )
 def test_point_to_box_norm(x, y, r, expected) -> None:
     assert point_to_box_norm(x, y, r, 320, 180, 4) == pytest.approx(expected)
+
+
+def test_client_command_line(rig, capsys) -> None:
+    from app.gcs.client import main
+
+    control, component, _ = rig
+    host, port = component._links[0].transport.local_address
+    assert main([f"{host}:{port}", "track", "0.1", "0.1", "0.4", "0.4"]) == 0
+    assert "MAV_RESULT_ACCEPTED" in capsys.readouterr().out
+    assert control.status().state == "TRACKING"
+    assert main([f"{host}:{port}", "track", "0.5", "0.1", "0.4", "0.4"]) == 1
+    out = capsys.readouterr().out
+    assert "MAV_RESULT_DENIED (result_param2=3)" in out
