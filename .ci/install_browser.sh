@@ -13,7 +13,7 @@ if [ ! -x /usr/bin/chromium ]; then
     SUDO=""
     if [ "$(id -u)" != "0" ] && command -v sudo >/dev/null 2>&1; then SUDO="sudo"; fi
     export DEBIAN_FRONTEND=noninteractive
-    $SUDO apt-get update -qq >/dev/null
+    $SUDO apt-get update -qq >/dev/null || echo "install_browser: apt-get update reported errors; trying the install anyway" >&2
     $SUDO apt-get install -y -qq --no-install-recommends chromium fonts-liberation >/dev/null
 fi
 
