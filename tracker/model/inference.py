@@ -15,6 +15,7 @@ from tracker.model.backbone import ConvBN
 from tracker.model.blocks import ConvBNReLU
 from tracker.model.filtering_transformer import LearnedPosition2D, SharedMultiheadAttention
 from tracker.model.heads import ClassificationRegressionHeads
+from tracker.model.saliency_mining import depthwise_xcorr
 
 log = logging.getLogger(__name__)
 
@@ -76,6 +77,53 @@ class MergedHeads(nn.Module):
         return {"loc": out[:, 0:4], "cls1": out[:, 4:6], "cls2": out[:, 6:7]}
 
 
+def _pair_conv(a: nn.Module, b: nn.Module) -> nn.Module:
+    """Two same-shaped (BN-folded) convs side by side as one 2-group conv on concatenated channels."""
+    if isinstance(a, nn.ConvTranspose2d):
+        conv: nn.Module = nn.ConvTranspose2d(a.in_channels * 2, a.out_channels * 2, a.kernel_size,
+                                             stride=a.stride, groups=2)
+    else:
+        conv = nn.Conv2d(a.in_channels * 2, a.out_channels * 2, a.kernel_size, stride=a.stride, groups=2)
+    conv.weight.data = torch.cat([a.weight.data, b.weight.data], 0)
+    conv.bias.data = torch.cat([a.bias.data, b.bias.data], 0)
+    return conv
+
+
+class MergedBranches(nn.Module):
+    """Saliency mining's channel fusion and the feature adjustment sampling run as one 2-group conv stack.
+
+    From their 21x21 inputs on (the MLP-fused similarity and the 2x2-reduced search), both branches are
+    4x4 conv -> 3x3 conv -> 3x3 conv -> 3x3 deconv with ReLUs; grouped convs compute both at once.
+    Returns (F_l, M, F'_h) like the two modules it replaces.
+    """
+
+    def __init__(self, mining: nn.Module, sampling: nn.Module) -> None:
+        super().__init__()
+        self.spatial_fusion = mining.spatial_fusion
+        self.reduce = sampling.reduce
+        fusion = mining.channel_fusion
+        layers: list[nn.Module] = []
+        for a, b in ((fusion.conv1, sampling.conv1), (fusion.conv2, sampling.conv2),
+                     (fusion.conv3, sampling.conv3), (fusion.deconv, sampling.deconv)):
+            if not (isinstance(a.bn, nn.Identity) and isinstance(b.bn, nn.Identity)):
+                raise RuntimeError("MergedBranches needs BatchNorm folded into the convs first")
+            layers += [_pair_conv(a.conv, b.conv), nn.ReLU(inplace=True)]
+        self.stack = nn.Sequential(*layers)
+        self.saliency_map_head = mining.saliency_map_head
+        self.saliency_feature_head = mining.saliency_feature_head
+
+    def forward(self, adjusted: torch.Tensor, kernel: torch.Tensor
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        similarity = self.spatial_fusion(depthwise_xcorr(adjusted, kernel))
+        reduced = self.reduce(adjusted)
+        both = self.stack(torch.cat([similarity.to(reduced.dtype), reduced], dim=1))
+        half = both.shape[1] // 2
+        fused, fine = both[:, :half], both[:, half:]
+        with torch.autocast(fused.device.type, enabled=False):
+            saliency = self.saliency_map_head(fused.to(self.saliency_map_head.conv.weight.dtype))
+        return self.saliency_feature_head(fused), saliency, fine
+
+
 class CachedPosition2D(nn.Module):
     """Position codes of a frozen LearnedPosition2D, computed once per (height, width, dtype)."""
 
@@ -101,6 +149,7 @@ def build_twin(source: nn.Module, dtype: torch.dtype) -> nn.Module:
     twin.is_inference_twin = True
     _fold_batchnorm(twin)
     twin.heads = MergedHeads(twin.heads)
+    twin.merged_branches = MergedBranches(twin.saliency_mining, twin.adjustment_sampling)
     twin.filtering_transformer.position = CachedPosition2D(twin.filtering_transformer.position)
     if dtype != torch.float32:
         for name, module in twin.named_modules():

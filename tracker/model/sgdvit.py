@@ -175,8 +175,12 @@ class SGDViT(nn.Module):
                                "(expected equal, or a template batch of 1)")
         xf = self.backbone(x)
         adjusted = self.saliency_mining.adjust(xf)
-        saliency_features, saliency = self.saliency_mining(adjusted, tf.kernel)
-        fine_features = self.adjustment_sampling(adjusted)
+        merged = getattr(self, "merged_branches", None)  # inference twins only (see inference.py)
+        if merged is not None:
+            saliency_features, saliency, fine_features = merged(adjusted, tf.kernel)
+        else:
+            saliency_features, saliency = self.saliency_mining(adjusted, tf.kernel)
+            fine_features = self.adjustment_sampling(adjusted)
         tokens, mask, order = self.adaption_embedding(fine_features, saliency, window_order)
         side = self.adaption_embedding.map_side
         refined = self.filtering_transformer(tokens, side, saliency_features, (tf.key, tf.value))
