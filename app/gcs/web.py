@@ -309,6 +309,8 @@ def _make_handler(server: WebServer) -> type[BaseHTTPRequestHandler]:
                 self.send_header("Connection", "close")
                 self.end_headers()
                 self.close_connection = True
+                if self.command == "HEAD":
+                    return
                 self.wfile.write(STREAM_START)
                 seq, jpeg = server._encoder.latest()
                 while not server._encoder.stopped:

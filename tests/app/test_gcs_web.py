@@ -118,6 +118,8 @@ def test_mjpeg_stream_sends_jpeg_parts(local) -> None:
     assert got.count(b"\xff\xd8") >= 2, "two JPEG frames"
     code, body, _ = _request(gcs, "GET", "/snapshot.jpg")
     assert code == 200 and body[:2] == b"\xff\xd8"
+    code, body, headers = _request(gcs, "HEAD", "/video.mjpg")  # answers at once, no endless body
+    assert code == 200 and body == b"" and headers["Content-Type"].startswith("multipart/x-mixed-replace")
 
 
 def test_beyond_loopback_without_token_refuses_to_start(tmp_path) -> None:
