@@ -18,7 +18,7 @@ from flight.types import ConfigError
 
 log = logging.getLogger(__name__)
 
-_POLL_S = 0.2
+_POLL_S = 0.05  # how often socket threads look at the stop flag (bounds stop() time)
 
 
 @dataclass(frozen=True)
