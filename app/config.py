@@ -194,7 +194,7 @@ class SimSection(_Strict):
     speedup: float | Literal["auto"] = "auto"  # sim time / wall time; auto = as fast as the pipeline keeps up
     max_speedup: float = Field(2.0, gt=0.0, le=10.0)
     min_speedup: float = Field(0.2, gt=0.0, le=10.0)
-    wall_budget_s: float | None = Field(170.0, gt=10.0, le=36000.0)  # auto: never slower than this run time
+    wall_budget_s: float | None = Field(140.0, gt=10.0, le=36000.0)  # auto: never slower than this run time
     boot_delay_s: float = Field(0.3, ge=0.0, le=30.0)
     ekf_gps_delay_s: float = Field(1.0, ge=0.0, le=120.0)
 

@@ -143,6 +143,7 @@ class Pipeline:
         self._t0_wall = time.monotonic()
         self.sm = StateMachine(self.clock)
         self._lock = threading.RLock()  # control state, operator calls
+        self._op_lock = threading.Lock()  # start_follow serialisation
         self._stop = threading.Event()
         self._new_obs = threading.Event()
         self._listeners: list[Callable[[OperatorStatus], None]] = []
@@ -232,38 +233,54 @@ class Pipeline:
             self._pending_select = values  # applied by the tracking thread on the newest frame
 
     def start_follow(self, reason: str = "operator start") -> None:
-        with self._lock:
-            state = self.sm.state
-            if state in (S.FOLLOWING, S.LOST):
-                return
-            if not self._locked:
-                raise ValueError(f"start_follow: no target locked (state {state.value}); select one first")
-            if self.link.events.link_lost.is_set():
-                raise FlightLinkError("start_follow: the link to the vehicle is lost")
-            obs = self._obs
-            if obs is None or not obs.valid:
-                raise ValueError(f"start_follow: the tracker has no valid box of the target now (state {state.value})")
-            vehicle = self._vehicle()
-            now = self.clock()
-            engaged = self._ctl.engage(self._ctl_state, obs, vehicle, now, self.follow_config)  # may refuse
+        with self._op_lock:  # one engage / stop at a time; the control lock is not held while the link engages
+            with self._lock:
+                state = self.sm.state
+                if state in (S.FOLLOWING, S.LOST):
+                    return
+                if not self._locked:
+                    raise ValueError(f"start_follow: no target locked (state {state.value}); select one first")
+                if self.link.events.link_lost.is_set():
+                    raise FlightLinkError("start_follow: the link to the vehicle is lost")
+                obs = self._obs
+                if obs is None or not obs.valid:
+                    raise ValueError(
+                        f"start_follow: the tracker has no valid box of the target now (state {state.value})")
+                # a dry run first: a box or vehicle state the controller refuses must not engage the autopilot
+                self._ctl.engage(self._ctl_state, obs, self._vehicle(), self.clock(), self.follow_config)
             try:
-                self.link.start_follow()
+                self.link.start_follow()  # tracking goes on meanwhile (PX4: setpoint priming, then OFFBOARD)
             except FlightLinkError as exc:
                 self.flog.write({"type": "event", "t_s": self.clock(), "event": "start_follow_refused",
                                  "error": str(exc)})
                 log.error("follow refused: %s", exc)
                 raise
-            self._ctl_state = engaged
-            self._obs_used = obs
-            if self._last_frame_mission_s is not None:  # engaging took time; that is no video stall
-                self._last_frame_mission_s = max(self._last_frame_mission_s, self.clock())
-            self._takeover_handled = False
-            self._link_lost_handled = False
-            self._stall_phase = ""
-            self.follow_started_wall_s = self.follow_started_wall_s or time.monotonic()
-            if self.follow_started_mission_s is None:
-                self.follow_started_mission_s = self.clock()
-            self.sm.to(S.FOLLOWING, reason)
+            with self._lock:
+                newest = self._obs if self._obs is not None and self._obs.valid else obs
+                now = self.clock()
+                try:
+                    self._ctl_state = self._ctl.engage(self._ctl_state, newest, self._vehicle(), now,
+                                                       self.follow_config)
+                except ValueError:
+                    self._safe_stop_quiet()
+                    raise
+                self._obs_used = newest
+                if self._last_frame_mission_s is not None:  # engaging took time; that is no video stall
+                    self._last_frame_mission_s = max(self._last_frame_mission_s, now)
+                self._takeover_handled = False
+                self._link_lost_handled = False
+                self._stall_phase = ""
+                self.follow_started_wall_s = self.follow_started_wall_s or time.monotonic()
+                if self.follow_started_mission_s is None:
+                    self.follow_started_mission_s = now
+                self.sm.to(S.FOLLOWING, reason)
+
+    def _auto_follow(self) -> None:
+        try:
+            self.start_follow("auto-follow after lock-on")
+        except Exception as exc:  # noqa: BLE001 - ends the run, which re-raises it after the safe stop
+            self._error = exc
+            self._stop.set()
 
     def stop_follow(self) -> None:
         self._leave(S.HOLDING, "operator stop")
@@ -514,7 +531,7 @@ class Pipeline:
                 self._lock_on(frame, initial[0], initial[1])
                 if self.config.target.auto_follow:
                     self._auto_follow_done = True
-                    self.start_follow("auto-follow after lock-on")
+                    threading.Thread(target=self._auto_follow, name="auto-follow", daemon=True).start()
         elif self._locked:
             started = time.perf_counter()
             result = self.tracker.track(frame.image_bgr, frame.capture_time_s)
@@ -667,6 +684,8 @@ class Pipeline:
                     log.info("mission time %.1f s reached", duration_s)
                     break
             if self._error is not None:
+                if isinstance(self._error, (FlightLinkError, ValueError)):
+                    raise self._error
                 raise PipelineError(f"control loop failed: {self._error}") from self._error
             self._stop.set()
             self._new_obs.set()

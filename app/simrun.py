@@ -91,6 +91,10 @@ def sim_session(config: StationConfig, speedup: float, connect_timeout_s: float 
         backend = config.link.backend or ("mavsdk" if config.link.autopilot == "px4" else "pymavlink")
         url = sim.url(backend=backend)
         link_cfg = config.link.link_config()
+        # The sim's HEARTBEAT and telemetry rates are in simulated time: in slow motion they arrive further apart
+        # in wall time, so the link's wall-clock loss detection is stretched by the same factor.
+        link_cfg = link_cfg.with_overrides(link_loss_s=min(60.0, link_cfg.link_loss_s / min(1.0, speedup)),
+                                           mode_change_timeout_s=min(60.0, 3.0 / min(1.0, speedup)))
         link = flight.connect(url, autopilot=config.link.autopilot, backend=backend, config=link_cfg)
         link.wait_ready(timeout_s=connect_timeout_s)
         yield SimSession(sim=sim, link=link, speedup=speedup)

@@ -1,7 +1,9 @@
 """Figures of a run, computed from its flight-log records (so `followme report` and the live run agree).
 
-Centre and range figures count the frames while following (FOLLOWING/LOST); success AUC counts every frame
-after lock-on that has a ground-truth box (synthetic world) - the OPE success curve, IoU thresholds 0..1.
+Centre and range figures count every frame from the first FOLLOWING on when the world's ground truth is
+known (so a vehicle that stopped following counts against them), else the frames while FOLLOWING/LOST from the
+tracked box; success AUC counts every frame after lock-on that has a ground-truth box (the OPE success curve,
+IoU thresholds 0..1).
 """
 from __future__ import annotations
 
@@ -50,14 +52,22 @@ def summarize(records: list[dict]) -> dict[str, Any]:
     centre_ok: list[bool] = []
     range_err: list[float] = []
     lat: list[float] = []
-    for r in frames:
+    engaged = False
+    after_engage = 0
+    following = 0
+    for r in sorted(frames, key=lambda x: x.get("t_s") or 0.0):
         if r.get("latency_ms") is not None:
             lat.append(float(r["latency_ms"]))
         locked = r.get("state") in ("TRACKING",) + follow_states
         truth_known = "truth_box" in r
         if locked and truth_known:
             ious.append(iou_xywh(r.get("box"), r.get("truth_box")) if r.get("truth_box") is not None else 0.0)
-        if r.get("state") in follow_states:
+        engaged = engaged or r.get("state") == "FOLLOWING"
+        if engaged:
+            after_engage += 1
+            following += r.get("state") == "FOLLOWING"
+        # with ground truth, every frame from the first FOLLOWING on counts (a HOLDING vehicle is not centred)
+        if (truth_known and engaged) or (not truth_known and r.get("state") in follow_states):
             if truth_known:
                 tb = r.get("truth_box")
                 w, h = r.get("width_px") or 1, r.get("height_px") or 1
@@ -76,7 +86,8 @@ def summarize(records: list[dict]) -> dict[str, Any]:
     duration = end.get("follow_wall_s")
     summary: dict[str, Any] = {
         "frames": len(frames),
-        "frames_following": len(centre_ok),
+        "frames_following": following,
+        "following_frac": following / after_engage if after_engage else None,
         "success_auc": success_auc(ious),
         "center_within_15pct_frac": float(np.mean(centre_ok)) if centre_ok else None,
         "range_err_frac": _median(range_err),
