@@ -28,7 +28,7 @@ def px4():
 
 def test_sim_fault_drop_link_silences_both_directions_then_recovers(px4):
     sim, client = px4
-    sim.drop_link(1.5)
+    sim.drop_link(3.0)
     client.collect(0.05)  # what was already on the wire
     assert (
         client.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, timeout_s=0.3)

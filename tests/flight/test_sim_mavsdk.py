@@ -68,10 +68,13 @@ def test_sim_mavsdk_px4_discovery_telemetry_arm_takeoff_offboard():
             assert await _until(up, 20.0)
             await offboard.set_velocity_body(VelocityBodyYawspeed(0.0, 0.0, 0.0, 30.0))
             await offboard.start()
-            yaw0 = sim.truth().yaw_deg
-            await asyncio.sleep(0.5)  # 2 s of simulated time
+            start = sim.truth()
+            await asyncio.sleep(0.5)  # about 2 s of simulated time
+            end = sim.truth()
             assert sim.mode == "OFFBOARD"
-            assert 30.0 < (sim.truth().yaw_deg - yaw0) % 360.0 < 90.0  # clockwise
+            turned = (end.yaw_deg - start.yaw_deg) % 360.0
+            expected = 30.0 * (end.time_s - start.time_s)
+            assert 0.6 * expected < turned < 1.1 * expected  # clockwise: the heading grew
             await offboard.stop()
             assert sim.mode == "HOLD"
             await action.land()
