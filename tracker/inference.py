@@ -92,8 +92,34 @@ def _load_model(checkpoint: str | Path | None, device: torch.device) -> nn.Modul
     from tracker import checkpoint as ckpt
 
     if path.suffix in (".pth", ".pt"):
+        blob = _torch_load(path)
+        if isinstance(blob, dict) and "model" in blob and "optimizer" in blob:
+            return _from_training_checkpoint(path, blob)
         return ckpt.load_official(path)
     return ckpt.load(path, map_location=str(device))
+
+
+def _torch_load(path: Path) -> object:
+    import pickle
+
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:
+        # Training checkpoints also hold optimizer / numpy RNG state, which the safe loader refuses.
+        logger.info("%s holds more than tensors (a training checkpoint); loading it in full", path)
+        return torch.load(path, map_location="cpu", weights_only=False)
+
+
+def _from_training_checkpoint(path: Path, blob: dict) -> nn.Module:
+    """Weights from a `followme train` run checkpoint (runs/<run>/checkpoints/*.pt)."""
+    from tracker.checkpoint import load_state_strict
+    from tracker.model import build_sgdvit
+
+    variant = blob.get("variant") or "reference"
+    model = build_sgdvit(variant)
+    load_state_strict(model, blob["model"], source=str(path))
+    logger.info("loaded SGDViT (%s) weights from training checkpoint %s", variant, path)
+    return model.eval()
 
 
 class SGDViTTracker:

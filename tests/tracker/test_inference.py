@@ -249,3 +249,19 @@ def test_tiny_model_checkpoint_round_trip_tracks(tmp_path):
         assert res.ok and res.frame_index == k
         assert all(math.isfinite(v) for v in res.box.as_tuple())
         assert 0.0 <= res.score <= 1.0 and math.isfinite(t.last_raw_score)
+
+
+def test_training_checkpoint_pt_loads(tmp_path):
+    from tracker.model import build_sgdvit
+
+    torch.manual_seed(1)
+    model = build_sgdvit("tiny")
+    path = tmp_path / "last.pt"
+    torch.save(
+        {"model": model.state_dict(), "optimizer": {}, "variant": "tiny", "rng": [np.random.get_state()]},
+        path,
+    )
+    t = SGDViTTracker(checkpoint=path, precision="fp32")
+    ref = model.state_dict()
+    got = t.model.state_dict()
+    assert all(torch.equal(ref[k], got[k]) for k in ref)
