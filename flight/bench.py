@@ -12,6 +12,7 @@ import math
 import multiprocessing as mp
 import os
 import platform
+import random
 import resource
 import statistics
 import threading
@@ -186,22 +187,24 @@ class LinkEventsResult:
 _PILOT_MODE = {"px4": "POSCTL", "ardupilot": "LOITER"}
 
 
-def run_events(backend: str, autopilot: str, repeats: int, link_loss_s: float = 1.0) -> LinkEventsResult:
+def run_events(backend: str, autopilot: str, repeats: int, link_loss_s: float = 1.0,
+               speedup: float = 1.0) -> LinkEventsResult:
     """Inject pilot takeovers and link drops into an in-process simulator and time their detection."""
     from flight.sim.autopilot import SimAutopilot, SimConfig
 
     takeover_ms: list[float] = []
     late = 0
     loss_s: list[float] = []
-    sim = SimAutopilot(SimConfig(autopilot=autopilot, speedup=3.0, boot_delay_s=0.2, ekf_gps_delay_s=0.6)).start()
+    sim = SimAutopilot(SimConfig(autopilot=autopilot, speedup=speedup, boot_delay_s=0.2,
+                                 ekf_gps_delay_s=0.6)).start()
     try:
         with connect(sim.url(backend=backend), autopilot=autopilot, backend=backend, connect_timeout_s=10.0,
                      link_loss_s=link_loss_s) as link:
             link.wait_ready(20.0)
-            link.arm_and_takeoff(3.0, timeout_s=30.0)
+            link.arm_and_takeoff(3.0, timeout_s=60.0)
             for _ in range(repeats):
                 link.start_follow()
-                time.sleep(0.3)
+                time.sleep(0.3 + random.uniform(0.0, 0.5))  # start_follow returns on a HEARTBEAT: break the phase
                 t_change = time.monotonic()
                 sim.pilot_mode_change(_PILOT_MODE[autopilot])
                 if not link.events.pilot_takeover.wait(2.0):
@@ -255,6 +258,8 @@ def link_main(argv: list[str]) -> int:
     parser.add_argument("--json", action="store_true", help="print the results as JSON")
     parser.add_argument("--events", type=int, default=0, metavar="N",
                         help="instead of the rate runs: time N pilot takeovers and N link drops per backend")
+    parser.add_argument("--speedup", type=float, default=1.0,
+                        help="simulator speed-up for --events (default 1: real time, real HEARTBEAT periods)")
     args = parser.parse_args(argv)
     try:
         rates = [float(r) for r in args.rates.split(",") if r.strip()]
@@ -270,7 +275,9 @@ def link_main(argv: list[str]) -> int:
     if args.events:
         if not 1 <= args.events <= 100:
             parser.error(f"--events={args.events} is out of range; allowed 1..100")
-        events = [run_events(*combo.split(":"), repeats=args.events) for combo in combos]
+        if not 0.5 <= args.speedup <= 10.0:
+            parser.error(f"--speedup={args.speedup} is out of range; allowed 0.5..10")
+        events = [run_events(*combo.split(":"), repeats=args.events, speedup=args.speedup) for combo in combos]
         if args.json:
             print(json.dumps({"machine": machine, "events": [asdict(e) for e in events]}, indent=2))
         else:

@@ -38,7 +38,6 @@ DEFAULT_BACKEND = {"px4": "mavsdk", "ardupilot": "pymavlink"}
 # ArduPilot streams nothing until asked; these are the messages the link reads, at the rates it asks for.
 DEFAULT_REQUEST_RATES_HZ: Mapping[str, float] = MappingProxyType(
     {
-        "HEARTBEAT": 1.0,
         "ATTITUDE": 20.0,
         "LOCAL_POSITION_NED": 10.0,
         "GLOBAL_POSITION_INT": 10.0,
@@ -74,6 +73,8 @@ class LinkConfig:
     max_yawspeed_deg_s: float = 60.0  # last-line clamp on |yaw rate|
     ardupilot_hold_mode: str = "BRAKE"  # mode stop_follow switches ArduPilot to: BRAKE or LOITER
     request_rates_hz: Mapping[str, float] = field(default_factory=lambda: dict(DEFAULT_REQUEST_RATES_HZ))
+    # HEARTBEAT rate asked of the autopilot (both): a mode change shows within one period (0 = keep its 1 Hz)
+    heartbeat_rate_hz: float = 10.0
     history_s: float = 5.0  # how far back link.history keeps states
     sysid: int = 245  # our MAVLink system id (245: ground station range)
     compid: int = 190  # our MAVLink component id (190: MAV_COMP_ID_MISSIONPLANNER)
@@ -104,6 +105,7 @@ class LinkConfig:
             if not isinstance(name, str) or not re.fullmatch(r"[A-Z0-9_]+", name):
                 raise ConfigError(f"link.request_rates_hz key {name!r} is not a MAVLink message name (A-Z, 0-9, _)")
             _check_range(f"request_rates_hz.{name}", hz, 0.0, 200.0)
+        _check_range("heartbeat_rate_hz", self.heartbeat_rate_hz, 0.0, 50.0)
         _check_range("history_s", self.history_s, 0.1, 600.0)
         _check_range("sysid", self.sysid, 1, 255, integer=True)
         _check_range("compid", self.compid, 1, 255, integer=True)

@@ -175,6 +175,10 @@ class PymavlinkBackend:
                     continue
                 interval_us = -1 if hz <= 0 else int(1e6 / hz)
                 self._command_long_nowait(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
+        if self._config.heartbeat_rate_hz > 0:
+            # Both autopilots beat at 1 Hz by default; the mode (pilot takeover) is only in HEARTBEAT.
+            self._command_long_nowait(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_HEARTBEAT,
+                                      int(1e6 / self._config.heartbeat_rate_hz))
         self._command_long_nowait(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
 
     # -- receive -------------------------------------------------------------------------------------------

@@ -31,6 +31,7 @@ from flight.types import (
 
 log = logging.getLogger(__name__)
 
+_HEARTBEAT_ID = 0
 _EKF_STATUS_REPORT_ID = 193
 _EKF_POS_HORIZ_ABS = 16  # EKF_STATUS_FLAGS
 _EKF_CONST_POS_MODE = 128
@@ -135,6 +136,8 @@ class MavsdkBackend:
         self._direct = MavlinkDirect(system)
         self._direct.subscribe_message("HEARTBEAT", self._on_heartbeat)
         self._subscribe_telemetry()
+        if self._config.heartbeat_rate_hz > 0:  # the mode (pilot takeover) is only in HEARTBEAT, 1 Hz by default
+            self._set_message_interval(_HEARTBEAT_ID, self._config.heartbeat_rate_hz)
         if self.autopilot == "ardupilot":
             # MAVSDK's health flags stay false on ArduPilot: read the EKF report and STATUSTEXT ourselves.
             self._direct.subscribe_message("EKF_STATUS_REPORT", self._on_ekf_status)

@@ -5,6 +5,7 @@ mavsdk+px4, pymavlink+ardupilot, pymavlink+px4 (and mavsdk+ardupilot) on ephemer
 from __future__ import annotations
 
 import math
+import random
 import socket
 import time
 
@@ -112,7 +113,8 @@ def test_follow_moves_along_heading_and_positive_yaw_rate_turns_clockwise(flying
 def test_pilot_takeover_is_detected_fast_and_nothing_is_sent_after_it(flying, sim, combo):
     link = flying
     link.start_follow()
-    fly(link, VelocityBodyCmd(forward_m_s=1.0), 0.5)
+    # start_follow returns just after a HEARTBEAT: a random pause keeps the change out of phase with the beats
+    fly(link, VelocityBodyCmd(forward_m_s=1.0), 0.3 + random.uniform(0.0, 0.4))
     t_change = time.monotonic()
     assert sim.pilot_mode_change(PILOT_MODE[combo[1]])
     assert link.events.pilot_takeover.wait(2.0)
