@@ -14,7 +14,8 @@ from tests.app.gcs_fakes import FakeControl
 
 CHROMIUM = Path("/usr/bin/chromium")
 LAUNCH_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-               "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+               "--disable-background-networking", "--disable-component-update", "--disable-sync",
+               "--disable-dev-shm-usage"]  # small /dev/shm in containers must not crash the renderer
 TIMEOUT_MS = 30_000
 
 
