@@ -26,6 +26,7 @@ from flight.types import BadUrl, ConfigError, FlightMode, VelocityBodyCmd
         ("sysid", 0, "1..255"),
         ("sysid", 1.5, "1..255"),
         ("command_retries", True, "0..10"),
+        ("heartbeat_rate_hz", 100.0, "0.0..50"),
     ],
 )
 def test_config_errors_name_key_value_and_range(key, value, allowed):

@@ -128,3 +128,18 @@ def test_a_vehicle_running_another_autopilot_is_flagged():
     backend._handle(_packed(hb))
     assert backend._wrong_autopilot == "MAV_AUTOPILOT_ARDUPILOTMEGA"
     assert not backend._heartbeat_seen.is_set()
+
+
+def test_rates_are_requested_after_connecting():
+    backend, fake = make_backend("ardupilot", lambda c, a: [])
+    backend._request_streams()
+    intervals = {int(p[0]): p[1] for c, _, p in fake.commands if c == mav.MAV_CMD_SET_MESSAGE_INTERVAL}
+    assert intervals[mav.MAVLINK_MSG_ID_ATTITUDE] == 50_000  # 20 Hz
+    assert intervals[mav.MAVLINK_MSG_ID_EKF_STATUS_REPORT] == 500_000
+    assert intervals[mav.MAVLINK_MSG_ID_HEARTBEAT] == 100_000  # 10 Hz: a takeover shows within 0.1 s
+    assert any(c == mav.MAV_CMD_REQUEST_MESSAGE and p[0] == mav.MAVLINK_MSG_ID_HOME_POSITION
+               for c, _, p in fake.commands)
+    backend, fake = make_backend("px4", lambda c, a: [])
+    backend._request_streams()  # PX4 streams by itself: only the HEARTBEAT rate and home
+    intervals = {int(p[0]): p[1] for c, _, p in fake.commands if c == mav.MAV_CMD_SET_MESSAGE_INTERVAL}
+    assert intervals == {mav.MAVLINK_MSG_ID_HEARTBEAT: 100_000}
