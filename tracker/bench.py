@@ -13,8 +13,9 @@ import platform
 import statistics
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import torch
 
@@ -23,7 +24,7 @@ log = logging.getLogger(__name__)
 
 def _percentile(values: list[float], q: float) -> float:
     ordered = sorted(values)
-    index = min(len(ordered) - 1, max(0, int(round(q * (len(ordered) - 1)))))
+    index = min(len(ordered) - 1, max(0, round(q * (len(ordered) - 1))))
     return ordered[index]
 
 
@@ -178,15 +179,15 @@ def _format(report: dict[str, Any]) -> str:
         return "n/a" if v is None else format(v, spec)
 
     lines = [
-        f"SGDViT per-frame path ({report['variant']}) on {report['cpu']}, {report['threads']} threads, "
-        f"load avg {f(report['load_average_1min'], '.2f')}, torch {report['torch']}, {report['runs']} runs",
-        f"  fp32 : median {f(report['fp32_ms'])} ms   p90 {f(report['fp32_p90_ms'])} ms   "
-        f"min {f(report['fp32_min_ms'])} ms",
-        f"  bf16 : median {f(report['bf16_ms'])} ms   p90 {f(report['bf16_p90_ms'])} ms   "
-        f"min {f(report['bf16_min_ms'])} ms   (autocast; native bf16: {report['bf16_supported']})",
+        (f"SGDViT per-frame path ({report['variant']}) on {report['cpu']}, {report['threads']} threads, "
+        f"load avg {f(report['load_average_1min'], '.2f')}, torch {report['torch']}, {report['runs']} runs"),
+        (f"  fp32 : median {f(report['fp32_ms'])} ms   p90 {f(report['fp32_p90_ms'])} ms   "
+        f"min {f(report['fp32_min_ms'])} ms"),
+        (f"  bf16 : median {f(report['bf16_ms'])} ms   p90 {f(report['bf16_p90_ms'])} ms   "
+        f"min {f(report['bf16_min_ms'])} ms   (autocast; native bf16: {report['bf16_supported']})"),
         f"  work : {report['gflop_per_frame']:.2f} GFLOP per frame (counted)",
-        f"  peak : fp32 {f(report['peak_fp32_gflops'], '.0f')} GFLOP/s, bf16 {f(report['peak_bf16_gflops'], '.0f')} "
-        f"GFLOP/s (2048^3 matmul)",
+        (f"  peak : fp32 {f(report['peak_fp32_gflops'], '.0f')} GFLOP/s, bf16 {f(report['peak_bf16_gflops'], '.0f')} "
+        f"GFLOP/s (2048^3 matmul)"),
         f"  floor: fp32 {f(report['fp32_floor_ms'])} ms, bf16 {f(report['bf16_floor_ms'])} ms"
         + (f"  (bf16 median = {report['bf16_x_floor']:.1f}x floor)" if "bf16_x_floor" in report else ""),
     ]

@@ -7,8 +7,9 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import torch
 
@@ -125,7 +126,7 @@ def load_official_state_dict(model: SGDViT, state: Mapping[str, Any]) -> None:
     source_of: dict[str, str] = {}
     problems: list[str] = []
     for raw_key, value in state.items():
-        key = raw_key[len("module."):] if raw_key.startswith("module.") else raw_key
+        key = raw_key.removeprefix("module.")
         if not isinstance(value, torch.Tensor):
             problems.append(f"key {key!r}: not a tensor ({type(value).__name__})")
             continue

@@ -66,7 +66,7 @@ def test_training_mask_is_sampled_with_gumbel_noise():
     torch.manual_seed(0)
     # a flat saliency map: without noise every row picks column 0; with Gumbel noise they spread out
     saliency = torch.zeros(1, 1, 16, 16)
-    tokens, mask, order = model.adaption_embedding(torch.randn(1, 32, 16, 16), saliency)
+    _tokens, mask, _order = model.adaption_embedding(torch.randn(1, 32, 16, 16), saliency)
     assert mask.argmax(-1).unique().numel() > 1
     model.eval()
     _, mask_eval, _ = model.adaption_embedding(torch.randn(1, 32, 16, 16), saliency)

@@ -107,7 +107,7 @@ class SGDViTConfig:
         return out
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "SGDViTConfig":
+    def from_dict(cls, data: dict[str, Any]) -> SGDViTConfig:
         """Build from a plain dict (YAML / JSON); unknown keys are errors."""
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - known)

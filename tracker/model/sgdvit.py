@@ -43,10 +43,10 @@ class TemplateFeatures:
     def batch(self) -> int:
         return int(self.kernel.shape[0])
 
-    def to(self, *args: Any, **kwargs: Any) -> "TemplateFeatures":
+    def to(self, *args: Any, **kwargs: Any) -> TemplateFeatures:
         return TemplateFeatures(*(t.to(*args, **kwargs) for t in (self.zf, self.kernel, self.key, self.value)))
 
-    def detach(self) -> "TemplateFeatures":
+    def detach(self) -> TemplateFeatures:
         return TemplateFeatures(*(t.detach() for t in (self.zf, self.kernel, self.key, self.value)))
 
 
@@ -93,7 +93,7 @@ class SGDViT(nn.Module):
     def trainable_backbone_layers(self) -> frozenset[int]:
         return self._trainable_backbone
 
-    def train(self, mode: bool = True) -> "SGDViT":
+    def train(self, mode: bool = True) -> SGDViT:
         super().train(mode)
         for index, layer in self.backbone.layers().items():
             if index not in self._trainable_backbone:
@@ -134,7 +134,7 @@ class SGDViT(nn.Module):
         key, value = self.filtering_transformer.template_kv(zf)
         return TemplateFeatures(zf, kernel, key, value)
 
-    def _twin_for_call(self) -> "SGDViT | None":
+    def _twin_for_call(self) -> SGDViT | None:
         """The inference twin to run this call on, or None to run this module itself."""
         if self.is_inference_twin or not self.use_inference_twin or self.training or torch.is_grad_enabled():
             return None
