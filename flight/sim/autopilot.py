@@ -21,8 +21,7 @@ from typing import NamedTuple
 from pymavlink.dialects.v20 import ardupilotmega as mav
 from typing_extensions import Self
 
-from flight.history import wrap_deg
-from flight.sim import telemetry
+from flight.sim import control, telemetry
 from flight.sim.faults import NetworkFaults, ScheduledFault
 from flight.sim.params import ParamStore
 from flight.sim.personality import (
@@ -49,7 +48,6 @@ from flight.sim.vehicle import (
     VehicleTruth,
     VelocityTarget,
     battery_voltage_v,
-    body_to_ned,
     step,
 )
 from flight.types import ConfigError
@@ -63,13 +61,7 @@ DENIED = mav.MAV_RESULT_DENIED
 UNSUPPORTED = mav.MAV_RESULT_UNSUPPORTED
 FAILED = mav.MAV_RESULT_FAILED
 
-_IGNORE_POS = 0b111
-_IGNORE_VEL = 0b111000
-_IGNORE_YAW = 1 << 10
-_IGNORE_YAW_RATE = 1 << 11
 
-_POS_GAIN_1_S = 1.0  # position-hold P gain: m/s of velocity target per m of error
-_YAW_GAIN_1_S = 2.0
 _LAND_DETECT_S = 1.0  # time on the ground before the land detector says "landed"
 _HOLD_CAPTURE_SPEED_M_S = 0.3  # hold modes brake first, then hold where the vehicle stopped
 _AUTO_BEHAVIOURS = (TAKEOFF, LAND, RTL, MISSION, OFFBOARD, GUIDED)
@@ -179,21 +171,6 @@ class SetpointRecord(NamedTuple):
     )
 
 
-@dataclass
-class _Target:
-    """A position/velocity/yaw target in local NED, as the mode controller uses it."""
-
-    pos: tuple[float | None, float | None, float | None]
-    vel: tuple[float | None, float | None, float | None]
-    yaw_deg: float | None
-    yaw_rate_deg_s: float | None
-    time_s: float
-
-    @property
-    def has_velocity(self) -> bool:
-        return any(v is not None for v in self.vel)
-
-
 class _Link:
     """One peer with its own MAVLink encoder (sequence numbers), parser and telemetry schedule."""
 
@@ -260,7 +237,7 @@ class SimAutopilot:
         self._hold_point: tuple[float, float, float] | None = None
         self._takeoff_down_m: float | None = None
         self._rtl_phase = ""
-        self._target: _Target | None = None
+        self._target: control.Target | None = None
         self._last_setpoint_s = -math.inf  # simulated time of the last valid offboard/guided setpoint
         self._guided_timed_out = False
         self._ground_time_s = 0.0
@@ -974,7 +951,7 @@ class SimAutopilot:
             if not int(p[1]) & mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE:
                 return FAILED, "Reposition: mode must be GUIDED"
             self._set_mode(self._p.mode("GUIDED"))
-        self._target = _Target(point, (None, None, None), None, None, self._sim_time_s)
+        self._target = control.Target(point, (None, None, None), None, None, self._sim_time_s)
         self._takeoff_down_m = None
         self._guided_timed_out = False
         return ACCEPTED, ""
@@ -1105,9 +1082,9 @@ class SimAutopilot:
         for i, name in enumerate(("vx", "vy", "vz")):
             if not mask & (1 << (3 + i)):
                 fields[name] = msg.vx if i == 0 else (msg.vy if i == 1 else msg.vz)
-        if not mask & _IGNORE_YAW:
+        if not mask & control.IGNORE_YAW:
             fields["yaw"] = msg.yaw
-        if not mask & _IGNORE_YAW_RATE:
+        if not mask & control.IGNORE_YAW_RATE:
             fields["yaw_rate"] = msg.yaw_rate
         self._setpoints.append(SetpointRecord(self._sim_time_s, time.monotonic(), frame, fields))
 
@@ -1131,65 +1108,34 @@ class SimAutopilot:
                 self._hold_point = None  # a later hold brakes and holds where the vehicle is then
             self._target = target
 
-    def _decode_setpoint(self, msg, is_global: bool) -> _Target | None:
-        frame, mask = msg.coordinate_frame, msg.type_mask
-        px4 = self._p.name == PX4
-        t = self._truth
+    def _decode_setpoint(self, msg, is_global: bool) -> control.Target | None:
         if is_global:
-            ok = frame in (
-                mav.MAV_FRAME_GLOBAL_INT,
-                mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                mav.MAV_FRAME_GLOBAL,
-                mav.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+            home = (self.config.home_lat_deg, self.config.home_lon_deg, self.config.home_alt_m)
+            return control.decode_global(
+                msg.coordinate_frame,
+                msg.type_mask,
+                msg.lat_int,
+                msg.lon_int,
+                msg.alt,
+                (msg.vx, msg.vy, msg.vz),
+                msg.yaw,
+                msg.yaw_rate,
+                home,
+                self._sim_time_s,
             )
-        elif px4:
-            ok = frame in (mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_BODY_NED)
-        else:
-            ok = frame in (
-                mav.MAV_FRAME_LOCAL_NED,
-                mav.MAV_FRAME_LOCAL_OFFSET_NED,
-                mav.MAV_FRAME_BODY_NED,
-                mav.MAV_FRAME_BODY_OFFSET_NED,
-            )
-        if not ok:
+        if msg.coordinate_frame not in self._p.local_setpoint_frames:
             return None
-        if (
-            (mask & (_IGNORE_POS | _IGNORE_VEL)) == (_IGNORE_POS | _IGNORE_VEL)
-            and mask & _IGNORE_YAW
-            and mask & _IGNORE_YAW_RATE
-        ):
-            return None  # nothing usable (e.g. acceleration-only)
-        body = frame in (mav.MAV_FRAME_BODY_NED, mav.MAV_FRAME_BODY_OFFSET_NED)
-        vals = [None, None, None]
-        if is_global:
-            lat, lon = msg.lat_int * 1e-7, msg.lon_int * 1e-7
-            n, e = telemetry.lat_lon_to_ne(lat, lon, self.config.home_lat_deg, self.config.home_lon_deg)
-            relative = frame in (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT)
-            d = -(msg.alt if relative else msg.alt - self.config.home_alt_m)
-            raw_pos = (n, e, d)
-            vals = [None if mask & (1 << i) else raw_pos[i] for i in range(3)]
-        else:
-            raw = (msg.x, msg.y, msg.z)
-            offs = [None if mask & (1 << i) else float(raw[i]) for i in range(3)]
-            if frame == mav.MAV_FRAME_LOCAL_NED:
-                vals = offs
-            else:
-                dn, de = (offs[0] or 0.0, offs[1] or 0.0)
-                if body:
-                    dn, de = body_to_ned(dn, de, t.yaw_deg)
-                cur = (t.north_m, t.east_m, t.down_m)
-                vals = [None if offs[i] is None else cur[i] + (dn, de, offs[2] or 0.0)[i] for i in range(3)]
-        vel = [None if mask & (1 << (3 + i)) else float((msg.vx, msg.vy, msg.vz)[i]) for i in range(3)]
-        if body and not is_global and (vel[0] is not None or vel[1] is not None):
-            vn, ve = body_to_ned(vel[0] or 0.0, vel[1] or 0.0, t.yaw_deg)
-            vel[0], vel[1] = vn, ve
-        yaw = None if mask & _IGNORE_YAW else math.degrees(msg.yaw)
-        if yaw is not None and body and not px4:
-            yaw = t.yaw_deg + yaw  # ArduPilot: body frames make yaw relative
-        yaw_rate = None if mask & _IGNORE_YAW_RATE else math.degrees(msg.yaw_rate)
-        if any(v is not None and not math.isfinite(v) for v in (*vals, *vel, yaw, yaw_rate)):
-            return None
-        return _Target(tuple(vals), tuple(vel), yaw, yaw_rate, self._sim_time_s)
+        return control.decode_local(
+            msg.coordinate_frame,
+            msg.type_mask,
+            (msg.x, msg.y, msg.z),
+            (msg.vx, msg.vy, msg.vz),
+            msg.yaw,
+            msg.yaw_rate,
+            self._truth,
+            self._sim_time_s,
+            yaw_relative_in_body=self._p.name == ARDUPILOT,
+        )
 
     # --- modes and control ----------------------------------------------------------------------------------
     def _set_mode(self, spec: ModeSpec) -> None:
@@ -1258,18 +1204,9 @@ class SimAutopilot:
         vd_limit: tuple[float, float] | None = None,
         yaw_rate_deg_s: float = 0.0,
     ) -> VelocityTarget:
-        t = self._truth
-        vn = _POS_GAIN_1_S * (point[0] - t.north_m)
-        ve = _POS_GAIN_1_S * (point[1] - t.east_m)
-        h = math.hypot(vn, ve)
-        if h > speed_m_s > 0:
-            vn, ve = vn * speed_m_s / h, ve * speed_m_s / h
-        up, down = vd_limit or (
-            self.config.vehicle.max_vertical_speed_m_s,
-            self.config.vehicle.max_vertical_speed_m_s,
-        )
-        vd = max(-up, min(down, _POS_GAIN_1_S * (point[2] - t.down_m)))
-        return VelocityTarget(vn, ve, vd, yaw_rate_deg_s)
+        vmax = self.config.vehicle.max_vertical_speed_m_s
+        up, down = vd_limit or (vmax, vmax)
+        return control.goto(self._truth, point, speed_m_s, up, down, yaw_rate_deg_s)
 
     def _cruise_m_s(self) -> float:
         if self._p.name == PX4:
@@ -1314,28 +1251,8 @@ class SimAutopilot:
             return self._track_target(self._target)
         return self._hold_target()
 
-    def _track_target(self, tg: _Target) -> VelocityTarget:
-        t = self._truth
-        cur = (t.north_m, t.east_m, t.down_m)
-        v = []
-        for i in range(3):
-            ff = tg.vel[i] or 0.0
-            if tg.pos[i] is not None:
-                v.append(ff + _POS_GAIN_1_S * (tg.pos[i] - cur[i]))
-            elif tg.vel[i] is not None:
-                v.append(ff)
-            elif i == 2:
-                v.append(0.0)  # vertical axis not commanded: hold altitude (velocity zero)
-            else:
-                v.append(0.0)
-        if tg.yaw_rate_deg_s is not None:
-            yr = tg.yaw_rate_deg_s
-        elif tg.yaw_deg is not None:
-            yr = _YAW_GAIN_1_S * wrap_deg(tg.yaw_deg - t.yaw_deg)
-            yr = max(-60.0, min(60.0, yr))
-        else:
-            yr = 0.0
-        return VelocityTarget(v[0], v[1], v[2], yr)
+    def _track_target(self, tg: control.Target) -> VelocityTarget:
+        return control.track(self._truth, tg)
 
     def _rtl_target(self) -> VelocityTarget:
         t = self._truth

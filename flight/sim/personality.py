@@ -243,6 +243,7 @@ class Personality:
     capabilities: int = 0
     param_bytewise: bool = False  # PX4 sends int params bit-for-bit in the float; ArduPilot casts
     heartbeat_on_mode_change: bool = False  # ArduPilot sends a HEARTBEAT at once on every mode change
+    local_setpoint_frames: tuple[int, ...] = ()  # MAV_FRAMEs accepted in SET_POSITION_TARGET_LOCAL_NED
 
     def mode(self, name: str) -> ModeSpec:
         for spec in self.modes:
@@ -297,6 +298,7 @@ PX4_PERSONALITY = Personality(
     flight_sw_version=_version(1, 15, 0),
     capabilities=_COMMON_CAPS | mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE,
     param_bytewise=True,
+    local_setpoint_frames=(mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_BODY_NED),
 )
 
 ARDUPILOT_PERSONALITY = Personality(
@@ -311,6 +313,12 @@ ARDUPILOT_PERSONALITY = Personality(
     capabilities=_COMMON_CAPS | mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST,
     param_bytewise=False,
     heartbeat_on_mode_change=True,
+    local_setpoint_frames=(
+        mav.MAV_FRAME_LOCAL_NED,
+        mav.MAV_FRAME_LOCAL_OFFSET_NED,
+        mav.MAV_FRAME_BODY_NED,
+        mav.MAV_FRAME_BODY_OFFSET_NED,
+    ),
 )
 
 
