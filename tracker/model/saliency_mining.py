@@ -37,9 +37,12 @@ class SpatialFusionMLP(nn.Module):
         self.fc2 = nn.Linear(hidden, dim)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        tokens = x.permute(0, 2, 3, 1)  # NHWC view (free when x is channels_last)
+        b, c, h, w = x.shape
+        # 2-D [positions, channels] rows: a plain GEMM (a 4-D strided input would make F.linear broadcast the
+        # weight into a batched matmul, copying it per call)
+        tokens = x.permute(0, 2, 3, 1).reshape(b * h * w, c)
         tokens = self.fc2(self.act(self.fc1(tokens)))
-        return tokens.permute(0, 3, 1, 2)
+        return tokens.reshape(b, h, w, c).permute(0, 3, 1, 2)
 
 
 class ChannelFusion(nn.Module):
