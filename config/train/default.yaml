@@ -11,7 +11,7 @@ threads: 2
 checkpoint_every_steps: 50
 loc_init_px: 24.0     # start each cell's box as a 48-px square: from scratch the IoU loss is flat otherwise
 data:
-  pairs_per_epoch: 1600
+  pairs_per_epoch: 1200
   min_box_px: 4.0
   neg_prob: 0.05
   gray_prob: 0.0
@@ -24,7 +24,7 @@ data:
 optim:
   epochs: 2
   batch_size: 8
-  base_lr: 0.01
+  base_lr: 0.005
   backbone_lr_mult: 1.0
   momentum: 0.9
   weight_decay: 0.0001
@@ -37,6 +37,7 @@ optim:
   backbone_train_epoch: 0
   backbone_train_layers: [1, 2, 3, 4, 5]
   max_loss: 10000.0
+  loc_l1_weight: 1.0   # not in the reference: at lr 0.01 the raw loc left (-1, 1) by step 60 and regression died
 validation:
   sequences: ../../../shared/data/sequences
   every_epochs: 1

@@ -76,3 +76,21 @@ def test_total_is_weighted_sum_and_differentiable():
     assert 0.0 < float(terms["iou"].detach()) < 0.5
     terms["total"].backward()
     assert torch.isfinite(loc.grad).all() and loc.grad.abs().sum() > 0
+
+
+def test_loc_l1_term_has_gradient_where_iou_has_none():
+    from tracker.train.losses import LossWeights
+
+    batch = _label_batch((111, 111, 175, 175))
+    # saturated raw outputs (|loc| > 1): the clamped decode gives 1 - IoU no gradient at all
+    loc = torch.full((1, 4, 11, 11), -3.0, requires_grad=True)
+    out = {"loc": loc, "cls1": torch.zeros(1, 2, 11, 11), "cls2": torch.zeros(1, 1, 11, 11)}
+    sgdvit_loss(out, batch)["total"].backward()
+    assert loc.grad is None or float(loc.grad.abs().sum()) == 0.0
+    loc.grad = None
+    terms = sgdvit_loss(out, batch, LossWeights(loc_l1=1.0))
+    terms["total"].backward()
+    assert float(loc.grad.abs().sum()) > 0 and "loc_l1" in terms
+    # pred == label -> the L1 term is 0
+    exact = sgdvit_loss({**out, "loc": batch["label_loc"]}, batch, LossWeights(loc_l1=1.0))
+    assert float(exact["loc_l1"]) == 0.0

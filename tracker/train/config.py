@@ -75,6 +75,7 @@ class OptimConfig:
     backbone_train_epoch: int = 10  # epoch from which backbone_train_layers train (0 = from the start) [0, 10000]
     backbone_train_layers: tuple[int, ...] = (3, 4, 5)  # backbone layers (1..5) trained from then on
     max_loss: float = 1e4  # a step with loss above this (or non-finite) is skipped [1, 1e12]
+    loc_l1_weight: float = 0.0  # extra L1 on the encoded loc (not in the reference; keeps it trainable) [0, 100]
     max_steps: int = 0  # stop after this many optimizer steps in total; 0 = no limit [0, 1e9]
 
 
@@ -118,7 +119,7 @@ RANGES: dict[str, tuple[float, float]] = {
     "OptimConfig.grad_clip": (0, 1e6), "OptimConfig.warmup_epochs": (0, 10000),
     "OptimConfig.warmup_start": (1e-9, 10), "OptimConfig.schedule_peak": (1e-9, 10),
     "OptimConfig.schedule_end": (1e-12, 10), "OptimConfig.backbone_train_epoch": (0, 10000),
-    "OptimConfig.max_loss": (1, 1e12), "OptimConfig.max_steps": (0, 1e9),
+    "OptimConfig.max_loss": (1, 1e12), "OptimConfig.max_steps": (0, 1e9), "OptimConfig.loc_l1_weight": (0, 100),
     "ValidationConfig.every_epochs": (1, 10000), "ValidationConfig.max_frames": (0, 1e6),
     "ValidationConfig.synthetic_sequences": (0, 1000), "ValidationConfig.synthetic_frames": (2, 10000),
     "TrainConfig.seed": (0, 2**31 - 1), "TrainConfig.loc_init_px": (0, 143), "TrainConfig.threads": (0, 1024),

@@ -20,6 +20,7 @@ class LossWeights:
     loc: float = 2.4
     cls1: float = 1.0
     cls2: float = 1.0
+    loc_l1: float = 0.0  # not in the reference: L1 on the tanh-encoded loc at IoU-weighted cells (see below)
 
 
 def balanced_cross_entropy(cls1_logits: torch.Tensor, label: torch.Tensor) -> torch.Tensor:
@@ -80,6 +81,20 @@ def weighted_iou_loss(loc_pred: torch.Tensor, loc_label: torch.Tensor, weight: t
     return (w * (1.0 - iou)).sum() / denom
 
 
+def weighted_loc_l1(loc_pred: torch.Tensor, loc_label: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """sum w * |loc - label|_1 / sum w on the raw (tanh-encoded) outputs.
+
+    Unlike 1 - IoU this has a gradient everywhere: when training from scratch the raw loc outputs leave
+    (-1, 1), where the reference decoder clamps them (no gradient) and the boxes invert (IoU 0, no gradient),
+    and the regression dies. This term pulls them back.
+    """
+    w = weight.float().unsqueeze(1)
+    denom = w.sum() * loc_pred.shape[1]
+    if float(denom) <= 0:
+        return (loc_pred.float() * 0).sum()
+    return (w * (loc_pred.float() - loc_label.float()).abs()).sum() / denom
+
+
 def sgdvit_loss(outputs: dict[str, torch.Tensor], batch: dict[str, torch.Tensor],
                 weights: LossWeights = LossWeights()) -> dict[str, torch.Tensor]:
     """All terms and the total for model outputs (loc, cls1, cls2) and a collated label batch."""
@@ -89,4 +104,9 @@ def sgdvit_loss(outputs: dict[str, torch.Tensor], batch: dict[str, torch.Tensor]
     bce = soft_bce(outputs["cls2"], batch["label_cls2"])
     iou = weighted_iou_loss(outputs["loc"], batch["label_loc"], batch["label_loc_weight"])
     total = weights.loc * iou + weights.cls1 * ce + weights.cls2 * bce
-    return {"total": total, "cls1": ce, "cls2": bce, "iou": iou}
+    terms = {"total": total, "cls1": ce, "cls2": bce, "iou": iou}
+    if weights.loc_l1:
+        l1 = weighted_loc_l1(outputs["loc"], batch["label_loc"], batch["label_loc_weight"])
+        terms["total"] = total + weights.loc_l1 * l1
+        terms["loc_l1"] = l1
+    return terms

@@ -36,7 +36,7 @@ from tracker.train.data import (
     read_got10k_raw,
     read_otb_folder,
 )
-from tracker.train.losses import sgdvit_loss
+from tracker.train.losses import LossWeights, sgdvit_loss
 from tracker.train.schedule import ScheduleConfig, group_lr
 from tracker.types import TrackerError
 
@@ -304,6 +304,10 @@ class Trainer:
                         blob.get("world_size"), self.world)
         self.model.load_state_dict(blob["model"])
         self.optimizer.load_state_dict(blob["optimizer"])
+        # the learning rates come from the config being run (a resume may change them on purpose)
+        o = self.cfg.optim
+        for g in self.optimizer.param_groups:
+            g["initial_lr"] = o.base_lr * (o.backbone_lr_mult if g.get("name") == "backbone" else 1.0)
         self.state = TrainState(**blob["state"])
         rng = blob["rng"][min(self.rank, len(blob["rng"]) - 1)]
         torch.set_rng_state(rng["torch"])
@@ -326,7 +330,7 @@ class Trainer:
         buffers = {k: b.detach().clone() for k, b in self.model.named_buffers()}
         with self._autocast():
             out = net(batch["template"], batch["search"])
-        losses = sgdvit_loss(out, batch)
+        losses = sgdvit_loss(out, batch, LossWeights(loc_l1=self.cfg.optim.loc_l1_weight))
         loss = losses["total"]
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
