@@ -236,6 +236,7 @@ class SimAutopilot:
         self._home_valid = False
         self._hold_point: tuple[float, float, float] | None = None
         self._takeoff_down_m: float | None = None
+        self._takeoff_started_s = 0.0
         self._rtl_phase = ""
         self._target: control.Target | None = None
         self._last_setpoint_s = -math.inf  # simulated time of the last valid offboard/guided setpoint
@@ -903,6 +904,7 @@ class SimAutopilot:
                     alt_rel = min_alt
             self._set_mode(self._p.mode("AUTO.TAKEOFF"))
             self._takeoff_down_m = -alt_rel  # above home, also when already flying
+            self._takeoff_started_s = self._sim_time_s
             return ACCEPTED, text
         if self._mode.behaviour != GUIDED:
             return FAILED, "Takeoff: mode must be GUIDED"
@@ -910,6 +912,7 @@ class SimAutopilot:
             return FAILED, "Takeoff: already flying"
         alt_rel = p[6] if math.isfinite(p[6]) and p[6] > 0 else 1.0
         self._takeoff_down_m = -alt_rel
+        self._takeoff_started_s = self._sim_time_s
         self._target = None
         self._hold_point = (self._truth.north_m, self._truth.east_m, -alt_rel)
         return ACCEPTED, ""
@@ -1183,14 +1186,13 @@ class SimAutopilot:
             return TAKEOFF
         return behaviour
 
-    def _hold_target(self) -> VelocityTarget:
+    def _hold_target(self, horizontal_only: bool = False) -> VelocityTarget:
         t = self._truth
         if self._hold_point is None:
             if not t.in_air:
                 self._hold_point = (t.north_m, t.east_m, 0.0)
-            elif (
-                math.hypot(t.vn_m_s, t.ve_m_s) < _HOLD_CAPTURE_SPEED_M_S
-                and abs(t.vd_m_s) < _HOLD_CAPTURE_SPEED_M_S
+            elif math.hypot(t.vn_m_s, t.ve_m_s) < _HOLD_CAPTURE_SPEED_M_S and (
+                horizontal_only or abs(t.vd_m_s) < _HOLD_CAPTURE_SPEED_M_S
             ):
                 self._hold_point = (t.north_m, t.east_m, t.down_m)
             else:
@@ -1214,14 +1216,27 @@ class SimAutopilot:
         return self.params.get("WPNAV_SPEED") / 100.0
 
     def _land_speed_m_s(self) -> float:
+        # Both descend faster high up and at the final landing speed below 10 m (PX4 MPC_LAND_ALT1,
+        # ArduCopter LAND_ALT_LOW).
+        high = self._truth.altitude_m > 10.0
         if self._p.name == PX4:
-            return self.params.get("MPC_LAND_SPEED")
+            return self.params.get("MPC_Z_VEL_MAX_DN" if high else "MPC_LAND_SPEED")
+        if high:
+            fast_cm_s = self.params.get("LAND_SPEED_HIGH") or self.params.get("WPNAV_SPEED_DN")
+            return fast_cm_s / 100.0
         return self.params.get("LAND_SPEED") / 100.0
 
     def _climb_speed_m_s(self) -> float:
+        """Take-off climb rate, ramped up from zero as both autopilots do (PX4 MPC_TKO_RAMP_T, ArduCopter
+        WPNAV_ACCEL_Z)."""
+        elapsed_s = self._sim_time_s - self._takeoff_started_s
         if self._p.name == PX4:
-            return self.params.get("MPC_TKO_SPEED")
-        return self.params.get("WPNAV_SPEED_UP") / 100.0
+            full = self.params.get("MPC_TKO_SPEED")
+            ramp_s = self.params.get("MPC_TKO_RAMP_T")
+        else:
+            full = self.params.get("WPNAV_SPEED_UP") / 100.0
+            ramp_s = full / max(0.1, self.params.get("WPNAV_ACCEL_Z") / 100.0)
+        return full if ramp_s <= 0 else max(0.1, full * min(1.0, elapsed_s / ramp_s))
 
     def _velocity_target(self) -> VelocityTarget:
         t = self._truth
@@ -1233,10 +1248,8 @@ class SimAutopilot:
             self._hold_point = (hp[0], hp[1], self._takeoff_down_m)
             return self._goto(self._hold_point, self._cruise_m_s(), (self._climb_speed_m_s(), 1.0))
         if behaviour == LAND or (behaviour == RTL and self._rtl_phase == "land"):
-            if self._hold_point is None:
-                self._hold_point = (t.north_m, t.east_m, 0.0)
-            target = self._goto((self._hold_point[0], self._hold_point[1], t.down_m), self._cruise_m_s())
-            return replace(target, vd_m_s=self._land_speed_m_s())
+            horizontal = self._hold_target(horizontal_only=True)  # brake, then hold where it stopped
+            return replace(horizontal, vd_m_s=self._land_speed_m_s())
         if behaviour == RTL:
             return self._rtl_target()
         if behaviour == OFFBOARD or (behaviour == GUIDED and self._p.name == ARDUPILOT):

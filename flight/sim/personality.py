@@ -124,6 +124,7 @@ _PX4_PARAMS = (
     _f("COM_DISARM_LAND", 2.0),
     _f("MIS_TAKEOFF_ALT", 2.5),
     _f("MPC_TKO_SPEED", 1.5),
+    _f("MPC_TKO_RAMP_T", 3.0),
     _f("MPC_LAND_SPEED", 0.7),
     _f("MPC_XY_CRUISE", 5.0),
     _f("MPC_XY_VEL_MAX", 12.0),
@@ -162,6 +163,7 @@ _AP_PARAMS = (
     _f("WPNAV_SPEED", 1000.0),  # cm/s
     _f("WPNAV_SPEED_UP", 250.0),
     _f("WPNAV_SPEED_DN", 150.0),
+    _f("WPNAV_ACCEL_Z", 100.0),
     _f("PILOT_SPEED_UP", 250.0),
     _i16("LAND_SPEED", 50),  # cm/s final descent
     _i16("LAND_SPEED_HIGH", 0),
