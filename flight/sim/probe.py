@@ -1,11 +1,14 @@
-"""Measure what the simulated autopilot costs and delivers: CPU share, telemetry rate, command round trip.
+"""Measure what the simulated autopilot costs and delivers: CPU share, telemetry rate, command round trip,
+and the facts page's curve test (`--curve`: 5 s of 2 m/s forward + 20 deg/s yaw rate from a 5 m hover).
 
-`python -m flight.sim.probe px4:1 px4:10 ardupilot:1 [--seconds 10]`; one raw pymavlink client per run.
+`python -m flight.sim.probe px4:1 px4:10 ardupilot:1 [--seconds 10] [--curve]`; one raw pymavlink client per run.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
+import math
 import resource
 import statistics
 import threading
@@ -83,13 +86,84 @@ def probe(autopilot: str, speedup: float, seconds: float) -> dict:
         sim.stop()
 
 
+def _command(conn, command: int, *params: float) -> int | None:
+    p = list(params) + [0.0] * (7 - len(params))
+    conn.mav.command_long_send(1, 1, command, 0, *p)
+    ack = conn.recv_match(
+        type="COMMAND_ACK", blocking=True, timeout=5.0, condition=f"COMMAND_ACK.command=={command}"
+    )
+    return None if ack is None else ack.result
+
+
+def curve(autopilot: str, speedup: float = 2.0) -> dict:
+    """Hover at 5 m, then stream 2 m/s forward + 20 deg/s at 20 Hz for 5 simulated seconds; path and turn."""
+    sim = SimAutopilot(SimConfig(autopilot=autopilot, speedup=speedup, boot_delay_s=0.2, ekf_gps_delay_s=0.5))
+    sim.start()
+    conn = mavutil.mavlink_connection(sim.url("pymavlink"), source_system=255)
+    try:
+        conn.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        if not sim.wait_until(lambda s: s.position_valid, 10.0):
+            raise RuntimeError("no position from the simulated autopilot")
+        if autopilot == "px4":
+            sim.params.set("MIS_TAKEOFF_ALT", 5.0)
+            _command(conn, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            _command(conn, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
+            frame = mav.MAV_FRAME_BODY_NED
+        else:
+            _command(conn, mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4)
+            _command(conn, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            _command(conn, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0)
+            frame = mav.MAV_FRAME_BODY_OFFSET_NED
+        sim.wait_until(lambda s: s.truth().altitude_m > 4.9 and s.truth().vd_m_s > -0.05, 60.0)
+        mask = 0b0000_0111_1100_0111 | (1 << 10)  # velocity + yaw rate
+
+        def send(vx: float, yaw_rate_deg_s: float) -> None:
+            conn.mav.set_position_target_local_ned_send(
+                0, 1, 1, frame, mask, 0, 0, 0, vx, 0, 0, 0, 0, 0, 0, math.radians(yaw_rate_deg_s)
+            )
+
+        samples = []
+        send(0.0, 0.0)
+        if autopilot == "px4":
+            time.sleep(0.2)
+            _command(conn, mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6, 0)
+        start = sim.truth()
+        sim.add_step_listener(samples.append)
+        while sim.sim_time_s < start.time_s + 5.0:
+            send(2.0, 20.0)
+            time.sleep(0.05 / speedup)
+        send(0.0, 0.0)
+        run = [t for t in samples if start.time_s <= t.time_s <= start.time_s + 5.0]
+        path = sum(math.hypot(b.north_m - a.north_m, b.east_m - a.east_m) for a, b in itertools.pairwise(run))
+        end = run[-1]
+        return {
+            "autopilot": autopilot,
+            "path_m": path,
+            "displacement_m": math.hypot(end.north_m - start.north_m, end.east_m - start.east_m),
+            "turn_deg": (end.yaw_deg - start.yaw_deg) % 360.0,
+            "max_speed_m_s": max(math.hypot(t.vn_m_s, t.ve_m_s) for t in run),
+        }
+    finally:
+        conn.close()
+        sim.stop()
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m flight.sim.probe", description=__doc__)
     parser.add_argument(
         "runs", nargs="*", default=["px4:1", "px4:10", "ardupilot:1"], help="AUTOPILOT:SPEEDUP"
     )
     parser.add_argument("--seconds", type=float, default=10.0)
+    parser.add_argument("--curve", action="store_true", help="run the curve test on both autopilots instead")
     args = parser.parse_args(argv)
+    if args.curve:
+        for autopilot in ("px4", "ardupilot"):
+            r = curve(autopilot)
+            print(
+                f"{autopilot:<9} 5 s of 2 m/s + 20 deg/s: path {r['path_m']:.1f} m, displacement "
+                f"{r['displacement_m']:.1f} m, turn +{r['turn_deg']:.1f} deg, max {r['max_speed_m_s']:.2f} m/s"
+            )
+        return 0
     for run in args.runs:
         autopilot, _, speed = run.partition(":")
         r = probe(autopilot, float(speed or 1.0), args.seconds)
