@@ -81,8 +81,18 @@ def _time_tracker(tracker: Tracker, sequences: list, frames: int, warmup: int) -
     return times_ms
 
 
+def passive_omp_wait() -> str:
+    """Ask OpenMP to sleep, not spin, while waiting (unless the user chose): on a loaded machine spinning threads
+    make torch several times slower. Only effective before torch is first imported; returns the policy in force."""
+    if "torch" in sys.modules and "OMP_WAIT_POLICY" not in os.environ:
+        logger.warning("torch already imported: OMP_WAIT_POLICY=PASSIVE cannot take effect in this process")
+        return "default"
+    return os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+
 def main(argv: list[str]) -> int:
     args = build_parser().parse_args(argv)
+    omp_wait = passive_omp_wait()
     dataset = args.dataset or _default_dataset()
     if dataset is None:
         print(
@@ -138,6 +148,7 @@ def main(argv: list[str]) -> int:
             "cpu": platform.processor() or platform.machine(),
             "cores": os.cpu_count(),
             "torch_threads": torch.get_num_threads(),
+            "omp_wait_policy": omp_wait,
             "load_avg_1min": round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None,
         },
         "trackers": rows,

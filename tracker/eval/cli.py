@@ -62,6 +62,9 @@ def specs_from_args(args: argparse.Namespace) -> list[TrackerSpec]:
 
 def main(argv: list[str]) -> int:
     args = build_parser().parse_args(argv)
+    from tracker.bench_tracker import passive_omp_wait
+
+    passive_omp_wait()  # before torch loads; worker processes inherit it
     if args.workers < 1:
         print(f"followme eval: --workers must be >= 1 (got {args.workers})", file=sys.stderr)
         return 2
