@@ -106,7 +106,7 @@ def onnx_runtime_check(model: torch.nn.Module, template: Any, x: torch.Tensor, r
 
 def run_model_bench(variant: str = "reference", checkpoint: str | None = None, runs: int = 30, warmup: int = 5,
                     threads: int | None = None, with_onnx: bool = True, seed: int = 0,
-                    matmul_n: int = 2048) -> dict[str, Any]:
+                    matmul_n: int = 2048, use_twin: bool = True) -> dict[str, Any]:
     """Measure everything `followme bench model` reports; returns one flat dict."""
     from tracker.model import bf16_supported, build_sgdvit
 
@@ -120,6 +120,7 @@ def run_model_bench(variant: str = "reference", checkpoint: str | None = None, r
     else:
         model = build_sgdvit(variant)
     model.eval()
+    model.use_inference_twin = use_twin
     g = torch.Generator().manual_seed(seed)
     z = torch.rand(1, 3, 127, 127, generator=g) * 255
     x = torch.rand(1, 3, 287, 287, generator=g) * 255
@@ -148,6 +149,7 @@ def run_model_bench(variant: str = "reference", checkpoint: str | None = None, r
     peak_bf16 = peak_matmul_gflops(torch.bfloat16, matmul_n) if has_bf16 else None
     report: dict[str, Any] = {
         "variant": model.config.variant,
+        "inference_twin": use_twin,
         "cpu": _cpu_name(),
         "threads": torch.get_num_threads(),
         "load_average_1min": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
@@ -180,7 +182,8 @@ def _format(report: dict[str, Any]) -> str:
 
     lines = [
         (f"SGDViT per-frame path ({report['variant']}) on {report['cpu']}, {report['threads']} threads, "
-        f"load avg {f(report['load_average_1min'], '.2f')}, torch {report['torch']}, {report['runs']} runs"),
+        f"load avg {f(report['load_average_1min'], '.2f')}, torch {report['torch']}, {report['runs']} runs, "
+        f"inference twin {'on' if report['inference_twin'] else 'off'}"),
         (f"  fp32 : median {f(report['fp32_ms'])} ms   p90 {f(report['fp32_p90_ms'])} ms   "
         f"min {f(report['fp32_min_ms'])} ms"),
         (f"  bf16 : median {f(report['bf16_ms'])} ms   p90 {f(report['bf16_p90_ms'])} ms   "
@@ -210,12 +213,15 @@ def model_main(argv: list[str]) -> int:
     parser.add_argument("--warmup", type=int, default=5)
     parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
     parser.add_argument("--no-onnx", action="store_true", help="skip the ONNX Runtime comparison")
+    parser.add_argument("--no-twin", action="store_true",
+                        help="time the plain eager graph (no BN folding / channels_last / merged convs)")
     parser.add_argument("--matmul-size", type=int, default=2048, help="side of the peak-rate matmul")
     args = parser.parse_args(argv)
     if args.runs < 1 or args.warmup < 0 or args.matmul_size < 16:
         parser.error(f"--runs must be >= 1, --warmup >= 0, --matmul-size >= 16; got {args.runs}, "
                      f"{args.warmup}, {args.matmul_size}")
     report = run_model_bench(args.variant, args.checkpoint, args.runs, args.warmup, args.threads,
-                             with_onnx=not args.no_onnx, matmul_n=args.matmul_size)
+                             with_onnx=not args.no_onnx, matmul_n=args.matmul_size,
+                             use_twin=not args.no_twin)
     print(json.dumps(report, sort_keys=True) if args.json else _format(report))
     return 0

@@ -55,3 +55,12 @@ def test_export_writes_onnx_that_matches_torch(tmp_path):
                                                "template_value": value})
     for name, got in (("loc", loc), ("cls1", cls1), ("cls2", cls2)):
         assert abs(torch.from_numpy(got) - ref[name]).max() < 1e-3, name
+
+
+def test_followme_cli_dispatches_bench_model(capsys):
+    from app.cli import main
+
+    assert main(["bench", "model", "--json", "--variant", "tiny", "--runs", "1", "--warmup", "0", "--no-onnx",
+                 "--matmul-size", "64", "--no-twin"]) == 0
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert report["inference_twin"] is False and report["gflop_per_frame"] > 0
