@@ -1,0 +1,80 @@
+"""`followme eval` end to end on a tiny fake dataset: SGDViT (tiny checkpoint) and MIL, files and JSON."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import torch
+
+from tracker.eval.cli import main
+from tracker.eval.runner import write_boxes
+
+
+def _dataset(root, n=5):
+    for name, dx in (("left", 2), ("right", -2)):
+        img = root / name / "img"
+        img.mkdir(parents=True)
+        for k in range(n):
+            frame = np.random.default_rng(0).integers(90, 110, (120, 160, 3), dtype=np.uint8)
+            frame[40:70, 60 + dx * k : 90 + dx * k] = 255
+            cv2.imwrite(str(img / f"{k + 1:04d}.jpg"), frame)
+        gt = "".join(f"{60 + dx * k},40,30,30\n" for k in range(n - 1)) + "NaN,NaN,NaN,NaN\n"
+        (root / name / "groundtruth_rect.txt").write_text(gt)
+    return root
+
+
+def test_eval_cli_sgdvit_and_mil(tmp_path, capsys):
+    from tracker.checkpoint import save
+    from tracker.model import build_sgdvit
+
+    torch.manual_seed(0)
+    ckpt = save(build_sgdvit("tiny"), tmp_path / "tiny.safetensors")
+    data = _dataset(tmp_path / "fake")
+    out = tmp_path / "out"
+    rc = main(
+        [
+            "--dataset",
+            str(data),
+            "--tracker",
+            "sgdvit",
+            "--tracker",
+            "mil",
+            "--checkpoint",
+            str(ckpt),
+            "--precision",
+            "fp32",
+            "--out",
+            str(out),
+            "--no-progress",
+        ]
+    )
+    assert rc == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["trackers"]) == {"SGDViT", "MIL"}
+    for label in ("SGDViT", "MIL"):
+        t = summary["trackers"][label]
+        assert set(t["sequences"]) == {"left", "right"}
+        assert 0.0 <= t["success_auc"] <= 1.0 and t["fps"] > 0
+        lines = (out / "results" / "fake" / label / "left.txt").read_text().splitlines()
+        assert len(lines) == 5 and lines[0] == "60,40,30,30"
+    # the NaN GT frame is a precision hit under the toolkit's rule, so precision >= 1/5 for every tracker
+    assert summary["trackers"]["MIL"]["sequences"]["left"]["precision"] >= 0.2
+    assert (out / "success_plot.png").is_file() and (out / "precision_plot.png").is_file()
+    assert "SGDViT" in capsys.readouterr().out
+
+
+def test_eval_cli_errors_name_the_problem(tmp_path, capsys):
+    assert main(["--dataset", str(tmp_path / "missing"), "--tracker", "mil", "--no-progress"]) == 1
+    assert "dataset folder not found" in capsys.readouterr().err
+    data = _dataset(tmp_path / "fake")
+    assert main(["--dataset", str(data), "--tracker", "mil", "--sequence", "nope", "--no-progress"]) == 1
+    assert "no sequence named nope" in capsys.readouterr().err
+    assert main(["--dataset", str(data), "--tracker", "mil", "--workers", "0"]) == 2
+
+
+def test_write_boxes_marks_failed_frames(tmp_path):
+    p = tmp_path / "r.txt"
+    write_boxes(p, np.array([[1.5, 2.0, 3.25, 4.0], [np.nan] * 4]))
+    assert p.read_text().splitlines() == ["1.5,2,3.25,4", "nan,nan,nan,nan"]
