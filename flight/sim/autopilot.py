@@ -288,6 +288,11 @@ class SimAutopilot:
         log.info(
             "simulated %s listening on %s (speed-up %.3g)", self._p.name, self.endpoints, self.config.speedup
         )
+        log.info(
+            "resolved sim config: %s (ekf_gps_delay_s=%.1f)",
+            self.config,
+            self.config.resolved_ekf_gps_delay_s,
+        )
         return self
 
     def stop(self) -> None:
