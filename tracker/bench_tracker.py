@@ -81,6 +81,16 @@ def _time_tracker(tracker: Tracker, sequences: list, frames: int, warmup: int) -
     return times_ms
 
 
+def _cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def passive_omp_wait() -> str:
     """Ask OpenMP to sleep, not spin, while waiting (unless the user chose): on a loaded machine spinning threads
     make torch several times slower. Only effective before torch is first imported; returns the policy in force."""
@@ -145,7 +155,7 @@ def main(argv: list[str]) -> int:
         "sequences": [s.name for s in sequences],
         "frames_per_sequence": args.frames,
         "machine": {
-            "cpu": platform.processor() or platform.machine(),
+            "cpu": _cpu_name(),
             "cores": os.cpu_count(),
             "torch_threads": torch.get_num_threads(),
             "omp_wait_policy": omp_wait,
