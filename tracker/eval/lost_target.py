@@ -135,6 +135,9 @@ def main(argv: list[str]) -> int:
     p.add_argument("--nano-model", type=Path)
     p.add_argument("--json", type=Path, help="also write the table here")
     args = p.parse_args(argv)
+    from tracker.bench_tracker import passive_omp_wait
+
+    passive_omp_wait()
     specs = []
     for name in dict.fromkeys(args.tracker or ["sgdvit"]):
         kw: dict = {}
