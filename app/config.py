@@ -160,7 +160,7 @@ class ControlSection(_Strict):
     follow: dict[str, Any] = Field(default_factory=dict)  # flight.controller.FollowConfig.from_dict
 
     @model_validator(mode="after")
-    def _stall_order(self) -> "ControlSection":
+    def _stall_order(self) -> ControlSection:
         if self.video_stall_hold_s <= self.video_stall_hover_s:
             raise ValueError(
                 f"video_stall_hold_s={self.video_stall_hold_s} must exceed "

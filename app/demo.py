@@ -102,7 +102,7 @@ def main(argv: list[str]) -> int:
     started = time.monotonic()
     try:
         summary = run_world(config, out, tracker, seconds=seconds, speedup=args.speedup)
-    except Exception as exc:  # noqa: BLE001 - the CLI reports any failure; the link's safe stop has run
+    except Exception as exc:
         log.exception("demo failed")
         print(f"followme demo: failed: {type(exc).__name__}: {exc} (see {out / 'log.jsonl'})", file=sys.stderr)
         return 1

@@ -132,7 +132,7 @@ def main(argv: list[str]) -> int:
     except KeyboardInterrupt:
         print("followme fly: interrupted; the safe stop ran", file=sys.stderr)
         return 130
-    except Exception as exc:  # noqa: BLE001 - the CLI reports any failure; the link's safe stop has run
+    except Exception as exc:
         log.exception("fly failed")
         print(f"followme fly: failed: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 1

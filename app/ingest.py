@@ -7,9 +7,10 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Protocol
+from typing import Protocol
 
 import cv2
 import numpy as np
@@ -230,7 +231,7 @@ class VideoSource:
                 self._run_folder()
             else:
                 self._run_capture()
-        except Exception as exc:  # noqa: BLE001 - reported to the pipeline, which stops safely
+        except Exception as exc:
             log.exception("ingest thread failed")
             self._stats.error = f"{type(exc).__name__}: {exc}"
         finally:
@@ -240,9 +241,8 @@ class VideoSource:
     def _deliver(self, image: np.ndarray, index: int, stream_time_s: float, wall_start: float) -> bool:
         if self.pace == "realtime" and not self.live:
             delay = wall_start + (stream_time_s - self.start_time_s) - time.monotonic()
-            if delay > 0:
-                if self._stop.wait(delay):
-                    return False
+            if delay > 0 and self._stop.wait(delay):
+                return False
         frame = Frame(image, index, self.clock(), stream_time_s)
         self._stats.frames_read += 1
         self.last_frame_time_s = frame.capture_time_s
@@ -256,7 +256,7 @@ class VideoSource:
     def _run_folder(self) -> None:
         while not self._stop.is_set():
             wall_start = time.monotonic()
-            first = int(round(self.start_time_s * self.fps))
+            first = round(self.start_time_s * self.fps)
             for index in range(first, len(self._files)):
                 if self._stop.is_set():
                     return
@@ -270,7 +270,7 @@ class VideoSource:
             if not self.loop:
                 return
 
-    def _open(self) -> "cv2.VideoCapture":
+    def _open(self) -> cv2.VideoCapture:
         if self.kind == "camera":
             target: int | str = int(self.uri) if self.uri.strip().isdigit() else self.uri
             return cv2.VideoCapture(target)
@@ -302,8 +302,8 @@ class VideoSource:
             fps = cap.get(cv2.CAP_PROP_FPS)
             fps = fps if fps and 1.0 <= fps <= 240.0 else self.fps
             if not self.live and self.start_time_s > 0:
-                cap.set(cv2.CAP_PROP_POS_FRAMES, int(round(self.start_time_s * fps)))
-                index = int(round(self.start_time_s * fps))
+                cap.set(cv2.CAP_PROP_POS_FRAMES, round(self.start_time_s * fps))
+                index = round(self.start_time_s * fps)
             wall_start = time.monotonic()
             last_ok = time.monotonic()
             stalled = False

@@ -16,9 +16,10 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -31,7 +32,6 @@ from app.summary import summarize
 from flight.types import (
     ZERO_CMD,
     CameraModel,
-    CommandRejected,
     FlightLinkError,
     Observation,
     VehicleState,
@@ -123,7 +123,7 @@ class Pipeline:
         time_scale: float = 1.0,
         follow_config: Any | None = None,
         auto_box_from_truth: bool = False,
-        on_tick: Callable[["Pipeline"], None] | None = None,
+        on_tick: Callable[[Pipeline], None] | None = None,
         extra_summary: Callable[[], dict] | None = None,
     ) -> None:
         from flight import controller as ctl
@@ -211,7 +211,7 @@ class Pipeline:
         for cb in list(self._listeners):
             try:
                 cb(status)
-            except Exception:  # noqa: BLE001 - a listener must never stop the pipeline
+            except Exception:
                 log.exception("status listener failed")
 
     # --- OperatorControl ------------------------------------------------------------------------------------
@@ -449,7 +449,7 @@ class Pipeline:
                 self.control_tick()
                 if self.on_tick is not None:
                     self.on_tick(self)
-            except Exception as exc:  # noqa: BLE001 - ends the run; run() performs the safe stop
+            except Exception as exc:
                 log.exception("control loop failed")
                 self._error = exc
                 self._stop.set()
@@ -710,7 +710,7 @@ class Pipeline:
             try:
                 self._flush_pending(final=True)
                 self.finish(started_wall)
-            except Exception:  # noqa: BLE001 - recording must not mask the run's own error
+            except Exception:
                 log.exception("writing the run's records failed")
         return self.summary
 

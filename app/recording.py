@@ -7,8 +7,9 @@ import json
 import logging
 import math
 import threading
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 import cv2
 import numpy as np
@@ -92,10 +93,10 @@ def annotate(image_bgr: np.ndarray, *, box: Iterable[float] | None, score: float
     h, w = img.shape[:2]
     color = STATE_COLORS_BGR.get(state, (255, 255, 255))
     if truth_box is not None:
-        x, y, bw, bh = (int(round(v)) for v in truth_box)
+        x, y, bw, bh = (round(v) for v in truth_box)
         cv2.rectangle(img, (x, y), (x + bw, y + bh), (255, 255, 255), 1, cv2.LINE_AA)
     if box is not None:
-        x, y, bw, bh = (int(round(v)) for v in box)
+        x, y, bw, bh = (round(v) for v in box)
         cv2.rectangle(img, (x, y), (x + bw, y + bh), color, 2, cv2.LINE_AA)
         if score is not None:
             cv2.putText(img, f"{score:.2f}", (x, max(12, y - 4)), cv2.FONT_HERSHEY_SIMPLEX, 0.45, color, 1,

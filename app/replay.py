@@ -16,7 +16,7 @@ log = logging.getLogger(__name__)
 
 
 def run_replay(config: StationConfig, out_dir: Path, tracker: Any, *, speedup: float | None = None,
-               max_frames: int | None = None) -> dict:
+               on_session: Any = None) -> dict:
     """Replay config.source through the pipeline against the simulated autopilot; returns the summary."""
     from app.ingest import VideoSource
     from app.pipeline import Pipeline
@@ -25,6 +25,8 @@ def run_replay(config: StationConfig, out_dir: Path, tracker: Any, *, speedup: f
     if speedup is None:
         speedup = 1.0 if config.sim is None or config.sim.speedup == "auto" else float(config.sim.speedup)
     with sim_session(config, speedup) as session:
+        if on_session is not None:
+            on_session(session)
         extras = {"tracker": getattr(tracker, "name", type(tracker).__name__), "source": config.source.uri}
         pipe = Pipeline(config, link=session.link, source=None, tracker=tracker, out_dir=out_dir,  # type: ignore[arg-type]
                         time_scale=speedup, extra_summary=lambda: extras)
@@ -78,7 +80,7 @@ def main(argv: list[str]) -> int:
     started = time.monotonic()
     try:
         summary = run_replay(config, out, tracker, speedup=args.speedup)
-    except Exception as exc:  # noqa: BLE001 - the CLI reports any failure; the link's safe stop has run
+    except Exception as exc:
         log.exception("replay failed")
         print(f"followme replay: failed: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 1

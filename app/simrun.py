@@ -14,9 +14,10 @@ import logging
 import math
 import statistics
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any
 
 from app.config import StationConfig
 from app.recording import annotate
@@ -81,8 +82,8 @@ def sim_session(config: StationConfig, speedup: float, connect_timeout_s: float 
     sim_cfg = config.sim
     boot = sim_cfg.boot_delay_s if sim_cfg else 0.3
     ekf = sim_cfg.ekf_gps_delay_s if sim_cfg else 1.0
-    kwargs: dict[str, Any] = dict(autopilot=config.link.autopilot, listen=["udp:127.0.0.1:0"], speedup=speedup,
-                                  boot_delay_s=boot, ekf_gps_delay_s=ekf)
+    kwargs: dict[str, Any] = {"autopilot": config.link.autopilot, "listen": ["udp:127.0.0.1:0"], "speedup": speedup,
+                                  "boot_delay_s": boot, "ekf_gps_delay_s": ekf}
     kwargs.update(sim_overrides or {})
     sim = SimAutopilot(SimConfig(**kwargs))
     sim.start()
@@ -178,4 +179,4 @@ def finite(value: Any) -> bool:
     return isinstance(value, (int, float)) and math.isfinite(value)
 
 
-__all__ = ["SimSession", "WORLD_FPS", "calibrate_speedup", "run_world", "sim_session", "takeoff_fn", "wait_landed"]
+__all__ = ["WORLD_FPS", "SimSession", "calibrate_speedup", "run_world", "sim_session", "takeoff_fn", "wait_landed"]

@@ -6,8 +6,8 @@ from __future__ import annotations
 import enum
 import logging
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 log = logging.getLogger(__name__)
 
@@ -89,7 +89,7 @@ class StateMachine:
         for cb in list(self._listeners):
             try:
                 cb(tr)
-            except Exception:  # noqa: BLE001 - a listener must never break the state machine
+            except Exception:
                 log.exception("state listener failed")
         return tr
 

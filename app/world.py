@@ -12,8 +12,8 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -244,7 +244,7 @@ class WorldSource:
                     if freeze_s > 0:
                         if not self._wait_sim_time(t_k + freeze_s):
                             break
-                        k += int(round(freeze_s * self.fps))
+                        k += round(freeze_s * self.fps)
                         continue
                 truth = self.truth_fn()
                 started = time.perf_counter()
@@ -256,8 +256,8 @@ class WorldSource:
                 if not self.mailbox.put(frame):
                     break
                 # skip the slots the render itself overran (the stream stays on the 1/fps grid)
-                k = max(k + 1, int(math.floor((self.truth_fn().time_s - t0) * self.fps)) + 0)
-        except Exception as exc:  # noqa: BLE001 - reported through stats, the pipeline stops safely
+                k = max(k + 1, math.floor((self.truth_fn().time_s - t0) * self.fps) + 0)
+        except Exception as exc:
             log.exception("world source failed")
             self.error = f"{type(exc).__name__}: {exc}"
         finally:

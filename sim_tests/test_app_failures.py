@@ -30,7 +30,7 @@ def test_occluded_3s_then_back_coasts_and_reacquires(tmp_path: Path) -> None:
     i_lost = names.index("LOST")
     assert names[i_lost - 1] == "FOLLOWING" and names[i_lost + 1] == "FOLLOWING"  # coast, then re-acquire
     assert "HOLDING" not in names[: len(names) - 1]  # only the end of the run holds
-    lost_t = [r["t_s"] for r in res.records if r.get("type") == "state" and r["to"] == "LOST"][0]
+    lost_t = next(r["t_s"] for r in res.records if r.get("type") == "state" and r["to"] == "LOST")
     back_t = [r["t_s"] for r in res.records if r.get("type") == "state" and r["to"] == "FOLLOWING"][1]
     t0 = res.pipe.follow_started_mission_s
     assert 5.9 <= lost_t - t0 <= 7.0  # lost as soon as the target vanished (plus the controller's detection)
@@ -84,8 +84,8 @@ def test_video_stall_1s_hovers_then_resumes(tmp_path: Path) -> None:
     assert "video_stall_hover" in ev and "video_resumed" in ev and "video_stall_hold" not in ev
     assert "HOLDING" not in res.state_names()[:-1]
     # during the stall the vehicle was told to hover: the setpoints it received were zero
-    hover_t = [r["t_s"] for r in res.records if r.get("event") == "video_stall_hover"][0]
-    resume_t = [r["t_s"] for r in res.records if r.get("event") == "video_resumed"][0]
+    hover_t = next(r["t_s"] for r in res.records if r.get("event") == "video_stall_hover")
+    resume_t = next(r["t_s"] for r in res.records if r.get("event") == "video_resumed")
     assert 0.25 <= resume_t - hover_t <= 1.0
     _limits_ok(res)
 
@@ -111,8 +111,8 @@ def test_video_stall_for_good_holds(tmp_path: Path) -> None:
     hold = [(n, why) for n, why in states if n == "HOLDING"]
     assert hold and "video stalled" in hold[0][1]
     ev = [r for r in res.records if r.get("type") == "event"]
-    hover = [r["t_s"] for r in ev if r["event"] == "video_stall_hover"][0]
-    held = [r["t_s"] for r in res.records if r.get("type") == "state" and r["to"] == "HOLDING"][0]
+    hover = next(r["t_s"] for r in ev if r["event"] == "video_stall_hover")
+    held = next(r["t_s"] for r in res.records if r.get("type") == "state" and r["to"] == "HOLDING")
     assert 2.3 <= held - hover <= 4.5  # hover at 0.3 s without frames, hold at 3.0 s (margin: loaded machine)
     assert res.sim.mode == "HOLD"
     _limits_ok(res)
@@ -225,7 +225,7 @@ def test_autopilot_refusing_offboard_is_a_clear_error_and_nothing_flies(tmp_path
 
 
 def test_bad_config_is_a_clear_error_before_anything_connects(tmp_path: Path, monkeypatch, capsys) -> None:
-    import flight.sim.autopilot as autopilot
+    from flight.sim import autopilot
 
     started = []
     monkeypatch.setattr(autopilot.SimAutopilot, "start", lambda self: started.append(self))

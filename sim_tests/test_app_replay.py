@@ -33,7 +33,8 @@ def test_replay_sequence_through_the_pipeline(name: str, shared, tmp_path: Path)
         "recording": {"plots": True},
     })
     out = tmp_path / name
-    summary = run_replay(config, out, build_tracker(config.tracker))
+    sessions: list = []
+    summary = run_replay(config, out, build_tracker(config.tracker), on_session=sessions.append)
 
     # every frame processed, nothing dropped or corrupt
     assert summary["frames"] == len(images)
@@ -61,8 +62,12 @@ def test_replay_sequence_through_the_pipeline(name: str, shared, tmp_path: Path)
     # commands within the limits, in the log and as received by the autopilot
     assert not command_violations(records, config)
     assert summary["sim_setpoints"] > 0
+    assert not setpoint_violations(sessions[0].sim, config)
     following = [r for r in frames if r["state"] == "FOLLOWING" and r.get("offset_x_norm") is not None]
-    assert len(following) >= len(images) - 2
+    # tracking goes on while the link engages OFFBOARD; from the first FOLLOWING frame on, it follows
+    first = next(i for i, r in enumerate(frames) if r["state"] == "FOLLOWING")
+    assert all(r["state"] in ("FOLLOWING", "LOST") for r in frames[first:])
+    assert len(following) >= 0.7 * len(images)
     # yaw-rate sign follows the target's horizontal offset (outside a small band around the centre)
     ox = np.array([r["offset_x_norm"] for r in following])
     yaw = np.array([r["command"]["yawspeed_deg_s"] for r in following])

@@ -1,6 +1,7 @@
 """Ingest: latest-frame mailbox, image folders and video files, corrupt frames, pacing."""
 from __future__ import annotations
 
+import itertools
 import threading
 import time
 from pathlib import Path
@@ -78,7 +79,7 @@ def test_folder_asap_delivers_every_frame_and_skips_corrupt(tmp_path: Path) -> N
     src.start()
     frames = _drain(src)
     assert [f.index for f in frames] == [i for i in range(12) if i not in (3, 7)]
-    assert all(b.capture_time_s >= a.capture_time_s for a, b in zip(frames, frames[1:]))
+    assert all(b.capture_time_s >= a.capture_time_s for a, b in itertools.pairwise(frames))
     assert frames[1].stream_time_s == pytest.approx(0.1)
     stats = src.stats()
     assert stats["frames_corrupt"] == 2 and stats["frames_dropped"] == 0 and stats["ended"]
