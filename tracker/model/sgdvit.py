@@ -165,7 +165,9 @@ class SGDViT(nn.Module):
         if twin is not None:
             if not isinstance(zf, TemplateFeatures):
                 zf = self._as_template(zf)
-            return twin._track(zf, x.contiguous(memory_format=torch.channels_last), return_extras, window_order)
+            # one copy: the crop goes straight to the twin's weight dtype and layout
+            x = x.to(dtype=twin.backbone.layer1.conv.weight.dtype, memory_format=torch.channels_last)
+            return twin._track(zf, x, return_extras, window_order)
         return self._track(self._as_template(zf), x, return_extras, window_order)
 
     def _track(self, tf: TemplateFeatures, x: torch.Tensor, return_extras: bool,
