@@ -106,7 +106,7 @@ class MergedBranches(nn.Module):
         for a, b in ((fusion.conv1, sampling.conv1), (fusion.conv2, sampling.conv2),
                      (fusion.conv3, sampling.conv3), (fusion.deconv, sampling.deconv)):
             if not (isinstance(a.bn, nn.Identity) and isinstance(b.bn, nn.Identity)):
-                raise RuntimeError("MergedBranches needs BatchNorm folded into the convs first")
+                raise TypeError("MergedBranches needs BatchNorm folded into the convs first")
             layers += [_pair_conv(a.conv, b.conv), nn.ReLU(inplace=True)]
         self.stack = nn.Sequential(*layers)
         self.saliency_map_head = mining.saliency_map_head
