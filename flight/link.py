@@ -412,6 +412,8 @@ class FlightLink:
         self._stale_ticks = 0
         self._send_errors = 0
         self._link_losses = 0
+        self._link_lost_at_s = math.nan  # when link_lost was last set
+        self._takeover_at_s = math.nan  # when the last pilot takeover was seen
         self._commands_rejected = 0
         self._last_send_time_s = math.nan
         self._send_times: deque[float] = deque(maxlen=8192)
@@ -473,6 +475,7 @@ class FlightLink:
                 # Nothing more is sent from here on: the phase change is seen by the sender under this lock.
                 self._phase = _Phase.TAKEN_OVER
                 self._takeover_mode = flight_mode
+                self._takeover_at_s = self._clock()
                 self.events.pilot_takeover.set()
                 log.warning("pilot takeover: mode changed to %s without our request; follow stopped", flight_mode)
                 # The library's own re-send is stopped from the sender thread: this may be a library callback.
@@ -572,6 +575,7 @@ class FlightLink:
                 return
             if now_s - last > self.config.link_loss_s:
                 self._link_losses += 1
+                self._link_lost_at_s = now_s
                 self.events.link_lost.set()
                 log.error("link lost: no HEARTBEAT for %.2f s (limit %.2f s)", now_s - last, self.config.link_loss_s)
 
@@ -785,7 +789,7 @@ class FlightLink:
         self._leave_follow(modes[action], f"request_action({action})", override_pilot=True)
 
     def stats(self) -> dict[str, Any]:
-        """Counters of the sender: setpoints_sent, clamped, stale_decays, last_send_time_s, rate_hz, ..."""
+        """Counters of the sender: setpoints_sent, clamped, stale_decays, last_send_time_s, rate_hz, link_lost_at_s..."""
         with self._lock:
             times = list(self._send_times)
             now = self._clock()
@@ -805,8 +809,10 @@ class FlightLink:
                 "commands_rejected": self._commands_rejected,
                 "last_send_time_s": self._last_send_time_s,
                 "last_heartbeat_s": self._last_heartbeat_s,
+                "link_lost_at_s": self._link_lost_at_s,
                 "flight_mode": self._last_mode,
                 "takeover_mode": self._takeover_mode,
+                "takeover_at_s": self._takeover_at_s,
                 "rate_hz": rate_hz,
                 "setpoint_rate_hz": self.config.setpoint_rate_hz,
             }

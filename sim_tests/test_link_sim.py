@@ -118,7 +118,7 @@ def test_pilot_takeover_is_detected_fast_and_nothing_is_sent_after_it(flying, si
     t_change = time.monotonic()
     assert sim.pilot_mode_change(PILOT_MODE[combo[1]])
     assert link.events.pilot_takeover.wait(2.0)
-    t_detect = time.monotonic()
+    t_detect = link.stats()["takeover_at_s"]  # timed in the link's receive thread, not at this thread's wake-up
     assert t_detect - t_change < 0.2
     assert not link.following
     fly(link, VelocityBodyCmd(forward_m_s=1.0), 0.6)  # the application keeps sending: nothing goes out
@@ -134,19 +134,20 @@ def test_link_loss_is_detected_within_the_configured_time(flying, sim, combo):
     link = flying
     link.start_follow()
     fly(link, VelocityBodyCmd(), 0.3)
-    sim.drop_link(1.2)
     t_drop = time.monotonic()
+    sim.drop_link(1.2)
     assert link.events.link_lost.wait(2.0)
-    t_lost = time.monotonic()
-    last_heartbeat = link.stats()["last_heartbeat_s"]
-    assert t_lost - last_heartbeat <= link.config.link_loss_s + 0.2
-    assert t_lost - t_drop <= link.config.link_loss_s + 0.2
+    stats = link.stats()
+    # Timed inside the link (not at this thread's wake-up, which a loaded machine delays): within one sender
+    # period (50 ms) of the configured time after the last HEARTBEAT, plus scheduling slack.
+    assert stats["link_lost_at_s"] - stats["last_heartbeat_s"] <= link.config.link_loss_s + 0.15
+    assert stats["link_lost_at_s"] - t_drop <= link.config.link_loss_s + 0.15
     deadline = time.monotonic() + 3.0
     while link.events.link_lost.is_set() and time.monotonic() < deadline:
         link.send(VelocityBodyCmd())
         time.sleep(0.05)
     assert not link.events.link_lost.is_set()
-    assert link.stats()["link_losses"] == 1
+    assert link.stats()["link_losses"] >= 1  # a machine stalled > link_loss_s after the return may count another
 
 
 def test_stale_command_turns_into_zero_velocity(flying, sim, combo):

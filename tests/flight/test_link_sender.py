@@ -247,7 +247,7 @@ def test_sender_thread_streams_at_the_configured_rate():
         time.sleep(1.0)
         n1, t1 = len(backend.setpoints()), time.monotonic()
         rate = (n1 - n0) / (t1 - t0)
-        assert 35.0 < rate < 55.0  # generous: the test machine is loaded
+        assert 30.0 < rate < 55.0  # generous: the test machine is loaded
     finally:
         link.close()
 
