@@ -31,7 +31,7 @@ class PerFrameGraph(nn.Module):
 
     def __init__(self, model: SGDViT) -> None:
         super().__init__()
-        self.net = build_twin(model, torch.float32)
+        self.net = build_twin(model, torch.float32, pack_weights=False)
 
     def forward(self, x: torch.Tensor, kernel: torch.Tensor, key: torch.Tensor, value: torch.Tensor
                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -44,7 +44,7 @@ class TemplateGraph(nn.Module):
 
     def __init__(self, model: SGDViT) -> None:
         super().__init__()
-        self.net = build_twin(model, torch.float32)
+        self.net = build_twin(model, torch.float32, pack_weights=False)
 
     def forward(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         tf = self.net.template_features(z)

@@ -75,3 +75,26 @@ def test_model_cast_to_bf16_runs_with_bf16_inputs():
     for key in ("loc", "cls1", "cls2"):
         assert low[key].dtype == torch.float32
         assert (low[key] - ref[key]).abs().max() <= 0.05 * ref[key].abs().max() + 1e-3, key
+
+
+def test_packed_convs_match_plain_convs_and_are_used():
+    from torch import nn
+
+    from tracker.model.inference import PackedConv2d, _packing_available
+
+    if not _packing_available():
+        pytest.skip("this torch build has no oneDNN weight packing")
+    torch.manual_seed(0)
+    conv = nn.Conv2d(16, 24, 3, padding=1, groups=2)
+    packed = PackedConv2d(conv)
+    x = torch.randn(1, 16, 11, 11).contiguous(memory_format=torch.channels_last)
+    with torch.inference_mode():
+        assert torch.allclose(packed(x), conv(x), atol=1e-5)
+        assert torch.allclose(packed(x), conv(x), atol=1e-5)  # second call reuses the packed weight
+    assert len(packed._packed) == 1
+    model = build_sgdvit("tiny").eval()
+    z, x = _io()
+    with torch.inference_mode():
+        model.track_features(model.template_features(z), x)
+    twin = next(iter(model._twins.values()))[1]
+    assert any(isinstance(m, PackedConv2d) for m in twin.modules())

@@ -33,6 +33,61 @@ def weights_key(model: nn.Module) -> tuple:
                  for t in (*model.parameters(), *model.buffers()))
 
 
+_CONV_POINTWISE = getattr(torch.ops.mkldnn, "_convolution_pointwise", None)
+
+
+def _packing_available() -> bool:
+    return (_CONV_POINTWISE is not None and torch.backends.mkldnn.is_available()
+            and hasattr(torch._C._nn, "mkldnn_reorder_conv2d_weight"))
+
+
+class PackedConv2d(nn.Module):
+    """A Conv2d whose weight is reordered once into oneDNN's blocked layout (per input shape) and reused.
+
+    Plain F.conv2d reorders the weight on every call, which costs as much as the arithmetic for the small
+    late-stage maps. Used on CPU without autograd; anything else falls back to the wrapped conv.
+    """
+
+    def __init__(self, conv: nn.Conv2d) -> None:
+        super().__init__()
+        self.conv = conv
+        self._packed: dict[tuple, torch.Tensor] = {}
+
+    @property
+    def weight(self) -> torch.Tensor:
+        return self.conv.weight
+
+    @property
+    def bias(self) -> torch.Tensor | None:
+        return self.conv.bias
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        c = self.conv
+        w = c.weight
+        if (x.device.type != "cpu" or torch.is_grad_enabled() or not isinstance(c.padding, tuple)
+                or x.dim() != 4):
+            return c(x)
+        x = x.to(w.dtype)
+        key = (tuple(x.shape), w.dtype)
+        packed = self._packed.get(key)
+        if packed is None:
+            packed = torch._C._nn.mkldnn_reorder_conv2d_weight(
+                w.detach().contiguous().to_mkldnn(), list(c.padding), list(c.stride), list(c.dilation), c.groups,
+                list(x.shape))
+            self._packed[key] = packed
+        bias = c.bias.detach() if c.bias is not None else None
+        return _CONV_POINTWISE(x, packed, bias, list(c.padding), list(c.stride), list(c.dilation), c.groups,
+                               "none", [], "")
+
+
+def _pack_convs(model: nn.Module) -> None:
+    """Wrap every plain Conv2d of `model` in a PackedConv2d."""
+    targets = [(parent, name, child) for parent in model.modules() for name, child in parent.named_children()
+               if type(child) is nn.Conv2d]
+    for parent, name, child in targets:
+        setattr(parent, name, PackedConv2d(child))
+
+
 def _fold_batchnorm(model: nn.Module) -> None:
     for module in model.modules():
         if isinstance(module, (ConvBN, ConvBNReLU)) and isinstance(module.bn, nn.BatchNorm2d):
@@ -139,8 +194,11 @@ class CachedPosition2D(nn.Module):
         return self._cache[key]
 
 
-def build_twin(source: nn.Module, dtype: torch.dtype) -> nn.Module:
-    """A detached eval-only copy of `source` with folded BatchNorm, channels_last and `dtype` weights."""
+def build_twin(source: nn.Module, dtype: torch.dtype, pack_weights: bool = True) -> nn.Module:
+    """A detached eval-only copy of `source` with folded BatchNorm, channels_last and `dtype` weights.
+
+    `pack_weights` keeps conv weights in oneDNN's blocked layout on CPU (off for ONNX export).
+    """
     from tracker.model.sgdvit import SGDViT
 
     twin = SGDViT(source.config)
@@ -162,5 +220,7 @@ def build_twin(source: nn.Module, dtype: torch.dtype) -> nn.Module:
                 module.in_proj_bias.data = module.in_proj_bias.data.to(dtype)
     twin.to(memory_format=torch.channels_last)
     device = next(source.parameters()).device
+    if pack_weights and device.type == "cpu" and _packing_available():
+        _pack_convs(twin)
     log.debug("built %s inference twin of SGDViT (%s) on %s", dtype, source.config.variant, device)
     return twin.to(device)
