@@ -10,11 +10,11 @@ from tracker.types import Tracker, TrackerError
 
 
 def _scene(k: int) -> np.ndarray:
-    """A textured square moving 3 px right per frame on a noisy background."""
+    """A textured square moving 4 px right per frame on a noisy background."""
     rng = np.random.default_rng(0)
     frame = rng.integers(90, 110, (160, 240, 3), dtype=np.uint8)
     patch = np.random.default_rng(1).integers(0, 255, (30, 30, 3), dtype=np.uint8)
-    frame[60:90, 50 + 3 * k : 80 + 3 * k] = patch
+    frame[60:90, 50 + 4 * k : 80 + 4 * k] = patch
     return frame
 
 
@@ -41,11 +41,12 @@ def test_make_tracker_names_and_options():
 def test_mil_follows_a_moving_square():
     t = make_tracker("mil")
     t.initialize(_scene(0), (50, 60, 30, 30))
-    for k in range(1, 6):
+    for k in range(1, 9):
         res = t.track(_scene(k), timestamp_s=k * 0.1)
-    assert res.frame_index == 5 and res.timestamp_s == pytest.approx(0.5)
+    assert res.frame_index == 8 and res.timestamp_s == pytest.approx(0.8)
     assert res.ok and res.score in (0.0, 1.0)
-    assert abs(res.box.center[0] - (65 + 15)) < 8  # true centre x = 50 + 15 + 3*5
+    # true centre x = 50 + 15 + 4 * 8 = 97, start 65: MIL must have followed most of the way (it is stochastic)
+    assert abs(res.box.center[0] - 97) < 12 and abs(res.box.center[1] - 75) < 8
 
 
 def test_opencv_trackers_reject_bad_input():
