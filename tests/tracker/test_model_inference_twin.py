@@ -98,3 +98,18 @@ def test_packed_convs_match_plain_convs_and_are_used():
         model.track_features(model.template_features(z), x)
     twin = next(iter(model._twins.values()))[1]
     assert any(isinstance(m, PackedConv2d) for m in twin.modules())
+
+
+def test_deconvolution_as_convolution_is_exact():
+    from torch import nn
+
+    from tracker.model.inference import deconv_as_conv
+
+    torch.manual_seed(0)
+    for groups in (1, 2):
+        deconv = nn.ConvTranspose2d(8, 6, 3, groups=groups)
+        x = torch.randn(2, 8, 5, 5)
+        with torch.no_grad():
+            assert torch.allclose(deconv_as_conv(deconv)(x), deconv(x), atol=1e-5)
+    with pytest.raises(ValueError, match="stride-1"):
+        deconv_as_conv(nn.ConvTranspose2d(4, 4, 3, stride=2))

@@ -5,6 +5,7 @@ source model changes, so per-frame calls pay no weight cast, no BatchNorm pass a
 """
 from __future__ import annotations
 
+import itertools
 import logging
 
 import torch
@@ -48,9 +49,10 @@ class PackedConv2d(nn.Module):
     late-stage maps. Used on CPU without autograd; anything else falls back to the wrapped conv.
     """
 
-    def __init__(self, conv: nn.Conv2d) -> None:
+    def __init__(self, conv: nn.Conv2d, relu: bool = False) -> None:
         super().__init__()
         self.conv = conv
+        self.relu = relu  # ReLU fused into the oneDNN call
         self._packed: dict[tuple, torch.Tensor] = {}
 
     @property
@@ -66,7 +68,8 @@ class PackedConv2d(nn.Module):
         w = c.weight
         if (x.device.type != "cpu" or torch.is_grad_enabled() or not isinstance(c.padding, tuple)
                 or x.dim() != 4):
-            return c(x)
+            y = c(x)
+            return torch.relu(y) if self.relu else y
         x = x.to(w.dtype)
         key = (tuple(x.shape), w.dtype)
         packed = self._packed.get(key)
@@ -77,13 +80,45 @@ class PackedConv2d(nn.Module):
             self._packed[key] = packed
         bias = c.bias.detach() if c.bias is not None else None
         return _CONV_POINTWISE(x, packed, bias, list(c.padding), list(c.stride), list(c.dilation), c.groups,
-                               "none", [], "")
+                               "relu" if self.relu else "none", [], "")
+
+
+def deconv_as_conv(deconv: nn.ConvTranspose2d) -> nn.Conv2d:
+    """A stride-1, unpadded ConvTranspose2d as the equivalent Conv2d (padding k-1, flipped, in/out swapped)."""
+    k = deconv.kernel_size
+    if deconv.stride != (1, 1) or deconv.padding != (0, 0) or deconv.output_padding != (0, 0) \
+            or deconv.dilation != (1, 1):
+        raise ValueError("only stride-1, unpadded, undilated deconvolutions convert to a plain conv")
+    g = deconv.groups
+    conv = nn.Conv2d(deconv.in_channels, deconv.out_channels, k, padding=(k[0] - 1, k[1] - 1), groups=g)
+    w = deconv.weight.data  # [in, out/g, kh, kw]
+    in_g = deconv.in_channels // g
+    parts = [w[i * in_g:(i + 1) * in_g].transpose(0, 1).flip(-1, -2) for i in range(g)]
+    conv.weight.data = torch.cat(parts, 0).contiguous()
+    conv.bias.data = deconv.bias.data.clone()
+    return conv.to(dtype=w.dtype)
 
 
 def _pack_convs(model: nn.Module) -> None:
-    """Wrap every plain Conv2d of `model` in a PackedConv2d."""
+    """Wrap every Conv2d (and stride-1 deconvolution) of `model` in a PackedConv2d, fusing a following ReLU."""
+    for unit in list(model.modules()):  # conv units: ReLU moves into the conv (it commutes with max-pool)
+        if isinstance(unit, (ConvBN, ConvBNReLU)) and isinstance(unit.bn, nn.Identity) \
+                and isinstance(unit.act, nn.ReLU):
+            conv = deconv_as_conv(unit.conv) if isinstance(unit.conv, nn.ConvTranspose2d) else unit.conv
+            unit.conv = PackedConv2d(conv, relu=True)
+            unit.act = nn.Identity()
+    for seq in list(model.modules()):  # conv, ReLU pairs inside Sequentials (the merged branch stack)
+        if not isinstance(seq, nn.Sequential):
+            continue
+        names = list(seq._modules)
+        for a, b in itertools.pairwise(names):
+            conv, act = seq._modules[a], seq._modules[b]
+            if isinstance(conv, (nn.Conv2d, nn.ConvTranspose2d)) and isinstance(act, nn.ReLU):
+                conv = deconv_as_conv(conv) if isinstance(conv, nn.ConvTranspose2d) else conv
+                seq._modules[a] = PackedConv2d(conv, relu=True)
+                seq._modules[b] = nn.Identity()
     targets = [(parent, name, child) for parent in model.modules() for name, child in parent.named_children()
-               if type(child) is nn.Conv2d]
+               if type(child) is nn.Conv2d and not isinstance(parent, PackedConv2d)]
     for parent, name, child in targets:
         setattr(parent, name, PackedConv2d(child))
 
