@@ -85,8 +85,10 @@ def _load_model(checkpoint: str | Path | None, device: torch.device) -> nn.Modul
     if not path.is_file():
         if checkpoint is None:
             raise TrackerError(
-                f"default SGDViT weights not found at {path}. Train them (`followme train config/train/<file>.yaml` "
-                f"writes this file) or pass checkpoint=PATH (a project .safetensors or the official .pth)"
+                f"default SGDViT weights not found at {path}. Get them by training "
+                "(`followme train config/train/default.yaml`, then `python -m tracker.train.tools export "
+                f"runs/<run>/checkpoints/best.pt {path}`) or pass checkpoint=PATH "
+                "(a project .safetensors, a training run .pt, or the official .pth)"
             )
         raise TrackerError(f"checkpoint not found: {path}")
     from tracker import checkpoint as ckpt
