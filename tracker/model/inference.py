@@ -9,6 +9,7 @@ import itertools
 import logging
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
@@ -49,10 +50,12 @@ class PackedConv2d(nn.Module):
     late-stage maps. Used on CPU without autograd; anything else falls back to the wrapped conv.
     """
 
-    def __init__(self, conv: nn.Conv2d, relu: bool = False) -> None:
+    def __init__(self, conv: nn.Conv2d, relu: bool = False, gelu: bool = False) -> None:
         super().__init__()
         self.conv = conv
         self.relu = relu  # ReLU fused into the oneDNN call
+        self.gelu = gelu  # exact (erf) GELU fused into the oneDNN call
+        self.attr = "relu" if relu else "gelu" if gelu else "none"
         self._packed: dict[tuple, torch.Tensor] = {}
 
     @property
@@ -69,7 +72,7 @@ class PackedConv2d(nn.Module):
         if (x.device.type != "cpu" or torch.is_grad_enabled() or not isinstance(c.padding, tuple)
                 or x.dim() != 4):
             y = c(x)
-            return torch.relu(y) if self.relu else y
+            return torch.relu(y) if self.relu else F.gelu(y) if self.gelu else y
         x = x.to(w.dtype)
         key = (tuple(x.shape), w.dtype)
         packed = self._packed.get(key)
@@ -80,7 +83,29 @@ class PackedConv2d(nn.Module):
             self._packed[key] = packed
         bias = c.bias.detach() if c.bias is not None else None
         return _CONV_POINTWISE(x, packed, bias, list(c.padding), list(c.stride), list(c.dilation), c.groups,
-                               "relu" if self.relu else "none", [], "")
+                               self.attr, [], "none" if self.gelu else "")
+
+
+class ConvMLP(nn.Module):
+    """The spatial-fusion MLP (Linear-GELU-Linear per position) as two packed 1x1 convs, GELU fused.
+
+    Works on the channels_last map directly: no permute / reshape to rows and back.
+    """
+
+    def __init__(self, mlp: nn.Module) -> None:
+        super().__init__()
+        self.fc1 = PackedConv2d(_linear_as_conv(mlp.fc1), gelu=True)
+        self.fc2 = PackedConv2d(_linear_as_conv(mlp.fc2))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.fc2(self.fc1(x))
+
+
+def _linear_as_conv(linear: nn.Linear) -> nn.Conv2d:
+    conv = nn.Conv2d(linear.in_features, linear.out_features, 1)
+    conv.weight.data = linear.weight.data.reshape(linear.out_features, linear.in_features, 1, 1).clone()
+    conv.bias.data = linear.bias.data.clone()
+    return conv
 
 
 def deconv_as_conv(deconv: nn.ConvTranspose2d) -> nn.Conv2d:
@@ -242,6 +267,10 @@ def build_twin(source: nn.Module, dtype: torch.dtype, pack_weights: bool = True)
     twin.is_inference_twin = True
     _fold_batchnorm(twin)
     twin.heads = MergedHeads(twin.heads)
+    device = next(source.parameters()).device
+    pack = pack_weights and device.type == "cpu" and _packing_available()
+    if pack:
+        twin.saliency_mining.spatial_fusion = ConvMLP(twin.saliency_mining.spatial_fusion)
     twin.merged_branches = MergedBranches(twin.saliency_mining, twin.adjustment_sampling)
     twin.filtering_transformer.position = CachedPosition2D(twin.filtering_transformer.position)
     if dtype != torch.float32:
@@ -254,8 +283,7 @@ def build_twin(source: nn.Module, dtype: torch.dtype, pack_weights: bool = True)
                 module.in_proj_weight.data = module.in_proj_weight.data.to(dtype)
                 module.in_proj_bias.data = module.in_proj_bias.data.to(dtype)
     twin.to(memory_format=torch.channels_last)
-    device = next(source.parameters()).device
-    if pack_weights and device.type == "cpu" and _packing_available():
+    if pack:
         _pack_convs(twin)
     log.debug("built %s inference twin of SGDViT (%s) on %s", dtype, source.config.variant, device)
     return twin.to(device)
