@@ -60,7 +60,7 @@ def count_gflop(model: torch.nn.Module, template: Any, x: torch.Tensor) -> float
     return counter.get_total_flops() / 1e9
 
 
-def peak_matmul_gflops(dtype: torch.dtype, n: int = 2048, runs: int = 10) -> float:
+def peak_matmul_gflops(dtype: torch.dtype, n: int = 2048, runs: int = 25) -> float:
     """Best measured GFLOP/s of an n x n x n matmul in `dtype` (the machine's practical peak)."""
     a = torch.randn(n, n).to(dtype)
     b = torch.randn(n, n).to(dtype)
