@@ -165,8 +165,8 @@ class SGDViT(nn.Module):
         if twin is not None:
             if not isinstance(zf, TemplateFeatures):
                 zf = self._as_template(zf)
-            # one copy: the crop goes straight to the twin's weight dtype and layout
-            x = x.to(dtype=twin.backbone.layer1.conv.weight.dtype, memory_format=torch.channels_last)
+            # the crop to the twin's weight dtype, then layout (two plain copies beat one strided cast)
+            x = x.to(twin.backbone.layer1.conv.weight.dtype).contiguous(memory_format=torch.channels_last)
             return twin._track(zf, x, return_extras, window_order)
         return self._track(self._as_template(zf), x, return_extras, window_order)
 
