@@ -63,24 +63,47 @@ class FrameMailbox:
         self._cond = threading.Condition()
         self.dropped = 0
         self.delivered = 0
+        self._last_offer_wall_s: float | None = None
+        self._pending_puts = 0
+
+    def source_idle_s(self) -> float | None:
+        """Wall seconds since the source last offered a frame; 0 while one waits to be taken; None before any.
+
+        This is what "the video stalled" means: a slow consumer (tracker) is not a stalled source."""
+        with self._cond:
+            if self._last_offer_wall_s is None:
+                return None
+            if self._frame is not None or self._pending_puts > 0:
+                return 0.0
+            return time.monotonic() - self._last_offer_wall_s
 
     def put(self, frame: Frame, timeout_s: float | None = None) -> bool:
         """Offer a frame; returns False when the mailbox is closed (or a lossless put timed out)."""
         with self._cond:
-            if self.lossless:
-                deadline = None if timeout_s is None else time.monotonic() + timeout_s
-                while self._frame is not None and not self._closed:
-                    remaining = None if deadline is None else deadline - time.monotonic()
-                    if remaining is not None and remaining <= 0:
-                        return False
-                    self._cond.wait(remaining if remaining is not None else 0.1)
-            if self._closed:
-                return False
-            if self._frame is not None:
-                self.dropped += 1
-            self._frame = frame
-            self._cond.notify_all()
-            return True
+            self._last_offer_wall_s = time.monotonic()
+            self._pending_puts += 1
+            try:
+                return self._put_locked(frame, timeout_s)
+            finally:
+                self._pending_puts -= 1
+                self._last_offer_wall_s = time.monotonic()
+
+    def _put_locked(self, frame: Frame, timeout_s: float | None) -> bool:
+        # called with self._cond held
+        if self.lossless:
+            deadline = None if timeout_s is None else time.monotonic() + timeout_s
+            while self._frame is not None and not self._closed:
+                remaining = None if deadline is None else deadline - time.monotonic()
+                if remaining is not None and remaining <= 0:
+                    return False
+                self._cond.wait(remaining if remaining is not None else 0.1)
+        if self._closed:
+            return False
+        if self._frame is not None:
+            self.dropped += 1
+        self._frame = frame
+        self._cond.notify_all()
+        return True
 
     def get(self, timeout_s: float | None = None) -> Frame | None:
         """The newest frame, waiting up to timeout_s; None on timeout or when closed and empty."""

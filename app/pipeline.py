@@ -379,9 +379,11 @@ class Pipeline:
                     self.sm.to(S.HOLDING, "link lost: stopped commanding; resume only by operator start")
                     threading.Thread(target=self._safe_stop_quiet, name="link-lost-stop", daemon=True).start()
                 return
-            # video stall: hover, then hold
-            if self._last_frame_mission_s is not None:
-                age = now - self._last_frame_mission_s
+            # video stall (the source offers no frames): hover, then hold. A slow tracker is not a stall: the
+            # controller's own max_obs_age_s handles observations that come too late.
+            idle_wall = self.source.mailbox.source_idle_s() if self.source is not None else None
+            if idle_wall is not None and self._last_frame_mission_s is not None:
+                age = min(idle_wall * self.time_scale, now - self._last_frame_mission_s)
                 if age > self.config.control.video_stall_hold_s:
                     self.flog.write({"type": "event", "t_s": now, "event": "video_stall_hold", "age_s": age})
                     self._leave(S.HOLDING, f"video stalled for {age:.1f} s: holding")
