@@ -1,7 +1,8 @@
-"""Inference twins of an SGDViT model: BatchNorm folded into the convs, channels_last, weights pre-cast.
+"""Inference twins of an SGDViT model: BatchNorm folded, channels_last, weights pre-cast and pre-packed.
 
 Built lazily by `SGDViT.track_features` in eval mode (one per precision) and rebuilt whenever a weight of the
-source model changes, so per-frame calls pay no weight cast, no BatchNorm pass and no layout conversion.
+source model changes, so per-frame calls pay no weight cast or reorder, no BatchNorm pass, no layout
+conversion, and half the small ops (merged head towers, merged fusion / sampling stacks). Same maths.
 """
 from __future__ import annotations
 
