@@ -44,3 +44,21 @@ def test_two_runs_and_two_processes_are_bit_identical(tmp_path):
     other = torch.load(out_file)
     for key in ("loc", "cls1", "cls2"):
         assert torch.equal(first[key], other[key]), key
+
+
+def test_bf16_autocast_runs_are_bit_identical():
+    from tracker.model import bf16_supported
+
+    if not bf16_supported():
+        import pytest
+
+        pytest.skip("CPU has no native bf16")
+    torch.manual_seed(12)
+    model = build_sgdvit("tiny").eval()
+    z, x = _inputs()
+    with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
+        tf = model.template_features(z)
+        first = model.track_features(tf, x)
+        second = model.track_features(tf, x)
+    for key in ("loc", "cls1", "cls2"):
+        assert torch.equal(first[key], second[key])
