@@ -38,7 +38,7 @@ def test_ground_truth_box_is_centred_when_looking_at_the_target(world: Synthetic
     truth = VehicleTruth(time_s=0.0, down_m=-12.0, armed=True)  # at home, looking north
     image, info = world.render(truth, sim_time_s=0.0)
     assert image.shape == (90, 160, 3) and image.dtype == np.uint8
-    x, y, w, h = info["box"]
+    x, _y, w, _h = info["box"]
     assert abs((x + w / 2) / 160 - 0.5) < 0.05  # straight ahead
     assert info["range_m"] == pytest.approx(22.0) and abs(info["bearing_deg"]) < 1e-6
     turned = VehicleTruth(time_s=0.0, down_m=-12.0, armed=True, yaw_deg=20.0)  # turned right: target moves left
