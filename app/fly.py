@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from app.config import StationConfig, StationConfigError, load, parse_box, station_path
+from app.ingest import IngestError
 
 log = logging.getLogger(__name__)
 
@@ -60,12 +61,14 @@ def fly(config: StationConfig, out_dir: Path, tracker: Any, *, stdin_operator: b
     from app.pipeline import Pipeline
 
     link_cfg = config.link.link_config()
+    source = source_from_config(config.source)  # a bad source is an error before anything connects
     log.info("connecting to %s (%s) at %s", config.link.autopilot, config.link.backend or "default", config.link.url)
     with flight.connect(config.link.url, autopilot=config.link.autopilot, backend=config.link.backend,
                         config=link_cfg) as link:
         link.wait_ready(timeout_s=config.link.connect_timeout_s)
         pipe = Pipeline(config, link=link, source=None, tracker=tracker, out_dir=out_dir)  # type: ignore[arg-type]
-        pipe.source = source_from_config(config.source, clock=pipe.clock)
+        source.clock = pipe.clock
+        pipe.source = source
         gcs = None
         gcs_cfg = config.gcs_config()
         if gcs_cfg is not None:
@@ -129,6 +132,9 @@ def main(argv: list[str]) -> int:
     tracker, name = make_tracker_or_fallback(config.tracker)
     try:
         summary = fly(config, out, tracker)
+    except IngestError as exc:
+        print(f"followme fly: video source: {exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("followme fly: interrupted; the safe stop ran", file=sys.stderr)
         return 130

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
+import numpy as np
 import pytest
 
 from app.config import config_dir, load
@@ -37,7 +39,13 @@ def test_fly_against_sim_as_sitl(shared, tmp_path: Path) -> None:
 
 def test_fly_bad_url_and_unreachable_vehicle(tmp_path: Path, capsys) -> None:
     cfg = config_dir() / "px4_sitl.yaml"
-    assert main(["--config", str(cfg), "--url", "carrier-pigeon://x", "--source", str(tmp_path),
+    imgs = tmp_path / "imgs"
+    imgs.mkdir()
+    cv2.imwrite(str(imgs / "0001.jpg"), np.zeros((64, 64, 3), np.uint8))
+    assert main(["--config", str(cfg), "--url", "carrier-pigeon://x", "--source", str(imgs),
                  "--out", str(tmp_path / "o")]) == 1
     assert "carrier-pigeon" in capsys.readouterr().err
     assert main(["--config", str(tmp_path / "missing.yaml")]) == 2
+    # a source that cannot be opened is reported before anything connects
+    assert main(["--config", str(cfg), "--source", str(tmp_path / "nothing.mp4"), "--out", str(tmp_path / "o2")]) == 2
+    assert "no such file" in capsys.readouterr().err
