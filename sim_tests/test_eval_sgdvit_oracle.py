@@ -53,7 +53,7 @@ class OracleNet(nn.Module):
         cls1[1, i, j] = 10.0
         cls2 = np.full((1, 11, 11), -6.0)
         cls2[0, i, j] = 6.0
-        as_t = lambda a: torch.tensor(a[None], dtype=torch.float32)  # noqa: E731
+        as_t = lambda a: torch.tensor(a[None], dtype=torch.float32)
         return {"loc": as_t(loc), "cls1": as_t(cls1), "cls2": as_t(cls2)}
 
 
