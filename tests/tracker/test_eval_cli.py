@@ -45,6 +45,8 @@ def test_eval_cli_sgdvit_and_mil(tmp_path, capsys):
             str(ckpt),
             "--precision",
             "fp32",
+            "--sgdvit-param",
+            "window_influence=0.42",
             "--out",
             str(out),
             "--no-progress",
@@ -53,6 +55,8 @@ def test_eval_cli_sgdvit_and_mil(tmp_path, capsys):
     assert rc == 0
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary["trackers"]) == {"SGDViT", "MIL"}
+    hp = summary["config"]["sgdvit_hyperparameters"]
+    assert hp["window_influence"] == 0.42 and hp["penalty_k"] == 0.08
     for label in ("SGDViT", "MIL"):
         t = summary["trackers"][label]
         assert set(t["sequences"]) == {"left", "right"}
@@ -72,6 +76,14 @@ def test_eval_cli_errors_name_the_problem(tmp_path, capsys):
     assert main(["--dataset", str(data), "--tracker", "mil", "--sequence", "nope", "--no-progress"]) == 1
     assert "no sequence named nope" in capsys.readouterr().err
     assert main(["--dataset", str(data), "--tracker", "mil", "--workers", "0"]) == 2
+    assert (
+        main(
+            ["--dataset", str(data), "--tracker", "sgdvit", "--sgdvit-param", "penalty_k=99", "--no-progress"]
+        )
+        == 1
+    )
+    assert "penalty_k=99.0 is out of range" in capsys.readouterr().err
+    assert main(["--dataset", str(data), "--sgdvit-param", "lr", "--no-progress"]) == 1
 
 
 def test_write_boxes_marks_failed_frames(tmp_path):

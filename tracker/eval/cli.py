@@ -34,6 +34,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--precision", default="bf16", choices=("bf16", "fp32"), help="SGDViT compute precision")
     p.add_argument("--device", default="cpu", help="SGDViT torch device (default cpu)")
+    p.add_argument(
+        "--sgdvit-param",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="SGDViT tracker hyper-parameter, e.g. window_influence=0.42 (repeatable)",
+    )
     p.add_argument("--nano-model", type=Path, help="NanoTrack ONNX folder (default: $FOLLOWME_NANO_MODEL)")
     p.add_argument("--sequence", action="append", help="evaluate only these sequences (repeatable)")
     p.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
@@ -43,12 +50,26 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def parse_params(items: list[str]) -> dict[str, float]:
+    """`KEY=VALUE` strings -> {key: float}; the tracker config then checks names and ranges."""
+    out: dict[str, float] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--sgdvit-param expects KEY=VALUE; got {item!r}")
+        try:
+            out[key.strip()] = float(value)
+        except ValueError:
+            raise ValueError(f"--sgdvit-param {key}: {value!r} is not a number") from None
+    return out
+
+
 def specs_from_args(args: argparse.Namespace) -> list[TrackerSpec]:
     names = args.tracker or ["sgdvit"]
     specs = []
     for name in dict.fromkeys(names):  # keep order, drop repeats
         if name == "sgdvit":
-            kw: dict = {"device": args.device, "precision": args.precision}
+            kw: dict = {"device": args.device, "precision": args.precision, **parse_params(args.sgdvit_param)}
             if args.checkpoint is not None:
                 kw["checkpoint"] = str(args.checkpoint)
             specs.append(TrackerSpec("sgdvit", kw, "SGDViT"))
@@ -94,6 +115,7 @@ def main(argv: list[str]) -> int:
         "dataset": str(args.dataset),
         "format": args.format,
         "trackers": [{"name": s.name, "label": s.display, "kwargs": s.kwargs} for s in specs],
+        "sgdvit_hyperparameters": _resolved_sgdvit(specs),
         "workers": args.workers,
     }
     out.mkdir(parents=True, exist_ok=True)
@@ -114,6 +136,18 @@ def main(argv: list[str]) -> int:
     print(format_table(summary))
     print(f"\nresults, summary.json and {len(plots)} plots in {out}")
     return 0
+
+
+def _resolved_sgdvit(specs: list[TrackerSpec]) -> dict | None:
+    from tracker.config import SGDViTTrackerConfig
+
+    for spec in specs:
+        if spec.name == "sgdvit":
+            known = SGDViTTrackerConfig().to_dict().keys()
+            return SGDViTTrackerConfig.from_kwargs(
+                **{k: v for k, v in spec.kwargs.items() if k in known}
+            ).to_dict()
+    return None
 
 
 def format_table(summary: dict) -> str:
