@@ -84,6 +84,11 @@ def test_eval_cli_errors_name_the_problem(tmp_path, capsys):
     )
     assert "penalty_k=99.0 is out of range" in capsys.readouterr().err
     assert main(["--dataset", str(data), "--sgdvit-param", "lr", "--no-progress"]) == 1
+    gt = data / "left" / "groundtruth_rect.txt"
+    gt.write_text("NaN,NaN,NaN,NaN\n" + "".join(gt.read_text().splitlines(keepends=True)[1:]))
+    capsys.readouterr()
+    assert main(["--dataset", str(data), "--tracker", "mil", "--no-progress"]) == 1
+    assert "sequence left, frame 1 (0001.jpg)" in capsys.readouterr().err
 
 
 def test_write_boxes_marks_failed_frames(tmp_path):

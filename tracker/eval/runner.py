@@ -71,13 +71,17 @@ def run_sequence(tracker: Tracker, seq: Sequence, on_frame: Callable[[], None] |
         if frame is None:
             raise TrackerError(f"cannot read image {path} (sequence {seq.name}, frame {i + 1})")
         t0 = time.perf_counter()
+        try:
+            if i == 0:
+                tracker.initialize(frame, seq.init_box)
+            else:
+                result = tracker.track(frame)
+        except TrackerError as exc:
+            raise TrackerError(f"sequence {seq.name}, frame {i + 1} ({path.name}): {exc}") from exc
+        elapsed += time.perf_counter() - t0
         if i == 0:
-            tracker.initialize(frame, seq.init_box)
-            elapsed += time.perf_counter() - t0
             boxes[0] = seq.gt[0]
         else:
-            result = tracker.track(frame)
-            elapsed += time.perf_counter() - t0
             scores[i] = result.score
             if result.ok and result.box is not None:
                 boxes[i] = result.box.as_tuple()
