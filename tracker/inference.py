@@ -165,9 +165,10 @@ class SGDViTTracker:
         self.search_px = int(getattr(cfg, "search_size_px", 287))
         self._z_buf = np.empty((self.template_px, self.template_px, 3), np.uint8)
         self._x_buf = np.empty((self.search_px, self.search_px, 3), np.uint8)
+        # channels_last: the HWC crop buffer copies in without a transpose, and the network runs channels_last
         self._x_tensor = torch.empty(
             (1, 3, self.search_px, self.search_px), dtype=self.dtype, device=self.device
-        )
+        ).contiguous(memory_format=torch.channels_last)
         self._grid_n = 0
         self._zf: object | None = None
         self._frame_hw: tuple[int, int] | None = None
