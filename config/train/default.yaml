@@ -1,5 +1,6 @@
 # The project's default weights: reference SGDViT from scratch on ../shared/data/train + synthetic pairs,
-# sized for a ~80-minute bf16 run on a shared 2-core CPU (run with OMP_WAIT_POLICY=PASSIVE). Deviations from the paper recipe (why: no ImageNet
+# sized for a ~40-minute bf16 run on a shared 2-core CPU (run with OMP_WAIT_POLICY=PASSIVE).
+# Deviations from the paper recipe (why: no ImageNet
 # backbone exists here and the budget is ~20k pairs, not 60M): backbone trained from step 0 at the full
 # learning rate, a 2x higher peak lr with a short warm-up, a per-step schedule, small epochs, and the
 # loc head initialised to 48-px boxes (loc_init_px).
@@ -22,7 +23,7 @@ data:
     - {kind: otb, name: uav123_train, path: ../../../shared/data/train, weight: 0.4, frame_range: 50}
     - {kind: synthetic, name: synthetic, weight: 0.6, n_scenes: 16}
 optim:
-  epochs: 2
+  epochs: 3
   batch_size: 8
   base_lr: 0.005
   backbone_lr_mult: 1.0
