@@ -1,9 +1,9 @@
 # The project's default weights: reference SGDViT from scratch on ../shared/data/train + synthetic pairs,
 # sized for a ~40-minute bf16 run on a shared 2-core CPU (run with OMP_WAIT_POLICY=PASSIVE).
-# Deviations from the paper recipe (why: no ImageNet
-# backbone exists here and the budget is ~20k pairs, not 60M): backbone trained from step 0 at the full
-# learning rate, a 2x higher peak lr with a short warm-up, a per-step schedule, small epochs, and the
-# loc head initialised to 48-px boxes (loc_init_px).
+# Deviations from the paper recipe (why: no ImageNet backbone exists here and the budget is a few thousand
+# pairs, not 60M): backbone trained from step 0 at the full learning rate, a short warm-up, a per-step
+# schedule, small epochs, the loc head initialised to 48-px boxes (loc_init_px) and an L1 term on the
+# encoded loc (loc_l1_weight). A peak lr of 0.01 blew the loc head up by step 60; 0.005 is the reference's.
 run_dir: runs/train_default
 seed: 123456
 variant: reference

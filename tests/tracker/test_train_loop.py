@@ -157,3 +157,21 @@ def test_resume_rejects_non_checkpoint(tmp_path):
     torch.save({"hello": 1}, bad)
     with pytest.raises(TrackerError, match="not a training checkpoint"):
         Trainer(tiny_config(tmp_path, data), resume=bad, show_progress=False)
+
+
+def test_validation_keeps_best_checkpoint_and_cli_dispatch(tmp_path):
+    from app.cli import main as followme
+
+    data = make_moving_box_sequences(tmp_path / "data", n_seq=2, n_frames=5)
+    cfg = tmp_path / "v.yaml"
+    cfg.write_text(
+        f"run_dir: {tmp_path / 'run'}\nvariant: tiny\nprecision: fp32\nthreads: 1\nseed: 3\n"
+        f"data:\n  pairs_per_epoch: 4\n  datasets:\n    - {{kind: otb, path: {data}, frame_range: 2}}\n"
+        f"optim:\n  epochs: 1\n  batch_size: 2\n"
+        f"validation:\n  sequences: {data}\n  synthetic_sequences: 1\n  synthetic_frames: 3\n  precision: fp32\n")
+    assert followme(["train", "--config", str(cfg), "--no-progress"]) == 0
+    run = tmp_path / "run"
+    assert (run / "checkpoints" / "best.pt").is_file()
+    (row,) = list(csv.DictReader((run / "epochs.csv").open()))
+    assert 0.0 <= float(row["val_score"]) <= 1.0
+    assert {"val_seq0", "val_seq1", "val_real", "val_synthetic"} <= set(row)
