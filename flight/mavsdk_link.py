@@ -307,6 +307,19 @@ class MavsdkBackend:
             offboard.destroy()
 
     def set_mode(self, mode: str) -> None:
+        # A mode change is idempotent, so an unanswered one (command or ACK lost on a lossy radio, after
+        # MAVSDK's own retries) is tried again, command_retries times, as the pymavlink backend does.
+        for attempt in range(self._config.command_retries + 1):
+            try:
+                self._set_mode_once(mode)
+                return
+            except LinkTimeout:
+                if attempt >= self._config.command_retries:
+                    raise
+                log.warning("set mode %s: no answer, trying again (%d/%d)", mode, attempt + 1,
+                            self._config.command_retries)
+
+    def _set_mode_once(self, mode: str) -> None:
         action = self._action
         if action is None:
             raise FlightLinkError("MAVSDK link is not open")

@@ -71,16 +71,20 @@ class FakeLink:
 
 
 class ListSource:
-    def __init__(self, frames: list[np.ndarray], gate: threading.Event | None = None) -> None:
+    def __init__(self, frames: list[np.ndarray], gate: threading.Event | None = None,
+                 hold: threading.Event | None = None) -> None:
         self.frames = frames
         self.mailbox = FrameMailbox(lossless=True)
-        self.gate = gate
+        self.gate = gate  # frames from index 3 on wait for it
+        self.hold = hold  # frames from index 6 on wait for it (keeps the run alive while an operator acts)
         self._thread = threading.Thread(target=self._run, daemon=True)
 
     def _run(self) -> None:
         for i, img in enumerate(self.frames):
             if self.gate is not None and i == 3:
                 self.gate.wait(10.0)
+            if self.hold is not None and i == 6:
+                self.hold.wait(10.0)
             if not self.mailbox.put(Frame(img, i, time.monotonic() - 0.0, i / 30.0), timeout_s=10.0):
                 break
         self.mailbox.close()
@@ -156,8 +160,8 @@ def test_config_box_auto_follow_yaw_sign_and_log(tmp_path: Path) -> None:
 
 def test_operator_select_follow_stop_clear_abort(tmp_path: Path) -> None:
     link = FakeLink()
-    gate = threading.Event()
-    pipe = Pipeline(_config(), link=link, source=ListSource(_frames(40), gate), tracker=BoxTracker(),
+    gate, hold = threading.Event(), threading.Event()
+    pipe = Pipeline(_config(), link=link, source=ListSource(_frames(40), gate, hold), tracker=BoxTracker(),
                     out_dir=tmp_path)
     results: dict = {}
 
@@ -185,6 +189,7 @@ def test_operator_select_follow_stop_clear_abort(tmp_path: Path) -> None:
         pipe.clear_target()
         results["after_clear"] = pipe.sm.state.value
         results["frame"] = pipe.latest_annotated_frame()
+        hold.set()
 
     t = threading.Thread(target=operator)
     t.start()
