@@ -420,8 +420,11 @@ def merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
 
 
 def config_dir() -> Path:
-    """The repository's config/ folder (station files)."""
-    return Path(__file__).resolve().parent.parent / "config"
+    """The station files: the checkout's config/ folder, or the copy a plain `pip install .` puts in app/stations/."""
+    checkout = Path(__file__).resolve().parent.parent / "config"
+    if (checkout / "demo.yaml").is_file():
+        return checkout
+    return Path(__file__).resolve().parent / "stations"
 
 
 def station_path(name_or_path: str) -> Path:
