@@ -158,6 +158,14 @@ def test_config_box_auto_follow_yaw_sign_and_log(tmp_path: Path) -> None:
     assert summary["latency_ms_median"] is not None
 
 
+def _wait_for_state(pipe: Pipeline, state: str, timeout_s: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while pipe.sm.state.value != state:
+        if time.monotonic() > deadline:
+            raise AssertionError(f"pipeline never reached {state}; it is {pipe.sm.state.value}")
+        time.sleep(0.01)
+
+
 def test_operator_select_follow_stop_clear_abort(tmp_path: Path) -> None:
     link = FakeLink()
     gate, hold = threading.Event(), threading.Event()
@@ -166,8 +174,7 @@ def test_operator_select_follow_stop_clear_abort(tmp_path: Path) -> None:
     results: dict = {}
 
     def operator() -> None:
-        while pipe.sm.state.value != "AWAITING_TARGET":
-            time.sleep(0.01)
+        _wait_for_state(pipe, "AWAITING_TARGET")
         for bad, why in (((0.1, 0.1, math.nan, 0.2), "finite"), ((0.1, 0.1, 0.0, 0.2), "empty"),
                          ((0.9, 0.9, 0.3, 0.3), "outside"), ((0.1, 0.1, 0.001, 0.001), "smaller")):
             with pytest.raises(ValueError, match=why):
@@ -176,8 +183,7 @@ def test_operator_select_follow_stop_clear_abort(tmp_path: Path) -> None:
             pipe.start_follow()
         pipe.select_target((0.6, 0.4, 0.15, 0.2))
         gate.set()
-        while pipe.sm.state.value != "TRACKING":
-            time.sleep(0.01)
+        _wait_for_state(pipe, "TRACKING")
         results["status_tracking"] = pipe.status()
         pipe.start_follow()
         results["after_start"] = pipe.sm.state.value
@@ -191,7 +197,7 @@ def test_operator_select_follow_stop_clear_abort(tmp_path: Path) -> None:
         results["frame"] = pipe.latest_annotated_frame()
         hold.set()
 
-    t = threading.Thread(target=operator)
+    t = threading.Thread(target=operator, daemon=True)  # never keeps pytest alive if the pipeline misbehaves
     t.start()
     pipe.run(end_action="hold")
     t.join(5)
@@ -238,12 +244,13 @@ def test_pilot_takeover_disengages_for_good(tmp_path: Path) -> None:
                     tracker=BoxTracker(), out_dir=tmp_path)
 
     def pilot() -> None:
-        while pipe.sm.state.value != "FOLLOWING":
-            time.sleep(0.01)
-        link.events.pilot_takeover.set()
-        gate.set()
+        try:
+            _wait_for_state(pipe, "FOLLOWING")
+            link.events.pilot_takeover.set()
+        finally:
+            gate.set()
 
-    threading.Thread(target=pilot).start()
+    threading.Thread(target=pilot, daemon=True).start()
     pipe.run(end_action="hold")
     names = [r["to"] for r in read_log(tmp_path / "log.jsonl") if r["type"] == "state"]
     assert names[-1] == "DISENGAGED" and "FOLLOWING" not in names[names.index("DISENGAGED"):]
