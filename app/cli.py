@@ -6,8 +6,9 @@ from __future__ import annotations
 
 import importlib
 import logging
-import os
 import sys
+
+from tracker.omp import configure_omp_wait_policy
 
 # subcommand -> (module, function, one-line help)
 COMMANDS: dict[str, tuple[str, str, str]] = {
@@ -53,9 +54,8 @@ def _run(table: dict[str, tuple[str, str, str]], name: str, argv: list[str]) -> 
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    # Before torch starts OpenMP: spinning worker threads made a loaded 2-core machine 5-10x slower
-    # (docs/model.md); sleeping waiters cost nothing measurable on an idle one. The user's choice wins.
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    # Before torch starts OpenMP: sleep-waiting threads on a busy machine, spinning ones on an idle one.
+    configure_omp_wait_policy()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     if not argv or argv[0] in ("-h", "--help", "help"):
         print(_usage())

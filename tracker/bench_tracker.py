@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from tracker.eval.datasets import DatasetError, load_dataset
+from tracker.omp import configure_omp_wait_policy
 from tracker.types import Tracker, TrackerError
 
 logger = logging.getLogger(__name__)
@@ -92,12 +93,8 @@ def _cpu_name() -> str:
 
 
 def passive_omp_wait() -> str:
-    """Ask OpenMP to sleep, not spin, while waiting (unless the user chose): on a loaded machine spinning threads
-    make torch several times slower. Only effective before torch is first imported; returns the policy in force."""
-    if "torch" in sys.modules and "OMP_WAIT_POLICY" not in os.environ:
-        logger.warning("torch already imported: OMP_WAIT_POLICY=PASSIVE cannot take effect in this process")
-        return "default"
-    return os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    """The OpenMP wait policy for this process (see tracker.omp): sleeping waiters only on a busy machine."""
+    return configure_omp_wait_policy()
 
 
 def main(argv: list[str]) -> int:
