@@ -339,14 +339,18 @@ class Pipeline:
         self._listeners.append(callback)
 
     # --- follow/hold helpers --------------------------------------------------------------------------------
+    def _command_link(self, action: str) -> None:
+        """Hold through the link's safe stop (zero velocity, then hold); other actions as the autopilot's mode."""
+        if action == "hold":
+            self.link.stop_follow()
+        else:
+            self.link.request_action(action)
+
     def _leave(self, new_state: AppState, reason: str, action: str = "hold") -> None:
         with self._lock:
             state = self.sm.state
             try:
-                if action == "hold":
-                    self.link.stop_follow()
-                else:
-                    self.link.request_action(action)
+                self._command_link(action)
             except FlightLinkError as exc:
                 log.error("%s: %s failed: %s", reason, action, exc)
                 self.flog.write({"type": "event", "t_s": self.clock(), "event": f"{action}_failed", "error": str(exc)})
@@ -733,10 +737,7 @@ class Pipeline:
         with self._lock:
             state = self.sm.state
             try:
-                if action == "hold":
-                    self.link.stop_follow()
-                else:
-                    self.link.request_action(action)
+                self._command_link(action)
             except FlightLinkError as exc:
                 log.error("end action %s failed: %s", action, exc)
             if state in (S.FOLLOWING, S.LOST, S.TRACKING, S.AWAITING_TARGET, S.CONNECTED):

@@ -96,13 +96,12 @@ def norm_precision_curve(gt: np.ndarray, pred: np.ndarray) -> np.ndarray:
         return _error_curve(centers(gt) / wh, centers(pred) / wh, NORM_PRECISION_THRESHOLDS)
 
 
-@dataclass(frozen=True)
-class SequenceScores:
-    """All OPE curves of one tracker on one sequence, plus the three reported numbers."""
+class _ReportedNumbers:
+    """The three numbers the papers report, read off the curves of a subclass."""
 
-    success: np.ndarray  # (21,) success rate per IoU threshold
-    precision: np.ndarray  # (51,) precision per px threshold
-    norm_precision: np.ndarray  # (51,) normalised precision per threshold
+    success: np.ndarray
+    precision: np.ndarray
+    norm_precision: np.ndarray
 
     @property
     def success_auc(self) -> float:
@@ -115,6 +114,15 @@ class SequenceScores:
     @property
     def norm_precision_020(self) -> float:
         return float(self.norm_precision[NORM_PRECISION_REPORT])
+
+
+@dataclass(frozen=True)
+class SequenceScores(_ReportedNumbers):
+    """All OPE curves of one tracker on one sequence, plus the three reported numbers."""
+
+    success: np.ndarray  # (21,) success rate per IoU threshold
+    precision: np.ndarray  # (51,) precision per px threshold
+    norm_precision: np.ndarray  # (51,) normalised precision per threshold
 
 
 def score_sequence(gt: np.ndarray, pred: np.ndarray) -> SequenceScores:
@@ -123,25 +131,13 @@ def score_sequence(gt: np.ndarray, pred: np.ndarray) -> SequenceScores:
 
 
 @dataclass(frozen=True)
-class AggregateScores:
+class AggregateScores(_ReportedNumbers):
     """Curves averaged over sequences (each sequence weighs the same, as in the toolkit)."""
 
     success: np.ndarray
     precision: np.ndarray
     norm_precision: np.ndarray
     n_sequences: int
-
-    @property
-    def success_auc(self) -> float:
-        return float(np.mean(self.success))
-
-    @property
-    def precision_20px(self) -> float:
-        return float(self.precision[PRECISION_REPORT_PX])
-
-    @property
-    def norm_precision_020(self) -> float:
-        return float(self.norm_precision[NORM_PRECISION_REPORT])
 
 
 def aggregate(scores: list[SequenceScores]) -> AggregateScores:
