@@ -41,7 +41,9 @@ class LinkSection(_Strict):
     autopilot: Literal["px4", "ardupilot"] = "px4"
     backend: Literal["mavsdk", "pymavlink"] | None = None  # None: mavsdk for PX4, pymavlink for ArduPilot
     connect_timeout_s: float = Field(30.0, gt=0.0, le=600.0)  # wait for heartbeat + telemetry
-    setpoint_rate_hz: float = Field(20.0, ge=2.5, le=100.0)  # fixed-rate setpoint stream
+    setpoint_rate_hz: float = Field(20.0, ge=2.5, le=100.0)  # floor rate of the setpoint stream
+    send_on_new_command: bool = True  # send each new command at once (lower latency), not at the next tick
+    max_setpoint_rate_hz: float = Field(50.0, ge=2.5, le=200.0)  # cap on the stream with send_on_new_command
     command_timeout_s: float = Field(0.5, ge=0.02, le=2.5)  # older commands are replaced by zero velocity
     link_loss_s: float = Field(1.5, ge=0.1, le=30.0)  # no heartbeat for this long = link lost
     ardupilot_hold_mode: Literal["BRAKE", "LOITER"] = "BRAKE"
@@ -51,12 +53,23 @@ class LinkSection(_Strict):
     max_vertical_m_s: float = Field(1.0, ge=0.0, le=5.0)
     max_yawspeed_deg_s: float = Field(60.0, ge=0.0, le=360.0)
 
+    @model_validator(mode="after")
+    def _rate_order(self) -> LinkSection:
+        if self.max_setpoint_rate_hz < self.setpoint_rate_hz:
+            raise ValueError(
+                f"max_setpoint_rate_hz={self.max_setpoint_rate_hz} is below setpoint_rate_hz="
+                f"{self.setpoint_rate_hz}; allowed: at least setpoint_rate_hz"
+            )
+        return self
+
     def link_config(self) -> Any:
         """The flight link's LinkConfig from this section."""
         from flight.link import LinkConfig
 
         return LinkConfig(
             setpoint_rate_hz=self.setpoint_rate_hz,
+            send_on_new_command=self.send_on_new_command,
+            max_setpoint_rate_hz=self.max_setpoint_rate_hz,
             command_timeout_s=self.command_timeout_s,
             link_loss_s=self.link_loss_s,
             max_forward_m_s=self.max_forward_m_s,

@@ -124,7 +124,8 @@ def run_one(backend: str, autopilot: str, rate_hz: float, seconds: float) -> Lin
         if not parent.poll(60.0):
             raise FlightLinkError("simulated autopilot did not start within 60 s")
         url = parent.recv()
-        cfg = LinkConfig(setpoint_rate_hz=rate_hz, connect_timeout_s=20.0)
+        # the fixed-rate stream on its own: with send_on_new_command the rate would follow the 30 Hz stand-in
+        cfg = LinkConfig(setpoint_rate_hz=rate_hz, connect_timeout_s=20.0, send_on_new_command=False)
         with connect(url, autopilot=autopilot, backend=backend, config=cfg) as link:
             link.wait_ready(30.0)
             link.arm_and_takeoff(5.0, timeout_s=60.0)

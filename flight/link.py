@@ -63,7 +63,11 @@ def _check_range(name: str, value: object, lo: float, hi: float, integer: bool =
 class LinkConfig:
     """Everything the link needs besides the URL; values are validated on construction."""
 
-    setpoint_rate_hz: float = 20.0  # fixed rate of the setpoint stream (PX4 needs > 2 Hz)
+    setpoint_rate_hz: float = 20.0  # the stream's floor rate: re-sent at least this often (PX4 needs > 2 Hz)
+    # a fresh command is sent at once (and the floor timer restarts from it) instead of at the next tick:
+    # saves up to one period of latency; the stream then runs at the command rate, capped below
+    send_on_new_command: bool = True
+    max_setpoint_rate_hz: float = 50.0  # cap on the stream when commands arrive faster (send_on_new_command)
     command_timeout_s: float = 0.5  # a command older than this is replaced by zero velocity (hover)
     link_loss_s: float = 1.5  # no HEARTBEAT for this long sets `events.link_lost`
     max_forward_m_s: float = 8.0  # last-line clamp on forward speed
@@ -86,6 +90,14 @@ class LinkConfig:
 
     def __post_init__(self) -> None:
         _check_range("setpoint_rate_hz", self.setpoint_rate_hz, 2.5, 200.0)
+        if not isinstance(self.send_on_new_command, bool):
+            raise ConfigError(f"link.send_on_new_command={self.send_on_new_command!r} must be true or false")
+        _check_range("max_setpoint_rate_hz", self.max_setpoint_rate_hz, 2.5, 200.0)
+        if self.max_setpoint_rate_hz < self.setpoint_rate_hz:
+            raise ConfigError(
+                f"link.max_setpoint_rate_hz={self.max_setpoint_rate_hz!r} is below link.setpoint_rate_hz="
+                f"{self.setpoint_rate_hz!r}; allowed: at least setpoint_rate_hz"
+            )
         _check_range("command_timeout_s", self.command_timeout_s, 0.02, 2.5)
         _check_range("link_loss_s", self.link_loss_s, 0.1, 60.0)
         _check_range("max_forward_m_s", self.max_forward_m_s, 0.0, 30.0)
@@ -419,6 +431,7 @@ class FlightLink:
         self._send_times: deque[float] = deque(maxlen=8192)
         self._stop_threads = threading.Event()
         self._wake = threading.Event()  # wakes the sender early (takeover: stop the library's re-send now)
+        self._fresh_cmd = False  # send() stored a command the sender has not sent yet (send_on_new_command)
         self._sender: threading.Thread | None = None
         if start_threads:
             self._sender = threading.Thread(target=self._sender_loop, name="flightlink-sender", daemon=True)
@@ -489,6 +502,7 @@ class FlightLink:
     # -- sender ------------------------------------------------------------------------------------------------
     def _sender_loop(self) -> None:
         period_s = 1.0 / self.config.setpoint_rate_hz
+        min_gap_s = 1.0 / self.config.max_setpoint_rate_hz
         next_s = self._clock()
         failures = 0
         try:
@@ -498,7 +512,19 @@ class FlightLink:
                     if now < next_s:
                         if self._wake.wait(next_s - now):
                             self._wake.clear()
-                            self.tick(self._clock(), send=False)
+                            now = self._clock()
+                            with self._lock:
+                                fresh, self._fresh_cmd = self._fresh_cmd, False
+                                last = self._last_send_time_s
+                            if fresh and (math.isnan(last) or now - last >= min_gap_s):
+                                # a new command goes out now; the floor timer restarts from this send
+                                self.tick(now)
+                                failures = 0
+                                next_s = now + period_s
+                            else:
+                                if fresh:  # too soon after the last send: it goes out at the cap's time
+                                    next_s = min(next_s, last + min_gap_s)
+                                self.tick(now, send=False)
                         continue
                     self.tick(now)
                     failures = 0
@@ -595,7 +621,8 @@ class FlightLink:
             return self._phase in (_Phase.PRIMING, _Phase.FOLLOWING)
 
     def send(self, cmd: VelocityBodyCmd) -> None:
-        """Store `cmd` as the latest command (clamped to the limits); the sender thread streams it."""
+        """Store `cmd` as the latest command (clamped to the limits); the sender thread streams it, at once
+        when `send_on_new_command` (never faster than max_setpoint_rate_hz), else at its next tick."""
         clamped, changed = clamp_command(cmd, self.config)
         with self._lock:
             if changed:
@@ -604,6 +631,11 @@ class FlightLink:
             self._latest_cmd = clamped
             self._latest_cmd_time_s = self._clock()
             self._decaying = False
+            wake = self.config.send_on_new_command and self._phase in (_Phase.PRIMING, _Phase.FOLLOWING, _Phase.STOPPING)
+            if wake:
+                self._fresh_cmd = True
+        if wake:
+            self._wake.set()
 
     def state(self) -> VehicleState:
         """The latest telemetry snapshot (all-NaN before the first one arrives)."""

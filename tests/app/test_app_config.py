@@ -36,6 +36,8 @@ def test_station_file_validates(path: Path) -> None:
         ({"target": {"box": "1,2,3"}}, ["target.box", "X,Y,W,H"]),
         ({"control": {"follow": {"score_threshold": 7}}}, ["control.follow", "score_threshold", "7"]),
         ({"control": {"video_stall_hover_s": 2, "video_stall_hold_s": 1}}, ["video_stall_hold_s"]),
+        ({"link": {"setpoint_rate_hz": 40, "max_setpoint_rate_hz": 30}}, ["max_setpoint_rate_hz", "30", "at least"]),
+        ({"link": {"send_on_new_command": "often"}}, ["link.send_on_new_command", "'often'"]),
         ({"typo_section": {}}, ["typo_section", "unknown key", "link"]),
     ],
 )

@@ -282,3 +282,80 @@ def test_a_dying_sender_stops_the_library_stream():
     link._sender_loop()
     assert backend.calls[-1] == ("stop_setpoints",)
     assert not link.following
+
+
+class TimedBackend(FakeBackend):
+    """A FakeBackend on the wall clock that also records when each setpoint went out."""
+
+    def __init__(self) -> None:
+        super().__init__(FakeClock(), "px4")
+        self.clock = time.monotonic
+        self.sent_at: list[tuple[float, VelocityBodyCmd]] = []
+
+    def send_setpoint(self, cmd: VelocityBodyCmd) -> None:
+        super().send_setpoint(cmd)
+        self.sent_at.append((time.monotonic(), cmd))
+
+
+def _first_send_of(backend: TimedBackend, cmd: VelocityBodyCmd, deadline_s: float) -> float | None:
+    while time.monotonic() < deadline_s:
+        for t, c in list(backend.sent_at):
+            if c == cmd:
+                return t
+        time.sleep(0.001)
+    return None
+
+
+@pytest.mark.parametrize("on_new", [True, False])
+def test_a_fresh_command_goes_out_at_once_or_at_the_next_tick(on_new):
+    backend = TimedBackend()
+    # a 2.5 Hz floor: the next tick is up to 400 ms away, an immediate send is a few ms
+    link = FlightLink(backend, LinkConfig(setpoint_rate_hz=2.5, send_on_new_command=on_new), start_threads=True)
+    link.open()
+    try:
+        link.start_follow()
+        delays = []
+        for k in range(3):
+            time.sleep(0.13)  # somewhere inside the 400 ms period
+            cmd = VelocityBodyCmd(forward_m_s=0.5 + 0.1 * k)
+            t_sent = time.monotonic()
+            link.send(cmd)
+            t_out = _first_send_of(backend, cmd, t_sent + 1.0)
+            assert t_out is not None, "the command was never sent"
+            delays.append(t_out - t_sent)
+        if on_new:
+            assert max(delays) < 0.1  # at once (generous: a loaded test machine)
+        else:
+            assert min(delays) > 0.1  # waited for the 2.5 Hz tick
+    finally:
+        link.close()
+
+
+def test_immediate_sends_are_capped_and_the_floor_rate_still_holds():
+    backend = TimedBackend()
+    link = FlightLink(backend, LinkConfig(setpoint_rate_hz=10.0, max_setpoint_rate_hz=25.0), start_threads=True)
+    link.open()
+    try:
+        link.start_follow()
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 1.0:  # commands at ~500 Hz: the stream must stay at the 25 Hz cap
+            link.send(VelocityBodyCmd(forward_m_s=1.0, yawspeed_deg_s=(time.monotonic() - t0)))
+            time.sleep(0.002)
+        t1 = time.monotonic()
+        burst = [t for t, _ in backend.sent_at if t0 + 0.1 <= t <= t1]
+        assert len(burst) <= 0.9 * 25 + 3
+        gaps = [b - a for a, b in zip(burst, burst[1:])]
+        assert min(gaps) > 0.8 / 25.0
+        # no new commands: the floor timer keeps streaming the last one at >= 10 Hz (until it goes stale)
+        time.sleep(0.3)
+        quiet = [t for t, _ in backend.sent_at if t1 + 0.01 <= t <= t1 + 0.3]
+        assert len(quiet) >= 2
+    finally:
+        link.close()
+
+
+def test_send_on_new_command_must_be_a_bool_and_the_cap_above_the_floor():
+    with pytest.raises(ConfigError, match="send_on_new_command"):
+        LinkConfig(send_on_new_command="yes")  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match="max_setpoint_rate_hz.*at least setpoint_rate_hz"):
+        LinkConfig(setpoint_rate_hz=40.0, max_setpoint_rate_hz=30.0)
