@@ -63,7 +63,8 @@ def _thirds(values: list[float]) -> tuple[float | None, float | None]:
 
 
 def run_bench(seconds: float, tracker_name: str, precision: str, checkpoint: str | None,
-              video: str | None, box: str | None, out_root: Path) -> dict:
+              video: str | None, box: str | None, out_root: Path, record: bool = False,
+              max_frame_age_ms: float | None = None) -> dict:
     from app.ingest import VideoSource
     from app.pipeline import Pipeline
     from app.recording import read_log
@@ -75,7 +76,7 @@ def run_bench(seconds: float, tracker_name: str, precision: str, checkpoint: str
             video = str(Path(tmp) / "clip")
             box = _write_clip(Path(video), int(seconds * fps), fps)
         assert box is not None
-        results: dict[str, Any] = {"input_fps": fps, "source": video}
+        results: dict[str, Any] = {"input_fps": fps, "source": video, "recording_video": record}
         base = load(config_dir() / "replay.yaml", {
             "source": {"uri": video, "fps": fps},
             "target": {"box": box, "auto_follow": True},
@@ -85,13 +86,18 @@ def run_bench(seconds: float, tracker_name: str, precision: str, checkpoint: str
         })
         tracker, label = _tracker(tracker_name, precision, checkpoint)
         results["tracker"] = label
+        results["max_frame_age_ms"] = (max_frame_age_ms if max_frame_age_ms is not None
+                                       else base.source.max_frame_age_ms)
         with sim_session(base, 1.0) as session:
             takeoff_fn(session, base.mission.takeoff_alt_m)()
             for mode, pace, schedule in (("live", "realtime", "fixed_rate"), ("replay", "asap", "per_frame")):
+                source: dict[str, Any] = {"uri": video, "fps": fps, "pace": pace}
+                if max_frame_age_ms is not None:
+                    source["max_frame_age_ms"] = max_frame_age_ms
                 config = load(config_dir() / "replay.yaml", {
-                    "source": {"uri": video, "fps": fps, "pace": pace},
+                    "source": source,
                     "target": {"box": box, "auto_follow": True},
-                    "recording": {"video": False, "plots": False, "annotate_every_frame": False},
+                    "recording": {"video": record, "plots": False, "annotate_every_frame": False},
                     "control": {"schedule": schedule, "follow": {"latency_compensation": False}},
                     "mission": {"takeoff": False, "end_action": "hold"},
                 })
@@ -111,6 +117,7 @@ def run_bench(seconds: float, tracker_name: str, precision: str, checkpoint: str
                     "frames_in": ingest["frames_read"],
                     "frames_processed": len(frames),
                     "frames_dropped": ingest["frames_dropped"],
+                    "frames_skipped_stale": pipe.frames_skipped_stale,
                     "latency_ms_median": summary.get("latency_ms_median"),
                     "latency_ms_p95": summary.get("latency_ms_p95"),
                     "latency_ms_median_first_third": first,
@@ -140,6 +147,10 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--video", help="your own clip (needs --box)")
     parser.add_argument("--box", help="target box on the first frame of --video")
     parser.add_argument("--out", default=None, help="where to keep the runs' logs (default: a temp folder)")
+    parser.add_argument("--record", action="store_true",
+                        help="also write the annotated video, as demo and fly do (default: log only)")
+    parser.add_argument("--max-frame-age-ms", type=float, default=None,
+                        help="source.max_frame_age_ms for the live run (default: the config's; 0 = off)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     if args.video and not args.box:
@@ -147,14 +158,17 @@ def main(argv: list[str]) -> int:
         return 2
     with tempfile.TemporaryDirectory(prefix="followme-bench-out-") as tmp:
         out_root = Path(args.out) if args.out else Path(tmp)
-        res = run_bench(args.seconds, args.tracker, args.precision, args.checkpoint, args.video, args.box, out_root)
+        res = run_bench(args.seconds, args.tracker, args.precision, args.checkpoint, args.video, args.box, out_root,
+                        record=args.record, max_frame_age_ms=args.max_frame_age_ms)
     if args.json:
         print(json.dumps(res, indent=2))
         return 0
-    print(f"pipeline bench: {res['tracker']}, {res['input_fps']:.0f} fps input")
+    print(f"pipeline bench: {res['tracker']}, {res['input_fps']:.0f} fps input"
+          f"{', annotated video recorded' if res['recording_video'] else ''}, "
+          f"max frame age {res['max_frame_age_ms']:g} ms")
     for mode in ("live", "replay"):
         r = res[mode]
-        print(f"  {mode:<7} frames {r['frames_processed']}/{r['frames_in']}  dropped {r['frames_dropped']}  "
+        print(f"  {mode:<7} frames {r['frames_processed']}/{r['frames_in']}  dropped {r['frames_dropped']}+{r['frames_skipped_stale']} stale  "
               f"latency median {r['latency_ms_median'] or float('nan'):.1f} ms  p95 {r['latency_ms_p95'] or float('nan'):.1f} ms  "
               f"track {r['tracker_ms_median'] or float('nan'):.1f} ms  throughput {r['throughput_fps']:.1f} fps")
     print(f"  backlog growing: {res['backlog_growing']}; target median <= 60 ms met: {res['meets_target']}")

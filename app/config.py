@@ -89,6 +89,9 @@ class SourceSection(_Strict):
     pace: Literal["realtime", "asap"] = "realtime"  # files/folders: play at their fps, or as fast as processed
     fps: float = Field(30.0, gt=0.0, le=240.0)  # frame rate of image folders (files carry their own)
     loop: bool = False  # restart files at the end
+    # live sources: a newest frame already older than this when the tracker is free is passed over for the
+    # next one if that is due within a frame interval (fresher observations; 0 = always take the newest)
+    max_frame_age_ms: float = Field(15.0, ge=0.0, le=1000.0)
     stall_report_s: float = Field(1.0, gt=0.0, le=60.0)  # no frame for this long: reported as stalled
     reconnect_backoff_s: float = Field(0.5, gt=0.0, le=60.0)  # first reconnect delay, doubled each try
     reconnect_backoff_max_s: float = Field(8.0, gt=0.0, le=600.0)

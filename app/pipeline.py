@@ -171,6 +171,9 @@ class Pipeline:
         self._desired_range_m: float | None = None
         self._error: BaseException | None = None
         self.frames_processed = 0
+        self.frames_skipped_stale = 0  # newest frames passed over for a fresher one (source.max_frame_age_ms)
+        self._frame_interval_s: float | None = None  # stream frame interval, mission seconds (estimated)
+        self._prev_frame: tuple[int, float] | None = None  # (index, capture time) of the last frame taken
         self.commands_sent = 0
         self.max_abs_cmd = {"forward_m_s": 0.0, "right_m_s": 0.0, "down_m_s": 0.0, "yawspeed_deg_s": 0.0}
         self.follow_started_wall_s: float | None = None
@@ -561,6 +564,31 @@ class Pipeline:
         self._record_frame(frame, result, track_ms)
         self._flush_pending()
 
+    def _fresher(self, frame: Frame) -> Frame:
+        """`frame`, or the next one when `frame` is already stale and the next is due within one interval.
+
+        A tracker a little slower than the camera otherwise always starts on a frame about half an interval
+        old; waiting for the next capture instead trades a little throughput for fresher observations (and a
+        few idle milliseconds for the other threads on a small CPU). Off for lossless (as-fast-as-possible)
+        sources, before lock-on and with source.max_frame_age_ms = 0."""
+        prev, self._prev_frame = self._prev_frame, (frame.index, frame.capture_time_s)
+        if prev is not None and frame.index > prev[0] and frame.capture_time_s > prev[1]:
+            est = (frame.capture_time_s - prev[1]) / (frame.index - prev[0])
+            self._frame_interval_s = est if self._frame_interval_s is None else 0.8 * self._frame_interval_s + 0.2 * est
+        max_age_s = self.config.source.max_frame_age_ms / 1000.0 * self.time_scale  # mission seconds
+        interval = self._frame_interval_s
+        if max_age_s <= 0.0 or interval is None or not self._locked or self.source.mailbox.lossless:
+            return frame
+        age = self.clock() - frame.capture_time_s
+        if age <= max_age_s or age >= interval:
+            return frame
+        newer = self.source.mailbox.get(timeout_s=(interval - age) / self.time_scale + 0.005)
+        if newer is None:
+            return frame
+        self.frames_skipped_stale += 1
+        self._prev_frame = (newer.index, newer.capture_time_s)
+        return newer
+
     def _record_frame(self, frame: Frame, result: TrackResult | None, track_ms: float | None) -> None:
         h, w = frame.image_bgr.shape[:2]
         state = self.sm.state.value
@@ -684,7 +712,7 @@ class Pipeline:
                         self.control_tick()  # no frames: stall handling still runs
                     self._flush_pending()
                 else:
-                    self.process_frame(frame)
+                    self.process_frame(self._fresher(frame))
                 t0 = self.follow_started_mission_s
                 if duration_s is not None and t0 is not None and self.clock() - t0 >= duration_s:
                     log.info("mission time %.1f s reached", duration_s)
@@ -759,6 +787,7 @@ class Pipeline:
             "final_state": self.sm.state.value,
             "link_stats": stats,
             "ingest_stats": ingest,
+            "frames_skipped_stale": self.frames_skipped_stale,
             "setpoint_hz": setpoint_hz,
             "speedup": self.time_scale,
             "wall_s": time.monotonic() - started_wall,

@@ -97,6 +97,7 @@ def summarize(records: list[dict]) -> dict[str, Any]:
         "latency_ms_median": _median(lat),
         "latency_ms_p95": _pct(lat, 95),
         "frames_dropped": ingest.get("frames_dropped"),
+        "frames_skipped_stale": end.get("frames_skipped_stale"),
         "frames_corrupt": ingest.get("frames_corrupt"),
         "tracker_ms_median": _median([r.get("track_ms") for r in frames]),
         "sim_speedup": end.get("speedup"),

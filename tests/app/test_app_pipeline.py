@@ -255,3 +255,75 @@ def test_pilot_takeover_disengages_for_good(tmp_path: Path) -> None:
     names = [r["to"] for r in read_log(tmp_path / "log.jsonl") if r["type"] == "state"]
     assert names[-1] == "DISENGAGED" and "FOLLOWING" not in names[names.index("DISENGAGED"):]
     assert link.calls.count("start_follow") == 1
+
+
+class LiveSource:
+    """A camera stand-in: a new frame every `interval_s` into a lossy mailbox, stamped with the pipeline clock."""
+
+    def __init__(self, n: int, interval_s: float, lossless: bool = False) -> None:
+        self.n = n
+        self.interval_s = interval_s
+        self.mailbox = FrameMailbox(lossless=lossless)
+        self.clock = time.monotonic
+        self._image = _frames(1)[0]
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        t0 = time.monotonic()
+        for i in range(self.n):
+            delay = t0 + i * self.interval_s - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            if not self.mailbox.put(Frame(self._image, i, self.clock(), i * self.interval_s), timeout_s=10.0):
+                break
+        self.mailbox.close()
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self.mailbox.close()
+
+    def stats(self) -> dict:
+        return {"frames_read": self.n, "frames_dropped": self.mailbox.dropped, "frames_corrupt": 0}
+
+
+class SlowTracker(BoxTracker):
+    """Takes `work_s` per frame (slower than the camera) and notes each frame's age when tracking starts."""
+
+    def __init__(self, clock, work_s: float) -> None:
+        super().__init__()
+        self.clock = clock
+        self.work_s = work_s
+        self.ages_s: list[float] = []
+
+    def track(self, frame, timestamp_s=None) -> TrackResult:
+        self.ages_s.append(self.clock() - timestamp_s)
+        time.sleep(self.work_s)
+        return super().track(frame, timestamp_s)
+
+
+@pytest.mark.parametrize(("max_age_ms", "lossless"), [(15.0, False), (0.0, False), (15.0, True)])
+def test_a_stale_newest_frame_is_passed_over_for_the_next_one(tmp_path, max_age_ms, lossless):
+    config = validate_dict({
+        "station": "unit",
+        "camera": {"width_px": W, "height_px": H},
+        "source": {"max_frame_age_ms": max_age_ms},
+        "target": {"box": "100,40,40,40", "auto_follow": True},
+        "control": {"schedule": "per_frame"},
+        "recording": {"video": False, "plots": False},
+    })
+    source = LiveSource(45, interval_s=0.04, lossless=lossless)  # 25 fps; the tracker needs 50 ms a frame
+    pipe = Pipeline(config, link=FakeLink(), source=source, tracker=BoxTracker(), out_dir=tmp_path)
+    source.clock = pipe.clock
+    pipe.tracker = tracker = SlowTracker(pipe.clock, work_s=0.05)
+    summary = pipe.run()
+    if max_age_ms > 0 and not lossless:
+        assert pipe.frames_skipped_stale >= 3
+        assert summary["frames_skipped_stale"] == pipe.frames_skipped_stale
+        # frames start tracking fresh: at most the configured age, plus scheduling slack on a loaded machine
+        assert float(np.median(tracker.ages_s)) <= 0.015
+    else:
+        assert pipe.frames_skipped_stale == 0
+    if lossless:
+        assert source.mailbox.dropped == 0
