@@ -126,6 +126,20 @@ class TrackerSection(_Strict):
     device: str = "cpu"
     min_box_px: float = Field(4.0, ge=1.0, le=1000.0)  # smaller selections are refused
     nano_model_dir: str | None = None  # NanoTrack ONNX folder (None: $FOLLOWME_NANO_MODEL or ../shared/models)
+    # SGDViT tracking-step hyper-parameters (tracker.config.SGDViTTrackerConfig; reference values when absent):
+    # window_influence, penalty_k, lr, context_amount, cls1_weight, cls2_weight, min_size_px, large_target_frac
+    postprocess: dict[str, float] = Field(default_factory=dict)
+
+    @field_validator("postprocess")
+    @classmethod
+    def _known_hyperparameters(cls, value: dict[str, float]) -> dict[str, float]:
+        from tracker.config import SGDViTTrackerConfig, TrackerConfigError
+
+        try:
+            SGDViTTrackerConfig.from_kwargs(**value)
+        except TrackerConfigError as exc:
+            raise ValueError(str(exc)) from None
+        return value
 
 
 _BOX_RE = re.compile(r"^\s*([^,]+),([^,]+),([^,]+),([^,]+?)\s*(n?)\s*$")

@@ -77,7 +77,8 @@ def build_tracker(section: Any) -> Any:
     if section.name == "sgdvit":
         from tracker.inference import SGDViTTracker
 
-        kwargs: dict[str, Any] = {"device": section.device, "precision": section.precision}
+        kwargs: dict[str, Any] = {"device": section.device, "precision": section.precision,
+                                  **section.postprocess}
         if section.checkpoint:
             kwargs["checkpoint"] = section.checkpoint
         return SGDViTTracker(**kwargs)

@@ -38,6 +38,8 @@ def test_station_file_validates(path: Path) -> None:
         ({"control": {"video_stall_hover_s": 2, "video_stall_hold_s": 1}}, ["video_stall_hold_s"]),
         ({"link": {"setpoint_rate_hz": 40, "max_setpoint_rate_hz": 30}}, ["max_setpoint_rate_hz", "30", "at least"]),
         ({"link": {"send_on_new_command": "often"}}, ["link.send_on_new_command", "'often'"]),
+        ({"tracker": {"postprocess": {"window_influence": 1.5}}}, ["tracker.postprocess", "window_influence", "[0.0, 1.0]"]),
+        ({"tracker": {"postprocess": {"windw": 0.5}}}, ["tracker.postprocess", "windw", "window_influence"]),
         ({"typo_section": {}}, ["typo_section", "unknown key", "link"]),
     ],
 )
@@ -72,3 +74,13 @@ def test_resolved_config_round_trips() -> None:
     config = load(CONFIG_DIR / "demo.yaml")
     again = validate_dict(yaml.safe_load(config.to_yaml()), "resolved")
     assert again == config
+
+
+def test_tracker_postprocess_reaches_the_sgdvit_tracker() -> None:
+    from app.config import TrackerSection
+    from app.pipeline import build_tracker
+
+    tracker = build_tracker(TrackerSection(postprocess={"window_influence": 0.7, "penalty_k": 0.1}))
+    assert tracker.config.window_influence == 0.7
+    assert tracker.config.penalty_k == 0.1
+    assert tracker.config.lr == 0.32  # the rest keep the reference values
