@@ -87,6 +87,8 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--precision", default="bf16", choices=["bf16", "fp32"])
     s.add_argument("--sequences", type=int, default=10)
     s.add_argument("--frames", type=int, default=100)
+    s.add_argument("--sgdvit-param", action="append", default=[], metavar="KEY=VALUE",
+                   help="SGDViT tracker hyper-parameter, e.g. window_influence=0.6 (repeatable)")
     s.add_argument("--json", default=None)
     args = p.parse_args(sys.argv[1:] if argv is None else argv)
     if not logging.getLogger().handlers:
@@ -96,21 +98,24 @@ def main(argv: list[str] | None = None) -> int:
             print(export_weights(Path(args.checkpoint), Path(args.out)))
             return 0
         if args.tracker == "sgdvit":
+            from tracker.eval.cli import parse_params
             from tracker.inference import SGDViTTracker
 
+            hp = parse_params(args.sgdvit_param)
             if args.checkpoint and args.checkpoint.endswith(".pt"):
                 net = model_from_training_checkpoint(Path(args.checkpoint))[0]
-                factory = lambda: SGDViTTracker(model=net, precision=args.precision)
+                factory = lambda: SGDViTTracker(model=net, precision=args.precision, **hp)
             else:
-                factory = lambda: SGDViTTracker(checkpoint=args.checkpoint, precision=args.precision)
+                factory = lambda: SGDViTTracker(checkpoint=args.checkpoint, precision=args.precision, **hp)
         else:
             from tracker.baselines import make_tracker
 
             factory = lambda: make_tracker(args.tracker)
         result = synthetic_eval(factory, args.sequences, args.frames)
-    except TrackerError as exc:
+    except (TrackerError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    result["sgdvit_params"] = getattr(args, "sgdvit_param", [])
     print(f"{args.tracker}: synthetic success AUC {result['success_auc']:.3f}, P@20 {result['precision_20px']:.3f} "
           f"over {args.sequences} sequences x {args.frames} frames")
     if args.json:
