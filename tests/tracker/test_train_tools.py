@@ -8,11 +8,12 @@ from tracker.train.tools import main
 
 def test_synthetic_eval_with_tracker_hyperparameters(tmp_path, capsys):
     out = tmp_path / "r.json"
-    rc = main(["synthetic-eval", "--sequences", "1", "--frames", "4", "--sgdvit-param", "window_influence=0.6",
+    rc = main(["synthetic-eval", "--sequences", "1", "--frames", "4", "--sgdvit-param", "window_influence=0.6", "--first-seed", "500",
                "--json", str(out)])
     assert rc == 0
     result = json.loads(out.read_text())
     assert result["sgdvit_params"] == ["window_influence=0.6"]
+    assert [r["seed"] for r in result["sequences"]] == [500]
     assert 0.0 <= result["success_auc"] <= 1.0
     assert "synthetic success AUC" in capsys.readouterr().out
 

@@ -54,8 +54,8 @@ def export_weights(checkpoint: Path, out: Path, extra_meta: dict | None = None) 
     return path
 
 
-def synthetic_eval(make_tracker, n_sequences: int, n_frames: int) -> dict:
-    """Success AUC / precision@20 of a tracker factory over seeded synthetic clips (seeds 0..n-1)."""
+def synthetic_eval(make_tracker, n_sequences: int, n_frames: int, first_seed: int = SYNTHETIC_EVAL_SEED0) -> dict:
+    """Success AUC / precision@20 of a tracker factory over seeded synthetic clips (seeds first_seed + 0..n-1)."""
     from tracker.eval.metrics import score_sequence
     from tracker.synthetic import synthetic_sequence
     from tracker.train.validate import track_frames
@@ -63,11 +63,11 @@ def synthetic_eval(make_tracker, n_sequences: int, n_frames: int) -> dict:
     rows = []
     t0 = time.perf_counter()
     for k in range(n_sequences):
-        frames, gt = synthetic_sequence(SYNTHETIC_EVAL_SEED0 + k, n_frames)
+        frames, gt = synthetic_sequence(first_seed + k, n_frames)
         t1 = time.perf_counter()
         pred = track_frames(make_tracker(), frames, gt[0])
         s = score_sequence(gt, pred)
-        rows.append({"seed": SYNTHETIC_EVAL_SEED0 + k, "success_auc": s.success_auc,
+        rows.append({"seed": first_seed + k, "success_auc": s.success_auc,
                      "precision_20px": s.precision_20px, "fps": n_frames / (time.perf_counter() - t1)})
         log.info("synthetic seed %d: AUC %.3f, P@20 %.3f", k, s.success_auc, s.precision_20px)
     return {"sequences": rows, "success_auc": float(np.mean([r["success_auc"] for r in rows])),
@@ -87,6 +87,9 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--precision", default="bf16", choices=["bf16", "fp32"])
     s.add_argument("--sequences", type=int, default=10)
     s.add_argument("--frames", type=int, default=100)
+    s.add_argument("--first-seed", type=int, default=SYNTHETIC_EVAL_SEED0,
+                   help=f"seed of the first clip (default {SYNTHETIC_EVAL_SEED0}, the reported set; "
+                        "tune hyper-parameters on another range)")
     s.add_argument("--sgdvit-param", action="append", default=[], metavar="KEY=VALUE",
                    help="SGDViT tracker hyper-parameter, e.g. window_influence=0.6 (repeatable)")
     s.add_argument("--json", default=None)
@@ -111,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
             from tracker.baselines import make_tracker
 
             factory = lambda: make_tracker(args.tracker)
-        result = synthetic_eval(factory, args.sequences, args.frames)
+        result = synthetic_eval(factory, args.sequences, args.frames, first_seed=args.first_seed)
     except (TrackerError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
