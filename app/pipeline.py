@@ -575,7 +575,8 @@ class Pipeline:
         prev, self._prev_frame = self._prev_frame, (frame.index, frame.capture_time_s)
         if prev is not None and frame.index > prev[0] and frame.capture_time_s > prev[1]:
             est = (frame.capture_time_s - prev[1]) / (frame.index - prev[0])
-            self._frame_interval_s = est if self._frame_interval_s is None else 0.8 * self._frame_interval_s + 0.2 * est
+            last = self._frame_interval_s
+            self._frame_interval_s = est if last is None else 0.8 * last + 0.2 * est
         max_age_s = self.config.source.max_frame_age_ms / 1000.0 * self.time_scale  # mission seconds
         interval = self._frame_interval_s
         if max_age_s <= 0.0 or interval is None or not self._locked or self.source.mailbox.lossless:

@@ -257,35 +257,24 @@ def test_pilot_takeover_disengages_for_good(tmp_path: Path) -> None:
     assert link.calls.count("start_follow") == 1
 
 
-class LiveSource:
+class LiveSource(ListSource):
     """A camera stand-in: a new frame every `interval_s` into a lossy mailbox, stamped with the pipeline clock."""
 
     def __init__(self, n: int, interval_s: float, lossless: bool = False) -> None:
-        self.n = n
+        super().__init__(_frames(1) * n)
         self.interval_s = interval_s
         self.mailbox = FrameMailbox(lossless=lossless)
         self.clock = time.monotonic
-        self._image = _frames(1)[0]
-        self._thread = threading.Thread(target=self._run, daemon=True)
 
     def _run(self) -> None:
         t0 = time.monotonic()
-        for i in range(self.n):
+        for i, img in enumerate(self.frames):
             delay = t0 + i * self.interval_s - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
-            if not self.mailbox.put(Frame(self._image, i, self.clock(), i * self.interval_s), timeout_s=10.0):
+            if not self.mailbox.put(Frame(img, i, self.clock(), i * self.interval_s), timeout_s=10.0):
                 break
         self.mailbox.close()
-
-    def start(self) -> None:
-        self._thread.start()
-
-    def stop(self) -> None:
-        self.mailbox.close()
-
-    def stats(self) -> dict:
-        return {"frames_read": self.n, "frames_dropped": self.mailbox.dropped, "frames_corrupt": 0}
 
 
 class SlowTracker(BoxTracker):

@@ -4,6 +4,7 @@ Covers setpoint-first engagement, stale-command decay, clamping, takeover, link 
 """
 from __future__ import annotations
 
+import itertools
 import math
 import time
 
@@ -344,7 +345,7 @@ def test_immediate_sends_are_capped_and_the_floor_rate_still_holds():
         t1 = time.monotonic()
         burst = [t for t, _ in backend.sent_at if t0 + 0.1 <= t <= t1]
         assert len(burst) <= 0.9 * 25 + 3
-        gaps = [b - a for a, b in zip(burst, burst[1:])]
+        gaps = [b - a for a, b in itertools.pairwise(burst)]
         assert min(gaps) > 0.8 / 25.0
         # no new commands: the floor timer keeps streaming the last one at >= 10 Hz (until it goes stale)
         time.sleep(0.3)
