@@ -67,7 +67,9 @@ def test_replay_sequence_through_the_pipeline(name: str, shared, tmp_path: Path)
     # tracking goes on while the link engages OFFBOARD; from the first FOLLOWING frame on, it follows
     first = next(i for i, r in enumerate(frames) if r["state"] == "FOLLOWING")
     assert all(r["state"] in ("FOLLOWING", "LOST") for r in frames[first:])
-    assert len(following) >= 0.7 * len(images)
+    # as fast as possible, how many frames pass while OFFBOARD engages (~0.2 s) depends on the machine's speed
+    assert first <= 0.5 * len(images)
+    assert len(following) >= 0.7 * len(frames[first:])
     # yaw-rate sign follows the target's horizontal offset (outside a small band around the centre)
     ox = np.array([r["offset_x_norm"] for r in following])
     yaw = np.array([r["command"]["yawspeed_deg_s"] for r in following])
