@@ -64,8 +64,14 @@ def test_fuzzed_frames_never_crash_or_stall(caplog) -> None:
         try:
             observer.heartbeat()
             t0 = time.monotonic()
-            observer.track_rectangle(0.1, 0.1, 0.3, 0.3)
-            ack = observer.wait_ack(m.MAV_CMD_CAMERA_TRACK_RECTANGLE, timeout_s=5.0)
+            # the flood may still fill the component's socket buffer, where the kernel drops datagrams: retry as
+            # the MAVLink command protocol does (a GCS re-sends an unanswered command)
+            ack = None
+            for _ in range(3):
+                observer.track_rectangle(0.1, 0.1, 0.3, 0.3)
+                ack = observer.wait_ack(m.MAV_CMD_CAMERA_TRACK_RECTANGLE, timeout_s=1.5)
+                if ack is not None:
+                    break
             assert ack is not None and ack.result == m.MAV_RESULT_ACCEPTED
             assert time.monotonic() - t0 < 5.0
             # the fuzzer may have switched the stream off with a valid -1 interval: ask for 20 Hz again
