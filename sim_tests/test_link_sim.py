@@ -78,6 +78,10 @@ def test_connect_and_telemetry(sim, combo):
         assert sim.wait_until(lambda s: True, 0.1)
         time.sleep(0.3)
         st = link.state()
+        deadline = time.monotonic() + 3.0  # BATTERY_STATUS comes at 0.5 Hz on PX4: wait for the first one
+        while not math.isfinite(st.battery_remaining_frac) and time.monotonic() < deadline:
+            time.sleep(0.05)
+            st = link.state()
         assert st.position_valid and st.home_valid
         assert st.home_lat_deg == pytest.approx(sim.config.home_lat_deg, abs=1e-6)
         assert all(math.isfinite(v) for v in st.ned_position_m + st.ned_velocity_m_s)
