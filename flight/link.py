@@ -384,6 +384,9 @@ class _Phase:
     TAKEN_OVER = "taken_over"  # the pilot (or a failsafe) left the follow mode: never stream again by ourselves
 
 
+_STREAMING = (_Phase.PRIMING, _Phase.FOLLOWING, _Phase.STOPPING)  # phases in which setpoints are sent
+
+
 # --- the link -------------------------------------------------------------------------------------------------
 class FlightLink:
     """Backend-independent link: owns the setpoint sender thread, the policy and the safe stop.
@@ -540,7 +543,7 @@ class FlightLink:
             if not self._stop_threads.is_set():
                 log.critical("setpoint sender stopped unexpectedly: stopping the stream")
                 with self._lock:
-                    if self._phase in (_Phase.PRIMING, _Phase.FOLLOWING, _Phase.STOPPING):
+                    if self._phase in _STREAMING:
                         self._phase = _Phase.IDLE
                 try:
                     self._backend.stop_setpoints()
@@ -554,7 +557,7 @@ class FlightLink:
         """
         self._check_link(now_s)
         with self._lock:
-            if self._phase not in (_Phase.PRIMING, _Phase.FOLLOWING, _Phase.STOPPING):
+            if self._phase not in _STREAMING:
                 stop_library = self._library_stream_live
                 self._library_stream_live = False
             else:
@@ -568,7 +571,7 @@ class FlightLink:
         if not send:
             return None
         with self._lock:
-            if self._phase not in (_Phase.PRIMING, _Phase.FOLLOWING, _Phase.STOPPING):
+            if self._phase not in _STREAMING:
                 return None
             if now_s - self._latest_cmd_time_s > self.config.command_timeout_s:
                 cmd = ZERO_CMD
@@ -631,7 +634,7 @@ class FlightLink:
             self._latest_cmd = clamped
             self._latest_cmd_time_s = self._clock()
             self._decaying = False
-            wake = self.config.send_on_new_command and self._phase in (_Phase.PRIMING, _Phase.FOLLOWING, _Phase.STOPPING)
+            wake = self.config.send_on_new_command and self._phase in _STREAMING
             if wake:
                 self._fresh_cmd = True
         if wake:
