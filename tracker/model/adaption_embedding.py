@@ -81,6 +81,8 @@ class SaliencyAdaptionEmbedding(nn.Module):
             raise ValueError(f"num_fine={num_fine}: {patches} patches do not tile a square; "
                              f"allowed {valid_fine_counts()}")
         self.map_side = 2 * self.grid_patches
+        # eval-mode Gumbel noise, as the authors' code samples it at inference too (None: noise-free argmax)
+        self.inference_generator: torch.Generator | None = None
 
     def forward(self, features: torch.Tensor, saliency: torch.Tensor, order: torch.Tensor | None = None
                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -90,7 +92,9 @@ class SaliencyAdaptionEmbedding(nn.Module):
         """
         b, c = features.shape[0], features.shape[1]
         w, nw = self.window, GRID_CELLS // self.window
-        mask = gumbel_hard_mask(saliency.float(), self.tau, noise=self.training)
+        noise = self.training or self.inference_generator is not None
+        generator = None if self.training else self.inference_generator
+        mask = gumbel_hard_mask(saliency.float(), self.tau, noise=noise, generator=generator)
         if order is None:
             order = window_order(window_scores(mask.detach(), w), self.window_mode)
 

@@ -26,6 +26,9 @@ class ConvBN(nn.Module):
 class AlexNetBackbone(nn.Module):
     """BN-AlexNet: template 3x127x127 -> C5x6x6, search 3x287x287 -> C5x26x26 (C5 = 256 in the reference)."""
 
+    FEATURE_OFFSET_PX = 43.0  # output cell k's receptive-field centre is at crop pixel 43 + 8k
+    FEATURE_STRIDE_PX = 8.0
+
     def __init__(self, channels: tuple[int, int, int, int, int]) -> None:
         super().__init__()
         c1, c2, c3, c4, c5 = channels
@@ -34,6 +37,11 @@ class AlexNetBackbone(nn.Module):
         self.layer3 = ConvBN(c2, c3, 3)
         self.layer4 = ConvBN(c3, c4, 3)
         self.layer5 = ConvBN(c4, c5, 3, relu=False)
+
+    @property
+    def stem_weight(self) -> torch.Tensor:
+        """The first conv's weight: its dtype and device are the model's."""
+        return self.layer1.conv.weight
 
     def layers(self) -> dict[int, ConvBN]:
         return {1: self.layer1, 2: self.layer2, 3: self.layer3, 4: self.layer4, 5: self.layer5}

@@ -1,4 +1,4 @@
-"""The SGDViT model configuration: one frozen dataclass, two presets ("reference" and "tiny").
+"""The SGDViT model configuration: one frozen dataclass, three presets ("reference", "mobile" and "tiny").
 
 Strict: unknown keys, wrong types and out-of-range values raise `ModelConfigError` naming key, value and range.
 """
@@ -10,8 +10,11 @@ from typing import Any
 
 from tracker.types import TrackerError
 
+MOBILE_STAGE_WIDTHS = (16, 24, 40, 48)  # MobileNetV3-small stem, stride 8, stride 16 (40), NanoTrack output
+
 WINDOW_MODES = ("reference", "paper")
-VARIANTS = ("reference", "tiny")
+VARIANTS = ("reference", "mobile", "tiny")
+BACKBONES = ("alexnet", "mobilenetv3")
 FINE_WINDOW_CHOICES = (0, 3, 11, 16)  # 16 windows; (16 - n) + 4n patches must be a square
 
 
@@ -23,10 +26,13 @@ class ModelConfigError(TrackerError, ValueError):
 class SGDViTConfig:
     """Hyper-parameters of the SGDViT network (defaults = the official model)."""
 
-    variant: str = "reference"  # preset name this config came from ("reference" | "tiny"); stored in checkpoints
+    variant: str = "reference"  # preset name this config came from ("reference" | "mobile" | "tiny"); in checkpoints
+    # "alexnet": BN-AlexNet (the paper's); "mobilenetv3": NanoTrack v2's pretrained MobileNetV3-small + adapter
+    backbone: str = "alexnet"
     template_size_px: int = 127  # template crop side; the token layout is fixed for 127 / 287
     search_size_px: int = 287  # search crop side
-    backbone_channels: tuple[int, int, int, int, int] = (96, 256, 384, 384, 256)  # BN-AlexNet layer1..5 widths
+    # BN-AlexNet layer1..5 widths; for "mobilenetv3" the fixed stage widths (16, 24, 40, 48) then the adapter's
+    backbone_channels: tuple[int, int, int, int, int] = (96, 256, 384, 384, 256)
     mining_dim: int = 384  # width of the shared adjust convs, the correlation and the spatial-fusion MLP
     mlp_ratio: int = 4  # spatial-fusion MLP hidden width = mining_dim * mlp_ratio
     embed_dim: int = 256  # channel-fusion output, token and Transformer width (= backbone_channels[-1])
@@ -46,6 +52,7 @@ class SGDViTConfig:
     def __post_init__(self) -> None:
         _check_choice("variant", self.variant, VARIANTS)
         _check_choice("window_mode", self.window_mode, WINDOW_MODES)
+        _check_choice("backbone", self.backbone, BACKBONES)
         _check_int("template_size_px", self.template_size_px, 127, 127)
         _check_int("search_size_px", self.search_size_px, 287, 287)
         if len(self.backbone_channels) != 5:
@@ -54,6 +61,10 @@ class SGDViTConfig:
             )
         for i, c in enumerate(self.backbone_channels):
             _check_int(f"backbone_channels[{i}]", c, 1, 4096)
+        if self.backbone == "mobilenetv3" and tuple(self.backbone_channels[:4]) != MOBILE_STAGE_WIDTHS:
+            raise ModelConfigError(
+                f"backbone_channels={list(self.backbone_channels)}: the mobilenetv3 backbone's stage widths are "
+                f"fixed at {list(MOBILE_STAGE_WIDTHS)}; only the last entry (the adapter's width) may change")
         for key in ("mining_dim", "embed_dim", "ffn_dim", "head_channels"):
             _check_int(key, getattr(self, key), 1, 8192)
         _check_int("mlp_ratio", self.mlp_ratio, 1, 16)
@@ -152,6 +163,23 @@ def _check_float(key: str, value: object, lo: float, hi: float) -> None:
 
 REFERENCE = SGDViTConfig()
 
+# The pretrained-backbone variant. Widths are sized for two CPU cores: the reference's 384/256-wide blocks
+# train at 3-8 pairs/s here; these at tens of pairs/s, and run a tracking step in a few milliseconds.
+MOBILE = SGDViTConfig(
+    variant="mobile",
+    backbone="mobilenetv3",
+    backbone_channels=(*MOBILE_STAGE_WIDTHS, 128),
+    mining_dim=128,
+    mlp_ratio=2,
+    embed_dim=128,
+    num_heads=4,
+    ffn_dim=256,
+    head_channels=128,
+    head_groups=16,
+    head_depth=3,
+    attn_dropout=0.0,  # sampling the attention dropout mask took 12 % of a CPU training step
+)
+
 TINY = SGDViTConfig(
     variant="tiny",
     backbone_channels=(8, 16, 24, 24, 32),
@@ -165,4 +193,4 @@ TINY = SGDViTConfig(
     head_depth=2,
 )
 
-PRESETS: dict[str, SGDViTConfig] = {"reference": REFERENCE, "tiny": TINY}
+PRESETS: dict[str, SGDViTConfig] = {"reference": REFERENCE, "mobile": MOBILE, "tiny": TINY}

@@ -150,8 +150,17 @@ def _pack_convs(model: nn.Module) -> None:
 
 
 def _fold_batchnorm(model: nn.Module) -> None:
+    from tracker.model.mobile_backbone import FeatureAdapter
+
+    for seq in list(model.modules()):  # conv, BatchNorm pairs inside Sequentials (the MobileNetV3 blocks)
+        if isinstance(seq, nn.Sequential):
+            for a, b in itertools.pairwise(list(seq._modules)):
+                conv, bn = seq._modules[a], seq._modules[b]
+                if type(conv) is nn.Conv2d and isinstance(bn, nn.BatchNorm2d):
+                    seq._modules[a] = fuse_conv_bn_eval(conv, bn)
+                    seq._modules[b] = nn.Identity()
     for module in model.modules():
-        if isinstance(module, (ConvBN, ConvBNReLU)) and isinstance(module.bn, nn.BatchNorm2d):
+        if isinstance(module, (ConvBN, ConvBNReLU, FeatureAdapter)) and isinstance(module.bn, nn.BatchNorm2d):
             transposed = isinstance(module.conv, nn.ConvTranspose2d)
             module.conv = fuse_conv_bn_eval(module.conv, module.bn, transpose=transposed)
             module.bn = nn.Identity()

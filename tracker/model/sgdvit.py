@@ -61,7 +61,12 @@ class SGDViT(nn.Module):
         super().__init__()
         self.config = config
         c = config
-        self.backbone = AlexNetBackbone(c.backbone_channels)
+        if c.backbone == "mobilenetv3":
+            from tracker.model.mobile_backbone import MobileBackbone
+
+            self.backbone: nn.Module = MobileBackbone(c.backbone_channels[-1])
+        else:
+            self.backbone = AlexNetBackbone(c.backbone_channels)
         self.saliency_mining = ObjectSaliencyMining(c.backbone_channels[-1], c.mining_dim, c.mlp_ratio,
                                                     c.embed_dim)
         self.adjustment_sampling = FeatureAdjustmentSampling(c.mining_dim, c.embed_dim)
@@ -89,6 +94,17 @@ class SGDViT(nn.Module):
                 p.requires_grad_(index in layers)
         self.train(self.training)
 
+    def set_inference_gumbel(self, seed: int | None) -> None:
+        """Sample the saliency mask's Gumbel noise in eval mode too, from a generator seeded with `seed`, as the
+        authors' code does at inference (so the paper's figures come from random draws); None turns it off
+        (the default: the noise-free argmax, deterministic)."""
+        if seed is None:
+            self.adaption_embedding.inference_generator = None
+            return
+        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63:
+            raise TrackerError(f"gumbel seed={seed!r} must be an integer in [0, 2**63) or None")
+        self.adaption_embedding.inference_generator = torch.Generator(device="cpu").manual_seed(seed)
+
     @property
     def trainable_backbone_layers(self) -> frozenset[int]:
         return self._trainable_backbone
@@ -102,7 +118,7 @@ class SGDViT(nn.Module):
 
     # -- inference ---------------------------------------------------------------------------------------------
     def _param_dtype(self) -> torch.dtype:
-        return self.backbone.layer1.conv.weight.dtype
+        return self.backbone.stem_weight.dtype
 
     def _check_crop(self, name: str, t: object, side: int) -> torch.Tensor:
         expected = f"float tensor [B,3,{side},{side}] of dtype {self._param_dtype()}"
@@ -138,7 +154,7 @@ class SGDViT(nn.Module):
         """The inference twin to run this call on, or None to run this module itself."""
         if self.is_inference_twin or not self.use_inference_twin or self.training or torch.is_grad_enabled():
             return None
-        device = self.backbone.layer1.conv.weight.device.type
+        device = self.backbone.stem_weight.device.type
         dtype = self._param_dtype()
         if torch.is_autocast_enabled(device):
             dtype = torch.get_autocast_dtype(device)
@@ -150,14 +166,18 @@ class SGDViT(nn.Module):
             self._twins.clear() if cached is not None else None
             with torch.autocast(device, enabled=False):
                 self._twins[dtype] = (key, build_twin(self, dtype))
-        return self._twins[dtype][1]
+        twin = self._twins[dtype][1]
+        twin.adaption_embedding.inference_generator = self.adaption_embedding.inference_generator
+        return twin
 
     def track_features(self, zf: TemplateFeatures | torch.Tensor, x: torch.Tensor,
-                       return_extras: bool = False, window_order: torch.Tensor | None = None
-                       ) -> dict[str, torch.Tensor]:
+                       return_extras: bool = False, window_order: torch.Tensor | None = None,
+                       return_search_features: bool = False) -> dict[str, torch.Tensor]:
         """Per-frame path: cached template + search crop [B,3,287,287] -> dict(loc, cls1, cls2) (fp32).
 
         `return_extras` adds "saliency" (M), "mask" (P) and "window_order" for inspection;
+        `return_search_features` adds "search_features", the backbone map xf [B,C,26,26] (fp32; cell k at
+        crop pixel `backbone.FEATURE_OFFSET_PX` + 8k), for the tracker's template-similarity check;
         `window_order` [B,16] forces the saliency-adaption window order (analysis / precision tests).
         """
         x = self._check_crop("search x", x, self.config.search_size_px)
@@ -166,12 +186,13 @@ class SGDViT(nn.Module):
             if not isinstance(zf, TemplateFeatures):
                 zf = self._as_template(zf)
             # the crop to the twin's weight dtype, then layout (two plain copies beat one strided cast)
-            x = x.to(twin.backbone.layer1.conv.weight.dtype).contiguous(memory_format=torch.channels_last)
-            return twin._track(zf, x, return_extras, window_order)
-        return self._track(self._as_template(zf), x, return_extras, window_order)
+            x = x.to(twin.backbone.stem_weight.dtype).contiguous(memory_format=torch.channels_last)
+            return twin._track(zf, x, return_extras, window_order, return_search_features)
+        return self._track(self._as_template(zf), x, return_extras, window_order, return_search_features)
 
     def _track(self, tf: TemplateFeatures, x: torch.Tensor, return_extras: bool,
-               window_order: torch.Tensor | None) -> dict[str, torch.Tensor]:
+               window_order: torch.Tensor | None, return_search_features: bool = False
+               ) -> dict[str, torch.Tensor]:
         if tf.batch not in (1, x.shape[0]):
             raise TrackerError(f"template batch {tf.batch} does not match search batch {x.shape[0]} "
                                "(expected equal, or a template batch of 1)")
@@ -189,6 +210,8 @@ class SGDViT(nn.Module):
         b, _, c = refined.shape
         token_map = refined.reshape(b, side, side, c).permute(0, 3, 1, 2)
         out = {k: v.float() for k, v in self.heads(token_map).items()}
+        if return_search_features:
+            out["search_features"] = xf.float()
         if return_extras:
             out["saliency"] = saliency.float()
             out["mask"] = mask.float()
@@ -201,7 +224,9 @@ class SGDViT(nn.Module):
 
 
 def build_sgdvit(variant: str = "reference", **overrides: Any) -> SGDViT:
-    """Build SGDViT from a preset ("reference" = the official model, "tiny" = narrow, for tests)."""
+    """Build SGDViT from a preset ("reference" = the official model; "mobile" = NanoTrack v2's MobileNetV3
+    backbone with narrower SGDViT blocks, random weights until `load_nanotrack_backbone` or a checkpoint;
+    "tiny" = narrow, for tests)."""
     config = overrides.pop("config", None)
     if config is not None:
         if overrides:
