@@ -100,7 +100,7 @@ def augmented_crop(image: np.ndarray, box_xywh: tuple[float, float, float, float
         gray = bool(params.gray > rng.random())
     if gray:
         src = cv2.cvtColor(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), cv2.COLOR_GRAY2BGR)
-    pad = tuple(float(v) for v in src.reshape(-1, 3).mean(axis=0))
+    pad = tuple(float(v) for v in cv2.mean(src)[:3])  # per-channel image mean (numpy's is ~30x slower)
     crop = cv2.warpAffine(src, mapping, (out_size_px, out_size_px), flags=cv2.INTER_LINEAR,
                           borderMode=cv2.BORDER_CONSTANT, borderValue=pad).astype(np.float32)
     if params.color > rng.random():

@@ -40,6 +40,7 @@ class DatasetConfig:
     frame_range: int = 100  # search frame within +-frame_range of the template [0, 10000]
     n_scenes: int = 12  # synthetic: distinct procedural scenes [1, 1000]
     name: str = ""  # label in logs (default: kind)
+    exclude: tuple[str, ...] = ()  # otb / got10k: sequence folder names left out (held back for validation)
 
 
 @dataclass(frozen=True)
@@ -54,6 +55,10 @@ class DataConfig:
     template_aug: AugConfig = AugConfig()
     search_aug: AugConfig = AugConfig(shift_px=64.0, scale=0.18, blur=0.2, flip=0.0, color=1.0)
     workers: int = 0  # DataLoader worker processes [0, 64]
+    # "reference": a negative pair keeps the labels of a positive one (the authors' code); "background": every
+    # sampled cell is background, no centre target and no box loss (what a negative pair means)
+    negative_labels: str = "reference"
+    image_cache_mb: int = 0  # decoded training images kept in memory (per process); 0 = read every time [0, 65536]
 
 
 @dataclass(frozen=True)
@@ -77,6 +82,7 @@ class OptimConfig:
     max_loss: float = 1e4  # a step with loss above this (or non-finite) is skipped [1, 1e12]
     loc_l1_weight: float = 0.0  # extra L1 on the encoded loc (not in the reference; keeps it trainable) [0, 100]
     max_steps: int = 0  # stop after this many optimizer steps in total; 0 = no limit [0, 1e9]
+    max_wall_s: float = 0.0  # stop (checkpointed) after this many seconds of this process; 0 = no limit [0, 1e7]
 
 
 @dataclass(frozen=True)
@@ -89,6 +95,7 @@ class ValidationConfig:
     synthetic_sequences: int = 0  # seeded synthetic sequences (tracker.synthetic) [0, 1000]
     synthetic_frames: int = 60  # frames per synthetic sequence [2, 10000]
     precision: str = "fp32"  # fp32 | bf16
+    include: tuple[str, ...] = ()  # only these sequence folder names of `sequences`; () = all
 
 
 @dataclass(frozen=True)
@@ -97,7 +104,9 @@ class TrainConfig:
 
     run_dir: str = "runs/train"  # outputs; relative to the current directory
     seed: int = 123456  # [0, 2**31-1]
-    variant: str = "reference"  # reference | tiny
+    variant: str = "reference"  # reference | mobile | tiny
+    # mobile: NanoTrack v2's nanotrackv2.pth, whose backbone weights start the MobileNetV3 (relative to the config)
+    backbone_init: str = ""
     precision: str = "auto"  # auto (bf16 on CPU with bf16 support, AMP on CUDA) | fp32 | bf16 | amp
     threads: int = 0  # torch.set_num_threads per process; 0 = leave [0, 1024]
     checkpoint_every_steps: int = 0  # extra mid-epoch checkpoints; 0 = per epoch only [0, 1e9]
@@ -119,18 +128,22 @@ RANGES: dict[str, tuple[float, float]] = {
     "OptimConfig.grad_clip": (0, 1e6), "OptimConfig.warmup_epochs": (0, 10000),
     "OptimConfig.warmup_start": (1e-9, 10), "OptimConfig.schedule_peak": (1e-9, 10),
     "OptimConfig.schedule_end": (1e-12, 10), "OptimConfig.backbone_train_epoch": (0, 10000),
-    "OptimConfig.max_loss": (1, 1e12), "OptimConfig.max_steps": (0, 1e9), "OptimConfig.loc_l1_weight": (0, 100),
+    "OptimConfig.max_loss": (1, 1e12), "OptimConfig.max_steps": (0, 1e9), "OptimConfig.max_wall_s": (0, 1e7), "OptimConfig.loc_l1_weight": (0, 100),
     "ValidationConfig.every_epochs": (1, 10000), "ValidationConfig.max_frames": (0, 1e6),
     "ValidationConfig.synthetic_sequences": (0, 1000), "ValidationConfig.synthetic_frames": (2, 10000),
     "TrainConfig.seed": (0, 2**31 - 1), "TrainConfig.loc_init_px": (0, 143), "TrainConfig.threads": (0, 1024),
-    "TrainConfig.checkpoint_every_steps": (0, 1e9),
+    "TrainConfig.checkpoint_every_steps": (0, 1e9), "DataConfig.image_cache_mb": (0, 65536),
 }
 CHOICES: dict[str, tuple[str, ...]] = {
     "DatasetConfig.kind": ("otb", "got10k", "crop511", "synthetic"),
-    "TrainConfig.variant": ("reference", "tiny"),
+    "TrainConfig.variant": ("reference", "mobile", "tiny"),
+    "DataConfig.negative_labels": ("reference", "background"),
     "TrainConfig.precision": ("auto", "fp32", "bf16", "amp"),
     "ValidationConfig.precision": ("fp32", "bf16"),
 }
+
+
+NAME_LISTS = frozenset({"DatasetConfig.exclude", "ValidationConfig.include"})
 
 
 def _build(cls: type, raw: Any, path: str) -> Any:
@@ -165,6 +178,10 @@ def _coerce(owner: str, name: str, key: str, value: Any, default: Any) -> Any:
         if not isinstance(value, bool):
             raise TrainConfigError(f"{key} = {value!r}: expected true or false")
         return value
+    if isinstance(default, tuple) and rule in NAME_LISTS:
+        if not isinstance(value, list) or not all(isinstance(v, str) and v for v in value):
+            raise TrainConfigError(f"{key} = {value!r}: expected a list of sequence folder names")
+        return tuple(value)
     if isinstance(default, tuple):
         if not isinstance(value, list) or not all(isinstance(v, int) and 1 <= v <= 5 for v in value):
             raise TrainConfigError(f"{key} = {value!r}: expected a list of backbone layers in 1..5")
@@ -195,7 +212,7 @@ def config_from_dict(raw: dict, base_dir: Path | None = None) -> TrainConfig:
             return str((base_dir / p).resolve()) if p and not Path(p).is_absolute() else p
         datasets = tuple(dataclasses.replace(d, path=rel(d.path), anno=rel(d.anno)) for d in cfg.data.datasets)
         cfg = dataclasses.replace(
-            cfg, init=rel(cfg.init), data=dataclasses.replace(cfg.data, datasets=datasets),
+            cfg, init=rel(cfg.init), backbone_init=rel(cfg.backbone_init), data=dataclasses.replace(cfg.data, datasets=datasets),
             validation=dataclasses.replace(cfg.validation, sequences=rel(cfg.validation.sequences)))
     for i, d in enumerate(cfg.data.datasets):
         if d.kind != "synthetic" and not d.path:
@@ -204,6 +221,9 @@ def config_from_dict(raw: dict, base_dir: Path | None = None) -> TrainConfig:
             raise TrainConfigError(f"data.datasets[{i}].anno (the json index) is required for kind 'crop511'")
     if not cfg.data.datasets:
         raise TrainConfigError("data.datasets is empty: configure at least one training source")
+    if cfg.backbone_init and cfg.variant != "mobile":
+        raise TrainConfigError(f"backbone_init is for variant 'mobile' (NanoTrack's backbone); variant is "
+                               f"{cfg.variant!r}")
     return cfg
 
 

@@ -28,7 +28,7 @@ from tracker.train.augmentation import (
     augmented_crop,
     context_size,
 )
-from tracker.train.labels import build_labels
+from tracker.train.labels import background_labels, build_labels
 from tracker.types import TrackerError
 
 log = logging.getLogger(__name__)
@@ -95,8 +95,12 @@ def parse_box_line(line: str, path: Path, lineno: int) -> tuple[float, float, fl
 class TrackSource:
     """Pairs from annotated tracks: template frame uniform, search within +-frame_range (sorted index)."""
 
-    def __init__(self, name: str, tracks: list[Track], frame_range: int, min_box_px: float) -> None:
+    def __init__(self, name: str, tracks: list[Track], frame_range: int, min_box_px: float,
+                 cache_bytes: int = 0) -> None:
         self.name = name
+        self.cache_bytes = int(cache_bytes)  # decoded images kept in memory, up to this many bytes
+        self._cache: dict[Path, np.ndarray] = {}
+        self._cached_bytes = 0
         self.frame_range = int(frame_range)
         self.tracks = []
         n_small = 0
@@ -115,8 +119,15 @@ class TrackSource:
         return len(self.tracks)
 
     def _load(self, frame: Frame) -> tuple[np.ndarray, tuple]:
+        cached = self._cache.get(frame.path)
+        if cached is not None:
+            return cached, frame.box_xywh
         try:
-            return read_image(frame.path), frame.box_xywh
+            img = read_image(frame.path)
+            if self._cached_bytes + img.nbytes <= self.cache_bytes:
+                self._cache[frame.path] = img
+                self._cached_bytes += img.nbytes
+            return img, frame.box_xywh
         except CorruptImage:
             self._drop(frame)
             raise
@@ -364,6 +375,7 @@ class PairConfig:
     template_aug: AugmentParams = TEMPLATE_AUG
     search_aug: AugmentParams = SEARCH_AUG
     max_retries: int = 50  # replacement draws after corrupt images before giving up
+    negative_background: bool = False  # negative pairs get background labels (False: positive ones, reference)
 
 
 class PairDataset(torch.utils.data.Dataset):
@@ -414,7 +426,9 @@ class PairDataset(torch.utils.data.Dataset):
         gray = bool(self.pair.gray_prob > rng.random())
         z, _ = augmented_crop(z_img, z_box, EXEMPLAR_SIZE_PX, self.pair.template_aug, rng, gray=gray)
         x, box = augmented_crop(x_img, x_box, SEARCH_SIZE_PX, self.pair.search_aug, rng, gray=gray)
-        lab = build_labels(box, rng)  # negatives keep positive labels: reference behaviour
+        lab = build_labels(box, rng)  # negatives keep positive labels: reference behaviour, unless asked
+        if neg and self.pair.negative_background:
+            lab = background_labels(lab, rng)
         return {
             "template": torch.from_numpy(np.ascontiguousarray(z.transpose(2, 0, 1))),
             "search": torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1))),

@@ -84,3 +84,13 @@ def build_labels(box_xyxy_px: tuple[float, float, float, float], rng: np.random.
     loc = np.tanh(np.stack([gx - x1, x2 - gx, gy - y1, y2 - gy]) / HALF_SEARCH_PX)
     return Labels(cls1=cls1, cls2=cls2.astype(np.float32), loc=loc.astype(np.float32),
                   loc_weight=weight.astype(np.float32))
+
+
+def background_labels(positive: Labels, rng: np.random.Generator, n_cells: int = 24) -> Labels:
+    """Targets for a negative pair: `n_cells` random cells background (cls1 0, the rest ignored), an empty
+    centre map and no box loss. 24 cells ~ the 2.5 x positives a typical positive pair samples."""
+    n = OUTPUT_SIZE
+    cls1 = np.full((n, n), -1, np.int64)
+    cls1.flat[rng.choice(n * n, min(n_cells, n * n), replace=False)] = 0
+    return Labels(cls1=cls1, cls2=np.zeros((n, n), np.float32), loc=positive.loc,
+                  loc_weight=np.zeros((n, n), np.float32))

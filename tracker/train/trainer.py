@@ -102,7 +102,15 @@ def build_sources(cfg: TrainConfig) -> tuple[list, list[float]]:
                 tracks = read_got10k_raw(Path(d.path))
             else:
                 tracks = read_crop511(Path(d.path), Path(d.anno))
-            src = TrackSource(name, tracks, d.frame_range, cfg.data.min_box_px)
+            if d.exclude:
+                names = {t.name for t in tracks}
+                unknown = sorted(set(d.exclude) - names)
+                if unknown:
+                    raise DatasetError(f"dataset {name!r}: exclude names {unknown} are not sequences of {d.path}; "
+                                       f"allowed: {sorted(names)}")
+                tracks = [t for t in tracks if t.name not in set(d.exclude)]
+            src = TrackSource(name, tracks, d.frame_range, cfg.data.min_box_px,
+                              cache_bytes=cfg.data.image_cache_mb * 2**20)
         sources.append(src)
         weights.append(d.weight)
     return sources, weights
@@ -164,6 +172,11 @@ class Trainer:
 
             model = build_sgdvit(cfg.variant)
             init_loc_head(model, cfg.loc_init_px)
+            if cfg.backbone_init:
+                from tracker.model.mobile_backbone import load_nanotrack_backbone
+
+                n = load_nanotrack_backbone(model, cfg.backbone_init)
+                log.info("backbone: %d tensors from %s", n, cfg.backbone_init)
             if cfg.init:
                 from tracker.checkpoint import load
 
@@ -175,12 +188,16 @@ class Trainer:
         d = cfg.data
         self.dataset = PairDataset(sources, weights or [1.0] * len(sources), d.pairs_per_epoch, cfg.seed,
                                    PairConfig(neg_prob=d.neg_prob, gray_prob=d.gray_prob,
+                                              negative_background=d.negative_labels == "background",
                                               template_aug=_aug(d.template_aug), search_aug=_aug(d.search_aug)))
         o = cfg.optim
         self.schedule = ScheduleConfig(epochs=o.epochs, warmup_epochs=o.warmup_epochs, warmup_start=o.warmup_start,
                                        peak=o.schedule_peak, end=o.schedule_end, per_step=o.per_step_schedule)
-        backbone = [p for n, p in self.model.named_parameters() if n.startswith("backbone.")]
-        rest = [p for n, p in self.model.named_parameters() if not n.startswith("backbone.")]
+        # the backbone group: the freezable backbone layers (an adapter on top of them trains at the full rate)
+        layer_params = ({id(p) for layer in self.model.backbone.layers().values() for p in layer.parameters()}
+                        if hasattr(getattr(self.model, "backbone", None), "layers") else set())
+        backbone = [p for p in self.model.parameters() if id(p) in layer_params]
+        rest = [p for p in self.model.parameters() if id(p) not in layer_params]
         self.optimizer = torch.optim.SGD(
             [{"params": rest, "lr": o.base_lr, "initial_lr": o.base_lr, "name": "grader"},
              {"params": backbone, "lr": o.base_lr * o.backbone_lr_mult,
@@ -429,6 +446,11 @@ class Trainer:
                         self.state.wall_s = wall_before + time.perf_counter() - t_start
                         self.save_checkpoint("last")
                     if o.max_steps and self.state.steps_seen >= o.max_steps:
+                        stop = True
+                        break
+                    if o.max_wall_s and time.perf_counter() - t_start >= o.max_wall_s:
+                        log.info("optim.max_wall_s=%g reached: stopping after step %d", o.max_wall_s,
+                                 self.state.global_step)
                         stop = True
                         break
                 if pbar is not None:

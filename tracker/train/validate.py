@@ -64,7 +64,15 @@ def validate(model: torch.nn.Module, vcfg) -> dict[str, float]:
         from tracker.eval.datasets import load_dataset
 
         aucs = []
-        for seq in load_dataset(vcfg.sequences):
+        sequences = list(load_dataset(vcfg.sequences))
+        if vcfg.include:
+            names = {seq.name for seq in sequences}
+            unknown = sorted(set(vcfg.include) - names)
+            if unknown:
+                raise TrackerError(f"validation.include names {unknown} are not sequences of {vcfg.sequences}; "
+                                   f"allowed: {sorted(names)}")
+            sequences = [seq for seq in sequences if seq.name in set(vcfg.include)]
+        for seq in sequences:
             n = len(seq) if not vcfg.max_frames else min(len(seq), vcfg.max_frames)
             trk = SGDViTTracker(model=net, precision=vcfg.precision)
             pred = track_frames(trk, list(seq.frames[:n]), seq.gt[0])

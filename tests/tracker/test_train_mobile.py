@@ -1,0 +1,204 @@
+"""Training support for the mobile variant and the target-loss signal: held-back sequences, background labels for
+negative pairs, the image cache, NanoTrack backbone init, parameter groups, inference-time Gumbel sampling,
+the template-similarity verification and its ROC AUC."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import shared_path
+from tracker.eval.lost_target import combined_signal, roc_auc
+from tracker.model import build_sgdvit
+from tracker.train.config import TrainConfigError, config_from_dict, load_config
+from tracker.train.data import DatasetError
+from tracker.train.labels import background_labels, build_labels
+from tracker.types import TrackerError
+
+SYN = {"data": {"datasets": [{"kind": "synthetic"}]}}
+
+
+def _write_seq(root, name, n=4, size=(120, 160)):
+    import cv2
+
+    (root / name / "img").mkdir(parents=True)
+    rng = np.random.default_rng(len(name))
+    for i in range(n):
+        cv2.imwrite(str(root / name / "img" / f"{i + 1:06d}.jpg"), rng.integers(0, 255, (*size, 3), np.uint8))
+    (root / name / "groundtruth_rect.txt").write_text("\n".join("40,30,30,20" for _ in range(n)) + "\n")
+
+
+@pytest.mark.parametrize("raw, message", [
+    ({"data": {"negative_labels": "none", "datasets": [{"kind": "synthetic"}]}},
+     "data.negative_labels = 'none': allowed values are ['reference', 'background']"),
+    ({"data": {"image_cache_mb": -1, "datasets": [{"kind": "synthetic"}]}},
+     "data.image_cache_mb = -1 is out of range"),
+    ({"data": {"datasets": [{"kind": "otb", "path": "x", "exclude": "seq"}]}},
+     "expected a list of sequence folder names"),
+    ({"validation": {"include": [1]}, **SYN}, "expected a list of sequence folder names"),
+    ({"backbone_init": "nano.pth", **SYN}, "backbone_init is for variant 'mobile'"),
+])
+def test_new_config_keys_are_strict(raw, message):
+    with pytest.raises(TrainConfigError, match=message.replace("[", r"\[").replace("]", r"\]")):
+        config_from_dict(raw)
+
+
+def test_mobile_config_file_holds_back_its_validation_sequences():
+    cfg = load_config("config/train/mobile.yaml")
+    held = set(cfg.validation.include)
+    assert held and cfg.validation.sequences.endswith("train_extra")
+    extra = [d for d in cfg.data.datasets if d.path.endswith("train_extra")]
+    assert extra and set(extra[0].exclude) == held  # never trained on what selects the checkpoint
+    assert "sequences" not in cfg.validation.sequences.split("/")[-1]  # not the evaluation set
+    assert cfg.variant == "mobile" and cfg.backbone_init.endswith("nanotrackv2.pth")
+
+
+def test_exclude_drops_sequences_and_unknown_names_are_refused(tmp_path):
+    from tracker.train.trainer import build_sources
+
+    for name in ("a", "b", "c"):
+        _write_seq(tmp_path, name)
+    cfg = config_from_dict({"data": {"datasets": [{"kind": "otb", "path": str(tmp_path), "exclude": ["b"]}]}})
+    sources, _ = build_sources(cfg)
+    assert sorted(t.name for t in sources[0].tracks) == ["a", "c"]
+    cfg = config_from_dict({"data": {"datasets": [{"kind": "otb", "path": str(tmp_path), "exclude": ["zz"]}]}})
+    with pytest.raises(DatasetError, match=r"exclude names \['zz'\] are not sequences"):
+        build_sources(cfg)
+
+
+def test_validation_include_filters_and_checks_names(tmp_path):
+    from tracker.train.validate import validate
+
+    for name in ("a", "b"):
+        _write_seq(tmp_path, name)
+    model = build_sgdvit("tiny")
+    vcfg = config_from_dict({"validation": {"sequences": str(tmp_path), "include": ["b"]}, **SYN}).validation
+    out = validate(model, vcfg)
+    assert "val_b" in out and "val_a" not in out
+    vcfg = dataclasses.replace(vcfg, include=("nope",))
+    with pytest.raises(TrackerError, match=r"validation.include names \['nope'\]"):
+        validate(model, vcfg)
+
+
+def test_background_labels_for_negative_pairs():
+    rng = np.random.default_rng(0)
+    pos = build_labels((100.0, 100.0, 180.0, 170.0), rng)
+    neg = background_labels(pos, rng)
+    assert (neg.cls1 == 1).sum() == 0 and (neg.cls1 == 0).sum() == 24
+    assert neg.cls2.max() == 0 and neg.loc_weight.max() == 0
+
+
+def test_pair_dataset_negatives_get_background_labels_only_when_asked():
+    from tracker.train.data import PairConfig, PairDataset, SyntheticPairSource
+
+    src = SyntheticPairSource(n_scenes=1)
+    for background in (False, True):
+        ds = PairDataset([src], [1.0], 4, 3, PairConfig(neg_prob=1.0, negative_background=background))
+        item = ds[0]
+        assert bool(item["negative"])
+        assert (int((item["label_cls1"] == 1).sum()) == 0) == background
+        assert (float(item["label_loc_weight"].sum()) == 0.0) == background
+
+
+def test_image_cache_keeps_decoded_frames(tmp_path):
+    from tracker.train.data import TrackSource, read_otb_folder
+
+    _write_seq(tmp_path, "a", n=3)
+    src = TrackSource("a", read_otb_folder(tmp_path), 2, 4.0, cache_bytes=10 * 2**20)
+    rng = np.random.default_rng(0)
+    first = src.sample_frame(rng)[0]
+    assert len(src._cache) == 1
+    again = src._load(src.tracks[0].frames[0])[0]
+    assert again is src._cache[src.tracks[0].frames[0].path]
+    assert first.dtype == np.uint8
+    tiny = TrackSource("a", read_otb_folder(tmp_path), 2, 4.0, cache_bytes=100)
+    tiny.sample_frame(rng)
+    assert not tiny._cache  # over the budget: read every time
+
+
+def test_trainer_initialises_the_backbone_and_trains_the_adapter_at_full_rate(tmp_path):
+    pth = shared_path("models/nanotrack_v2/nanotrackv2.pth")
+    from tracker.train.trainer import Trainer
+
+    cfg = config_from_dict({"run_dir": str(tmp_path), "variant": "mobile", "backbone_init": str(pth),
+                            "data": {"pairs_per_epoch": 2, "datasets": [{"kind": "synthetic", "n_scenes": 1}]},
+                            "optim": {"epochs": 1, "batch_size": 2, "base_lr": 0.01, "backbone_lr_mult": 0.1,
+                                      "backbone_train_epoch": 0, "backbone_train_layers": [4, 5]}})
+    trainer = Trainer(cfg, show_progress=False)
+    from tracker.model.mobile_backbone import read_nanotrack_state
+
+    theirs = read_nanotrack_state(pth)["backbone.features.8.conv.7.weight"]
+    assert torch.equal(trainer.model.state_dict()["backbone.body.features.8.conv.7.weight"], theirs)
+    groups = {g["name"]: {id(p) for p in g["params"]} for g in trainer.optimizer.param_groups}
+    adapter = {id(p) for p in trainer.model.backbone.adapter.parameters()}
+    body = {id(p) for p in trainer.model.backbone.body.parameters()}
+    assert adapter <= groups["grader"] and body == groups["backbone"]
+    summary = trainer.fit()
+    assert summary.global_step == 1
+
+
+def test_inference_gumbel_is_seeded_and_off_by_default():
+    torch.manual_seed(3)
+    model = build_sgdvit("tiny").eval()
+    z, x = torch.rand(1, 3, 127, 127) * 255, torch.rand(1, 3, 287, 287) * 255
+
+    def order(seed):
+        model.set_inference_gumbel(seed)
+        with torch.inference_mode():
+            out = model.track_features(model.template_features(z), x, return_extras=True)
+        return out["window_order"].clone(), out["mask"].clone()
+
+    _, base_mask = order(None)
+    assert torch.equal(order(None)[1], base_mask)  # noise-free argmax: deterministic
+    a, b = order(5), order(5)
+    assert torch.equal(a[1], b[1]) and torch.equal(a[0], b[0])  # same seed, same draws
+    masks = [order(s)[1] for s in range(6)]
+    assert any(not torch.equal(m, base_mask) for m in masks)  # the noise changes the mask
+    with pytest.raises(TrackerError, match="gumbel seed"):
+        model.set_inference_gumbel(-1)
+
+
+def test_tracker_gumbel_seed_repeats_per_sequence():
+    from tracker.inference import SGDViTTracker
+
+    torch.manual_seed(4)
+    frame = np.random.default_rng(0).integers(0, 255, (240, 320, 3), np.uint8)
+    runs = []
+    for _ in range(2):
+        trk = SGDViTTracker(model=build_sgdvit("tiny"), precision="fp32", gumbel_seed=9)
+        torch.manual_seed(4)
+        trk.model.load_state_dict(build_sgdvit("tiny").state_dict())
+        trk.initialize(frame, (100, 80, 40, 30))
+        runs.append([trk.track(frame).box.as_tuple() for _ in range(3)])
+    assert runs[0] == runs[1]
+    with pytest.raises(TrackerError, match="gumbel_seed"):
+        SGDViTTracker(model=build_sgdvit("tiny"), gumbel_seed="x")
+
+
+def test_verification_is_high_on_the_template_and_lower_elsewhere():
+    """The template check is the cosine similarity of a template-sized feature window to the template."""
+    from tracker.inference import SGDViTTracker
+
+    torch.manual_seed(5)
+    trk = SGDViTTracker(model=build_sgdvit("tiny"), precision="fp32")
+    rng = np.random.default_rng(1)
+    frame = rng.integers(0, 255, (360, 640, 3), np.uint8)
+    trk.initialize(frame, (300, 160, 40, 40))
+    res = trk.track(frame)
+    assert res.ok and np.isfinite(res.verification) and -1.0 <= res.verification <= 1.0
+    on = trk._verification(0.0, 0.0)
+    off = trk._verification(90.0, -90.0)
+    assert on > off
+    assert on == pytest.approx(trk._verification(1.0, -1.0), abs=0.2)
+
+
+def test_roc_auc_and_combined_signal():
+    assert roc_auc(np.array([0.9, 0.8]), np.array([0.1, 0.2])) == 1.0
+    assert roc_auc(np.array([0.1]), np.array([0.9])) == 0.0
+    assert roc_auc(np.array([0.5, 0.5]), np.array([0.5])) == 0.5
+    assert np.isnan(roc_auc(np.array([]), np.array([0.3])))
+    assert roc_auc(np.array([0.9, np.nan]), np.array([0.1])) == 1.0
+    comb = combined_signal(np.array([0.8, 0.8, 0.8]), np.array([1.0, -0.5, np.nan]))
+    assert comb.tolist() == [0.8, 0.0, 0.8]
