@@ -19,6 +19,8 @@ from typing import Any
 
 import torch
 
+from tracker.model.config import VARIANTS
+
 log = logging.getLogger(__name__)
 
 
@@ -207,7 +209,7 @@ def model_main(argv: list[str]) -> int:
     """Entry point of `followme bench model [--json]`."""
     parser = argparse.ArgumentParser(prog="followme bench model", description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
-    parser.add_argument("--variant", choices=("reference", "tiny"), default="reference")
+    parser.add_argument("--variant", choices=VARIANTS, default="reference")
     parser.add_argument("--checkpoint", help="weights to time (project .safetensors or official .pth)")
     parser.add_argument("--runs", type=int, default=30, help="timed calls per precision (>= 30 recommended)")
     parser.add_argument("--warmup", type=int, default=5)

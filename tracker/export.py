@@ -14,6 +14,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from tracker.model.config import VARIANTS
 from tracker.model.inference import build_twin
 from tracker.model.sgdvit import SGDViT, TemplateFeatures
 from tracker.types import TrackerError
@@ -103,7 +104,7 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--onnx", required=True, help="output path of the per-frame ONNX model")
     parser.add_argument("--checkpoint", help="project .safetensors or official .pth (default: the shipped "
                                              "weights if present, else random weights with a warning)")
-    parser.add_argument("--variant", choices=("reference", "tiny"), default="reference",
+    parser.add_argument("--variant", choices=VARIANTS, default="reference",
                         help="architecture preset when no checkpoint is given")
     parser.add_argument("--no-template", action="store_true", help="do not write OUT.template.onnx")
     args = parser.parse_args(argv)

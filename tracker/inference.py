@@ -140,9 +140,16 @@ class SGDViTTracker:
         device: str | torch.device = "cpu",
         precision: str = "bf16",
         model: nn.Module | None = None,
+        gumbel_seed: int | None = None,
         **hyperparams: float,
     ) -> None:
         self.config = SGDViTTrackerConfig.from_kwargs(**hyperparams)
+        # the authors' code samples the saliency mask's Gumbel noise at inference too; with a seed this tracker
+        # does the same (reseeded at every initialize, so a sequence's draws repeat), None = noise-free argmax
+        if gumbel_seed is not None and (isinstance(gumbel_seed, bool) or not isinstance(gumbel_seed, int)
+                                        or gumbel_seed < 0):
+            raise TrackerError(f"gumbel_seed={gumbel_seed!r} must be a non-negative integer or None")
+        self.gumbel_seed = gumbel_seed
         if precision not in ("bf16", "fp32"):
             raise TrackerError(f"precision={precision!r} is not allowed; choose 'bf16' or 'fp32'")
         self.device = _resolve_device(device)
@@ -174,6 +181,8 @@ class SGDViTTracker:
         self._frame_hw: tuple[int, int] | None = None
         self._frame_index = 0
         self.last_raw_score = math.nan
+        self._template_vec: np.ndarray | None = None
+        self._search_map: np.ndarray | None = None
 
     def _autocast(self) -> torch.autocast:
         return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.precision == "bf16")
@@ -211,8 +220,19 @@ class SGDViTTracker:
             .unsqueeze(0)
             .to(device=self.device, dtype=self.dtype)
         )
+        if hasattr(self.model, "set_inference_gumbel"):
+            self.model.set_inference_gumbel(self.gumbel_seed)
         with torch.inference_mode(), self._autocast():
             self._zf = self.model.template_features(z)
+            template_map = getattr(self._zf, "zf", None)
+        self._template_vec = None
+        backbone = getattr(self.model, "backbone", None)
+        if template_map is not None and hasattr(backbone, "FEATURE_OFFSET_PX"):
+            vec = template_map[0].float().cpu().numpy()
+            self._template_vec = vec.ravel() / max(float(np.linalg.norm(vec)), 1e-12)
+            self._template_cells = vec.shape[-1]
+            self._feature_offset_px = float(backbone.FEATURE_OFFSET_PX)
+            self._feature_stride_px = float(backbone.FEATURE_STRIDE_PX)
         self._frame_hw = frame.shape[:2]
         self._frame_index = 0
         self.last_raw_score = math.nan
@@ -235,11 +255,13 @@ class SGDViTTracker:
             frame, (self._center[0], self._center[1]), s_x, self.search_px, self._channel_mean, self._x_buf
         )
         self._x_tensor.copy_(torch.from_numpy(self._x_buf).permute(2, 0, 1).unsqueeze(0))
+        verify = self._template_vec is not None
         with torch.inference_mode(), self._autocast():
-            out = self.model.track_features(self._zf, self._x_tensor)
+            out = self.model.track_features(self._zf, self._x_tensor, return_search_features=verify)
             loc = out["loc"][0].float().cpu().numpy()
             cls1 = out["cls1"][0].float().cpu().numpy()
             cls2 = out["cls2"][0].float().cpu().numpy()
+            self._search_map = out["search_features"][0].numpy() if verify else None
         if not (np.isfinite(loc).all() and np.isfinite(cls1).all() and np.isfinite(cls2).all()):
             logger.warning("frame %d: non-finite network output; reporting a failed frame", self._frame_index)
             return TrackResult(
@@ -298,4 +320,26 @@ class SGDViTTracker:
             float(p_fg[best]) + 1.0 / (1.0 + math.exp(-float(np.clip(logit2[best], -60, 60))))
         )
         box = BoxXYWH(cx - new_w / 2.0, cy - new_h / 2.0, new_w, new_h)
-        return TrackResult(box, confidence, self._frame_index, timestamp_s)
+        verification = self._verification(pred_cx[best], pred_cy[best])
+        return TrackResult(box, confidence, self._frame_index, timestamp_s, verification=verification)
+
+    def _verification(self, dx_px: float, dy_px: float) -> float:
+        """Cosine similarity of the search features under the new box centre (a template-sized window) to the
+        first frame's template features: high on the selected target, low on a distractor or background."""
+        xf = self._search_map
+        if xf is None or self._template_vec is None:
+            return math.nan
+        k = self._template_cells
+        n = xf.shape[-1]
+        half = self.search_px // 2
+
+        def start(offset_px: float) -> int:
+            cell = (half + offset_px - self._feature_offset_px) / self._feature_stride_px
+            return int(np.clip(round(cell - (k - 1) / 2.0), 0, n - k))
+
+        c0, r0 = start(float(dx_px)), start(float(dy_px))
+        window = xf[:, r0:r0 + k, c0:c0 + k].ravel()
+        norm = float(np.linalg.norm(window))
+        if not math.isfinite(norm) or norm <= 1e-12:
+            return math.nan
+        return float(np.dot(window, self._template_vec) / norm)

@@ -4,6 +4,7 @@ Boxes are in pixels, top-left corner plus size, unless a name says otherwise.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -46,6 +47,8 @@ class TrackResult:
 
     `box` is None when the frame failed (e.g. the network produced a non-finite value); `ok` says so.
     `score` is the tracker's confidence (see each tracker's docs for its range).
+    `verification` is an independent check that the box still holds the selected target: the similarity of the
+    box's features to the initial template's, in [-1, 1]; NaN where the tracker has none.
     """
 
     box: BoxXYWH | None
@@ -54,6 +57,7 @@ class TrackResult:
     timestamp_s: float | None = None
     ok: bool = True
     reason: str = ""
+    verification: float = math.nan
 
 
 @runtime_checkable

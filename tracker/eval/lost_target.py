@@ -77,8 +77,13 @@ def _occlude(frame: np.ndarray, box: np.ndarray, grow: float = 1.3) -> np.ndarra
 
 
 def _occluded_scores(spec: TrackerSpec, seq: Sequence, from_index: int) -> np.ndarray:
+    return _occluded_signals(spec, seq, from_index)[0]
+
+
+def _occluded_signals(spec: TrackerSpec, seq: Sequence, from_index: int) -> tuple[np.ndarray, np.ndarray]:
+    """(scores, verifications) of the frames from `from_index` on, with the target hidden in them."""
     tracker = spec.build()
-    scores = []
+    scores, verifications = [], []
     for i, path in enumerate(seq.frames):
         frame = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if frame is None:
@@ -91,7 +96,83 @@ def _occluded_scores(spec: TrackerSpec, seq: Sequence, from_index: int) -> np.nd
         result = tracker.track(frame)
         if i >= from_index:
             scores.append(result.score)
-    return np.asarray(scores, float)
+            verifications.append(result.verification)
+    return np.asarray(scores, float), np.asarray(verifications, float)
+
+
+# -- can the signal tell on-target frames from lost ones? ---------------------------------------------------------
+ON_TARGET_IOU = 0.5  # a frame whose box has IoU >= this with the ground truth is on the target
+OFF_TARGET_IOU = 0.1  # below this (or with the target hidden) it is not; frames in between are left out
+
+
+def roc_auc(positive: np.ndarray, negative: np.ndarray) -> float:
+    """Area under the ROC curve (probability that a positive outscores a negative, ties half); NaN dropped."""
+    pos = np.asarray(positive, float)
+    neg = np.asarray(negative, float)
+    pos, neg = pos[np.isfinite(pos)], neg[np.isfinite(neg)]
+    if pos.size == 0 or neg.size == 0:
+        return float("nan")
+    values = np.concatenate([pos, neg])
+    order = np.argsort(values, kind="mergesort")
+    ranks = np.empty(values.size)
+    sorted_vals = values[order]
+    # average ranks over ties
+    i = 0
+    while i < values.size:
+        j = i
+        while j + 1 < values.size and sorted_vals[j + 1] == sorted_vals[i]:
+            j += 1
+        ranks[order[i:j + 1]] = 0.5 * (i + j) + 1.0
+        i = j + 1
+    u = ranks[: pos.size].sum() - pos.size * (pos.size + 1) / 2.0
+    return float(u / (pos.size * neg.size))
+
+
+def combined_signal(score: np.ndarray, verification: np.ndarray) -> np.ndarray:
+    """The tracker's score gated by the template check: score * clip(verification, 0, 1); the score alone where
+    the tracker has no verification."""
+    score = np.asarray(score, float)
+    verification = np.asarray(verification, float)
+    gate = np.where(np.isfinite(verification), np.clip(verification, 0.0, 1.0), 1.0)
+    return score * gate
+
+
+def signal_frames(spec: TrackerSpec, seq: Sequence, occlude_from: int = 10) -> dict[str, np.ndarray]:
+    """Per-frame signals with on/off-target labels from two runs: the correct init (labelled by IoU with the
+    ground truth) and the same init with the target hidden from frame `occlude_from` on (all off-target).
+
+    Returns {"score", "verification", "label"} where label is 1 (on), 0 (off) and -1 (left out)."""
+    good = run_sequence(spec.build(), seq)
+    ious = iou(seq.gt[1:], np.nan_to_num(good.boxes[1:], nan=-1e6))
+    gt_ok = np.all(np.isfinite(seq.gt[1:]), axis=1) & (seq.gt[1:, 2] > 0) & (seq.gt[1:, 3] > 0)
+    label = np.full(ious.shape, -1, int)
+    label[(ious >= ON_TARGET_IOU) & gt_ok] = 1
+    label[(ious < OFF_TARGET_IOU) & gt_ok] = 0
+    verif = good.verifications if good.verifications is not None else np.full(len(seq), np.nan)
+    hidden_s, hidden_v = _occluded_signals(spec, seq, occlude_from)
+    return {
+        "score": np.concatenate([good.scores[1:], hidden_s]),
+        "verification": np.concatenate([verif[1:], hidden_v]),
+        "label": np.concatenate([label, np.zeros(hidden_s.size, int)]),
+    }
+
+
+def loss_signal_table(specs: list[TrackerSpec], sequences: list[Sequence], occlude_from: int = 10) -> dict:
+    """ROC AUC of each signal (score, verification, combined) over the pooled frames of all sequences."""
+    table = {}
+    for spec in specs:
+        parts = [signal_frames(spec, seq, occlude_from) for seq in sequences]
+        score = np.concatenate([p["score"] for p in parts])
+        verif = np.concatenate([p["verification"] for p in parts])
+        label = np.concatenate([p["label"] for p in parts])
+        on, off = label == 1, label == 0
+        row = {"on_target_frames": int(on.sum()), "off_target_frames": int(off.sum())}
+        for name, values in (("score", score), ("verification", verif),
+                             ("combined", combined_signal(score, verif))):
+            auc = roc_auc(values[on], values[off])
+            row[f"roc_auc_{name}"] = None if not np.isfinite(auc) else round(auc, 4)
+        table[spec.display] = row
+    return table
 
 
 def analyse(spec: TrackerSpec, seq: Sequence, occlude_from: int = 10) -> dict:
@@ -134,6 +215,9 @@ def main(argv: list[str]) -> int:
     p.add_argument("--precision", default="bf16", choices=("bf16", "fp32"))
     p.add_argument("--nano-model", type=Path)
     p.add_argument("--json", type=Path, help="also write the table here")
+    p.add_argument("--roc", action="store_true",
+                   help="instead: ROC AUC of score / verification / combined for on-target (IoU >= 0.5) vs "
+                        "lost (IoU < 0.1, or target hidden) frames, pooled over the dataset")
     args = p.parse_args(argv)
     from tracker.bench_tracker import passive_omp_wait
 
@@ -150,10 +234,23 @@ def main(argv: list[str]) -> int:
         specs.append(TrackerSpec(name, kw))
     try:
         sequences = load_dataset(args.dataset)
-        table = {s.name: {seq.name: analyse(s, seq) for seq in sequences} for s in specs}
+        if args.roc:
+            roc = loss_signal_table(specs, list(sequences))
+        else:
+            table = {s.name: {seq.name: analyse(s, seq) for seq in sequences} for s in specs}
     except (DatasetError, TrackerError) as exc:
         print(f"lost_target: {exc}", file=sys.stderr)
         return 1
+    if args.roc:
+        if args.json:
+            args.json.write_text(json.dumps(roc, indent=2) + "\n")
+        print(f"{'tracker':<8} {'on':>6} {'off':>6} {'AUC score':>10} {'AUC verif':>10} {'AUC comb':>10}")
+        for tname, r in roc.items():
+            cells = [("-" if r[k] is None else f"{r[k]:.3f}") for k in
+                     ("roc_auc_score", "roc_auc_verification", "roc_auc_combined")]
+            print(f"{tname:<8} {r['on_target_frames']:>6} {r['off_target_frames']:>6} "
+                  f"{cells[0]:>10} {cells[1]:>10} {cells[2]:>10}")
+        return 0
     text = json.dumps(table, indent=2)
     if args.json:
         args.json.write_text(text + "\n")

@@ -53,6 +53,7 @@ class SequenceRun:
     scores: np.ndarray  # (N,); NaN on frame 0
     track_s: float  # total seconds in initialize + track calls (image decoding excluded)
     n_failed: int
+    verifications: np.ndarray | None = None  # (N,) TrackResult.verification; NaN where the tracker has none
 
     @property
     def fps(self) -> float:
@@ -64,6 +65,7 @@ def run_sequence(tracker: Tracker, seq: Sequence, on_frame: Callable[[], None] |
     n = len(seq)
     boxes = np.full((n, 4), np.nan)
     scores = np.full(n, np.nan)
+    verifications = np.full(n, np.nan)
     elapsed = 0.0
     n_failed = 0
     for i, path in enumerate(seq.frames):
@@ -83,13 +85,14 @@ def run_sequence(tracker: Tracker, seq: Sequence, on_frame: Callable[[], None] |
             boxes[0] = seq.gt[0]
         else:
             scores[i] = result.score
+            verifications[i] = result.verification
             if result.ok and result.box is not None:
                 boxes[i] = result.box.as_tuple()
             else:
                 n_failed += 1
         if on_frame is not None:
             on_frame()
-    return SequenceRun(seq.name, boxes, scores, elapsed, n_failed)
+    return SequenceRun(seq.name, boxes, scores, elapsed, n_failed, verifications)
 
 
 def write_boxes(path: Path, boxes: np.ndarray) -> None:
