@@ -34,6 +34,32 @@ log = logging.getLogger(__name__)
 AUTOPILOTS = ("px4", "ardupilot")
 BACKENDS = ("mavsdk", "pymavlink")
 DEFAULT_BACKEND = {"px4": "mavsdk", "ardupilot": "pymavlink"}
+PROGRESS_EVERY_S = 5.0  # while connecting: one line this often saying what is awaited
+TCP_REFUSED_RETRY_S = 10.0  # a refused TCP port is retried this long (an autopilot still starting), then fails
+
+
+class ConnectProgress:
+    """Progress lines while waiting for the vehicle: what is awaited, elapsed / allowed time, what to check."""
+
+    def __init__(self, what: str, timeout_s: float, check: str, clock: Callable[[], float] = time.monotonic,
+                 every_s: float = PROGRESS_EVERY_S) -> None:
+        self.what = what
+        self.timeout_s = timeout_s
+        self.check = check
+        self._clock = clock
+        self._every_s = every_s
+        self._start = clock()
+        self._next = self._start + every_s
+        self.lines = 0
+
+    def tick(self, detail: str = "") -> None:
+        now = self._clock()
+        if now < self._next:
+            return
+        self._next = now + self._every_s
+        self.lines += 1
+        log.warning("waiting for %s%s: %.0f s of %.0f s; %s", self.what, f" ({detail})" if detail else "",
+                    now - self._start, self.timeout_s, self.check)
 
 # ArduPilot streams nothing until asked; these are the messages the link reads, at the rates it asks for.
 DEFAULT_REQUEST_RATES_HZ: Mapping[str, float] = MappingProxyType(
@@ -648,11 +674,15 @@ class FlightLink:
     def wait_ready(self, timeout_s: float = 30.0) -> None:
         """Wait for heartbeat, position estimate and home; LinkTimeout names what is still missing."""
         deadline = self._clock() + timeout_s
+        progress = ConnectProgress(f"the vehicle ({self._backend.name}/{self._backend.autopilot}) to be ready",
+                                   timeout_s, "GPS fix, position estimate and home take a while after boot "
+                                   "(ArduPilot SITL about 35 s)", self._clock)
         while True:
             ready = self._backend.readiness()
             missing = [name for name, ok in ready.items() if not ok]
             if not missing:
                 return
+            progress.tick("missing " + ", ".join(missing))
             if self._clock() >= deadline:
                 raise LinkTimeout(
                     f"vehicle not ready after {timeout_s:.1f} s: still missing {', '.join(missing)}"

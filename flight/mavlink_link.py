@@ -16,6 +16,8 @@ from pymavlink import mavutil
 from flight.link import (
     MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
     MAV_MODE_FLAG_SAFETY_ARMED,
+    TCP_REFUSED_RETRY_S,
+    ConnectProgress,
     Endpoint,
     LinkConfig,
     StateAssembler,
@@ -114,18 +116,23 @@ class PymavlinkBackend:
         }
         if self._endpoint.kind == "serial":
             kwargs["baud"] = self._endpoint.baud
+        started = self._clock()
         if self._endpoint.kind == "tcpout":
-            kwargs["retries"] = max(1, int(timeout_s / 0.5))
+            kwargs["retries"] = 1  # one attempt per call: the refusal loop below reports progress
             kwargs["reconnect_delay"] = 0.5
-        try:
-            self._conn = mavutil.mavlink_connection(url, **kwargs)
-        except (OSError, ValueError) as exc:
-            raise LinkTimeout(
-                f"could not open {self._endpoint.mavsdk_url()} ({url} for pymavlink): {exc}"
-            ) from exc
+            self._conn = self._connect_tcp(url, kwargs, min(timeout_s, TCP_REFUSED_RETRY_S))
+        else:
+            try:
+                self._conn = mavutil.mavlink_connection(url, **kwargs)
+            except (OSError, ValueError) as exc:
+                raise LinkTimeout(
+                    f"could not open {self._endpoint.mavsdk_url()} ({url} for pymavlink): {exc}"
+                ) from exc
         self._reader = threading.Thread(target=self._read_loop, name="pymavlink-reader", daemon=True)
         self._reader.start()
-        deadline = self._clock() + timeout_s
+        deadline = started + timeout_s
+        progress = ConnectProgress(f"HEARTBEAT from the {self.autopilot} autopilot at {url}", timeout_s,
+                                   "check that the vehicle / SITL runs, link.url and link.autopilot", self._clock)
         while not self._heartbeat_seen.is_set():
             if self._wrong_autopilot:
                 raise ConfigError(
@@ -137,9 +144,32 @@ class PymavlinkBackend:
                     f"no HEARTBEAT from an autopilot at {url} within {timeout_s:.1f} s "
                     f"(is the vehicle running and the URL right? listening/sending as {self._endpoint.kind})"
                 )
+            progress.tick()
             self._send_gcs_heartbeat()
             self._heartbeat_seen.wait(0.1)
         self._request_streams()
+
+    def _connect_tcp(self, url: str, kwargs: dict[str, Any], window_s: float) -> Any:
+        """Connect to a TCP port, retrying a refusal (an autopilot still starting) for `window_s` with progress
+        lines; then a LinkTimeout saying nothing listens there."""
+        progress = ConnectProgress(f"{url} to accept the TCP connection", window_s,
+                                   "check that the autopilot / SITL runs and listens there (link.url)", self._clock)
+        deadline = self._clock() + window_s
+        while True:
+            try:
+                return mavutil.mavlink_connection(url, **kwargs)
+            except ConnectionRefusedError as exc:
+                if self._clock() >= deadline:
+                    raise LinkTimeout(
+                        f"connection refused at {url} for {window_s:.0f} s: nothing listens there; check that "
+                        "the autopilot / SITL runs and link.url"
+                    ) from exc
+                progress.tick(f"refused ({exc.strerror or exc})")
+                time.sleep(0.5)
+            except (OSError, ValueError) as exc:
+                raise LinkTimeout(
+                    f"could not open {self._endpoint.mavsdk_url()} ({url} for pymavlink): {exc}"
+                ) from exc
 
     def close(self) -> None:
         self._stop.set()

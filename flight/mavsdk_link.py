@@ -19,7 +19,15 @@ from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkDirectError, Mav
 from mavsdk.plugins.offboard import Offboard, OffboardError, OffboardResult, VelocityBodyYawspeed
 from mavsdk.plugins.telemetry import Telemetry, TelemetryError
 
-from flight.link import Endpoint, LinkConfig, StateAssembler, TelemetrySink, decode_mode
+from flight.link import (
+    PROGRESS_EVERY_S,
+    ConnectProgress,
+    Endpoint,
+    LinkConfig,
+    StateAssembler,
+    TelemetrySink,
+    decode_mode,
+)
 from flight.types import (
     CommandRejected,
     ConfigError,
@@ -117,7 +125,19 @@ class MavsdkBackend:
         result = self._mavsdk.add_any_connection(url)
         if result != mavsdk.ConnectionResult.SUCCESS:
             raise LinkTimeout(f"could not open {url} with MAVSDK: {result.name}")
-        system = self._mavsdk.first_autopilot(timeout_s)
+        # waited for in slices, so that a long wait says what it waits for
+        progress = ConnectProgress(f"HEARTBEAT from the {self.autopilot} autopilot at {url}", timeout_s,
+                                   "check that the vehicle / SITL runs and sends to this port (link.url)",
+                                   every_s=0.0)
+        deadline = time.monotonic() + timeout_s
+        system = None
+        while system is None:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                break
+            system = self._mavsdk.first_autopilot(min(remaining, PROGRESS_EVERY_S))
+            if system is None and time.monotonic() < deadline:
+                progress.tick()
         if system is None:
             raise LinkTimeout(
                 f"no HEARTBEAT from an autopilot at {url} within {timeout_s:.1f} s "
