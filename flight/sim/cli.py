@@ -18,6 +18,11 @@ from flight.types import ConfigError
 
 log = logging.getLogger(__name__)
 
+# Like PX4 SITL: the simulated PX4 binds its own ports and sends to the offboard / API port 14540 (where MAVSDK,
+# config/px4_sitl.yaml's udpin://0.0.0.0:14540, listens) and to QGroundControl's 14550.
+PX4_SITL_SEND_TO = ("udp:127.0.0.1:14540", "udp:127.0.0.1:14550")
+ARDUPILOT_SITL_LISTEN = ("tcp:127.0.0.1:5760",)  # like ArduPilot SITL: serial 0 on TCP 5760
+
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -35,8 +40,8 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         default=None,
         metavar="URL",
-        help="udp:127.0.0.1:PORT or tcp:127.0.0.1:PORT, repeatable (default: px4 udp:127.0.0.1:14540, "
-        "ardupilot tcp:127.0.0.1:5760)",
+        help="udp:127.0.0.1:PORT or tcp:127.0.0.1:PORT to listen on, repeatable (default, as the real SITL: "
+        "px4 sends to udp:127.0.0.1:14540 and :14550 from its own port; ardupilot listens on tcp:127.0.0.1:5760)",
     )
     parser.add_argument(
         "--gcs-out",
@@ -82,7 +87,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def config_from_args(args: argparse.Namespace) -> SimConfig:
-    listen = args.listen or (["udp:127.0.0.1:14540"] if args.autopilot == "px4" else ["tcp:127.0.0.1:5760"])
+    gcs_out = list(args.gcs_out)
+    if args.listen:
+        listen = list(args.listen)
+    elif args.autopilot == "px4":
+        listen = ["udp:127.0.0.1:0"]  # its own (ephemeral) port; the peers are the ones it sends to
+        gcs_out = list(PX4_SITL_SEND_TO) + [t for t in gcs_out if t not in PX4_SITL_SEND_TO]
+    else:
+        listen = list(ARDUPILOT_SITL_LISTEN)
     try:
         lat, lon, alt = (float(v) for v in args.home.split(","))
     except ValueError:
@@ -101,7 +113,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
     return SimConfig(
         autopilot=args.autopilot,
         listen=tuple(listen),
-        gcs_out=tuple(args.gcs_out),
+        gcs_out=tuple(gcs_out),
         speedup=args.speedup,
         boot_delay_s=args.boot_delay_s,
         ekf_gps_delay_s=args.ekf_gps_delay_s,
@@ -159,7 +171,8 @@ def main(argv: list[str]) -> int:
                 flush=True,
             )
         for host, port in sim.gcs_endpoints:
-            print(f"pushing telemetry to udp:{host}:{port}", flush=True)
+            print(f"sending to udp:{host}:{port} (MAVSDK / pymavlink: udpin://0.0.0.0:{port}; "
+                  "QGroundControl listens on 14550)", flush=True)
         for fault in config.faults:
             print(f"scheduled fault: {fault.describe()}", flush=True)
         started = time.monotonic()
