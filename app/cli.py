@@ -45,6 +45,20 @@ def _usage() -> str:
     return "\n".join(lines)
 
 
+# subcommand -> modules it needs beyond the base install, and the hint when one is missing
+EXTRAS: dict[str, tuple[tuple[str, ...], str]] = {
+    "export": (("onnx", "onnxruntime"), "pip install 'followme[onnx]' (from a checkout: pip install '.[onnx]')"),
+}
+
+
+def missing_extras(command: str) -> list[str]:
+    """The optional modules `command` needs that are not installed."""
+    import importlib.util
+
+    modules, _ = EXTRAS.get(command, ((), ""))
+    return [m for m in modules if importlib.util.find_spec(m) is None]
+
+
 def _run(table: dict[str, tuple[str, str, str]], name: str, argv: list[str]) -> int:
     module_name, func_name, _ = table[name]
     module = importlib.import_module(module_name)
@@ -68,6 +82,11 @@ def main(argv: list[str] | None = None) -> int:
         return _run(BENCHES, rest[0], rest[1:])
     if command not in COMMANDS:
         print(f"followme: unknown command {command!r}\n\n{_usage()}", file=sys.stderr)
+        return 2
+    missing = missing_extras(command)
+    if missing and not any(a in ("-h", "--help") for a in rest):
+        print(f"followme {command}: needs {', '.join(missing)}, which is not installed; install it with: "
+              f"{EXTRAS[command][1]}", file=sys.stderr)
         return 2
     return _run(COMMANDS, command, rest)
 

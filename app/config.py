@@ -449,37 +449,72 @@ def merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def config_dir() -> Path:
-    """The station files: the checkout's config/ folder, or the copy a plain `pip install .` puts in app/stations/."""
-    checkout = Path(__file__).resolve().parent.parent / "config"
-    if (checkout / "demo.yaml").is_file():
-        return checkout
+def packaged_config_dir() -> Path:
+    """The station files that travel with the package (a plain `pip install .` puts config/ in app/stations/)."""
     return Path(__file__).resolve().parent / "stations"
 
 
-def station_path(name_or_path: str) -> Path:
-    """A path as given, or config/<name>.yaml for a bare station name."""
+def config_dir() -> Path:
+    """The station files: the checkout's config/ folder, or the packaged copy."""
+    checkout = Path(__file__).resolve().parent.parent / "config"
+    if (checkout / "demo.yaml").is_file():
+        return checkout
+    return packaged_config_dir()
+
+
+def resolve_station(name_or_path: str) -> tuple[Path, str]:
+    """(path, where it was found) of a station file given as a path or a bare name.
+
+    A bare name is looked up in ./config/ of the working directory first (a local edit wins), then in the
+    checkout the package runs from, then in the packaged copy."""
     path = Path(name_or_path)
-    if path.exists() or path.suffix in (".yaml", ".yml"):
-        return path
-    return config_dir() / f"{name_or_path}.yaml"
+    if path.exists() or path.suffix in (".yaml", ".yml") or len(path.parts) > 1:
+        return path, "as given"
+    candidates = [(Path.cwd() / "config", "local config/"), (config_dir(), "checkout config/"),
+                  (packaged_config_dir(), "packaged copy")]
+    for folder, origin in candidates:
+        found = folder / f"{name_or_path}.yaml"
+        if found.is_file():
+            return found, origin
+    return candidates[0][0] / f"{name_or_path}.yaml", "not found"
+
+
+def station_path(name_or_path: str) -> Path:
+    """A path as given, or the station file of a bare name (see resolve_station)."""
+    return resolve_station(name_or_path)[0]
+
+
+def announce_station(command: str, name_or_path: str) -> Path:
+    """Resolve a station file and say on stderr which one this run uses."""
+    path, origin = resolve_station(name_or_path)
+    shown = path.resolve() if path.exists() else path
+    print(f"followme {command}: station file {shown} ({origin})", file=sys.stderr)
+    return path
 
 
 def check_main(argv: list[str]) -> int:
-    """`followme check-config FILE...`: validate station files; exit 1 listing every problem."""
+    """`followme check-config FILE...`: validate station files and run the pre-flight checks that need no
+    vehicle (link URL form, source file exists, the tracker and its weights load); exit 1 listing every problem."""
+    from app.preflight import vehicle_free_problems
+
     parser = argparse.ArgumentParser(prog="followme check-config", description=check_main.__doc__)
-    parser.add_argument("files", nargs="+", help="station YAML files (or bare names from config/)")
+    parser.add_argument("files", nargs="+", help="station YAML files (or bare names: ./config/NAME.yaml first)")
+    parser.add_argument("--no-tracker", action="store_true", help="do not load the tracker and its weights")
     args = parser.parse_args(argv)
     failed = 0
     for name in args.files:
-        path = station_path(name)
+        path, origin = resolve_station(name)
+        shown = f"{path.resolve() if path.exists() else path} ({origin})"
         try:
-            load(path)
+            config = load(path)
+            problems = vehicle_free_problems(config, load_tracker=not args.no_tracker)
         except StationConfigError as exc:
+            problems = exc.problems
+        if problems:
             failed += 1
-            print(f"{path}: INVALID", file=sys.stderr)
-            for problem in exc.problems:
+            print(f"{shown}: INVALID", file=sys.stderr)
+            for problem in problems:
                 print(f"  {problem}", file=sys.stderr)
             continue
-        print(f"{path}: OK")
+        print(f"{shown}: OK")
     return 1 if failed else 0

@@ -14,8 +14,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from app.config import StationConfig, StationConfigError, load, parse_box, station_path
-from app.ingest import IngestError
+from app.config import StationConfig, StationConfigError, announce_station, load, parse_box
 
 log = logging.getLogger(__name__)
 
@@ -55,17 +54,27 @@ def out_dir_for(config: StationConfig) -> Path:
 
 
 def fly(config: StationConfig, out_dir: Path, tracker: Any, *, stdin_operator: bool = True) -> dict:
-    """Connect, (take off when configured), follow until the video ends, the duration passes or the operator quits."""
+    """Connect, (take off when configured), follow until the video ends, the duration passes or the operator quits.
+
+    A vehicle that cannot be reached raises PreflightError(Exit.LINK) before anything is armed."""
     import flight
     from app.ingest import source_from_config
     from app.pipeline import Pipeline
+    from app.preflight import Exit, PreflightError
 
     link_cfg = config.link.link_config()
     source = source_from_config(config.source)  # a bad source is an error before anything connects
     log.info("connecting to %s (%s) at %s", config.link.autopilot, config.link.backend or "default", config.link.url)
-    with flight.connect(config.link.url, autopilot=config.link.autopilot, backend=config.link.backend,
-                        config=link_cfg) as link:
-        link.wait_ready(timeout_s=config.link.connect_timeout_s)
+    try:
+        link = flight.connect(config.link.url, autopilot=config.link.autopilot, backend=config.link.backend,
+                              config=link_cfg)
+    except (flight.LinkTimeout, flight.ConfigError) as exc:
+        raise PreflightError(Exit.LINK, f"{exc}") from None
+    with link:
+        try:
+            link.wait_ready(timeout_s=config.link.connect_timeout_s)
+        except flight.LinkTimeout as exc:
+            raise PreflightError(Exit.LINK, f"{exc}") from None
         pipe = Pipeline(config, link=link, source=None, tracker=tracker, out_dir=out_dir)  # type: ignore[arg-type]
         source.clock = pipe.clock
         pipe.source = source
@@ -93,55 +102,73 @@ def fly(config: StationConfig, out_dir: Path, tracker: Any, *, stdin_operator: b
                 gcs.stop()
 
 
+def cli_box(command: str, text: str | None) -> str | None:
+    """Validate --box on its own, so an error names the command line (not the station file it overrides)."""
+    from app.preflight import Exit, PreflightError
+
+    if text is None:
+        return None
+    try:
+        parse_box(text)
+    except ValueError as exc:
+        raise PreflightError(Exit.CONFIG, f"--box: {exc}") from None
+    return text
+
+
+def load_station(command: str, name: str, overrides: dict[str, Any]) -> tuple[StationConfig, Path]:
+    """Resolve (and announce) the station file, merge the command line on top, validate."""
+    from app.preflight import Exit, PreflightError
+
+    path = announce_station(command, name)
+    try:
+        return load(path, overrides), path
+    except StationConfigError as exc:
+        raise PreflightError(Exit.CONFIG, f"invalid configuration: {exc}".replace("\n", " ")) from None
+
+
 def main(argv: list[str]) -> int:
-    from app.demo import make_tracker_or_fallback, print_summary
+    from app.preflight import Exit, PreflightError, build_checked_tracker, run_guarded, run_preflight
+    from app.summary import print_summary
 
     parser = argparse.ArgumentParser(prog="followme fly", description=__doc__)
-    parser.add_argument("--config", required=True, help="station file, e.g. config/field_px4.yaml")
+    parser.add_argument("--config", required=True, help="station file, e.g. config/field_px4.yaml (or a bare name)")
     parser.add_argument("--url", help="override link.url")
     parser.add_argument("--source", help="override source.uri (file, folder, camera index, stream URL)")
     parser.add_argument("--box", help="target box X,Y,W,H (pixels) or X,Y,W,Hn (normalized)")
     parser.add_argument("--at", type=float, help="apply --box at this stream time (s)")
     parser.add_argument("--auto-follow", action="store_true", help="follow right after lock-on (no confirmation)")
+    parser.add_argument("--nano-model", help="NanoTrack model folder (tracker nano)")
     parser.add_argument("--out", help="output folder (default from recording.out_dir)")
     args = parser.parse_args(argv)
-    overrides: dict[str, Any] = {}
-    if args.url:
-        overrides.setdefault("link", {})["url"] = args.url
-    if args.source:
-        overrides.setdefault("source", {})["uri"] = args.source
-    if args.box:
-        overrides.setdefault("target", {})["box"] = args.box
-    if args.at is not None:
-        overrides.setdefault("target", {})["at_time_s"] = args.at
-    if args.auto_follow:
-        overrides.setdefault("target", {})["auto_follow"] = True
-    try:
-        config = load(station_path(args.config), overrides)
-        if config.target.box:
-            parse_box(config.target.box)
-        config.gcs_config()
-    except (StationConfigError, ValueError) as exc:
-        print(f"followme fly: invalid configuration, nothing connected:\n{exc}", file=sys.stderr)
-        return 2
-    if config.link.url == "sim":
-        print("followme fly: link.url 'sim' is the built-in simulator; use `followme demo` or `followme replay`",
-              file=sys.stderr)
-        return 2
-    out = Path(args.out) if args.out else out_dir_for(config)
-    tracker, name = make_tracker_or_fallback(config.tracker)
-    try:
+    out_holder: list[Path] = []
+
+    def body() -> int:
+        overrides: dict[str, Any] = {}
+        if args.url:
+            overrides.setdefault("link", {})["url"] = args.url
+        if args.source:
+            overrides.setdefault("source", {})["uri"] = args.source
+        if args.box:
+            overrides.setdefault("target", {})["box"] = cli_box("fly", args.box)
+        if args.at is not None:
+            overrides.setdefault("target", {})["at_time_s"] = args.at
+        if args.auto_follow:
+            overrides.setdefault("target", {})["auto_follow"] = True
+        if args.nano_model:
+            overrides.setdefault("tracker", {})["nano_model_dir"] = args.nano_model
+        config, path = load_station("fly", args.config, overrides)
+        try:
+            config.gcs_config()
+        except ValueError as exc:
+            raise PreflightError(Exit.CONFIG, f"gcs: {exc}".replace("\n", " ")) from None
+        run_preflight(config, allow_sim=False, box_origin="--box" if args.box else f"target.box in {path}",
+                      url_origin="--url" if args.url else f"link.url in {path}")
+        tracker = build_checked_tracker(config.tracker)
+        out = Path(args.out) if args.out else out_dir_for(config)
+        out_holder.append(out)
         summary = fly(config, out, tracker)
-    except IngestError as exc:
-        print(f"followme fly: video source: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("followme fly: interrupted; the safe stop ran", file=sys.stderr)
-        return 130
-    except Exception as exc:
-        log.exception("fly failed")
-        print(f"followme fly: failed: {type(exc).__name__}: {exc}", file=sys.stderr)
-        return 1
-    print_summary(summary, out)
-    print(f"  {'tracker':<26} {name}")
-    return 0
+        summary["tracker"] = config.tracker.name
+        print_summary(summary, out)
+        return int(Exit.OK)
+
+    return run_guarded("fly", body, lambda: out_holder[0] if out_holder else None)

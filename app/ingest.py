@@ -5,6 +5,7 @@ and counted; stalled streams are reported and reconnected with back-off; corrupt
 from __future__ import annotations
 
 import logging
+import re
 import threading
 import time
 from collections.abc import Callable
@@ -173,6 +174,42 @@ def classify(uri: str) -> str:
     )
 
 
+GROUNDTRUTH_NAMES = ("groundtruth_rect.txt", "groundtruth.txt")
+
+
+def first_images(folder: str | Path, limit: int | None = None) -> list[Path]:
+    """The image files of a folder in name order (at most `limit`)."""
+    files = sorted(p for p in Path(folder).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    return files if limit is None else files[:limit]
+
+
+def resolve_sequence(uri: str) -> tuple[Path, Path | None]:
+    """An image folder and its ground-truth file: a sequence folder (img/ + groundtruth_rect.txt, the UAV123 /
+    DTB70 / OTB layout) resolves to its img/ folder; an img/ folder finds the ground truth beside it."""
+    folder = Path(uri)
+    if not first_images(folder, 1) and (folder / "img").is_dir():
+        folder = folder / "img"
+    for place in (folder, folder.parent):
+        for name in GROUNDTRUTH_NAMES:
+            if (place / name).is_file():
+                return folder, place / name
+    return folder, None
+
+
+def read_groundtruth(path: str | Path) -> list[list[float] | None]:
+    """One X,Y,W,H box per line (comma, tab or space separated); None where the target is absent (NaN, 0 size)."""
+    boxes: list[list[float] | None] = []
+    for line in Path(path).read_text(encoding="utf-8", errors="replace").splitlines():
+        parts = [p for p in re.split(r"[,\s]+", line.strip()) if p]
+        try:
+            values = [float(p) for p in parts[:4]]
+        except ValueError:
+            values = []
+        ok = len(values) == 4 and all(np.isfinite(values)) and values[2] > 0 and values[3] > 0
+        boxes.append(values if ok else None)
+    return boxes
+
+
 def _valid_image(image: object) -> bool:
     return (
         isinstance(image, np.ndarray)
@@ -203,8 +240,10 @@ class VideoSource:
         max_reconnects: int = 1000,
         clock: Callable[[], float] = time.monotonic,
         start_time_s: float = 0.0,
+        truth_boxes: list[list[float] | None] | None = None,
     ) -> None:
         self.uri = uri
+        self.truth_boxes = truth_boxes  # per-frame ground truth (sequence folders), recorded with each frame
         self.kind = classify(uri)
         if self.kind == "gstreamer" and not gstreamer_available():
             raise IngestError(f"source {uri!r} is a GStreamer pipeline but this OpenCV build has no GStreamer")
@@ -225,7 +264,7 @@ class VideoSource:
         self._files: list[Path] = []
         self.last_frame_time_s: float | None = None
         if self.kind == "folder":
-            self._files = sorted(p for p in Path(uri).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+            self._files = first_images(resolve_sequence(uri)[0])
             if not self._files:
                 raise IngestError(f"source {uri!r}: the folder holds no images ({', '.join(IMAGE_SUFFIXES)})")
         elif self.kind == "file" and not Path(uri).is_file():
@@ -266,7 +305,10 @@ class VideoSource:
             delay = wall_start + (stream_time_s - self.start_time_s) - time.monotonic()
             if delay > 0 and self._stop.wait(delay):
                 return False
-        frame = Frame(image, index, self.clock(), stream_time_s)
+        truth = None
+        if self.truth_boxes is not None:
+            truth = {"box": self.truth_boxes[index] if index < len(self.truth_boxes) else None}
+        frame = Frame(image, index, self.clock(), stream_time_s, truth)
         self._stats.frames_read += 1
         self.last_frame_time_s = frame.capture_time_s
         while not self._stop.is_set():
@@ -395,6 +437,9 @@ __all__ = [
     "IngestStats",
     "VideoSource",
     "classify",
+    "first_images",
     "gstreamer_available",
+    "read_groundtruth",
+    "resolve_sequence",
     "source_from_config",
 ]

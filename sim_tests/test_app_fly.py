@@ -11,6 +11,7 @@ import pytest
 from app.config import config_dir, load
 from app.fly import fly, main
 from app.pipeline import build_tracker
+from app.preflight import Exit
 from app.recording import read_log
 from flight.sim.autopilot import SimAutopilot, SimConfig
 
@@ -42,10 +43,12 @@ def test_fly_bad_url_and_unreachable_vehicle(tmp_path: Path, capsys) -> None:
     imgs = tmp_path / "imgs"
     imgs.mkdir()
     cv2.imwrite(str(imgs / "0001.jpg"), np.zeros((64, 64, 3), np.uint8))
+    # a URL no backend can use is a configuration error, before anything connects
     assert main(["--config", str(cfg), "--url", "carrier-pigeon://x", "--source", str(imgs),
-                 "--out", str(tmp_path / "o")]) == 1
+                 "--out", str(tmp_path / "o")]) == Exit.CONFIG
     assert "carrier-pigeon" in capsys.readouterr().err
-    assert main(["--config", str(tmp_path / "missing.yaml")]) == 2
+    assert main(["--config", str(tmp_path / "missing.yaml")]) == Exit.CONFIG
     # a source that cannot be opened is reported before anything connects
-    assert main(["--config", str(cfg), "--source", str(tmp_path / "nothing.mp4"), "--out", str(tmp_path / "o2")]) == 2
+    assert main(["--config", str(cfg), "--source", str(tmp_path / "nothing.mp4"),
+                 "--out", str(tmp_path / "o2")]) == Exit.SOURCE
     assert "no such file" in capsys.readouterr().err

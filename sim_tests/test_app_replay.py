@@ -85,4 +85,4 @@ def test_replay_cli_rejects_bad_box(tmp_path: Path, capsys) -> None:
     from app.replay import main
 
     assert main([str(tmp_path), "--box", "1,2,3", "--out", str(tmp_path / "o")]) == 2
-    assert "target.box" in capsys.readouterr().err
+    assert "--box" in capsys.readouterr().err  # the command line, not the station file it overrides
