@@ -28,6 +28,7 @@ from app.ingest import Frame, FrameSource
 from app.operator import OperatorStatus
 from app.recording import FlightLog, VideoRecorder, annotate, plot_log, read_log
 from app.state import AppState, StateMachine, Transition
+from app.stopping import StopSignal, deferred_signals, stop_under_way
 from app.summary import summarize
 from flight.types import (
     ZERO_CMD,
@@ -171,6 +172,7 @@ class Pipeline:
         self._takeover_handled = False
         self._desired_range_m: float | None = None
         self._error: BaseException | None = None
+        self.end_reason = ""  # why the run ended (source ended, mission time, operator quit, signal, error)
         self.frames_processed = 0
         self.frames_skipped_stale = 0  # newest frames passed over for a fresher one (source.max_frame_age_ms)
         self._frame_interval_s: float | None = None  # stream frame interval, mission seconds (estimated)
@@ -294,6 +296,7 @@ class Pipeline:
             self._leave(S.HOLDING, "target cleared")
             self._locked = False
             self._obs = None
+            self._latest_result = None  # the panel shows no box and no score of the old target
             self._pending_select = None
             if self.sm.state not in (S.DISCONNECTED, S.AWAITING_TARGET, S.DISENGAGED):
                 self.sm.to(S.AWAITING_TARGET, "target cleared")
@@ -303,6 +306,7 @@ class Pipeline:
             log.warning("operator abort: safe stop")
             try:
                 self.link.send(ZERO_CMD)
+                self._last_cmd = ZERO_CMD
                 self.link.stop_follow()
             except FlightLinkError as exc:
                 log.error("abort: %s", exc)
@@ -360,6 +364,15 @@ class Pipeline:
                 self.flog.write({"type": "event", "t_s": self.clock(), "event": f"{action}_failed", "error": str(exc)})
             if state in (S.FOLLOWING, S.LOST) or (state == S.TRACKING and new_state != S.TRACKING):
                 self.sm.to(new_state, reason)
+
+    def command_in_force(self) -> dict[str, float] | None:
+        """The command the vehicle is flying now: the last one sent while following; None when nothing is
+        commanded (not following, HOLDING, DISENGAGED, after abort or link loss)."""
+        if self.sm.state not in (S.FOLLOWING, S.LOST) or not self.link.following:
+            return None
+        cmd = self._last_cmd
+        return {"forward_m_s": cmd.forward_m_s, "right_m_s": cmd.right_m_s, "down_m_s": cmd.down_m_s,
+                "yawspeed_deg_s": cmd.yawspeed_deg_s}
 
     def _fps(self) -> float:
         times = self._fps_times[-30:]
@@ -601,9 +614,7 @@ class Pipeline:
             score = float(self._latest_result.score)
         if result is not None and result.box is None:
             box = None
-        cmd = self._last_cmd
-        command = {"forward_m_s": cmd.forward_m_s, "right_m_s": cmd.right_m_s, "down_m_s": cmd.down_m_s,
-                   "yawspeed_deg_s": cmd.yawspeed_deg_s}
+        command = self.command_in_force()
         st = self.link.state()
         record: dict[str, Any] = {
             "type": "frame",
@@ -709,6 +720,7 @@ class Pipeline:
                 if frame is None:
                     if self.source.mailbox.closed:
                         log.info("video source ended")
+                        self.end_reason = self.end_reason or "video source ended"
                         break
                     if self.config.control.schedule == "per_frame":
                         self.control_tick()  # no frames: stall handling still runs
@@ -718,6 +730,7 @@ class Pipeline:
                 t0 = self.follow_started_mission_s
                 if duration_s is not None and t0 is not None and self.clock() - t0 >= duration_s:
                     log.info("mission time %.1f s reached", duration_s)
+                    self.end_reason = self.end_reason or f"mission time {duration_s:g} s reached"
                     break
             if self._error is not None:
                 if isinstance(self._error, (FlightLinkError, ValueError)):
@@ -730,24 +743,36 @@ class Pipeline:
             if end_action is not None:
                 self.end_action(end_action)
         except BaseException as exc:
-            self._error = self._error or exc
-            log.error("run ended by %s: %s; safe stop", type(exc).__name__, exc)
-            self.flog.write({"type": "event", "t_s": self.clock(), "event": "error",
-                             "error": f"{type(exc).__name__}: {exc}"})
-            self._safe_stop(f"error: {type(exc).__name__}: {exc}")
+            # one safe stop for every way of ending: signals, Ctrl-C, exceptions (a second signal is deferred)
+            with deferred_signals():
+                if isinstance(exc, (StopSignal, KeyboardInterrupt)):
+                    name = exc.name if isinstance(exc, StopSignal) else "SIGINT"
+                    self.end_reason = f"signal {name}"
+                    log.warning("%s received: safe stop", name)
+                    self.flog.write({"type": "event", "t_s": self.clock(), "event": "signal", "signal": name})
+                    self._safe_stop(f"{name}: safe stop")
+                else:
+                    stop_under_way()
+                    self._error = self._error or exc
+                    self.end_reason = f"error: {type(exc).__name__}: {exc}"
+                    log.error("run ended by %s: %s; safe stop", type(exc).__name__, exc)
+                    self.flog.write({"type": "event", "t_s": self.clock(), "event": "error",
+                                     "error": f"{type(exc).__name__}: {exc}"})
+                    self._safe_stop(f"error: {type(exc).__name__}: {exc}")
             raise
         finally:
-            self._stop.set()
-            self._new_obs.set()
-            if self._control_thread is not None:
-                self._control_thread.join(timeout=5.0)
-            if self.source is not None:
-                self.source.stop()
-            try:
-                self._flush_pending(final=True)
-                self.finish(started_wall)
-            except Exception:
-                log.exception("writing the run's records failed")
+            with deferred_signals():
+                self._stop.set()
+                self._new_obs.set()
+                if self._control_thread is not None:
+                    self._control_thread.join(timeout=5.0)
+                if self.source is not None:
+                    self.source.stop()
+                try:
+                    self._flush_pending(final=True)
+                    self.finish(started_wall)
+                except Exception:
+                    log.exception("writing the run's records failed")
         return self.summary
 
     def _safe_stop(self, reason: str) -> None:
@@ -796,6 +821,7 @@ class Pipeline:
             "follow_wall_s": (None if self.follow_started_wall_s is None
                               else time.monotonic() - self.follow_started_wall_s),
             "max_abs_command": self.max_abs_cmd,
+            "reason": self.end_reason or "stopped",
             "error": None if self._error is None else f"{type(self._error).__name__}: {self._error}",
         }
         if self.extra_summary is not None:
@@ -822,7 +848,8 @@ class Pipeline:
         path.write_text(json.dumps(self.summary, indent=2, default=str), encoding="utf-8")
         return path
 
-    def stop(self) -> None:
+    def stop(self, reason: str = "operator quit") -> None:
+        self.end_reason = self.end_reason or reason
         self._stop.set()
 
 

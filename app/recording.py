@@ -1,5 +1,8 @@
 """Recording of a run: the JSONL flight log (one record per frame and per state change), the annotated video,
 the resolved config, and PNG plots drawn from the log at the end (also by `followme report LOG`).
+
+Both survive a killed process: the log is flushed per record and the video is a fragmented MP4 written to
+the OS frame by frame, so either plays / reads up to its last written frame even after SIGKILL.
 """
 from __future__ import annotations
 
@@ -71,18 +74,32 @@ class FlightLog:
 
 
 def read_log(path: str | Path) -> list[dict]:
-    """All records of a JSONL flight log (a truncated last line is ignored)."""
+    """All records of a JSONL flight log (a truncated last line, or any line that is no JSON record, is
+    skipped with one warning; a file that is no log at all therefore gives no records)."""
     records = []
-    with Path(path).open(encoding="utf-8") as f:
+    broken = 0
+    with Path(path).open(encoding="utf-8", errors="replace") as f:
         for line in f:
             line = line.strip()
             if not line:
                 continue
             try:
-                records.append(json.loads(line))
+                record = json.loads(line)
             except json.JSONDecodeError:
-                log.warning("skipping a broken log line in %s", path)
+                broken += 1
+                continue
+            if isinstance(record, dict):
+                records.append(record)
+            else:
+                broken += 1
+    if broken:
+        log.warning("skipped %d line(s) of %s that are no JSON log record", broken, path)
     return records
+
+
+TRACKER_LABEL = "tracker"
+TRUTH_LABEL = "ground truth"
+TRUTH_COLOR_BGR = (255, 255, 255)
 
 
 def annotate(image_bgr: np.ndarray, *, box: Iterable[float] | None, score: float | None, state: str,
@@ -92,15 +109,22 @@ def annotate(image_bgr: np.ndarray, *, box: Iterable[float] | None, score: float
     img = image_bgr.copy()
     h, w = img.shape[:2]
     color = STATE_COLORS_BGR.get(state, (255, 255, 255))
+    font = cv2.FONT_HERSHEY_SIMPLEX
     if truth_box is not None:
         x, y, bw, bh = (round(v) for v in truth_box)
-        cv2.rectangle(img, (x, y), (x + bw, y + bh), (255, 255, 255), 1, cv2.LINE_AA)
+        cv2.rectangle(img, (x, y), (x + bw, y + bh), TRUTH_COLOR_BGR, 1, cv2.LINE_AA)
+        cv2.putText(img, TRUTH_LABEL, (x, min(h - 26, y + bh + 12)), font, 0.4, TRUTH_COLOR_BGR, 1, cv2.LINE_AA)
     if box is not None:
         x, y, bw, bh = (round(v) for v in box)
         cv2.rectangle(img, (x, y), (x + bw, y + bh), color, 2, cv2.LINE_AA)
-        if score is not None:
-            cv2.putText(img, f"{score:.2f}", (x, max(12, y - 4)), cv2.FONT_HERSHEY_SIMPLEX, 0.45, color, 1,
-                        cv2.LINE_AA)
+        label = TRACKER_LABEL if score is None else f"{TRACKER_LABEL} {score:.2f}"
+        cv2.putText(img, label, (x, max(12, y - 4)), font, 0.45, color, 1, cv2.LINE_AA)
+    # legend: which box is which, so the video reads without the code
+    legend = [(TRACKER_LABEL + " box (thick, state colour)", color)]
+    if truth_box is not None:
+        legend.append((TRUTH_LABEL + " (thin white)", TRUTH_COLOR_BGR))
+    for i, (text, c) in enumerate(legend):
+        cv2.putText(img, text, (6, 14 + 14 * i), font, 0.4, c, 1, cv2.LINE_AA)
     cx, cy = w // 2, h // 2
     cv2.drawMarker(img, (cx, cy), (255, 255, 255), cv2.MARKER_CROSS, 16, 1)
     # command arrows: forward/right as a vector from the centre, yaw rate as an arc arrow at the top
@@ -113,7 +137,7 @@ def annotate(image_bgr: np.ndarray, *, box: Iterable[float] | None, score: float
         if abs(fwd) + abs(right) > 1e-3:
             cv2.arrowedLine(img, (cx, cy), tip, (0, 255, 255), 2, cv2.LINE_AA, tipLength=0.25)
         if abs(yaw) > 1e-3:
-            y0 = 28
+            y0 = 44
             end = int(cx + max(-1.0, min(1.0, yaw / 60.0)) * w * 0.25)
             cv2.arrowedLine(img, (cx, y0), (end, y0), (255, 255, 0), 2, cv2.LINE_AA, tipLength=0.2)
     cv2.rectangle(img, (0, h - 22), (w, h), (0, 0, 0), -1)
@@ -134,36 +158,68 @@ def annotate(image_bgr: np.ndarray, *, box: Iterable[float] | None, score: float
 
 
 class VideoRecorder:
-    """Annotated-video writer (mp4v in .mp4; falls back to MJPG .avi when the codec is not available)."""
+    """Annotated-video writer: a fragmented MP4 (MPEG-4 part 2, one fragment per frame, flushed to the OS as
+    written) through PyAV, so the file plays up to its last written frame even when the process is killed."""
+
+    CODEC = "mpeg4"
+    BIT_RATE = 2_000_000
 
     def __init__(self, path: Path, fps: float) -> None:
         self.path = Path(path)
         self.fps = fps
-        self._writer: cv2.VideoWriter | None = None
+        self._container: Any = None
+        self._stream: Any = None
         self.frames = 0
         self._size: tuple[int, int] | None = None
 
+    def _open(self, w: int, h: int) -> None:
+        from fractions import Fraction
+
+        import av
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        options = {"movflags": "frag_keyframe+empty_moov+default_base_moof+frag_every_frame",
+                   "flush_packets": "1"}
+        try:
+            container = av.open(str(self.path), "w", format="mp4", options=options)
+        except (OSError, av.FFmpegError) as exc:
+            raise OSError(f"cannot open a video writer at {self.path}: {exc}") from exc
+        rate = Fraction(self.fps).limit_denominator(1001)
+        stream = container.add_stream(self.CODEC, rate=rate)
+        stream.width, stream.height = w - w % 2, h - h % 2  # yuv420p needs even sizes
+        stream.pix_fmt = "yuv420p"
+        stream.bit_rate = self.BIT_RATE
+        stream.codec_context.gop_size = max(1, round(self.fps))
+        stream.codec_context.max_b_frames = 0  # every frame leaves the encoder at once
+        self._container, self._stream, self._size = container, stream, (w, h)
+
     def write(self, image_bgr: np.ndarray) -> None:
+        import av
+
         h, w = image_bgr.shape[:2]
-        if self._writer is None:
-            self._size = (w, h)
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, (w, h))
-            if not writer.isOpened():
-                self.path = self.path.with_suffix(".avi")
-                writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*"MJPG"), self.fps, (w, h))
-            if not writer.isOpened():
-                raise OSError(f"cannot open a video writer at {self.path}")
-            self._writer = writer
+        if self._container is None:
+            self._open(w, h)
+        assert self._size is not None
         if (w, h) != self._size:
             image_bgr = cv2.resize(image_bgr, self._size)
-        self._writer.write(image_bgr)
+        sw, sh = self._stream.width, self._stream.height
+        if (sw, sh) != self._size:
+            image_bgr = image_bgr[:sh, :sw]
+        frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(image_bgr), format="bgr24")
+        for packet in self._stream.encode(frame):
+            self._container.mux(packet)
         self.frames += 1
 
     def close(self) -> None:
-        if self._writer is not None:
-            self._writer.release()
-            self._writer = None
+        """Flush the encoder and finish the file (idempotent)."""
+        if self._container is None:
+            return
+        container, self._container = self._container, None
+        try:
+            for packet in self._stream.encode(None):
+                container.mux(packet)
+        finally:
+            container.close()
 
 
 # --- plots --------------------------------------------------------------------------------------------------
@@ -200,45 +256,39 @@ def plot_log(records: list[dict], out_dir: str | Path) -> list[Path]:
     ax.axhspan(-0.15, 0.15, color="g", alpha=0.08, label="within 15 %")
     ax.set_xlabel("time (s)")
     ax.set_ylabel("offset (fraction of image)")
-    ax.legend(loc="upper right", fontsize=7)
+    _legend(ax)
     ax.set_title("target offset from image centre")
-    fig.tight_layout()
-    paths.append(out / "offset.png")
-    fig.savefig(paths[-1], dpi=90)
-    plt.close(fig)
+    _save(fig, out / "offset.png", paths)
 
-    # 2. range (truth when the world knows it) and box height
+    # 2. range (truth when the world knows it) against the desired follow distance, and box height
     fig, ax = plt.subplots(figsize=(9, 3.5))
     rng = col("truth_range_m")
+    desired = col("desired_range_m")
     if np.isfinite(rng).any():
         ax.plot(t, rng, label="range to target (truth, m)")
-        ax.set_ylabel("range (m)")
+    if np.isfinite(desired).any():
+        ax.plot(t, desired, "--", color="tab:green", label="desired follow distance (m)")
+    ax.set_ylabel("range (m)")
     ax2 = ax.twinx()
-    ax2.plot(t, col("box_h_norm"), color="tab:orange", lw=0.8, label="box height (fraction)")
-    ax2.set_ylabel("box height")
+    ax2.plot(t, col("box_h_norm"), color="tab:orange", lw=0.8, label="box height (fraction of image)")
+    ax2.set_ylabel("box height (fraction)")
     ax.set_xlabel("time (s)")
-    ax.set_title("range and box size")
-    fig.legend(loc="upper right", fontsize=7)
-    fig.tight_layout()
-    paths.append(out / "range.png")
-    fig.savefig(paths[-1], dpi=90)
-    plt.close(fig)
+    ax.set_title("range to target and box size")
+    _legend(ax, extra=ax2)
+    _save(fig, out / "range.png", paths)
 
     # 3. commands
     fig, axes = plt.subplots(2, 1, figsize=(9, 5), sharex=True)
     for key in ("forward_m_s", "right_m_s", "down_m_s"):
         axes[0].plot(t, col("command", key), label=key)
     axes[0].set_ylabel("m/s")
-    axes[0].legend(loc="upper right", fontsize=7)
+    _legend(axes[0])
     axes[1].plot(t, col("command", "yawspeed_deg_s"), color="tab:purple", label="yawspeed_deg_s")
     axes[1].set_ylabel("deg/s")
     axes[1].set_xlabel("time (s)")
-    axes[1].legend(loc="upper right", fontsize=7)
-    axes[0].set_title("velocity setpoints")
-    fig.tight_layout()
-    paths.append(out / "commands.png")
-    fig.savefig(paths[-1], dpi=90)
-    plt.close(fig)
+    _legend(axes[1])
+    axes[0].set_title("velocity setpoints in force (gaps: nothing commanded)")
+    _save(fig, out / "commands.png", paths)
 
     # 4. state timeline
     fig, ax = plt.subplots(figsize=(9, 2.8))
@@ -256,11 +306,28 @@ def plot_log(records: list[dict], out_dir: str | Path) -> list[Path]:
     ax.set_yticklabels(STATE_ORDER, fontsize=7)
     ax.set_xlabel("time (s)")
     ax.set_title("state timeline")
-    fig.tight_layout()
-    paths.append(out / "states.png")
-    fig.savefig(paths[-1], dpi=90)
-    plt.close(fig)
+    _save(fig, out / "states.png", paths)
     return paths
+
+
+def _legend(ax: Any, extra: Any = None) -> None:
+    """One legend beside the axes (never over the data, never cut off: the figure is saved tight)."""
+    handles, labels = ax.get_legend_handles_labels()
+    if extra is not None:
+        more_h, more_l = extra.get_legend_handles_labels()
+        handles, labels = handles + more_h, labels + more_l
+    if handles:
+        ax.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.08 if extra is not None else 1.01, 1.0),
+                  borderaxespad=0.0, fontsize=7)
+
+
+def _save(fig: Any, path: Path, paths: list[Path]) -> None:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=90, bbox_inches="tight")
+    plt.close(fig)
+    paths.append(path)
 
 
 __all__ = ["FlightLog", "VideoRecorder", "annotate", "plot_log", "read_log"]

@@ -1,4 +1,5 @@
-"""`followme report LOG [--out DIR]`: redraw the plots of a flight log and print its summary figures."""
+"""`followme report LOG [--out DIR]`: redraw the plots of a flight log and print its summary figures (the same
+rounded table `followme demo` prints)."""
 from __future__ import annotations
 
 import argparse
@@ -6,8 +7,9 @@ import json
 import sys
 from pathlib import Path
 
+from app.preflight import Exit
 from app.recording import plot_log, read_log
-from app.summary import summarize
+from app.summary import summarize, summary_table
 
 
 def main(argv: list[str]) -> int:
@@ -20,20 +22,23 @@ def main(argv: list[str]) -> int:
     if path.is_dir():
         path = path / "log.jsonl"
     if not path.is_file():
-        print(f"followme report: no log at {path}", file=sys.stderr)
-        return 2
-    records = read_log(path)
-    if not records:
-        print(f"followme report: {path} holds no records", file=sys.stderr)
-        return 2
+        print(f"followme report: no log at {path}; allowed: a run folder or its log.jsonl", file=sys.stderr)
+        return int(Exit.CONFIG)
+    try:
+        records = read_log(path)
+    except OSError as exc:
+        print(f"followme report: cannot read {path}: {exc}", file=sys.stderr)
+        return int(Exit.CONFIG)
+    if not any(r.get("type") in ("frame", "state", "end") for r in records):
+        print(f"followme report: {path} is not a flight log (no frame / state / end records); allowed: the "
+              "log.jsonl a run writes (one JSON record per line) or the run folder holding it", file=sys.stderr)
+        return int(Exit.CONFIG)
     out = Path(args.out) if args.out else path.parent
-    pngs = plot_log(records, out)
     summary = summarize(records)
+    summary["plots"] = [str(p) for p in plot_log(records, out)]
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
-        for key, value in summary.items():
-            print(f"{key:>28}: {value}")
-        for p in pngs:
-            print(f"{'plot':>28}: {p}")
-    return 0
+        print(f"followme report: {path}")
+        print("\n".join(summary_table(summary)))
+    return int(Exit.OK)

@@ -104,9 +104,42 @@ def summarize(records: list[dict]) -> dict[str, Any]:
         "wall_s": end.get("wall_s"),
         "follow_wall_s": duration,
         "final_state": end.get("final_state"),
+        "end_reason": end.get("reason"),
+        "error": end.get("error"),
         "transitions": sum(1 for r in records if r.get("type") == "state"),
     }
     return summary
 
 
-__all__ = ["iou_xywh", "success_auc", "summarize"]
+# the table `demo`, `replay`, `fly` and `report` print (same keys, same rounding)
+SUMMARY_KEYS = ("frames", "success_auc", "center_within_15pct_frac", "range_err_frac", "setpoint_hz",
+                "latency_ms_median")
+TABLE_KEYS = SUMMARY_KEYS + ("latency_ms_p95", "frames_dropped", "tracker_ms_median", "sim_speedup",
+                             "wall_s", "final_state", "end_reason", "error", "landed", "tracker")
+
+
+def summary_table(summary: dict[str, Any]) -> list[str]:
+    """The summary as aligned `key value` lines, floats to 3 decimals; absent keys are left out."""
+    lines = []
+    for key in TABLE_KEYS:
+        if key in summary and (summary[key] is not None or key in SUMMARY_KEYS):
+            value = summary[key]
+            if isinstance(value, float):
+                value = f"{value:.3f}"
+            lines.append(f"  {key:<26} {value}")
+    for key in ("log", "video"):
+        if summary.get(key):
+            lines.append(f"  {key:<26} {summary[key]}")
+    for p in summary.get("plots", []) or []:
+        lines.append(f"  {'plot':<26} {p}")
+    return lines
+
+
+def print_summary(summary: dict[str, Any], out: Any) -> None:
+    """Print the run's table (stdout): the run folder, the figures, the files written."""
+    print(f"followme run: {out}")
+    print("\n".join(summary_table(summary)))
+    print(f"  {'summary':<26} {out}/summary.json")
+
+
+__all__ = ["SUMMARY_KEYS", "TABLE_KEYS", "iou_xywh", "print_summary", "success_auc", "summarize", "summary_table"]
