@@ -123,6 +123,7 @@ def annotate(image_bgr: np.ndarray, *, box: Iterable[float] | None, score: float
     legend = [(TRACKER_LABEL + " box (thick, state colour)", color)]
     if truth_box is not None:
         legend.append((TRUTH_LABEL + " (thin white)", TRUTH_COLOR_BGR))
+    cv2.rectangle(img, (0, 0), (230, 6 + 14 * len(legend)), (0, 0, 0), -1)  # readable on any background
     for i, (text, c) in enumerate(legend):
         cv2.putText(img, text, (6, 14 + 14 * i), font, 0.4, c, 1, cv2.LINE_AA)
     cx, cy = w // 2, h // 2
@@ -317,7 +318,7 @@ def _legend(ax: Any, extra: Any = None) -> None:
         more_h, more_l = extra.get_legend_handles_labels()
         handles, labels = handles + more_h, labels + more_l
     if handles:
-        ax.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.08 if extra is not None else 1.01, 1.0),
+        ax.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.16 if extra is not None else 1.01, 1.0),
                   borderaxespad=0.0, fontsize=7)
 
 

@@ -180,9 +180,10 @@ def test_plots_show_desired_distance_and_keep_legends_inside(tmp_path: Path, mon
             box = leg.get_window_extent(renderer).transformed(self.dpi_scale_trans.inverted())
             inside &= (box.x0 >= area.x0 - 1e-3 and box.x1 <= area.x1 + 1e-3 and box.y0 >= area.y0 - 1e-3
                        and box.y1 <= area.y1 + 1e-3)
-            for other in self.axes:  # never drawn over the data
-                data = other.get_window_extent(renderer).transformed(self.dpi_scale_trans.inverted())
-                inside &= not box.overlaps(data)
+            for other in self.axes:  # never drawn over the data or an axis label
+                for artist in (other, other.yaxis.label, other.xaxis.label):
+                    extent = artist.get_window_extent(renderer).transformed(self.dpi_scale_trans.inverted())
+                    inside &= not box.overlaps(extent)
         saved.append((Path(fname).name, labels, inside))
         return real(self, fname, *args, **kwargs)
 
