@@ -257,7 +257,8 @@ class SGDViTTracker:
         self._x_tensor.copy_(torch.from_numpy(self._x_buf).permute(2, 0, 1).unsqueeze(0))
         verify = self._template_vec is not None
         with torch.inference_mode(), self._autocast():
-            out = self.model.track_features(self._zf, self._x_tensor, return_search_features=verify)
+            extra = {"return_search_features": True} if verify else {}
+            out = self.model.track_features(self._zf, self._x_tensor, **extra)
             loc = out["loc"][0].float().cpu().numpy()
             cls1 = out["cls1"][0].float().cpu().numpy()
             cls2 = out["cls2"][0].float().cpu().numpy()

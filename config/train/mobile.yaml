@@ -11,6 +11,7 @@ precision: auto        # bf16 autocast on CPUs with AMX/AVX512-BF16, AMP on CUDA
 threads: 2
 checkpoint_every_steps: 100
 loc_init_px: 24.0
+geometric_attention_init: true   # see tracker.train.trainer.init_geometric_attention
 data:
   pairs_per_epoch: 4000
   min_box_px: 4.0

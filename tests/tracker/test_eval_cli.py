@@ -95,3 +95,13 @@ def test_write_boxes_marks_failed_frames(tmp_path):
     p = tmp_path / "r.txt"
     write_boxes(p, np.array([[1.5, 2.0, 3.25, 4.0], [np.nan] * 4]))
     assert p.read_text().splitlines() == ["1.5,2,3.25,4", "nan,nan,nan,nan"]
+
+
+def test_eval_cli_gumbel_seed_reaches_the_tracker(tmp_path):
+    from tracker.eval.cli import build_parser, specs_from_args
+
+    args = build_parser().parse_args(["--dataset", str(tmp_path), "--sgdvit-gumbel-seed", "7"])
+    (spec,) = specs_from_args(args)
+    assert spec.kwargs["gumbel_seed"] == 7
+    args = build_parser().parse_args(["--dataset", str(tmp_path)])
+    assert "gumbel_seed" not in specs_from_args(args)[0].kwargs

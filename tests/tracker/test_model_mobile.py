@@ -165,3 +165,44 @@ def test_checkpoint_roundtrip_keeps_backbone(mobile, tmp_path):
     a = back.state_dict()["backbone.body.features.8.conv.7.weight"]
     b = mobile.state_dict()["backbone.body.features.8.conv.7.weight"].half().float()
     assert torch.equal(a, b)
+
+
+def test_decoder_residual_choice():
+    from tracker.model.filtering_transformer import SaliencyFilteringTransformer
+
+    assert make_config("reference").decoder_residual == "tokens"  # the official code and weights
+    assert make_config("mobile").decoder_residual == "encoder"  # the paper's Eq. 6
+    with pytest.raises(ModelConfigError, match="decoder_residual='x'"):
+        make_config("tiny", decoder_residual="x")
+    torch.manual_seed(0)
+    a = SaliencyFilteringTransformer(32, 4, 64, 0.0, 0.0, 50, "tokens").eval()
+    b = SaliencyFilteringTransformer(32, 4, 64, 0.0, 0.0, 50, "encoder").eval()
+    b.load_state_dict(a.state_dict())
+    tokens, sal = torch.randn(1, 196, 32), torch.randn(1, 32, 16, 16)
+    kv = a.template_kv(torch.randn(1, 32, 6, 6))
+    out_a, out_b = a(tokens, 14, sal, kv), b(tokens, 14, sal, kv)
+    assert not torch.allclose(out_a, out_b)
+    # "encoder": the decoder residual is the encoder output t1
+    t1 = a.norm1(tokens + a.attention(tokens + a.position(14, 14), sal.flatten(2).transpose(1, 2)
+                                      + a.position(16, 16), sal.flatten(2).transpose(1, 2)))
+    t = a.norm2(t1 + a.attention.attend(a.attention.project_q(t1), *kv))
+    assert torch.allclose(out_b, a.norm3(t + a.ffn(t)), atol=1e-5)
+
+
+def test_geometric_attention_init_reads_the_covered_cells():
+    from tracker.train.trainer import init_geometric_attention
+
+    torch.manual_seed(0)
+    model = build_sgdvit("mobile")
+    init_geometric_attention(model)
+    ft = model.filtering_transformer
+    x, y = torch.randn(1, 196, 128) * 0.5, torch.randn(1, 256, 128) * 0.5
+    q = ft.attention.project_q(x + ft.position(14, 14))
+    k, _ = ft.attention.project_kv(y + ft.position(16, 16), y)
+    w = (q @ k.transpose(-1, -2) / 32 ** 0.5).softmax(-1)[0]
+    errors = []
+    for r in (3, 5, 7, 9):  # head cell r - 1.5 at crop pixel 39 + 16r; F_l cell k at 80 + 8k -> k ~ 2r - 5
+        for head in range(4):
+            row, col = divmod(int(w[head, r * 14 + r].argmax()), 16)
+            errors += [abs(row - (2 * r - 5)), abs(col - (2 * r - 5))]
+    assert max(errors) <= 2 and np.mean(errors) <= 1.0, errors  # random content adds some noise

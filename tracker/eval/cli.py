@@ -41,6 +41,9 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         help="SGDViT tracker hyper-parameter, e.g. window_influence=0.42 (repeatable)",
     )
+    p.add_argument("--sgdvit-gumbel-seed", type=int, default=None, metavar="N",
+                   help="sample the saliency mask's Gumbel noise at inference, seeded, as the authors' code does "
+                        "(how the paper's figures were made); default: the noise-free argmax")
     p.add_argument("--nano-model", type=Path, help="NanoTrack ONNX folder (default: $FOLLOWME_NANO_MODEL)")
     p.add_argument("--sequence", action="append", help="evaluate only these sequences (repeatable)")
     p.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
@@ -72,6 +75,8 @@ def specs_from_args(args: argparse.Namespace) -> list[TrackerSpec]:
             kw: dict = {"device": args.device, "precision": args.precision, **parse_params(args.sgdvit_param)}
             if args.checkpoint is not None:
                 kw["checkpoint"] = str(args.checkpoint)
+            if args.sgdvit_gumbel_seed is not None:
+                kw["gumbel_seed"] = args.sgdvit_gumbel_seed
             specs.append(TrackerSpec("sgdvit", kw, "SGDViT"))
         elif name == "nano":
             kw = {"model_dir": str(args.nano_model)} if args.nano_model else {}

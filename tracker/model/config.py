@@ -15,6 +15,7 @@ MOBILE_STAGE_WIDTHS = (16, 24, 40, 48)  # MobileNetV3-small stem, stride 8, stri
 WINDOW_MODES = ("reference", "paper")
 VARIANTS = ("reference", "mobile", "tiny")
 BACKBONES = ("alexnet", "mobilenetv3")
+DECODER_RESIDUALS = ("tokens", "encoder")
 FINE_WINDOW_CHOICES = (0, 3, 11, 16)  # 16 windows; (16 - n) + 4n patches must be a square
 
 
@@ -44,6 +45,9 @@ class SGDViTConfig:
     window_cells: int = 4  # saliency-adaption window side, in 16x16 feature cells
     num_fine_windows: int = 11  # windows kept fine (cut into 2x2 patches); the rest are coarsened
     window_mode: str = "reference"  # "reference": least salient windows fine (official weights); "paper": most salient fine
+    # "tokens": the decoder's residual is the input tokens (official code and weights); "encoder": the encoder
+    # output M4, as the paper's Eq. 6 has it
+    decoder_residual: str = "tokens"
     gumbel_tau: float = 1.0  # Gumbel-Softmax temperature (training only; eval uses the noise-free argmax)
     pos_table_size: int = 50  # rows of the learned row / column position tables
     dropout: float = 0.1  # Transformer residual / FFN dropout (training only)
@@ -53,6 +57,7 @@ class SGDViTConfig:
         _check_choice("variant", self.variant, VARIANTS)
         _check_choice("window_mode", self.window_mode, WINDOW_MODES)
         _check_choice("backbone", self.backbone, BACKBONES)
+        _check_choice("decoder_residual", self.decoder_residual, DECODER_RESIDUALS)
         _check_int("template_size_px", self.template_size_px, 127, 127)
         _check_int("search_size_px", self.search_size_px, 287, 287)
         if len(self.backbone_channels) != 5:
@@ -177,6 +182,7 @@ MOBILE = SGDViTConfig(
     head_channels=128,
     head_groups=16,
     head_depth=3,
+    decoder_residual="encoder",  # the paper's Eq. 6: the F_l evidence the encoder gathered reaches the heads
     attn_dropout=0.0,  # sampling the attention dropout mask took 12 % of a CPU training step
 )
 

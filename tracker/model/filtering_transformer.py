@@ -9,6 +9,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from tracker.model.config import DECODER_RESIDUALS
+
 
 class LearnedPosition2D(nn.Module):
     """pos(y, x) = [col_embed(x), row_embed(y)]: a `dim`-wide code per cell, tokens in raster order."""
@@ -92,13 +94,17 @@ class FeedForward(nn.Module):
 class SaliencyFilteringTransformer(nn.Module):
     """tokens (Q) x saliency features F_l (K,V) -> x template features (K,V) -> FFN, post-norm residuals.
 
-    As in the official weights, the second residual starts again from the input tokens: step 1 only shapes
-    the query of step 2.
+    `decoder_residual` "tokens" (the official code and weights): the second residual starts again from the input
+    tokens, so step 1 only shapes the query of step 2. "encoder" (the paper, Eq. 6: M5 = Norm(M_y + M4)): it
+    starts from the encoder output, so what the tokens gathered from F_l reaches the heads.
     """
 
     def __init__(self, dim: int, num_heads: int, ffn_dim: int, dropout: float, attn_dropout: float,
-                 pos_table_size: int) -> None:
+                 pos_table_size: int, decoder_residual: str = "tokens") -> None:
         super().__init__()
+        if decoder_residual not in DECODER_RESIDUALS:
+            raise ValueError(f"decoder_residual={decoder_residual!r}; choose one of {list(DECODER_RESIDUALS)}")
+        self.decoder_residual = decoder_residual
         self.attention = SharedMultiheadAttention(dim, num_heads, attn_dropout)
         self.ffn = FeedForward(dim, ffn_dim, dropout)
         self.norm1 = nn.LayerNorm(dim)
@@ -125,5 +131,5 @@ class SaliencyFilteringTransformer(nn.Module):
         a = self.attention(tokens + pos_tokens, memory + pos_memory, memory)
         t1 = self.norm1(tokens + self.drop1(a))
         b2 = self.attention.attend(self.attention.project_q(t1), *template_kv)
-        t = self.norm2(tokens + self.drop2(b2))
+        t = self.norm2((t1 if self.decoder_residual == "encoder" else tokens) + self.drop2(b2))
         return self.norm3(t + self.drop3(self.ffn(t)))

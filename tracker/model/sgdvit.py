@@ -73,7 +73,8 @@ class SGDViT(nn.Module):
         self.adaption_embedding = SaliencyAdaptionEmbedding(c.embed_dim, c.num_fine_windows, c.window_mode,
                                                             c.gumbel_tau, c.window_cells)
         self.filtering_transformer = SaliencyFilteringTransformer(c.embed_dim, c.num_heads, c.ffn_dim,
-                                                                  c.dropout, c.attn_dropout, c.pos_table_size)
+                                                                  c.dropout, c.attn_dropout, c.pos_table_size,
+                                                                  c.decoder_residual)
         self.heads = ClassificationRegressionHeads(c.embed_dim, c.head_channels, c.head_depth, c.head_groups)
         self._trainable_backbone: frozenset[int] = BACKBONE_LAYERS
         self.is_inference_twin = False

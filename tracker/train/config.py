@@ -111,6 +111,7 @@ class TrainConfig:
     threads: int = 0  # torch.set_num_threads per process; 0 = leave [0, 1024]
     checkpoint_every_steps: int = 0  # extra mid-epoch checkpoints; 0 = per epoch only [0, 1e9]
     loc_init_px: float = 24.0  # from scratch: initial half-size of every cell's box, px; 0 = plain init [0, 143]
+    geometric_attention_init: bool = False  # from scratch: the first attention starts as a geometric read-out
     init: str = ""  # start from these weights (project .safetensors); relative to the config file
     data: DataConfig = DataConfig()
     optim: OptimConfig = OptimConfig()
