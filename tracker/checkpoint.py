@@ -246,6 +246,9 @@ def load(path: str | Path, map_location: str | torch.device = "cpu", variant: st
     model = build_sgdvit(config=config)
     state = load_file(str(path), device=str(map_location))
     load_state_strict(model, state, source=str(path))
+    tracking = meta["extra"].get("tracking") if isinstance(meta["extra"], dict) else None
+    # tracking-step hyper-parameters chosen for these weights (on validation data); SGDViTTracker's defaults
+    model.tracking_defaults = dict(tracking) if isinstance(tracking, dict) else {}
     return model.to(map_location).eval()
 
 

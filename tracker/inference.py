@@ -143,13 +143,13 @@ class SGDViTTracker:
         gumbel_seed: int | None = None,
         **hyperparams: float,
     ) -> None:
-        self.config = SGDViTTrackerConfig.from_kwargs(**hyperparams)
         # the authors' code samples the saliency mask's Gumbel noise at inference too; with a seed this tracker
         # does the same (reseeded at every initialize, so a sequence's draws repeat), None = noise-free argmax
         if gumbel_seed is not None and (isinstance(gumbel_seed, bool) or not isinstance(gumbel_seed, int)
                                         or gumbel_seed < 0):
             raise TrackerError(f"gumbel_seed={gumbel_seed!r} must be a non-negative integer or None")
         self.gumbel_seed = gumbel_seed
+        SGDViTTrackerConfig.from_kwargs(**hyperparams)  # bad values fail before any weights load
         if precision not in ("bf16", "fp32"):
             raise TrackerError(f"precision={precision!r} is not allowed; choose 'bf16' or 'fp32'")
         self.device = _resolve_device(device)
@@ -166,6 +166,9 @@ class SGDViTTracker:
         # parts (the saliency projection that feeds an argmax) in fp32 and use its cached bf16 twin.
         self.dtype = torch.float32
         net = model if model is not None else _load_model(checkpoint, self.device)
+        # the weights' own tracking-step values (stored at export, chosen on validation data), then the caller's
+        defaults = dict(getattr(net, "tracking_defaults", {}) or {})
+        self.config = SGDViTTrackerConfig.from_kwargs(**{**defaults, **hyperparams})
         self.model = net.to(device=self.device, dtype=self.dtype).eval()
         cfg = getattr(net, "config", None)
         self.template_px = int(getattr(cfg, "template_size_px", 127))

@@ -75,12 +75,57 @@ def synthetic_eval(make_tracker, n_sequences: int, n_frames: int, first_seed: in
             "n_frames": n_frames, "seconds": time.perf_counter() - t0}
 
 
+def parse_grid(items: list[str]) -> dict[str, list[float]]:
+    """["window_influence=0.3,0.45", "lr=0.3"] -> {"window_influence": [0.3, 0.45], "lr": [0.3]}."""
+    from tracker.config import SGDViTTrackerConfig
+
+    known = set(SGDViTTrackerConfig().to_dict())
+    grid: dict[str, list[float]] = {}
+    for item in items:
+        key, sep, values = item.partition("=")
+        if not sep or key not in known:
+            raise TrackerError(f"--grid {item!r}: expected KEY=V1,V2,... with KEY one of {sorted(known)}")
+        try:
+            grid[key] = [float(v) for v in values.split(",") if v.strip()]
+        except ValueError as exc:
+            raise TrackerError(f"--grid {item!r}: values must be numbers ({exc})") from exc
+        if not grid[key]:
+            raise TrackerError(f"--grid {item!r}: no values")
+    return grid
+
+
+def tune_postprocess(net: torch.nn.Module, sequences: list, grid: dict[str, list[float]],
+                     precision: str = "bf16") -> list[dict]:
+    """Success AUC (mean over `sequences`) of every combination in `grid`, best first. For validation data only:
+    the tracking-step hyper-parameters are chosen here, never on the evaluation sequences."""
+    import itertools
+
+    from tracker.eval.metrics import score_sequence
+    from tracker.inference import SGDViTTracker
+    from tracker.train.validate import track_frames
+
+    keys = sorted(grid)
+    rows = []
+    for values in itertools.product(*(grid[k] for k in keys)):
+        hp = dict(zip(keys, values))
+        aucs = []
+        for seq in sequences:
+            trk = SGDViTTracker(model=net, precision=precision, **hp)
+            aucs.append(score_sequence(seq.gt, track_frames(trk, list(seq.frames), seq.gt[0])).success_auc)
+        rows.append({**hp, "success_auc": float(np.mean(aucs)), "per_sequence": [round(a, 4) for a in aucs]})
+        log.info("%s: mean AUC %.4f", hp, rows[-1]["success_auc"])
+    return sorted(rows, key=lambda r: -r["success_auc"])
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m tracker.train.tools")
     sub = p.add_subparsers(dest="cmd", required=True)
     e = sub.add_parser("export", help="training checkpoint -> fp16 safetensors")
     e.add_argument("checkpoint")
     e.add_argument("out")
+    e.add_argument("--tracking", action="append", default=[], metavar="KEY=VALUE",
+                   help="tracking-step hyper-parameter stored with the weights as their default, e.g. "
+                        "window_influence=0.4 (chosen with `tune` on validation data; repeatable)")
     s = sub.add_parser("synthetic-eval", help="OPE on seeded synthetic sequences")
     s.add_argument("--tracker", default="sgdvit", choices=["sgdvit", "mil", "nano"])
     s.add_argument("--checkpoint", default=None, help="SGDViT weights: .safetensors or a training .pt")
@@ -93,13 +138,28 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--sgdvit-param", action="append", default=[], metavar="KEY=VALUE",
                    help="SGDViT tracker hyper-parameter, e.g. window_influence=0.6 (repeatable)")
     s.add_argument("--json", default=None)
+    t = sub.add_parser("tune", help="grid search of the tracking-step hyper-parameters on validation sequences")
+    t.add_argument("--checkpoint", required=True, help="SGDViT weights: .safetensors or a training .pt")
+    t.add_argument("--dataset", required=True, help="folder of validation sequences (never the evaluation set)")
+    t.add_argument("--sequence", action="append", default=[], help="only these sequences (repeatable)")
+    t.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...", required=True)
+    t.add_argument("--precision", default="bf16", choices=["bf16", "fp32"])
+    t.add_argument("--json", default=None)
     args = p.parse_args(sys.argv[1:] if argv is None else argv)
     if not logging.getLogger().handlers:
         logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         if args.cmd == "export":
-            print(export_weights(Path(args.checkpoint), Path(args.out)))
+            from tracker.config import SGDViTTrackerConfig
+            from tracker.eval.cli import parse_params
+
+            tracking = parse_params(args.tracking)
+            SGDViTTrackerConfig.from_kwargs(**tracking)  # refuse unknown keys and out-of-range values now
+            extra = {"tracking": tracking} if tracking else None
+            print(export_weights(Path(args.checkpoint), Path(args.out), extra))
             return 0
+        if args.cmd == "tune":
+            return _tune_main(args)
         if args.tracker == "sgdvit":
             from tracker.eval.cli import parse_params
             from tracker.inference import SGDViTTracker
@@ -123,6 +183,29 @@ def main(argv: list[str] | None = None) -> int:
           f"over {args.sequences} sequences x {args.frames} frames")
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2))
+    return 0
+
+
+def _tune_main(args: argparse.Namespace) -> int:
+    from tracker.eval.datasets import load_dataset
+    from tracker.inference import _load_model
+
+    grid = parse_grid(args.grid)
+    sequences = list(load_dataset(Path(args.dataset)))
+    if args.sequence:
+        names = {seq.name for seq in sequences}
+        unknown = sorted(set(args.sequence) - names)
+        if unknown:
+            raise TrackerError(f"--sequence {unknown}: not in {args.dataset}; allowed: {sorted(names)}")
+        sequences = [seq for seq in sequences if seq.name in set(args.sequence)]
+    net = _load_model(Path(args.checkpoint), torch.device("cpu"))
+    rows = tune_postprocess(net, sequences, grid, args.precision)
+    keys = sorted(grid)
+    print("  ".join(f"{k:>16}" for k in keys) + f"  {'mean AUC':>8}  per sequence ({', '.join(s.name for s in sequences)})")
+    for r in rows:
+        print("  ".join(f"{r[k]:>16g}" for k in keys) + f"  {r['success_auc']:>8.4f}  {r['per_sequence']}")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"sequences": [s.name for s in sequences], "rows": rows}, indent=2))
     return 0
 
 
