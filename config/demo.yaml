@@ -25,9 +25,8 @@ tracker:
   name: sgdvit
   checkpoint: null    # the shipped default weights
   precision: bf16
-  # tracking step tuned for these weights on synthetic clips (seeds 200-207, not this world; reference values:
-  # 0.45 / 0.08 / 0.32): synthetic AUC 0.435 -> 0.458. Field stations keep the reference values.
-  postprocess: {window_influence: 0.6, penalty_k: 0.2, lr: 0.2}
+  # no postprocess override: the weights carry their own tracking-step values (tuned on held-back training
+  # sequences; see tracker/weights/MODEL_CARD.md)
 target:
   box: null           # the world knows where the target is at lock-on
   auto_follow: true
