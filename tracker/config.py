@@ -25,6 +25,8 @@ _RANGES: dict[str, tuple[float, float]] = {
     "cls2_weight": (0.0, 10.0),
     "min_size_px": (1.0, 1000.0),
     "large_target_frac": (0.0, 1.0),
+    "verify_low": (-1.0, 1.0),
+    "verify_high": (-1.0, 1.0),
 }
 
 
@@ -40,6 +42,11 @@ class SGDViTTrackerConfig:
     cls2_weight: float = 1.0  # weight of the raw cls2 logit in the fused score (w3)
     min_size_px: float = 10.0  # lower clip of the tracked box's width and height
     large_target_frac: float = 0.5  # above this fraction of the image area the initial crop size is kept
+    # Template-check gate on the reported score (not in the reference; off while verify_high <= verify_low):
+    # score = confidence * clip((verification - verify_low) / (verify_high - verify_low), 0, 1), so a box that
+    # no longer looks like the selected target reports a low score however sure the heads are.
+    verify_low: float = -1.0
+    verify_high: float = -1.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -59,6 +66,10 @@ class SGDViTTrackerConfig:
                 f"unknown SGDViT tracker hyper-parameters {unknown}; allowed: {sorted(known)}"
             )
         return cls(**kwargs)
+
+    @property
+    def verify_gate(self) -> bool:
+        return self.verify_high > self.verify_low
 
     def to_dict(self) -> dict[str, float]:
         return asdict(self)

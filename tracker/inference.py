@@ -184,6 +184,7 @@ class SGDViTTracker:
         self._frame_hw: tuple[int, int] | None = None
         self._frame_index = 0
         self.last_raw_score = math.nan
+        self.last_confidence = math.nan  # the heads' confidence before the template-check gate
         self._template_vec: np.ndarray | None = None
         self._search_map: np.ndarray | None = None
 
@@ -325,6 +326,10 @@ class SGDViTTracker:
         )
         box = BoxXYWH(cx - new_w / 2.0, cy - new_h / 2.0, new_w, new_h)
         verification = self._verification(pred_cx[best], pred_cy[best])
+        self.last_confidence = confidence
+        if cfg.verify_gate and math.isfinite(verification):
+            gate = (verification - cfg.verify_low) / (cfg.verify_high - cfg.verify_low)
+            confidence *= min(1.0, max(0.0, gate))
         return TrackResult(box, confidence, self._frame_index, timestamp_s, verification=verification)
 
     def _verification(self, dx_px: float, dy_px: float) -> float:

@@ -202,3 +202,28 @@ def test_roc_auc_and_combined_signal():
     assert roc_auc(np.array([0.9, np.nan]), np.array([0.1])) == 1.0
     comb = combined_signal(np.array([0.8, 0.8, 0.8]), np.array([1.0, -0.5, np.nan]))
     assert comb.tolist() == [0.8, 0.0, 0.8]
+
+
+def test_verification_gate_on_the_reported_score():
+    from tracker.config import SGDViTTrackerConfig, TrackerConfigError
+    from tracker.inference import SGDViTTracker
+
+    assert not SGDViTTrackerConfig().verify_gate  # off by default (reference behaviour)
+    with pytest.raises(TrackerConfigError, match="verify_low=2"):
+        SGDViTTrackerConfig(verify_low=2)
+    torch.manual_seed(5)
+    net = build_sgdvit("tiny")
+    frame = np.random.default_rng(1).integers(0, 255, (360, 640, 3), np.uint8)
+    plain = SGDViTTracker(model=net, precision="fp32")
+    plain.initialize(frame, (300, 160, 40, 40))
+    r0 = plain.track(frame)
+    assert r0.score == plain.last_confidence
+    v = r0.verification
+    assert np.isfinite(v)
+    for low, high in ((v - 0.3, min(1.0, v + 0.3)), (min(0.95, v + 0.01), 1.0), (-1.0, v - 0.1)):
+        expected = min(1.0, max(0.0, (v - low) / (high - low)))
+        trk = SGDViTTracker(model=net, precision="fp32", verify_low=low, verify_high=high)
+        trk.initialize(frame, (300, 160, 40, 40))
+        r = trk.track(frame)
+        assert r.verification == pytest.approx(v, abs=1e-6)
+        assert r.score == pytest.approx(expected * trk.last_confidence, abs=1e-6)

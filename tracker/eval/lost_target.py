@@ -215,6 +215,8 @@ def main(argv: list[str]) -> int:
     p.add_argument("--precision", default="bf16", choices=("bf16", "fp32"))
     p.add_argument("--nano-model", type=Path)
     p.add_argument("--json", type=Path, help="also write the table here")
+    p.add_argument("--sgdvit-param", action="append", default=[], metavar="KEY=VALUE",
+                   help="SGDViT tracking-step hyper-parameter, e.g. verify_high=-1 (gate off; repeatable)")
     p.add_argument("--roc", action="store_true",
                    help="instead: ROC AUC of score / verification / combined for on-target (IoU >= 0.5) vs "
                         "lost (IoU < 0.1, or target hidden) frames, pooled over the dataset")
@@ -226,7 +228,9 @@ def main(argv: list[str]) -> int:
     for name in dict.fromkeys(args.tracker or ["sgdvit"]):
         kw: dict = {}
         if name == "sgdvit":
-            kw = {"precision": args.precision}
+            from tracker.eval.cli import parse_params
+
+            kw = {"precision": args.precision, **parse_params(args.sgdvit_param)}
             if args.checkpoint:
                 kw["checkpoint"] = str(args.checkpoint)
         elif name == "nano" and args.nano_model:
