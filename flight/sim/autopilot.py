@@ -48,7 +48,9 @@ from flight.sim.vehicle import (
     VehicleTruth,
     VelocityTarget,
     battery_voltage_v,
+    reported_vd_m_s,
     step,
+    vehicle_params_for,
 )
 from flight.types import ConfigError
 
@@ -99,7 +101,7 @@ class SimConfig:
     home_lat_deg: float = 47.397742
     home_lon_deg: float = 8.545594
     home_alt_m: float = 488.0  # AMSL
-    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    vehicle: VehicleParams | None = None  # None = the personality's fitted vehicle (flight.sim.vehicle)
     seed: int = 0  # packet-loss random stream
     physics_dt_s: float = 0.01  # kinematic step, simulated seconds
     system_id: int = 1
@@ -118,6 +120,8 @@ class SimConfig:
             if isinstance(value, str):
                 value = (value,)
             object.__setattr__(self, key, tuple(value))
+        if self.vehicle is None:
+            object.__setattr__(self, "vehicle", vehicle_params_for(self.autopilot))
         if not self.listen:
             raise ConfigError("listen=() is empty; give at least one udp:HOST:PORT or tcp:HOST:PORT")
         for text in self.listen:
@@ -238,6 +242,7 @@ class SimAutopilot:
         self._takeoff_down_m: float | None = None
         self._takeoff_started_s = 0.0
         self._rtl_phase = ""
+        self._rtl_climb_point: tuple[float, float] | None = None
         self._target: control.Target | None = None
         self._last_setpoint_s = -math.inf  # simulated time of the last valid offboard/guided setpoint
         self._guided_timed_out = False
@@ -609,7 +614,7 @@ class SimAutopilot:
         )
         return telemetry.Snapshot(
             sim_time_s=self._sim_time_s,
-            truth=t,
+            truth=replace(t, vd_m_s=reported_vd_m_s(t, vp)) if vp.reported_vd_bias_m_s else t,
             mav_autopilot=self._p.mav_autopilot,
             base_mode=self._base_mode(),
             custom_mode=self._mode.custom_mode,
@@ -1155,6 +1160,7 @@ class SimAutopilot:
             self._send_heartbeat_now()  # ArduPilot (since 2019, PR 11659); PX4 only beats at its stream rate
         self._hold_point = None
         self._rtl_phase = "climb"
+        self._rtl_climb_point = None
         if spec.behaviour != TAKEOFF:
             self._takeoff_down_m = None
         if self._p.name == ARDUPILOT and spec.behaviour == GUIDED:
@@ -1169,8 +1175,7 @@ class SimAutopilot:
     def _failsafes(self, t: float) -> None:
         behaviour = self._mode.behaviour
         if self._p.name == PX4 and behaviour == OFFBOARD and not self._offboard_signal_ok():
-            self._statustext(mav.MAV_SEVERITY_WARNING, "Failsafe activated: offboard signal lost, holding")
-            self._set_mode(self._p.mode(self._p.hold_mode))
+            self._offboard_lost()
         target = self._target
         if (
             self._p.name == ARDUPILOT
@@ -1184,6 +1189,53 @@ class SimAutopilot:
             self._hold_point = None
             log.info("GUIDED velocity target timed out at t=%.2f s", t)
         self._check_battery()
+
+    def _offboard_lost(self) -> None:
+        """PX4's offboard-loss failsafe (COM_OF_LOSS_T passed). The simulator has no RC, so PX4 skips
+        COM_OBL_RC_ACT and takes the RC-loss action NAV_RCL_ACT (real SITL: straight to Return, climbing)."""
+        action = int(self.params.get("NAV_RCL_ACT"))
+        if action == 2 and self._home_valid:
+            spec, what = self._p.mode("AUTO.RTL"), "Return"
+        elif action == 3:
+            spec, what = self._p.mode("AUTO.LAND"), "Land"
+        else:
+            spec, what = self._p.mode(self._p.hold_mode), "Hold"
+        self._statustext(mav.MAV_SEVERITY_CRITICAL, f"Failsafe activated: offboard signal lost, {what}")
+        self._set_mode(spec)
+        if spec.behaviour == RTL:
+            rtl_alt = self.params.get("RTL_RETURN_ALT")
+            self._statustext(mav.MAV_SEVERITY_INFO, f"RTL: start return at {rtl_alt:.0f} m above home")
+
+    # --- offline lock-step use (trace replays, flight.sim.traces): never while start()ed -------------------
+    def offline_airborne(self, alt_m: float) -> None:
+        """Booted, estimator ready, armed and hovering at alt_m in OFFBOARD (PX4) / GUIDED (ArduPilot)."""
+        if self._thread is not None:
+            raise RuntimeError("offline use only: the simulator is running")
+        self._booted = self._gps_fix = self._position_valid = self._home_valid = True
+        self._truth = replace(self._truth, armed=True, down_m=-float(alt_m), time_s=self._sim_time_s)
+        self._airborne_since_arm = self._flying = True
+        self._set_mode(self._p.mode("OFFBOARD" if self._p.name == PX4 else "GUIDED"))
+        self.offline_body_setpoint(0.0, 0.0, 0.0, 0.0)
+
+    def offline_body_setpoint(self, forward_m_s: float, right_m_s: float, down_m_s: float,
+                              yawspeed_deg_s: float) -> None:
+        """One body-frame velocity + yaw-rate setpoint, as the link sends it (frame and type mask per autopilot)."""
+        frame = mav.MAV_FRAME_BODY_NED if self._p.name == PX4 else mav.MAV_FRAME_BODY_OFFSET_NED
+        mask = control.IGNORE_POS | control.IGNORE_ACC | control.IGNORE_YAW
+        msg = mav.MAVLink_set_position_target_local_ned_message(
+            int(self._sim_time_s * 1000), 1, 1, frame, mask, 0.0, 0.0, 0.0, forward_m_s, right_m_s, down_m_s,
+            0.0, 0.0, 0.0, 0.0, math.radians(yawspeed_deg_s))
+        self._handle_setpoint(msg)
+
+    def offline_advance(self, dt_s: float) -> None:
+        """Step the simulated time by dt_s (one physics step)."""
+        self._step(dt_s)
+
+    def offline_reported(self) -> tuple[float, ...]:
+        """(north, east, down, vn, ve, vd, yaw_deg signed, yawspeed) as LOCAL_POSITION_NED / ATTITUDE report it."""
+        t = self._snapshot().truth
+        yaw = (t.yaw_deg + 180.0) % 360.0 - 180.0
+        return (t.north_m, t.east_m, t.down_m, t.vn_m_s, t.ve_m_s, t.vd_m_s, yaw, t.yaw_rate_deg_s)
 
     def _active_behaviour(self) -> str:
         behaviour = self._mode.behaviour
@@ -1283,8 +1335,13 @@ class SimAutopilot:
                 return VelocityTarget()
             if t.altitude_m >= rtl_alt - 0.3 or math.hypot(t.north_m, t.east_m) < 1.0:
                 self._rtl_phase = "return"
+                self._rtl_climb_point = None
             else:
-                return self._goto((t.north_m, t.east_m, -rtl_alt), 0.0)
+                # climb over the point where the return began (the vehicle brakes, then comes back to it)
+                if self._rtl_climb_point is None:
+                    self._rtl_climb_point = (t.north_m, t.east_m)
+                point = (self._rtl_climb_point[0], self._rtl_climb_point[1], -rtl_alt)
+                return self._goto(point, self._cruise_m_s())
         if self._rtl_phase == "return":
             cruise_alt = max(t.altitude_m, min(rtl_alt, t.altitude_m))
             if math.hypot(t.north_m, t.east_m) < 0.5 and math.hypot(t.vn_m_s, t.ve_m_s) < 0.3:

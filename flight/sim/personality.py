@@ -114,7 +114,7 @@ _PX4_PARAMS = (
     _i32("CAL_GYRO0_ID", 1310988),
     _i32("CAL_MAG0_ID", 197388),
     _i32("COM_ARM_WO_GPS", 1),
-    _i32("COM_RC_IN_MODE", 3),
+    _i32("COM_RC_IN_MODE", 1),
     _i32("COM_OBL_RC_ACT", 0),
     _i32("NAV_RCL_ACT", 2),
     _i32("NAV_DLL_ACT", 0),
@@ -132,7 +132,7 @@ _PX4_PARAMS = (
     _f("MPC_Z_VEL_MAX_DN", 1.5),
     _f("MPC_YAWRAUTO_MAX", 45.0),
     _f("MC_YAWRATE_MAX", 200.0),
-    _f("RTL_RETURN_ALT", 60.0),
+    _f("RTL_RETURN_ALT", 30.0),  # SIH airframe's return altitude in the traces
     _f("RTL_DESCEND_ALT", 30.0),
     _f("BAT_LOW_THR", 0.15),
     _f("BAT_CRIT_THR", 0.07),

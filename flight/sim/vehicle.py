@@ -1,33 +1,78 @@
-"""Kinematic multicopter: first-order velocity response with acceleration and yaw-rate limits.
+"""Multicopter dynamics of the simulated autopilot: delayed velocity and yaw-rate targets, a PI(D) velocity loop
+against linear drag (PX4 + SIH) or a jerk- and acceleration-limited one (ArduCopter), and a yaw-rate loop that is
+first order (PX4) or second order with overshoot (ArduCopter). Parameter sets fitted to recorded real traces.
 
 Pure: `step(truth, target, params, dt_s) -> truth`. Used by the simulated autopilot and the closed-loop harness.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 from flight.history import wrap_deg
+
+Vec3 = tuple[float, float, float]
+_ZERO3: Vec3 = (0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
 class VehicleParams:
-    """Physical limits of the simulated multicopter."""
+    """Physical limits and loop shapes of the simulated multicopter.
 
-    velocity_tau_s: float = 0.35  # first-order time constant of the velocity loop
-    max_accel_m_s2: float = 4.0  # horizontal acceleration limit
+    Horizontal (and, with the vert_ gains, vertical) velocity loop, per axis in NED:
+      a_des = vel_p * (v_t - v) + vel_i * integral(v_t - v) - vel_d * dv/dt, clipped to the acceleration limit,
+      then rate-limited by the jerk limit and lagged by accel_tau_s (attitude response);
+      dv/dt = a - drag * v.
+    With vel_p = 1 / tau, vel_i = vel_d = drag = 0, no jerk limit and no lag this is a first-order response.
+    v_t is the target as it was `*_delay_s` ago (estimator + attitude lag seen as a transport delay).
+    """
+
+    velocity_tau_s: float = 0.35  # legacy first-order time constant (used when vel_p_1_s is 0)
+    vel_p_1_s: float = 0.0  # P: m/s^2 of acceleration per m/s of velocity error (0 = 1 / velocity_tau_s)
+    vel_i_1_s2: float = 0.0  # I: m/s^2 per m of integrated velocity error
+    vel_d: float = 0.0  # D on the measured acceleration, s
+    drag_1_s: float = 0.0  # linear drag: m/s^2 of deceleration per m/s (SIH_KDV / SIH_MASS)
+    drag_quad_1_m: float = 0.0  # quadratic drag: m/s^2 per (m/s)^2 of horizontal speed
+    max_jerk_m_s3: float = math.inf  # rate limit of the horizontal acceleration
+    accel_tau_s: float = 0.0  # first-order lag of the achieved acceleration (attitude loop)
+    horizontal_delay_s: float = 0.0
+    max_accel_m_s2: float = 4.0  # horizontal acceleration limit (commanded part)
+    vert_p_1_s: float = 0.0  # vertical loop P (0 = 1 / velocity_tau_s)
+    vert_i_1_s2: float = 0.0
+    max_vert_jerk_m_s3: float = math.inf
+    vertical_delay_s: float = 0.0
     max_vert_accel_m_s2: float = 2.5
     max_horizontal_speed_m_s: float = 12.0
     max_vertical_speed_m_s: float = 3.0
-    yaw_tau_s: float = 0.15  # first-order time constant of the yaw-rate loop
-    max_yaw_rate_deg_s: float = 120.0
+    yaw_tau_s: float = 0.15  # first-order time constant of the yaw-rate loop (when yaw_zeta is 0)
+    yaw_wn_rad_s: float = 0.0  # second-order yaw-rate loop: natural frequency (0 = first order)
+    yaw_zeta: float = 0.0  # ... and damping (ArduCopter's ~22 % overshoot: 0.43)
+    yaw_rate_gain: float = 1.0  # steady yaw rate per commanded yaw rate (PX4 settles 5-8 % low)
+    yaw_delay_s: float = 0.0
+    max_yaw_rate_deg_s: float = 120.0  # cap on the commanded yaw rate (ArduCopter ATC_SLEW_YAW 60 deg/s)
     max_yaw_accel_deg_s2: float = 360.0
+    reported_vd_bias_m_s: float = 0.0  # estimator bias of the vertical velocity (PX4 EKF + SIH: +0.09..0.17)
     battery_capacity_wh: float = 60.0
     battery_hover_power_w: float = 180.0
     battery_idle_power_w: float = 3.0
     battery_full_v: float = 16.8
     battery_empty_v: float = 13.6
-    tilt_per_accel_deg: float = 5.7  # roll/pitch (deg) per m/s^2 of horizontal acceleration
+    tilt_per_accel_deg: float = 5.7  # roll/pitch (deg) per m/s^2 of horizontal control acceleration
+
+    @property
+    def max_delay_s(self) -> float:
+        return max(self.horizontal_delay_s, self.vertical_delay_s, self.yaw_delay_s)
+
+
+@dataclass(frozen=True)
+class LoopState:
+    """Inner-loop memory of the vehicle: recent targets (for the delays), integrators, achieved accelerations."""
+
+    targets: tuple[tuple[float, VelocityTarget], ...] = ()  # (time received, target), oldest first
+    accel_ned: Vec3 = _ZERO3  # control acceleration (before drag)
+    net_accel_ned: Vec3 = _ZERO3  # dv/dt of the last step
+    vel_int_ned: Vec3 = _ZERO3
+    yaw_accel_deg_s2: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -47,6 +92,7 @@ class VehicleTruth:
     pitch_deg: float = 0.0
     armed: bool = False
     battery_frac: float = 1.0
+    loop: LoopState = field(default_factory=LoopState, repr=False, compare=False)
 
     @property
     def altitude_m(self) -> float:
@@ -89,50 +135,125 @@ def _finite_or_zero(value: float) -> float:
     return value if math.isfinite(value) else 0.0
 
 
+def _limit2(x: float, y: float, limit: float) -> tuple[float, float]:
+    norm = math.hypot(x, y)
+    if norm > limit:
+        return x * limit / norm, y * limit / norm
+    return x, y
+
+
+def _delayed(targets: tuple[tuple[float, VelocityTarget], ...], now_s: float, delay_s: float,
+             fallback: VelocityTarget) -> VelocityTarget:
+    """The newest target received at least delay_s ago (fallback when none is that old yet)."""
+    chosen = fallback
+    for received_s, target in targets:
+        if received_s <= now_s - delay_s + 1e-9:
+            chosen = target
+        else:
+            break
+    return chosen
+
+
+def _sanitize(target: VelocityTarget, params: VehicleParams) -> VelocityTarget:
+    vn_t = _finite_or_zero(target.vn_m_s)
+    ve_t = _finite_or_zero(target.ve_m_s)
+    vn_t, ve_t = _limit2(vn_t, ve_t, params.max_horizontal_speed_m_s)
+    vd_t = _clamp(_finite_or_zero(target.vd_m_s), params.max_vertical_speed_m_s)
+    yr_t = _clamp(_finite_or_zero(target.yaw_rate_deg_s), params.max_yaw_rate_deg_s)
+    return VelocityTarget(vn_t, ve_t, vd_t, yr_t)
+
+
+def _axis_accel(error: float, integral: float, prev_net_accel: float, p: float, i: float, d: float) -> float:
+    return p * error + i * integral - d * prev_net_accel
+
+
 def step(truth: VehicleTruth, target: VelocityTarget, params: VehicleParams, dt_s: float) -> VehicleTruth:
     """Advance the vehicle by dt_s. A disarmed vehicle on the ground does not move."""
     if dt_s <= 0:
         return truth
     if not truth.armed:
         target = VelocityTarget()
-    vn_t = _finite_or_zero(target.vn_m_s)
-    ve_t = _finite_or_zero(target.ve_m_s)
-    vd_t = _clamp(_finite_or_zero(target.vd_m_s), params.max_vertical_speed_m_s)
-    speed = math.hypot(vn_t, ve_t)
-    if speed > params.max_horizontal_speed_m_s:
-        vn_t, ve_t = vn_t * params.max_horizontal_speed_m_s / speed, ve_t * params.max_horizontal_speed_m_s / speed
+    target = _sanitize(target, params)
+    now = truth.time_s + dt_s
+    loop = truth.loop
+    # delays: keep the targets of the last max_delay_s (plus the one in force before them)
+    history = loop.targets + ((now, target),)
+    horizon = now - params.max_delay_s - 1e-9
+    while len(history) > 1 and history[1][0] <= horizon:
+        history = history[1:]
+    applied_h = _delayed(history, now, params.horizontal_delay_s, history[0][1])
+    applied_v = _delayed(history, now, params.vertical_delay_s, history[0][1])
+    applied_y = _delayed(history, now, params.yaw_delay_s, history[0][1])
 
-    # First-order response, then clip the acceleration (horizontal as a vector).
-    alpha = min(1.0, dt_s / params.velocity_tau_s)
-    an = (vn_t - truth.vn_m_s) * alpha / dt_s
-    ae = (ve_t - truth.ve_m_s) * alpha / dt_s
-    ad = (vd_t - truth.vd_m_s) * alpha / dt_s
-    a_h = math.hypot(an, ae)
-    if a_h > params.max_accel_m_s2:
-        an, ae = an * params.max_accel_m_s2 / a_h, ae * params.max_accel_m_s2 / a_h
+    p_h = params.vel_p_1_s or 1.0 / params.velocity_tau_s
+    p_v = params.vert_p_1_s or 1.0 / params.velocity_tau_s
+    v = (truth.vn_m_s, truth.ve_m_s, truth.vd_m_s)
+    # The vertical loop works on the estimate: with a biased estimate the vehicle drifts (PX4 + SIH climbs).
+    v_est_d = truth.vd_m_s + (params.reported_vd_bias_m_s if truth.in_air else 0.0)
+    err = (applied_h.vn_m_s - v[0], applied_h.ve_m_s - v[1], applied_v.vd_m_s - v_est_d)
+    a_max = params.max_accel_m_s2
+    integ = list(loop.vel_int_ned)
+    if params.vel_i_1_s2 > 0:
+        for k in (0, 1):
+            integ[k] = _clamp(integ[k] + err[k] * dt_s, a_max / params.vel_i_1_s2)
+    if params.vert_i_1_s2 > 0:
+        integ[2] = _clamp(integ[2] + err[2] * dt_s, params.max_vert_accel_m_s2 / params.vert_i_1_s2)
+    prev = loop.net_accel_ned
+    an = _axis_accel(err[0], integ[0], prev[0], p_h, params.vel_i_1_s2, params.vel_d)
+    ae = _axis_accel(err[1], integ[1], prev[1], p_h, params.vel_i_1_s2, params.vel_d)
+    ad = _axis_accel(err[2], integ[2], prev[2], p_v, params.vert_i_1_s2, 0.0)
+    # without lag, jerk limit or drag this is the legacy first-order step (never past the target in one step)
+    simple = params.accel_tau_s <= 0 and params.drag_1_s <= 0 and params.drag_quad_1_m <= 0
+    if simple and p_h * dt_s > 1.0:
+        an, ae = err[0] / dt_s, err[1] / dt_s
+    if simple and p_v * dt_s > 1.0:
+        ad = err[2] / dt_s
+    an, ae = _limit2(an, ae, a_max)
     ad = _clamp(ad, params.max_vert_accel_m_s2)
-    vn = truth.vn_m_s + an * dt_s
-    ve = truth.ve_m_s + ae * dt_s
-    vd = truth.vd_m_s + ad * dt_s
+    a0 = loop.accel_ned
+    if math.isfinite(params.max_jerk_m_s3):
+        dn, de = _limit2(an - a0[0], ae - a0[1], params.max_jerk_m_s3 * dt_s)
+        an, ae = a0[0] + dn, a0[1] + de
+    if math.isfinite(params.max_vert_jerk_m_s3):
+        ad = a0[2] + _clamp(ad - a0[2], params.max_vert_jerk_m_s3 * dt_s)
+    if params.accel_tau_s > 0:
+        g = min(1.0, dt_s / params.accel_tau_s)
+        an, ae = a0[0] + (an - a0[0]) * g, a0[1] + (ae - a0[1]) * g
+    drag = params.drag_1_s + params.drag_quad_1_m * math.hypot(v[0], v[1])
+    net = (an - drag * v[0], ae - drag * v[1], ad)
+    vn = v[0] + net[0] * dt_s
+    ve = v[1] + net[1] * dt_s
+    vd = v[2] + net[2] * dt_s
 
     north = truth.north_m + 0.5 * (truth.vn_m_s + vn) * dt_s
     east = truth.east_m + 0.5 * (truth.ve_m_s + ve) * dt_s
     down = truth.down_m + 0.5 * (truth.vd_m_s + vd) * dt_s
+    on_ground = False
     if down >= 0.0:  # the ground
         down = 0.0
         vd = min(vd, 0.0)
-        if down == 0.0 and not (vd < 0):
+        if not (vd < 0):
             vn, ve = 0.0, 0.0
+            on_ground = True
 
-    yr_t = _clamp(_finite_or_zero(target.yaw_rate_deg_s), params.max_yaw_rate_deg_s)
+    # yaw-rate loop
+    yr_t = applied_y.yaw_rate_deg_s * params.yaw_rate_gain
     if down == 0.0 and truth.down_m == 0.0:
         yr_t = 0.0  # no yawing while sitting on the ground
-    beta = min(1.0, dt_s / params.yaw_tau_s)
-    yaw_acc = _clamp((yr_t - truth.yaw_rate_deg_s) * beta / dt_s, params.max_yaw_accel_deg_s2)
-    yaw_rate = truth.yaw_rate_deg_s + yaw_acc * dt_s
-    yaw = (truth.yaw_deg + 0.5 * (truth.yaw_rate_deg_s + yaw_rate) * dt_s) % 360.0
+    r = truth.yaw_rate_deg_s
+    if params.yaw_wn_rad_s > 0:
+        wn, zeta = params.yaw_wn_rad_s, params.yaw_zeta
+        rdot = loop.yaw_accel_deg_s2
+        rddot = wn * wn * (yr_t - r) - 2.0 * zeta * wn * rdot
+        rdot = _clamp(rdot + rddot * dt_s, params.max_yaw_accel_deg_s2)
+        yaw_acc = rdot
+    else:
+        beta = min(1.0, dt_s / params.yaw_tau_s)
+        yaw_acc = _clamp((yr_t - r) * beta / dt_s, params.max_yaw_accel_deg_s2)
+    yaw_rate = r + yaw_acc * dt_s
+    yaw = (truth.yaw_deg + 0.5 * (r + yaw_rate) * dt_s) % 360.0
 
-    # Tilt follows acceleration, expressed in the body frame (pitch forward negative, as in aviation).
+    # Tilt follows the control acceleration in the body frame (pitch forward negative, as in aviation).
     a_fwd, a_right = ned_to_body(an, ae, yaw)
     pitch = -params.tilt_per_accel_deg * a_fwd
     roll = params.tilt_per_accel_deg * a_right
@@ -141,9 +262,16 @@ def step(truth: VehicleTruth, target: VelocityTarget, params: VehicleParams, dt_
     power = params.battery_hover_power_w if (truth.armed and airborne) else params.battery_idle_power_w
     battery = max(0.0, truth.battery_frac - power * dt_s / 3600.0 / params.battery_capacity_wh)
 
+    if on_ground or not truth.armed:
+        new_loop = LoopState(targets=history)
+        if on_ground:
+            pitch = roll = 0.0
+    else:
+        new_loop = LoopState(targets=history, accel_ned=(an, ae, ad), net_accel_ned=net,
+                             vel_int_ned=(integ[0], integ[1], integ[2]), yaw_accel_deg_s2=yaw_acc)
     return replace(
         truth,
-        time_s=truth.time_s + dt_s,
+        time_s=now,
         north_m=north,
         east_m=east,
         down_m=down,
@@ -155,20 +283,83 @@ def step(truth: VehicleTruth, target: VelocityTarget, params: VehicleParams, dt_
         roll_deg=roll,
         pitch_deg=pitch,
         battery_frac=battery,
+        loop=new_loop,
     )
+
+
+def reported_vd_m_s(truth: VehicleTruth, params: VehicleParams) -> float:
+    """The vertical velocity the estimator reports in flight (biased where the real estimator is)."""
+    return truth.vd_m_s + (params.reported_vd_bias_m_s if truth.in_air else 0.0)
 
 
 def battery_voltage_v(truth: VehicleTruth, params: VehicleParams) -> float:
     return params.battery_empty_v + (params.battery_full_v - params.battery_empty_v) * truth.battery_frac
 
 
+# Fitted to the recorded step responses in ../shared/reference/autopilot_traces (docs/sim_autopilot.md, checked by
+# tests/flight/test_sim_traces.py). PX4 + SIH: a PI(D) velocity loop near PX4's own (MPC_XY_VEL_P/I/D_ACC
+# 1.8/0.4/0.2) against drag (SIH_KDV / SIH_MASS = 1 /s; fitted as 0.6 /s + 0.2 /m x speed, since the 5 m/s step
+# saturates more than the 2 m/s ones), which is why 4-5 s steps end at 78-86 % of the command.
+PX4_VEHICLE = VehicleParams(
+    vel_p_1_s=2.2,
+    vel_i_1_s2=0.5,
+    vel_d=0.2,
+    drag_1_s=0.6,
+    drag_quad_1_m=0.2,
+    accel_tau_s=0.05,
+    horizontal_delay_s=0.17,
+    max_accel_m_s2=6.0,
+    vert_p_1_s=2.5,
+    vertical_delay_s=0.08,
+    max_vert_accel_m_s2=3.0,
+    yaw_tau_s=0.27,
+    yaw_rate_gain=0.94,
+    yaw_delay_s=0.1,
+    max_yaw_rate_deg_s=200.0,
+    max_yaw_accel_deg_s2=150.0,
+    reported_vd_bias_m_s=0.13,
+)
+
+# ArduCopter SITL: jerk- and acceleration-limited velocity shaping (PSC_JERK_XY 5 m/s^3, WPNAV_ACCEL 2.5 m/s^2),
+# GUIDED yaw rate capped at ATC_SLEW_YAW = 60 deg/s, yaw-rate steps overshooting ~22 %.
+ARDUPILOT_VEHICLE = VehicleParams(
+    vel_p_1_s=2.5,
+    max_jerk_m_s3=6.0,
+    horizontal_delay_s=0.15,
+    max_accel_m_s2=2.5,
+    vert_p_1_s=4.0,
+    max_vert_jerk_m_s3=8.0,
+    vertical_delay_s=0.1,
+    max_vert_accel_m_s2=1.0,
+    yaw_wn_rad_s=6.3,
+    yaw_zeta=0.4,
+    yaw_delay_s=0.06,
+    max_yaw_rate_deg_s=60.0,
+    max_yaw_accel_deg_s2=210.0,
+)
+
+
+def vehicle_params_for(autopilot: str) -> VehicleParams:
+    """The fitted vehicle of a personality ("px4" or "ardupilot")."""
+    if autopilot == "ardupilot":
+        return ARDUPILOT_VEHICLE
+    if autopilot == "px4":
+        return PX4_VEHICLE
+    raise ValueError(f"autopilot={autopilot!r}: no fitted vehicle; allowed: px4, ardupilot")
+
+
 __all__ = [
+    "ARDUPILOT_VEHICLE",
+    "LoopState",
+    "PX4_VEHICLE",
     "VehicleParams",
     "VehicleTruth",
     "VelocityTarget",
+    "battery_voltage_v",
     "body_to_ned",
     "ned_to_body",
+    "reported_vd_m_s",
     "step",
-    "battery_voltage_v",
+    "vehicle_params_for",
     "wrap_deg",
 ]

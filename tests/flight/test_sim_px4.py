@@ -120,6 +120,7 @@ def test_sim_px4_param_protocol_float_and_bytewise_int(px4):
 
 def test_sim_px4_offboard_needs_setpoints_then_falls_back_to_hold(px4_streaming):
     sim, client = px4_streaming
+    sim.params.set("NAV_RCL_ACT", 1)  # Hold; the default 2 (Return) is checked against the real trace
     assert sim.wait_until(lambda s: s.position_valid, 10.0)
     assert client.set_mode_px4(6) == mav.MAV_RESULT_DENIED  # no setpoint yet
     assert sim.autopilot_mode == "AUTO.LOITER"
@@ -176,7 +177,7 @@ def test_sim_px4_positive_yaw_rate_turns_clockwise_and_forward_follows_heading(p
     dn, de = end.north_m - start.north_m, end.east_m - start.east_m
     along = dn * math.cos(heading) + de * math.sin(heading)
     across = -dn * math.sin(heading) + de * math.cos(heading)
-    assert along > 4.0 and abs(across) < 0.5, (along, across)
+    assert along > 3.5 and abs(across) < 0.5, (along, across)  # PX4 + SIH: 3 s at 2 m/s covers ~4 m
     assert sim.mode == "OFFBOARD"
 
 
