@@ -216,6 +216,7 @@ class MissionSection(_Strict):
     takeoff_alt_m: float = Field(10.0, ge=1.0, le=120.0)
     duration_s: float | None = Field(None, gt=0.0, le=36000.0)  # stop after this long (None: until the video ends)
     end_action: Literal["hold", "land", "rtl", "none"] = "hold"
+    land_timeout_s: float = Field(90.0, gt=0.0, le=3600.0)  # fly: wait this long for touch-down after `land`
 
 
 class SimSection(_Strict):

@@ -63,7 +63,11 @@ def fly(config: StationConfig, out_dir: Path, tracker: Any, *, stdin_operator: b
     from app.preflight import Exit, PreflightError
 
     link_cfg = config.link.link_config()
-    source = source_from_config(config.source)  # a bad source is an error before anything connects
+    world_source = config.source.uri == "world"
+    if world_source and config.world is None:
+        raise PreflightError(Exit.CONFIG, "source.uri = 'world' needs a world: section (the synthetic world)")
+    # a bad source is an error before anything connects; the world is built once the link has telemetry
+    source = None if world_source else source_from_config(config.source)
     log.info("connecting to %s (%s) at %s", config.link.autopilot, config.link.backend or "default", config.link.url)
     try:
         link = flight.connect(config.link.url, autopilot=config.link.autopilot, backend=config.link.backend,
@@ -75,8 +79,22 @@ def fly(config: StationConfig, out_dir: Path, tracker: Any, *, stdin_operator: b
             link.wait_ready(timeout_s=config.link.connect_timeout_s)
         except flight.LinkTimeout as exc:
             raise PreflightError(Exit.LINK, f"{exc}") from None
-        pipe = Pipeline(config, link=link, source=None, tracker=tracker, out_dir=out_dir)  # type: ignore[arg-type]
-        source.clock = pipe.clock
+        failsafes = read_failsafes(link, config)
+        pipe = Pipeline(config, link=link, source=None, tracker=tracker, out_dir=out_dir,  # type: ignore[arg-type]
+                        auto_box_from_truth=world_source, extra_summary=lambda: {"failsafes": failsafes})
+        log_failsafes(pipe.flog, failsafes)
+        if world_source:
+            from app.world import TelemetryWorldSource
+
+            source = TelemetryWorldSource(config.world, config.camera.model(), link.state, pipe.clock)
+
+            def _release(tr: Any) -> None:
+                if tr.to_state.value == "FOLLOWING":
+                    source.release_target()
+
+            pipe.sm.add_listener(_release)
+        else:
+            source.clock = pipe.clock
         pipe.source = source
         gcs = None
         gcs_cfg = config.gcs_config()
@@ -94,12 +112,45 @@ def fly(config: StationConfig, out_dir: Path, tracker: Any, *, stdin_operator: b
             def takeoff() -> None:
                 link.arm_and_takeoff(config.mission.takeoff_alt_m)
         try:
-            return pipe.run(duration_s=config.mission.duration_s, takeoff=takeoff,
-                            end_action=config.mission.end_action)
+            summary = pipe.run(duration_s=config.mission.duration_s, takeoff=takeoff,
+                               end_action=config.mission.end_action)
+            if config.mission.end_action == "land" and config.mission.takeoff:
+                summary["landed"] = wait_landed(link, config.mission.land_timeout_s)
+                pipe.write_summary()
+            return summary
         finally:
             stop_console.set()
             if gcs is not None:
                 gcs.stop()
+
+
+def wait_landed(link: Any, timeout_s: float) -> bool:
+    """After a land end action: wait (wall clock) until the telemetry says on the ground; True when it did."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        state = link.state()
+        if not state.in_air:
+            log.info("landed (%s, armed=%s)", state.flight_mode, state.armed)
+            return True
+        time.sleep(0.1)
+    log.warning("not landed within %.0f s of the land command", timeout_s)
+    return False
+
+
+def read_failsafes(link: Any, config: StationConfig) -> dict:
+    """The autopilot's own failsafe settings (app.failsafes), printed in the pre-flight summary."""
+    from app.failsafes import check_failsafes, format_failsafes
+
+    report = check_failsafes(link, config)
+    for line in format_failsafes(report):
+        print(f"followme fly: {line}", file=sys.stderr, flush=True)
+    return report
+
+
+def log_failsafes(flog: Any, report: dict) -> None:
+    flog.write({"type": "event", "t_s": 0.0, "event": "failsafes", **report})
+    for warning in report.get("warnings", []):
+        log.warning("failsafe: %s", warning)
 
 
 def cli_box(command: str, text: str | None) -> str | None:
@@ -139,6 +190,8 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--auto-follow", action="store_true", help="follow right after lock-on (no confirmation)")
     parser.add_argument("--nano-model", help="NanoTrack model folder (tracker nano)")
     parser.add_argument("--out", help="output folder (default from recording.out_dir)")
+    parser.add_argument("--seconds", type=float, help="follow for this long, then the end action "
+                                                      "(overrides mission.duration_s)")
     args = parser.parse_args(argv)
     out_holder: list[Path] = []
 
@@ -156,6 +209,8 @@ def main(argv: list[str]) -> int:
             overrides.setdefault("target", {})["auto_follow"] = True
         if args.nano_model:
             overrides.setdefault("tracker", {})["nano_model_dir"] = args.nano_model
+        if args.seconds is not None:
+            overrides.setdefault("mission", {})["duration_s"] = args.seconds
         config, path = load_station("fly", args.config, overrides)
         try:
             config.gcs_config()

@@ -19,7 +19,7 @@ import numpy as np
 
 from app.ingest import Frame, FrameMailbox
 from flight.sim.vehicle import VehicleTruth
-from flight.types import CameraModel
+from flight.types import CameraModel, VehicleState
 from tracker.synthetic import AerialScene, SceneObject, make_object, random_color_bgr
 from tracker.types import BoxXYWH
 
@@ -90,15 +90,18 @@ class SyntheticWorld:
     """Ground, target, distractors; renders the camera view of a vehicle pose at a simulated time."""
 
     def __init__(self, config: object, camera: CameraModel, vehicle_start: tuple[float, float] = (0.0, 0.0),
-                 gimbal: bool = True) -> None:
+                 gimbal: bool = True, vehicle_heading_deg: float = 0.0) -> None:
         self.config = config
         self.camera = camera
         self.gimbal = gimbal
         rng = np.random.default_rng(config.seed)  # type: ignore[attr-defined]
         self.scene = AerialScene(config.seed, extent_m=config.extent_m, px_per_m=config.px_per_m)  # type: ignore[attr-defined]
-        n0 = vehicle_start[0] + config.start_range_m  # type: ignore[attr-defined]
-        e0 = vehicle_start[1]
-        self.path = TargetPath(config.path, config.target_speed_m_s, n0, e0, 90.0)  # type: ignore[attr-defined]
+        # the target starts start_range_m straight ahead of the vehicle, crossing from left to right
+        psi = math.radians(vehicle_heading_deg)
+        n0 = vehicle_start[0] + config.start_range_m * math.cos(psi)  # type: ignore[attr-defined]
+        e0 = vehicle_start[1] + config.start_range_m * math.sin(psi)  # type: ignore[attr-defined]
+        self.path = TargetPath(config.path, config.target_speed_m_s, n0, e0,  # type: ignore[attr-defined]
+                               (vehicle_heading_deg + 90.0) % 360.0)
         self.target_kind = config.target_kind  # type: ignore[attr-defined]
         self.target_color = (40, 40, 220) if self.target_kind == "car" else (30, 160, 230)
         self._release_time_s: float | None = None
@@ -265,4 +268,124 @@ class WorldSource:
             self.mailbox.close()
 
 
-__all__ = ["SyntheticWorld", "TargetPath", "TargetPose", "WorldSource"]
+def pose_from_state(state: VehicleState, time_s: float) -> VehicleTruth | None:
+    """The camera pose the world renders from, taken from the link's telemetry (None until it has a position)."""
+    n, e, d = state.ned_position_m
+    if not all(math.isfinite(v) for v in (n, e, d, state.yaw_deg)):
+        return None
+    roll = state.roll_deg if math.isfinite(state.roll_deg) else 0.0
+    pitch = state.pitch_deg if math.isfinite(state.pitch_deg) else 0.0
+    return VehicleTruth(time_s=time_s, north_m=n, east_m=e, down_m=d, yaw_deg=state.yaw_deg % 360.0,
+                        roll_deg=roll, pitch_deg=pitch, armed=state.armed)
+
+
+class TelemetryWorldSource:
+    """The synthetic world for `fly` against any autopilot: each frame is rendered from the link's telemetry
+    (position, attitude) and the camera model, at `fps` of wall-clock time (1x), never from simulator internals.
+
+    The world is anchored where the vehicle is when the source starts (after any take-off): the target waits
+    `world.start_range_m` straight ahead and drives its scripted path once `release_target()` is called.
+    """
+
+    def __init__(self, world_config: object, camera: CameraModel, state_fn: Callable[[], VehicleState],
+                 clock: Callable[[], float], fps: float = 30.0, pose_timeout_s: float = 10.0) -> None:
+        self.world_config = world_config
+        self.camera = camera
+        self.state_fn = state_fn
+        self.clock = clock
+        self.fps = fps
+        self.pose_timeout_s = pose_timeout_s
+        self.world: SyntheticWorld | None = None
+        self.mailbox = FrameMailbox(lossless=False)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._t0 = time.monotonic()
+        self._pending_release = False
+        self.frames_rendered = 0
+        self.render_s: list[float] = []
+        self.error = ""
+        self.ended = False
+
+    def world_time_s(self) -> float:
+        return time.monotonic() - self._t0
+
+    def release_target(self) -> None:
+        if self.world is not None:
+            self.world.release_target(self.world_time_s())
+        else:
+            self._pending_release = True
+
+    def start(self) -> None:
+        self._t0 = time.monotonic()
+        self._thread = threading.Thread(target=self._run, name="world-telemetry", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.mailbox.close()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=5.0)
+
+    def stats(self) -> dict:
+        return {
+            "frames_read": self.frames_rendered,
+            "frames_delivered": self.mailbox.delivered,
+            "frames_dropped": self.mailbox.dropped,
+            "frames_corrupt": 0,
+            "stalls": 0,
+            "reconnects": 0,
+            "ended": self.ended,
+            "error": self.error,
+            "render_ms_median": float(np.median(self.render_s) * 1000.0) if self.render_s else None,
+        }
+
+    def _pose(self) -> VehicleTruth | None:
+        return pose_from_state(self.state_fn(), self.world_time_s())
+
+    def _run(self) -> None:
+        try:
+            deadline = time.monotonic() + self.pose_timeout_s
+            pose = self._pose()
+            while pose is None:
+                if self._stop.is_set() or time.monotonic() > deadline:
+                    self.error = f"no position in the telemetry within {self.pose_timeout_s:g} s"
+                    log.error("world source: %s", self.error)
+                    return
+                self._stop.wait(0.05)
+                pose = self._pose()
+            self.world = SyntheticWorld(self.world_config, self.camera, (pose.north_m, pose.east_m),
+                                        vehicle_heading_deg=pose.yaw_deg)
+            if self._pending_release:
+                self.world.release_target(self.world_time_s())
+            log.info("world anchored at N %.1f E %.1f heading %.0f deg (from telemetry)", pose.north_m,
+                     pose.east_m, pose.yaw_deg)
+            period = 1.0 / self.fps
+            start = time.monotonic()
+            k = 0
+            while not self._stop.is_set():
+                due = start + k * period
+                wait = due - time.monotonic()
+                if wait > 0 and self._stop.wait(wait):
+                    break
+                pose = self._pose()
+                if pose is None:  # telemetry gone: no frame rather than a frame from a made-up pose
+                    k += 1
+                    continue
+                started = time.perf_counter()
+                image, info = self.world.render(pose)
+                self.render_s.append(time.perf_counter() - started)
+                frame = Frame(image, k, self.clock(), k * period, truth=info)
+                self.frames_rendered += 1
+                if not self.mailbox.put(frame):
+                    break
+                # skip the slots the render overran (the stream stays on the wall-clock 1/fps grid)
+                k = max(k + 1, math.floor((time.monotonic() - start) / period))
+        except Exception as exc:
+            log.exception("world source failed")
+            self.error = f"{type(exc).__name__}: {exc}"
+        finally:
+            self.ended = True
+            self.mailbox.close()
+
+
+__all__ = ["SyntheticWorld", "TargetPath", "TargetPose", "TelemetryWorldSource", "WorldSource", "pose_from_state"]

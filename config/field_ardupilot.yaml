@@ -9,7 +9,7 @@ link:
   setpoint_rate_hz: 20
   command_timeout_s: 0.4
   link_loss_s: 1.0
-  ardupilot_hold_mode: BRAKE
+  ardupilot_hold_mode: BRAKE   # holds position and altitude by itself; LOITER reads the throttle stick and descends without RC input (app/failsafes.py)
   max_forward_m_s: 4.0
   max_backward_m_s: 2.0
   max_lateral_m_s: 2.0

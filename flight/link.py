@@ -853,6 +853,13 @@ class FlightLink:
             raise ConfigError(f"request_action: action={action!r} is not allowed; allowed {sorted(modes)}")
         self._leave_follow(modes[action], f"request_action({action})", override_pilot=True)
 
+    def read_params(self, names: list[str], timeout_s: float = 5.0) -> dict[str, float | None]:
+        """The autopilot's values of these parameters (None: not answered); {} for a backend that cannot read."""
+        reader = getattr(self._backend, "read_params", None)
+        if reader is None:
+            return {}
+        return reader(list(names), timeout_s)
+
     def stats(self) -> dict[str, Any]:
         """Counters of the sender: setpoints_sent, clamped, stale_decays, last_send_time_s, rate_hz, link_lost_at_s..."""
         with self._lock:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import logging
 import math
+import struct
 import threading
 import time
 from typing import Any
@@ -65,6 +66,16 @@ def command_name(command: int) -> str:
     return entry.name if entry is not None else f"MAV_CMD {command}"
 
 
+_BYTEWISE_INT_FORMATS = {
+    mavlink.MAV_PARAM_TYPE_UINT8: "<B3x",
+    mavlink.MAV_PARAM_TYPE_INT8: "<b3x",
+    mavlink.MAV_PARAM_TYPE_UINT16: "<H2x",
+    mavlink.MAV_PARAM_TYPE_INT16: "<h2x",
+    mavlink.MAV_PARAM_TYPE_UINT32: "<I",
+    mavlink.MAV_PARAM_TYPE_INT32: "<i",
+}
+
+
 class _AckWaiter:
     def __init__(self) -> None:
         self.event = threading.Event()
@@ -104,6 +115,8 @@ class PymavlinkBackend:
         self._reader: threading.Thread | None = None
         self._boot_s = clock()
         self._wrong_autopilot: str | None = None
+        self._params: dict[str, float] = {}
+        self._params_changed = threading.Condition()
 
     # -- connection ----------------------------------------------------------------------------------------
     def open(self, sink: TelemetrySink, timeout_s: float) -> None:
@@ -247,6 +260,9 @@ class PymavlinkBackend:
         mtype = msg.get_type()
         if mtype == "BAD_DATA":
             return
+        if mtype == "PARAM_VALUE":
+            self._on_param_value(msg)
+            return
         src_system = msg.get_srcSystem()
         if mtype == "HEARTBEAT":
             if msg.type in _NON_VEHICLE_TYPES or msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
@@ -386,6 +402,48 @@ class PymavlinkBackend:
             )
         if waiter.result != mavlink.MAV_RESULT_ACCEPTED:
             raise CommandRejected(what, result_name(int(waiter.result)), command_name(command))
+
+    def _on_param_value(self, msg: Any) -> None:
+        name = msg.param_id.decode("ascii", "replace") if isinstance(msg.param_id, bytes) else str(msg.param_id)
+        name = name.rstrip("\x00")
+        value = float(msg.param_value)
+        fmt = _BYTEWISE_INT_FORMATS.get(msg.param_type)
+        if self.autopilot == "px4" and fmt is not None:  # PX4 carries integers bit-for-bit in the float
+            value = float(struct.unpack(fmt, struct.pack("<f", msg.param_value))[0])
+        with self._params_changed:
+            self._params[name] = value
+            self._params_changed.notify_all()
+
+    def read_params(self, names: list[str], timeout_s: float) -> dict[str, float | None]:
+        """PARAM_REQUEST_READ each name (re-asked once halfway); None for a name the autopilot does not answer."""
+        wanted = list(dict.fromkeys(names))
+        with self._params_changed:
+            for name in wanted:
+                self._params.pop(name, None)
+
+        def ask(missing: list[str]) -> None:
+            for name in missing:
+                self._send(lambda mav, n=name: mav.param_request_read_send(
+                    self._target_system, self._target_component, n.encode("ascii"), -1))
+
+        ask(wanted)
+        deadline = self._clock() + timeout_s
+        asked_again = False
+        with self._params_changed:
+            while True:
+                missing = [n for n in wanted if n not in self._params]
+                remaining = deadline - self._clock()
+                if not missing or remaining <= 0:
+                    break
+                if not asked_again and remaining < timeout_s / 2:
+                    asked_again = True
+                    self._params_changed.release()
+                    try:
+                        ask(missing)
+                    finally:
+                        self._params_changed.acquire()
+                self._params_changed.wait(min(0.1, remaining))
+            return {n: self._params.get(n) for n in wanted}
 
     # -- LinkBackend ---------------------------------------------------------------------------------------
     def readiness(self) -> dict[str, bool]:

@@ -164,6 +164,25 @@ class MavsdkBackend:
             self._telemetry.subscribe_status_text(self._on_status_text)
             self._request_ardupilot_rates()
 
+    def read_params(self, names: list[str], timeout_s: float) -> dict[str, float | None]:
+        """MAVSDK's Param plugin: float first, then integer; None where the autopilot has no such parameter."""
+        from mavsdk.plugins.param import Param, ParamError
+
+        param = Param(self._system)
+        out: dict[str, float | None] = {}
+        deadline = time.monotonic() + timeout_s
+        for name in dict.fromkeys(names):
+            out[name] = None
+            if time.monotonic() > deadline:
+                continue
+            for getter in (param.get_param_float, param.get_param_int):
+                try:
+                    out[name] = float(getter(name))
+                    break
+                except ParamError as exc:
+                    log.debug("param %s via %s: %s", name, getter.__name__, exc)
+        return out
+
     def _subscribe_telemetry(self) -> None:
         t = self._telemetry
         t.subscribe_position_velocity_ned(self._on_position_velocity_ned)

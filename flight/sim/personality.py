@@ -134,6 +134,9 @@ _PX4_PARAMS = (
     _f("MC_YAWRATE_MAX", 200.0),
     _f("RTL_RETURN_ALT", 30.0),  # SIH airframe's return altitude in the traces
     _f("RTL_DESCEND_ALT", 30.0),
+    _i32("GF_ACTION", 1),  # 1 = warning only
+    _f("GF_MAX_HOR_DIST", 0.0),  # 0 = no horizontal fence
+    _f("GF_MAX_VER_DIST", 0.0),
     _f("BAT_LOW_THR", 0.15),
     _f("BAT_CRIT_THR", 0.07),
     _f("BAT_EMERGEN_THR", 0.05),
@@ -170,6 +173,13 @@ _AP_PARAMS = (
     _i32("RTL_ALT", 1500),  # cm
     _i16("RTL_SPEED", 0),
     _i8("FS_GCS_ENABLE", 0),
+    _f("FS_GCS_TIMEOUT", 5.0),
+    _i8("FS_THR_ENABLE", 1),
+    _i32("GUID_OPTIONS", 0),
+    _i8("FENCE_ENABLE", 0),
+    _i8("FENCE_ACTION", 1),
+    _f("FENCE_RADIUS", 300.0),
+    _f("FENCE_ALT_MAX", 100.0),
     _i8("BATT_FS_LOW_ACT", 0),
     _f("BATT_LOW_VOLT", 14.0),
     _i32("BATT_CAPACITY", 3300),
