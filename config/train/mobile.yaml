@@ -1,5 +1,5 @@
 # The `mobile` variant on two CPU cores: NanoTrack v2's pretrained MobileNetV3-small backbone (frozen, its last
-# two blocks unfrozen at 0.1x the rate from epoch 10), SGDViT blocks sized for the CPU, real UAV sequences plus
+# two blocks unfrozen at 0.1x the rate from epoch 8), SGDViT blocks sized for the CPU, real UAV sequences plus
 # synthetic scenes, negative pairs with background labels. Checkpoints are selected on held-back train_extra
 # sequences, never on ../shared/data/sequences. Resume after any stop:
 #   followme train --config config/train/mobile.yaml --resume runs/train_mobile/checkpoints/last.pt
@@ -28,7 +28,7 @@ data:
        exclude: [uav123_10fps_person11, uav123_10fps_boat5, uavdt_S0601, spbacfdemo_Biker]}
     - {kind: synthetic, name: synthetic, weight: 0.1, n_scenes: 24}
 optim:
-  epochs: 40
+  epochs: 32
   batch_size: 16
   base_lr: 0.01
   backbone_lr_mult: 0.1
@@ -40,8 +40,9 @@ optim:
   schedule_peak: 0.01
   schedule_end: 0.0002
   per_step_schedule: true
-  backbone_train_epoch: 10
+  backbone_train_epoch: 8
   backbone_train_layers: [4, 5]
+  backbone_bn_frozen: true   # the unfrozen blocks keep NanoTrack's BatchNorm statistics (batches of 16 are small)
   max_loss: 10000.0
   loc_l1_weight: 1.0
 validation:
@@ -51,3 +52,6 @@ validation:
   max_frames: 0
   synthetic_sequences: 0
   precision: bf16
+  # the reference's fused score adds the raw cls2 logit, which spikes at border cells on unseen footage and
+  # picked cells with saturated boxes (validation 0.025 vs 0.374 without it at epoch 11): validate on cls1
+  postprocess: {cls2_weight: 0.0}

@@ -227,3 +227,39 @@ def test_verification_gate_on_the_reported_score():
         r = trk.track(frame)
         assert r.verification == pytest.approx(v, abs=1e-6)
         assert r.score == pytest.approx(expected * trk.last_confidence, abs=1e-6)
+
+
+def test_validation_postprocess_is_checked_and_used(tmp_path, monkeypatch):
+    from tracker.train import validate as validate_mod
+
+    with pytest.raises(TrainConfigError, match="validation.postprocess: .*windw"):
+        config_from_dict({"validation": {"postprocess": {"windw": 1}}, **SYN})
+    with pytest.raises(TrainConfigError, match="expected a mapping"):
+        config_from_dict({"validation": {"postprocess": [1]}, **SYN})
+    _write_seq(tmp_path, "a")
+    vcfg = config_from_dict({"validation": {"sequences": str(tmp_path), "postprocess": {"cls2_weight": 0.0}},
+                             **SYN}).validation
+    seen = []
+    import tracker.inference as inference
+
+    class Spy(inference.SGDViTTracker):
+        def __init__(self, *a, **kw):
+            seen.append(kw)
+            super().__init__(*a, **kw)
+
+    monkeypatch.setattr(inference, "SGDViTTracker", Spy)
+    validate_mod.validate(build_sgdvit("tiny"), vcfg)
+    assert seen and seen[0]["cls2_weight"] == 0.0
+
+
+def test_backbone_bn_frozen_keeps_statistics_of_trained_layers():
+    model = build_sgdvit("mobile")
+    model.set_backbone_trainable({4, 5}, freeze_bn=True)
+    model.train()
+    bns = [m for m in model.backbone.body.features[8].modules() if isinstance(m, torch.nn.BatchNorm2d)]
+    assert bns and not any(m.training for m in bns)
+    assert all(p.requires_grad for p in model.backbone.body.features[8].parameters())
+    assert model.backbone.adapter.bn.training  # the adapter is not a backbone layer
+    model.set_backbone_trainable({4, 5})
+    model.train()
+    assert all(m.training for m in bns)

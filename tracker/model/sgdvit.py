@@ -77,14 +77,20 @@ class SGDViT(nn.Module):
                                                                   c.decoder_residual)
         self.heads = ClassificationRegressionHeads(c.embed_dim, c.head_channels, c.head_depth, c.head_groups)
         self._trainable_backbone: frozenset[int] = BACKBONE_LAYERS
+        self._backbone_bn_frozen = False
         self.is_inference_twin = False
         self.use_inference_twin = True  # eval + no grad: run a BN-folded channels_last copy (see inference.py)
         # plain dict, not a registered submodule: twins never appear in state_dict() or parameters()
         object.__setattr__(self, "_twins", {})
 
     # -- training controls -------------------------------------------------------------------------------------
-    def set_backbone_trainable(self, layers: set[int] | frozenset[int]) -> None:
-        """Train only these backbone layers (1..5); the others get requires_grad off and BatchNorm in eval."""
+    def set_backbone_trainable(self, layers: set[int] | frozenset[int], freeze_bn: bool = False) -> None:
+        """Train only these backbone layers (1..5); the others get requires_grad off and BatchNorm in eval.
+
+        `freeze_bn` keeps the trained layers' BatchNorm in eval too (their statistics stay the pretrained ones;
+        affine weights still train): small batches of a small dataset otherwise drag a pretrained backbone's
+        statistics away from what its weights expect."""
+        self._backbone_bn_frozen = bool(freeze_bn)
         layers = frozenset(int(i) for i in layers)
         if not layers <= BACKBONE_LAYERS:
             raise TrackerError(f"backbone layers must be a subset of {sorted(BACKBONE_LAYERS)}; "
@@ -115,6 +121,10 @@ class SGDViT(nn.Module):
         for index, layer in self.backbone.layers().items():
             if index not in self._trainable_backbone:
                 layer.eval()  # frozen layers keep their BatchNorm running statistics
+            elif self._backbone_bn_frozen:
+                for m in layer.modules():
+                    if isinstance(m, nn.modules.batchnorm._BatchNorm):
+                        m.eval()
         return self
 
     # -- inference ---------------------------------------------------------------------------------------------

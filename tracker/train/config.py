@@ -5,7 +5,7 @@ Errors (`TrainConfigError`) name the key path, the value and the allowed range o
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -79,6 +79,7 @@ class OptimConfig:
     per_step_schedule: bool = False  # interpolate the schedule within epochs
     backbone_train_epoch: int = 10  # epoch from which backbone_train_layers train (0 = from the start) [0, 10000]
     backbone_train_layers: tuple[int, ...] = (3, 4, 5)  # backbone layers (1..5) trained from then on
+    backbone_bn_frozen: bool = False  # trained backbone layers keep BatchNorm statistics fixed (eval mode)
     max_loss: float = 1e4  # a step with loss above this (or non-finite) is skipped [1, 1e12]
     loc_l1_weight: float = 0.0  # extra L1 on the encoded loc (not in the reference; keeps it trainable) [0, 100]
     max_steps: int = 0  # stop after this many optimizer steps in total; 0 = no limit [0, 1e9]
@@ -96,6 +97,8 @@ class ValidationConfig:
     synthetic_frames: int = 60  # frames per synthetic sequence [2, 10000]
     precision: str = "fp32"  # fp32 | bf16
     include: tuple[str, ...] = ()  # only these sequence folder names of `sequences`; () = all
+    # tracking-step hyper-parameters for validation (tracker.config.SGDViTTrackerConfig keys); {} = defaults
+    postprocess: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -179,6 +182,16 @@ def _coerce(owner: str, name: str, key: str, value: Any, default: Any) -> Any:
         if not isinstance(value, bool):
             raise TrainConfigError(f"{key} = {value!r}: expected true or false")
         return value
+    if rule == "ValidationConfig.postprocess":
+        from tracker.config import SGDViTTrackerConfig, TrackerConfigError
+
+        if not isinstance(value, dict):
+            raise TrainConfigError(f"{key} = {value!r}: expected a mapping of tracking hyper-parameters")
+        try:
+            SGDViTTrackerConfig.from_kwargs(**value)
+        except TrackerConfigError as exc:
+            raise TrainConfigError(f"{key}: {exc}") from exc
+        return dict(value)
     if isinstance(default, tuple) and rule in NAME_LISTS:
         if not isinstance(value, list) or not all(isinstance(v, str) and v for v in value):
             raise TrainConfigError(f"{key} = {value!r}: expected a list of sequence folder names")

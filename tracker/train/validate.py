@@ -74,7 +74,7 @@ def validate(model: torch.nn.Module, vcfg) -> dict[str, float]:
             sequences = [seq for seq in sequences if seq.name in set(vcfg.include)]
         for seq in sequences:
             n = len(seq) if not vcfg.max_frames else min(len(seq), vcfg.max_frames)
-            trk = SGDViTTracker(model=net, precision=vcfg.precision)
+            trk = SGDViTTracker(model=net, precision=vcfg.precision, **vcfg.postprocess)
             pred = track_frames(trk, list(seq.frames[:n]), seq.gt[0])
             auc = success_auc(seq.gt[:n], pred)
             out[f"val_{seq.name}"] = auc
@@ -85,7 +85,7 @@ def validate(model: torch.nn.Module, vcfg) -> dict[str, float]:
     if vcfg.synthetic_sequences:
         aucs = []
         for frames, gt in _synthetic_set(vcfg.synthetic_sequences, vcfg.synthetic_frames):
-            trk = SGDViTTracker(model=net, precision=vcfg.precision)
+            trk = SGDViTTracker(model=net, precision=vcfg.precision, **vcfg.postprocess)
             aucs.append(success_auc(gt, track_frames(trk, frames, gt[0])))
         out["val_synthetic"] = float(np.mean(aucs))
         groups.append(out["val_synthetic"])
