@@ -240,7 +240,7 @@ def test_validation_postprocess_is_checked_and_used(tmp_path, monkeypatch):
     vcfg = config_from_dict({"validation": {"sequences": str(tmp_path), "postprocess": {"cls2_weight": 0.0}},
                              **SYN}).validation
     seen = []
-    import tracker.inference as inference
+    from tracker import inference
 
     class Spy(inference.SGDViTTracker):
         def __init__(self, *a, **kw):
