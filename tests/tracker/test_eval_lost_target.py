@@ -28,3 +28,32 @@ def test_occlude_fills_the_grown_box_with_the_mean_colour():
     out = _occlude(frame, np.array([20.0, 20.0, 10.0, 10.0]))
     assert (out[25, 25] == 100).all() and (out[0, 0] == 200).all() and out is not frame
     assert _occlude(frame, np.array([np.nan] * 4)) is frame
+
+
+def test_roc_cli_on_a_tiny_dataset(tmp_path, capsys):
+    import json
+
+    import cv2
+    import torch
+
+    from tracker.checkpoint import save
+    from tracker.eval.lost_target import main
+    from tracker.model import build_sgdvit
+
+    for name in ("a", "b"):
+        (tmp_path / "d" / name / "img").mkdir(parents=True)
+        for k in range(14):
+            frame = np.full((120, 160, 3), 90, np.uint8)
+            frame[40:70, 50 + k:80 + k] = 240
+            cv2.imwrite(str(tmp_path / "d" / name / "img" / f"{k + 1:04d}.jpg"), frame)
+        (tmp_path / "d" / name / "groundtruth_rect.txt").write_text("".join(f"{50 + k},40,30,30\n" for k in range(14)))
+    torch.manual_seed(0)
+    ckpt = save(build_sgdvit("tiny"), tmp_path / "t.safetensors")
+    out = tmp_path / "roc.json"
+    rc = main(["--dataset", str(tmp_path / "d"), "--sequence", "a", "--tracker", "sgdvit", "--checkpoint", str(ckpt),
+               "--precision", "fp32", "--roc", "--json", str(out)])
+    assert rc == 0
+    row = json.loads(out.read_text())["sgdvit"]
+    assert row["off_target_frames"] >= 3  # the hidden-target frames count as lost
+    assert "AUC verif" in capsys.readouterr().out
+    assert main(["--dataset", str(tmp_path / "d"), "--sequence", "zz", "--roc"]) == 1

@@ -217,6 +217,7 @@ def main(argv: list[str]) -> int:
     p.add_argument("--json", type=Path, help="also write the table here")
     p.add_argument("--sgdvit-param", action="append", default=[], metavar="KEY=VALUE",
                    help="SGDViT tracking-step hyper-parameter, e.g. verify_high=-1 (gate off; repeatable)")
+    p.add_argument("--sequence", action="append", default=[], help="only these sequences (repeatable)")
     p.add_argument("--roc", action="store_true",
                    help="instead: ROC AUC of score / verification / combined for on-target (IoU >= 0.5) vs "
                         "lost (IoU < 0.1, or target hidden) frames, pooled over the dataset")
@@ -238,6 +239,12 @@ def main(argv: list[str]) -> int:
         specs.append(TrackerSpec(name, kw))
     try:
         sequences = load_dataset(args.dataset)
+        if args.sequence:
+            names = {seq.name for seq in sequences}
+            unknown = sorted(set(args.sequence) - names)
+            if unknown:
+                raise DatasetError(f"--sequence {unknown}: not in {args.dataset}; allowed: {sorted(names)}")
+            sequences = [seq for seq in sequences if seq.name in set(args.sequence)]
         if args.roc:
             roc = loss_signal_table(specs, list(sequences))
         else:
