@@ -16,12 +16,11 @@ import torch
 from tracker.model import SGDViT, SGDViTConfig, build_sgdvit
 from tracker.model.config import ModelConfigError
 from tracker.model.sgdvit import ARCHITECTURE
-from tracker.types import TrackerError
+from tracker.types import TrackerError, raise_key_problems
 
 log = logging.getLogger(__name__)
 
 FORMAT_VERSION = "1"
-MAX_LISTED_PROBLEMS = 12
 
 # official module prefix -> our module prefix (leaves such as weight / running_mean follow unchanged)
 _FIXED_TABLE: list[tuple[str, str]] = [
@@ -110,14 +109,6 @@ def _shape(t: torch.Tensor) -> list[int]:
     return list(t.shape)
 
 
-def _raise_problems(what: str, problems: list[str]) -> None:
-    if not problems:
-        return
-    listed = problems[:MAX_LISTED_PROBLEMS]
-    more = f"\n  ... and {len(problems) - len(listed)} more" if len(problems) > len(listed) else ""
-    raise TrackerError(f"{what}: {len(problems)} problem(s):\n  " + "\n  ".join(listed) + more)
-
-
 def load_official_state_dict(model: SGDViT, state: Mapping[str, Any]) -> None:
     """Load an official-layout state dict into `model`, strictly (every key and shape must match)."""
     table = official_key_table(model.config)
@@ -148,7 +139,7 @@ def load_official_state_dict(model: SGDViT, state: Mapping[str, Any]) -> None:
         if target not in mapped:
             name = official_names.get(target, target)
             problems.append(f"missing key {name!r}: model shape {_shape(tensor)}, checkpoint shape absent")
-    _raise_problems("official checkpoint does not match the SGDViT layout", problems)
+    raise_key_problems("official checkpoint does not match the SGDViT layout", problems)
     converted = {k: v.to(dtype=ours[k].dtype) for k, v in mapped.items()}
     model.load_state_dict(converted, strict=True)
 
@@ -264,5 +255,5 @@ def load_state_strict(model: SGDViT, state: Mapping[str, torch.Tensor], source: 
     for key, tensor in ours.items():
         if key not in state:
             problems.append(f"missing key {key!r}: model shape {_shape(tensor)}, checkpoint shape absent")
-    _raise_problems(f"{source} does not match the model ({model.config.variant})", problems)
+    raise_key_problems(f"{source} does not match the model ({model.config.variant})", problems)
     model.load_state_dict({k: v.to(ours[k].dtype) for k, v in state.items()}, strict=True)

@@ -15,6 +15,18 @@ class TrackerError(Exception):
     """Bad input to a tracker or model (wrong frame, box, shape, dtype, checkpoint)."""
 
 
+MAX_LISTED_PROBLEMS = 12
+
+
+def raise_key_problems(what: str, problems: list[str]) -> None:
+    """Raise one TrackerError listing `problems` (missing / unexpected keys, wrong shapes); nothing if none."""
+    if not problems:
+        return
+    listed = problems[:MAX_LISTED_PROBLEMS]
+    more = f"\n  ... and {len(problems) - len(listed)} more" if len(problems) > len(listed) else ""
+    raise TrackerError(f"{what}: {len(problems)} problem(s):\n  " + "\n  ".join(listed) + more)
+
+
 @dataclass(frozen=True)
 class BoxXYWH:
     """Axis-aligned box in pixels: top-left x, y and width, height."""

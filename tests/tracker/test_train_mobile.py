@@ -64,7 +64,7 @@ def test_exclude_drops_sequences_and_unknown_names_are_refused(tmp_path):
     sources, _ = build_sources(cfg)
     assert sorted(t.name for t in sources[0].tracks) == ["a", "c"]
     cfg = config_from_dict({"data": {"datasets": [{"kind": "otb", "path": str(tmp_path), "exclude": ["zz"]}]}})
-    with pytest.raises(DatasetError, match=r"exclude names \['zz'\] are not sequences"):
+    with pytest.raises(DatasetError, match=r"exclude .*\['zz'\] are not sequences there"):
         build_sources(cfg)
 
 
@@ -78,7 +78,7 @@ def test_validation_include_filters_and_checks_names(tmp_path):
     out = validate(model, vcfg)
     assert "val_b" in out and "val_a" not in out
     vcfg = dataclasses.replace(vcfg, include=("nope",))
-    with pytest.raises(TrackerError, match=r"validation.include names \['nope'\]"):
+    with pytest.raises(TrackerError, match=r"validation.include .*\['nope'\] are not sequences"):
         validate(model, vcfg)
 
 

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from tracker.types import TrackerError
+
 logger = logging.getLogger(__name__)
 
 IMAGE_EXTS = (".jpg", ".jpeg", ".png", ".bmp")
@@ -322,3 +324,15 @@ def load_dataset(root: str | Path, fmt: str = "auto") -> list[Sequence]:
         logger.info("dataset %s: detected format %s", root, fmt)
     readers = {"otb": read_otb, "uav123": read_uav123, "dtb70": read_dtb70, "uavtrack112": read_uavtrack112}
     return readers[fmt](root)
+
+
+def select_named(items: list, names: tuple[str, ...] | list[str], where: str, *, exclude: bool = False,
+                 error: type[Exception] = TrackerError) -> list:
+    """The items (sequences or training tracks, anything with `.name`) whose name is in `names`, or, with
+    `exclude`, those whose name is not; an unknown name raises `error` naming it, `where` and the allowed ones."""
+    wanted = set(names)
+    known = {item.name for item in items}
+    unknown = sorted(wanted - known)
+    if unknown:
+        raise error(f"{where}: {unknown} are not sequences there; allowed: {sorted(known)}")
+    return [item for item in items if (item.name in wanted) != exclude]

@@ -16,7 +16,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from tracker.eval.datasets import DatasetError, Sequence, load_dataset
+from tracker.eval.datasets import DatasetError, Sequence, load_dataset, select_named
 from tracker.eval.metrics import iou
 from tracker.eval.runner import TrackerSpec, run_sequence
 from tracker.types import TrackerError
@@ -240,11 +240,8 @@ def main(argv: list[str]) -> int:
     try:
         sequences = load_dataset(args.dataset)
         if args.sequence:
-            names = {seq.name for seq in sequences}
-            unknown = sorted(set(args.sequence) - names)
-            if unknown:
-                raise DatasetError(f"--sequence {unknown}: not in {args.dataset}; allowed: {sorted(names)}")
-            sequences = [seq for seq in sequences if seq.name in set(args.sequence)]
+            sequences = select_named(list(sequences), args.sequence, f"--sequence ({args.dataset})",
+                                     error=DatasetError)
         if args.roc:
             roc = loss_signal_table(specs, list(sequences))
         else:

@@ -24,7 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from tracker.types import TrackerError
+from tracker.types import TrackerError, raise_key_problems
 
 # (kernel, expanded width, output width, squeeze-excite, hard-swish, stride) of features.1 .. features.8
 MOBILENET_V3_SMALL_SPEC: tuple[tuple[int, int, int, bool, bool, int], ...] = (
@@ -213,9 +213,7 @@ def load_nanotrack_backbone(model: nn.Module, source: str | Path | Mapping[str, 
     for key, target in table.items():
         if key not in theirs:
             problems.append(f"missing NanoTrack key {key!r} (for {target!r}, shape {list(ours[target].shape)})")
-    if problems:
-        listed = "; ".join(problems[:12]) + (f"; ... {len(problems) - 12} more" if len(problems) > 12 else "")
-        raise TrackerError(f"NanoTrack backbone does not match: {listed}")
+    raise_key_problems("NanoTrack backbone does not match the mobile variant's", problems)
     with torch.no_grad():
         for key, target in table.items():
             ours[target].copy_(theirs[key].to(ours[target].dtype))

@@ -193,11 +193,9 @@ def _tune_main(args: argparse.Namespace) -> int:
     grid = parse_grid(args.grid)
     sequences = list(load_dataset(Path(args.dataset)))
     if args.sequence:
-        names = {seq.name for seq in sequences}
-        unknown = sorted(set(args.sequence) - names)
-        if unknown:
-            raise TrackerError(f"--sequence {unknown}: not in {args.dataset}; allowed: {sorted(names)}")
-        sequences = [seq for seq in sequences if seq.name in set(args.sequence)]
+        from tracker.eval.datasets import select_named
+
+        sequences = select_named(sequences, args.sequence, f"--sequence ({args.dataset})")
     net = _load_model(Path(args.checkpoint), torch.device("cpu"))
     rows = tune_postprocess(net, sequences, grid, args.precision)
     keys = sorted(grid)

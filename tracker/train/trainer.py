@@ -103,12 +103,10 @@ def build_sources(cfg: TrainConfig) -> tuple[list, list[float]]:
             else:
                 tracks = read_crop511(Path(d.path), Path(d.anno))
             if d.exclude:
-                names = {t.name for t in tracks}
-                unknown = sorted(set(d.exclude) - names)
-                if unknown:
-                    raise DatasetError(f"dataset {name!r}: exclude names {unknown} are not sequences of {d.path}; "
-                                       f"allowed: {sorted(names)}")
-                tracks = [t for t in tracks if t.name not in set(d.exclude)]
+                from tracker.eval.datasets import select_named
+
+                tracks = select_named(tracks, d.exclude, f"dataset {name!r} exclude ({d.path})", exclude=True,
+                                      error=DatasetError)
             src = TrackSource(name, tracks, d.frame_range, cfg.data.min_box_px,
                               cache_bytes=cfg.data.image_cache_mb * 2**20)
         sources.append(src)

@@ -66,12 +66,9 @@ def validate(model: torch.nn.Module, vcfg) -> dict[str, float]:
         aucs = []
         sequences = list(load_dataset(vcfg.sequences))
         if vcfg.include:
-            names = {seq.name for seq in sequences}
-            unknown = sorted(set(vcfg.include) - names)
-            if unknown:
-                raise TrackerError(f"validation.include names {unknown} are not sequences of {vcfg.sequences}; "
-                                   f"allowed: {sorted(names)}")
-            sequences = [seq for seq in sequences if seq.name in set(vcfg.include)]
+            from tracker.eval.datasets import select_named
+
+            sequences = select_named(sequences, vcfg.include, f"validation.include ({vcfg.sequences})")
         for seq in sequences:
             n = len(seq) if not vcfg.max_frames else min(len(seq), vcfg.max_frames)
             trk = SGDViTTracker(model=net, precision=vcfg.precision, **vcfg.postprocess)
