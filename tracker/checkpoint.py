@@ -16,7 +16,7 @@ import torch
 from tracker.model import SGDViT, SGDViTConfig, build_sgdvit
 from tracker.model.config import ModelConfigError
 from tracker.model.sgdvit import ARCHITECTURE
-from tracker.types import TrackerError, raise_key_problems
+from tracker.types import TrackerError, raise_key_problems, state_problems
 
 log = logging.getLogger(__name__)
 
@@ -246,14 +246,6 @@ def load(path: str | Path, map_location: str | torch.device = "cpu", variant: st
 def load_state_strict(model: SGDViT, state: Mapping[str, torch.Tensor], source: str = "state dict") -> None:
     """load_state_dict with our own strict check whose errors name key and both shapes; casts dtypes."""
     ours = model.state_dict()
-    problems = []
-    for key, value in state.items():
-        if key not in ours:
-            problems.append(f"unexpected key {key!r} with shape {_shape(value)}: the model has no such entry")
-        elif tuple(value.shape) != tuple(ours[key].shape):
-            problems.append(f"key {key!r}: checkpoint shape {_shape(value)} != model shape {_shape(ours[key])}")
-    for key, tensor in ours.items():
-        if key not in state:
-            problems.append(f"missing key {key!r}: model shape {_shape(tensor)}, checkpoint shape absent")
+    problems = state_problems(dict(state), ours)
     raise_key_problems(f"{source} does not match the model ({model.config.variant})", problems)
     model.load_state_dict({k: v.to(ours[k].dtype) for k, v in state.items()}, strict=True)

@@ -18,6 +18,21 @@ class TrackerError(Exception):
 MAX_LISTED_PROBLEMS = 12
 
 
+def state_problems(given: dict, expected: dict, source: str = "checkpoint") -> list[str]:
+    """Missing keys, unexpected keys and shape mismatches between two state dicts (anything with `.shape`)."""
+    problems = []
+    for key, value in given.items():
+        if key not in expected:
+            problems.append(f"unexpected key {key!r} with shape {list(value.shape)}: the model has no such entry")
+        elif tuple(value.shape) != tuple(expected[key].shape):
+            problems.append(f"key {key!r}: {source} shape {list(value.shape)} != model shape "
+                            f"{list(expected[key].shape)}")
+    for key, tensor in expected.items():
+        if key not in given:
+            problems.append(f"missing key {key!r}: model shape {list(tensor.shape)}, {source} shape absent")
+    return problems
+
+
 def raise_key_problems(what: str, problems: list[str]) -> None:
     """Raise one TrackerError listing `problems` (missing / unexpected keys, wrong shapes); nothing if none."""
     if not problems:

@@ -58,13 +58,13 @@ def test_key_table_covers_every_backbone_tensor_one_to_one(nano_state):
 def test_load_is_strict(nano_state):
     model = build_sgdvit("mobile")
     missing = {k: v for k, v in nano_state.items() if k != "backbone.features.8.conv.7.weight"}
-    with pytest.raises(TrackerError, match=r"missing NanoTrack key 'backbone.features.8.conv.7.weight'"):
+    with pytest.raises(TrackerError, match=r"missing key 'backbone.features.8.conv.7.weight'"):
         load_nanotrack_backbone(model, missing)
     extra = dict(nano_state, **{"backbone.features.9.conv.0.weight": torch.zeros(1)})
-    with pytest.raises(TrackerError, match="unexpected NanoTrack key 'backbone.features.9.conv.0.weight'"):
+    with pytest.raises(TrackerError, match="unexpected key 'backbone.features.9.conv.0.weight'"):
         load_nanotrack_backbone(model, extra)
     bad = dict(nano_state, **{"backbone.features.0.0.weight": torch.zeros(8, 3, 3, 3)})
-    with pytest.raises(TrackerError, match=r"NanoTrack shape \[8, 3, 3, 3\] != model \[16, 3, 3, 3\]"):
+    with pytest.raises(TrackerError, match=r"NanoTrack shape \[8, 3, 3, 3\] != model shape \[16, 3, 3, 3\]"):
         load_nanotrack_backbone(model, bad)
     with pytest.raises(TrackerError, match="no MobileNetV3 backbone"):
         load_nanotrack_backbone(build_sgdvit("tiny"), nano_state)

@@ -24,7 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from tracker.types import TrackerError, raise_key_problems
+from tracker.types import TrackerError, raise_key_problems, state_problems
 
 # (kernel, expanded width, output width, squeeze-excite, hard-swish, stride) of features.1 .. features.8
 MOBILENET_V3_SMALL_SPEC: tuple[tuple[int, int, int, bool, bool, int], ...] = (
@@ -203,17 +203,10 @@ def load_nanotrack_backbone(model: nn.Module, source: str | Path | Mapping[str, 
                            "(build it with build_sgdvit('mobile'))")
     ours = model.state_dict()
     theirs = {k: v for k, v in state.items() if k.startswith(NANOTRACK_PREFIX)}
-    problems = []
-    for key, value in theirs.items():
-        target = table.get(key)
-        if target is None:
-            problems.append(f"unexpected NanoTrack key {key!r} {list(value.shape)}: no such backbone entry")
-        elif tuple(value.shape) != tuple(ours[target].shape):
-            problems.append(f"key {key!r}: NanoTrack shape {list(value.shape)} != model {list(ours[target].shape)}")
-    for key, target in table.items():
-        if key not in theirs:
-            problems.append(f"missing NanoTrack key {key!r} (for {target!r}, shape {list(ours[target].shape)})")
-    raise_key_problems("NanoTrack backbone does not match the mobile variant's", problems)
+    # compare in NanoTrack's key names: each of our backbone tensors under the key it maps from
+    expected = {key: ours[target] for key, target in table.items()}
+    raise_key_problems("NanoTrack backbone does not match the mobile variant's",
+                       state_problems(theirs, expected, source="NanoTrack"))
     with torch.no_grad():
         for key, target in table.items():
             ours[target].copy_(theirs[key].to(ours[target].dtype))
