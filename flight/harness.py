@@ -1,5 +1,6 @@
 """Closed-loop harness for the follow controller: kinematic vehicle, a point target on the ground, an ideal
-pinhole camera; frames at a set rate and latency. Used by tests and by `followme bench control [--json]`.
+pinhole camera; frames at a set rate and latency. Used by tests and by `followme bench control [--json]`, which
+runs the fitted PX4 and ArduPilot vehicles and prints the stability margins (flight/margins.py).
 
 Everything runs in simulated time (no sleeps, no sockets); a 30 s scenario takes well under a second.
 """
@@ -13,14 +14,22 @@ import os
 import random
 import sys
 from collections import deque
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from itertools import pairwise
 
 from flight import controller as ctl
 from flight.follow_config import DISTANCE_MODES, FollowConfig
 from flight.history import yaw_at
 from flight.safety import within_limits
-from flight.sim.vehicle import VehicleParams, VehicleTruth, VelocityTarget, body_to_ned
+from flight.sim.vehicle import (
+    ARDUPILOT_VEHICLE,
+    PX4_VEHICLE,
+    VehicleParams,
+    VehicleTruth,
+    VelocityTarget,
+    body_to_ned,
+    top_speed_m_s,
+)
 from flight.sim.vehicle import step as vehicle_step
 from flight.types import CameraModel, FlightMode, Observation, VehicleState, VelocityBodyCmd
 
@@ -88,6 +97,7 @@ class HarnessSetup:
     vehicle_substeps: int = 2  # kinematic integration steps per control tick
     box_noise_frac: float = 0.0  # std-dev of Gaussian jitter on each box edge, fraction of the image size
     seed: int = 0  # of that jitter (runs are deterministic)
+    command_delay_s: float = 0.0  # extra setpoint -> vehicle delay the controller knows nothing of (margins)
 
 
 @dataclass(frozen=True)
@@ -219,6 +229,9 @@ def run_scenario(
     transitions: list[tuple[float, str, str, str]] = []
     actions: list[tuple[float, str]] = []
     hold_by_link = False
+    # commands wait here for setup.command_delay_s: an unmodelled transport delay (not latency-compensated)
+    cmd_queue: deque[tuple[float, VelocityBodyCmd | None]] = deque()  # None: the link holds
+    applied: VelocityBodyCmd | None = VelocityBodyCmd()
     n_ticks = round(sc.duration_s * setup.control_rate_hz)
     for k in range(n_ticks + 1):
         t = k * dt
@@ -254,11 +267,16 @@ def run_scenario(
             diagnostics=status.diagnostics,
         ))
 
-        if hold_by_link:
+        # the autopilot turns the body-frame setpoint into NED with its heading when the setpoint arrives
+        cmd_queue.append((t + setup.command_delay_s, None if hold_by_link else cmd))
+        while cmd_queue and cmd_queue[0][0] <= t + 1e-9:
+            applied = cmd_queue.popleft()[1]
+        if applied is None:
             target = VelocityTarget()
         else:
-            vn, ve = body_to_ned(cmd.forward_m_s, cmd.right_m_s, truth.yaw_deg)
-            target = VelocityTarget(vn_m_s=vn, ve_m_s=ve, vd_m_s=cmd.down_m_s, yaw_rate_deg_s=cmd.yawspeed_deg_s)
+            vn, ve = body_to_ned(applied.forward_m_s, applied.right_m_s, truth.yaw_deg)
+            target = VelocityTarget(vn_m_s=vn, ve_m_s=ve, vd_m_s=applied.down_m_s,
+                                    yaw_rate_deg_s=applied.yawspeed_deg_s)
         for _ in range(setup.vehicle_substeps):
             truth = vehicle_step(truth, target, params, sub_dt)
         truth = replace(truth, time_s=(k + 1) * dt)  # keep the clock exact (no float drift against ticks)
@@ -482,16 +500,55 @@ def _fmt(v: object) -> str:
     return str(v)
 
 
+VEHICLES: dict[str, VehicleParams] = {
+    "px4": PX4_VEHICLE,  # fitted to real PX4 + SIH traces (docs/sim_autopilot.md)
+    "ardupilot": ARDUPILOT_VEHICLE,  # fitted to real ArduCopter SITL traces
+    "legacy": VehicleParams(),  # the first-order vehicle the gains were first tuned on
+}
+BENCH_VEHICLES = ("px4", "ardupilot")  # what `bench control` runs by default
+
+
+def bench_vehicle(name: str, config: FollowConfig, names: list[str], margins: bool,
+                  plot_dir: str | None = None) -> dict[str, object]:
+    """Scenario metrics (and stability margins) of one named vehicle, as `bench control --json` prints them."""
+    params = VEHICLES[name]
+    setup = HarnessSetup(vehicle=params)
+    top = top_speed_m_s(params)
+    scenarios: dict[str, dict[str, object]] = {}
+    for sc_name in names:
+        sc = SCENARIOS[sc_name]
+        result = run_scenario(sc, config, setup)
+        metrics = dict(result.metrics)
+        # a target faster than the vehicle can fly is out of any controller's reach: say so next to the verdict
+        metrics["target_beyond_vehicle"] = sc.speed_m_s > top
+        scenarios[sc_name] = metrics
+        if plot_dir:
+            os.makedirs(plot_dir, exist_ok=True)
+            plot_result(result, config, os.path.join(plot_dir, f"{name}_{sc_name}.png"))
+    out: dict[str, object] = {"top_speed_m_s": round(top, 2) if math.isfinite(top) else None,
+                              "scenarios": scenarios}
+    if margins:
+        from flight.margins import measure  # flight.margins builds on this module
+
+        out["margins"] = asdict(measure(config, setup))
+    return out
+
+
 def bench_main(argv: list[str]) -> int:
-    """`followme bench control [--json] [--scenario NAME ...] [--distance-mode M] [--config FILE] [--strict]
-    [--plot DIR]`."""
+    """`followme bench control [--json] [--vehicle px4|ardupilot|legacy ...] [--scenario NAME ...] [--no-margins]
+    [--distance-mode M] [--config FILE] [--strict] [--plot DIR]`."""
     parser = argparse.ArgumentParser(prog="followme bench control", description=__doc__.splitlines()[0])
-    parser.add_argument("--json", action="store_true", help='print one JSON object {"scenarios": {NAME: {...}}}')
+    parser.add_argument("--json", action="store_true",
+                        help='print one JSON object {"vehicles": {VEHICLE: {"scenarios": {NAME: {...}}, "margins"}}}')
+    parser.add_argument("--vehicle", action="append", choices=list(VEHICLES),
+                        help=f"simulated vehicle (repeatable; default {' and '.join(BENCH_VEHICLES)})")
     parser.add_argument("--scenario", action="append", choices=list(SCENARIOS), help="run only this (repeatable)")
+    parser.add_argument("--no-margins", action="store_true", help="skip the stability-margin sweeps")
     parser.add_argument("--distance-mode", choices=DISTANCE_MODES, help="override the config's distance_mode")
     parser.add_argument("--config", help="a YAML or JSON file with FollowConfig keys (strict)")
-    parser.add_argument("--strict", action="store_true", help="exit 1 when any scenario misses a target")
-    parser.add_argument("--plot", metavar="DIR", help="write one PNG per scenario into DIR")
+    parser.add_argument("--strict", action="store_true",
+                        help="exit 1 when a scenario within the vehicle's top speed misses a target")
+    parser.add_argument("--plot", metavar="DIR", help="write one PNG per vehicle and scenario into DIR")
     args = parser.parse_args(argv)
 
     data: dict[str, object] = {}
@@ -507,35 +564,43 @@ def bench_main(argv: list[str]) -> int:
     if args.distance_mode:
         data = {**data, "distance_mode": args.distance_mode}
     config = FollowConfig.from_dict(data)
-    results: dict[str, dict[str, object]] = {}
-    for name in args.scenario or list(SCENARIOS):
-        result = run_scenario(SCENARIOS[name], config)
-        results[name] = result.metrics
-        if args.plot:
-            os.makedirs(args.plot, exist_ok=True)
-            plot_result(result, config, os.path.join(args.plot, f"{name}.png"))
-    all_pass = all(bool(m["pass"]) for m in results.values())
+    names = args.scenario or list(SCENARIOS)
+    vehicles = {v: bench_vehicle(v, config, names, not args.no_margins, args.plot)
+                for v in (args.vehicle or BENCH_VEHICLES)}
+    all_pass = all(bool(m["pass"]) or bool(m["target_beyond_vehicle"])
+                   for res in vehicles.values() for m in res["scenarios"].values())  # type: ignore[attr-defined]
     if args.json:
-        print(json.dumps({"scenarios": {k: {**m, "distance_mode": config.distance_mode} for k, m in results.items()}}))
-    else:
-        cols = ["settling_s", "overshoot_frac", "range_err_frac", "center_err_frac", "sign_changes", "within_limits"]
-        print(f"follow controller, distance_mode={config.distance_mode} (simulated time)")
+        print(json.dumps({"distance_mode": config.distance_mode, "vehicles": vehicles}))
+        return 1 if (args.strict and not all_pass) else 0
+    cols = ["settling_s", "overshoot_frac", "range_err_frac", "center_err_frac", "sign_changes", "within_limits"]
+    print(f"follow controller, distance_mode={config.distance_mode} (simulated time)")
+    for vname, res in vehicles.items():
+        print(f"\nvehicle {vname} (top speed {_fmt(res['top_speed_m_s'])} m/s)")
         print(f"{'scenario':<28} {'pass':<5} " + " ".join(f"{c:>15}" for c in cols))
-        for name, m in results.items():
+        for name, m in res["scenarios"].items():  # type: ignore[attr-defined]
             print(f"{name:<28} {m['pass']!s:<5} " + " ".join(f"{_fmt(m[c]):>15}" for c in cols))
-            failed = [k for k, ok in m["checks"].items() if not ok]  # type: ignore[union-attr]
+            failed = [k for k, ok in m["checks"].items() if not ok]
             if failed:
-                print(f"{'':<28} missed: {', '.join(failed)}")
+                why = " (the target is faster than this vehicle's top speed)" if m["target_beyond_vehicle"] else ""
+                print(f"{'':<28} missed: {', '.join(failed)}{why}")
+        if "margins" in res:
+            mg = res["margins"]
+            print(f"stability margins (on top of {mg['base_latency_ms']:.0f} ms frame latency at 30 Hz): "  # type: ignore[index]
+                  f"delay +{mg['delay_margin_ms']:.0f} ms ({mg['limiting_delay']}), "  # type: ignore[index]
+                  f"gain x{mg['gain_margin']:.2f} ({mg['limiting_gain']}) before oscillation")  # type: ignore[index]
     return 1 if (args.strict and not all_pass) else 0
 
 
 __all__ = [
+    "BENCH_VEHICLES",
     "SCENARIOS",
+    "VEHICLES",
     "HarnessSetup",
     "Scenario",
     "ScenarioResult",
     "TraceRow",
     "bench_main",
+    "bench_vehicle",
     "project_target",
     "run_all",
     "run_scenario",

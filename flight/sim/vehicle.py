@@ -339,6 +339,18 @@ ARDUPILOT_VEHICLE = VehicleParams(
 )
 
 
+def top_speed_m_s(params: VehicleParams) -> float:
+    """Steady horizontal speed the vehicle can hold: where drag eats the whole acceleration limit (pure)."""
+    a, b, c = params.drag_quad_1_m, params.drag_1_s, -params.max_accel_m_s2
+    if a > 0:
+        v = (-b + math.sqrt(b * b - 4.0 * a * c)) / (2.0 * a)
+    elif b > 0:
+        v = -c / b
+    else:
+        v = math.inf
+    return min(v, params.max_horizontal_speed_m_s)
+
+
 def vehicle_params_for(autopilot: str) -> VehicleParams:
     """The fitted vehicle of a personality ("px4" or "ardupilot")."""
     if autopilot == "ardupilot":
@@ -350,8 +362,8 @@ def vehicle_params_for(autopilot: str) -> VehicleParams:
 
 __all__ = [
     "ARDUPILOT_VEHICLE",
-    "LoopState",
     "PX4_VEHICLE",
+    "LoopState",
     "VehicleParams",
     "VehicleTruth",
     "VelocityTarget",
@@ -360,6 +372,7 @@ __all__ = [
     "ned_to_body",
     "reported_vd_m_s",
     "step",
+    "top_speed_m_s",
     "vehicle_params_for",
     "wrap_deg",
 ]

@@ -104,21 +104,24 @@ def test_runs_in_simulated_time_at_the_requested_rates() -> None:
 
 
 def test_bench_json_shape(capsys: pytest.CaptureFixture[str]) -> None:
-    assert bench_main(["--json", "--scenario", "yaw_step", "--scenario", "lost_2s"]) == 0
+    args = ["--json", "--scenario", "yaw_step", "--scenario", "lost_2s", "--no-margins"]
+    assert bench_main(args) == 0
     data = json.loads(capsys.readouterr().out)
-    assert set(data) == {"scenarios"} and set(data["scenarios"]) == {"yaw_step", "lost_2s"}
-    for metrics in data["scenarios"].values():
-        for key in REQUIRED:
-            assert key in metrics
-        assert isinstance(metrics["within_limits"], bool) and isinstance(metrics["sign_changes"], int)
+    assert set(data) == {"distance_mode", "vehicles"} and set(data["vehicles"]) == {"px4", "ardupilot"}
+    for vehicle in data["vehicles"].values():
+        assert set(vehicle["scenarios"]) == {"yaw_step", "lost_2s"} and "margins" not in vehicle
+        for metrics in vehicle["scenarios"].values():
+            for key in REQUIRED:
+                assert key in metrics
+            assert isinstance(metrics["within_limits"], bool) and isinstance(metrics["sign_changes"], int)
 
 
 def test_bench_table_and_strict_exit(capsys: pytest.CaptureFixture[str], tmp_path) -> None:
-    assert bench_main(["--scenario", "yaw_step"]) == 0
+    assert bench_main(["--scenario", "yaw_step", "--no-margins", "--vehicle", "legacy"]) == 0
     assert "yaw_step" in capsys.readouterr().out
     cfg = tmp_path / "lazy.json"
     cfg.write_text(json.dumps({"gains": {"yaw": {"kp": 0.2, "ki": 0.0}, "yaw_feedforward": 0.0}}))
-    assert bench_main(["--scenario", "yaw_step", "--config", str(cfg), "--strict"]) == 1
+    assert bench_main(["--scenario", "yaw_step", "--config", str(cfg), "--strict", "--no-margins"]) == 1
     assert "missed: settles_within_3s" in capsys.readouterr().out
 
 
@@ -138,6 +141,7 @@ def test_targets_hold_with_box_jitter(mode: str, noise: float, name: str) -> Non
 
 
 def test_bench_plots(tmp_path) -> None:
-    assert bench_main(["--scenario", "lost_2s", "--plot", str(tmp_path / "plots")]) == 0
-    png = tmp_path / "plots" / "lost_2s.png"
+    assert bench_main(["--scenario", "lost_2s", "--plot", str(tmp_path / "plots"), "--vehicle", "px4",
+                       "--no-margins"]) == 0
+    png = tmp_path / "plots" / "px4_lost_2s.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000

@@ -1,0 +1,144 @@
+"""Stability margins (flight/margins.py) on known cases, and the closed-loop targets on the vehicles fitted to real
+PX4 and ArduCopter traces (simulated time only: no clocks, no sockets)."""
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import pytest
+
+from flight.follow_config import FollowConfig
+from flight.harness import SCENARIOS, VEHICLES, HarnessSetup, bench_vehicle, run_scenario
+from flight.margins import (
+    OSCILLATION_CROSSINGS,
+    crossings,
+    first_failure,
+    measure,
+    oscillates,
+    scale_gains,
+)
+from flight.pid import PidGains
+from flight.sim.vehicle import ARDUPILOT_VEHICLE, PX4_VEHICLE, top_speed_m_s
+
+
+def _damped(zeta: float, wn: float = 6.0, seconds: float = 10.0, dt: float = 0.01) -> tuple[list[float], list[float]]:
+    """Error of a second-order step response, 1 at t = 0."""
+    wd = wn * math.sqrt(1.0 - zeta * zeta)
+    t = [k * dt for k in range(int(seconds / dt))]
+    e = [math.exp(-zeta * wn * x) * (math.cos(wd * x) + zeta * wn / wd * math.sin(wd * x)) for x in t]
+    return t, e
+
+
+def test_crossings_count_only_excursions_beyond_the_band() -> None:
+    t, well = _damped(0.7)  # 4.6 % overshoot: inside a 5 % band, no crossing counts
+    assert crossings(t, well, 0.05, 0.0) == 0
+    t, some = _damped(0.4)  # 25 % overshoot then 6 % back: two crossings, not yet sustained
+    assert crossings(t, some, 0.05, 0.0) == 2 < OSCILLATION_CROSSINGS
+    t, ringing = _damped(0.05)
+    assert crossings(t, ringing, 0.05, 0.0) >= 10
+    assert crossings(t, ringing, 0.05, 100.0) == 0  # nothing after from_s
+
+
+def test_first_failure_finds_a_known_threshold() -> None:
+    calls: list[float] = []
+
+    def ok(x: float) -> bool:
+        calls.append(x)
+        return x < 0.237
+
+    found = first_failure(ok, 0.0, 1.0, 0.04, 0.005)
+    assert 0.237 - 0.005 <= found < 0.237
+    assert len(calls) < 20  # swept coarsely, then bisected
+    assert first_failure(lambda x: True, 0.0, 1.0, 0.04, 0.005) == 1.0  # nothing fails: the sweep's end
+    assert first_failure(lambda x: False, 1.0, 10.0, 0.5, 0.05) == 0.5  # the start fails: below the start
+
+
+def _delayed_integrator_oscillates(gain_1_s: float, delay_s: float) -> bool:
+    """x' = -K x(t - T), x = 1 before t = 0: the textbook delayed loop, with this module's criterion."""
+    dt = 0.001
+    lag = round(delay_s / dt)
+    xs = [1.0] * (lag + 1)
+    for _ in range(int(20.0 / dt)):
+        xs.append(xs[-1] - gain_1_s * xs[-1 - lag] * dt)
+    t = [k * dt for k in range(len(xs))]
+    return crossings(t, xs, 0.05, 0.0) >= OSCILLATION_CROSSINGS or not math.isfinite(xs[-1])
+
+
+def test_delay_margin_of_a_delayed_integrator_lies_between_the_known_bounds() -> None:
+    # x' = -K x(t - T) never changes sign for K T <= 1/e and is unstable beyond K T = pi / 2; sustained
+    # oscillation in the criterion's sense must start in between.
+    k = 2.0
+    margin = first_failure(lambda d: not _delayed_integrator_oscillates(k, d), 0.0, 2.0, 0.02, 0.002)
+    assert 1.0 / (math.e * k) < margin < math.pi / (2.0 * k)
+
+
+def test_scale_gains_scales_every_pid_gain_and_nothing_else() -> None:
+    base = FollowConfig()
+    doubled = scale_gains(base, 2.0)
+    for name in ("yaw", "distance", "altitude"):
+        a: PidGains = getattr(base.gains, name)
+        b: PidGains = getattr(doubled.gains, name)
+        assert (b.kp, b.ki, b.kd) == pytest.approx((2 * a.kp, 2 * a.ki, 2 * a.kd))
+        assert (b.d_filter_tau_s, b.i_limit) == (a.d_filter_tau_s, a.i_limit)
+    assert doubled.gains.yaw_feedforward == base.gains.yaw_feedforward and doubled.limits == base.limits
+
+
+def test_oscillation_criterion_fails_a_hot_tune_and_passes_the_default() -> None:
+    sc = replace(SCENARIOS["yaw_step"], latency_s=0.05)
+    setup = HarnessSetup(vehicle=ARDUPILOT_VEHICLE)
+    assert not oscillates(run_scenario(sc, FollowConfig(), setup), 10.0)
+    assert oscillates(run_scenario(sc, scale_gains(FollowConfig(), 3.0), setup), 10.0)
+    assert oscillates(run_scenario(sc, FollowConfig(), replace(setup, command_delay_s=0.6)), 10.0)
+
+
+def test_command_delay_holds_commands_back() -> None:
+    sc = replace(SCENARIOS["yaw_step"], duration_s=2.0)
+    prompt = run_scenario(sc, setup=HarnessSetup(vehicle=PX4_VEHICLE)).trace
+    late = run_scenario(sc, setup=HarnessSetup(vehicle=PX4_VEHICLE, command_delay_s=0.3)).trace
+    i = next(k for k, r in enumerate(prompt) if r.time_s >= 1.4)
+    assert late[i].bearing_deg == pytest.approx(30.0, abs=0.01)  # 0.4 s after the step it has not turned yet
+    assert prompt[i].bearing_deg < 29.0
+
+
+@pytest.fixture(scope="module")
+def fitted() -> dict[str, dict]:
+    return {v: bench_vehicle(v, FollowConfig(), list(SCENARIOS), margins=True) for v in ("px4", "ardupilot")}
+
+
+@pytest.mark.parametrize("vehicle", ["px4", "ardupilot"])
+def test_delay_margin_target_on_the_fitted_vehicles(fitted: dict, vehicle: str) -> None:
+    # issue 14: at least 100 ms more delay than today's 50 ms capture -> setpoint latency before oscillating
+    m = fitted[vehicle]["margins"]
+    assert m["base_latency_ms"] == 50.0
+    assert m["delay_margin_ms"] >= 100.0, m
+    assert m["gain_margin"] >= 1.5, m
+
+
+@pytest.mark.parametrize("vehicle", ["px4", "ardupilot"])
+def test_existing_targets_hold_on_the_fitted_vehicles(fitted: dict, vehicle: str) -> None:
+    for name, metrics in fitted[vehicle]["scenarios"].items():
+        if metrics["target_beyond_vehicle"]:
+            continue  # below, separately
+        failed = [k for k, ok in metrics["checks"].items() if not ok]
+        assert metrics["pass"], f"{vehicle} {name} missed {failed}: {metrics}"
+
+
+def test_only_the_5m_s_drives_are_beyond_the_fitted_px4(fitted: dict) -> None:
+    # The fitted PX4 + SIH vehicle holds at most ~4.2 m/s (drag against its 6 m/s^2 limit): the 5 m/s drives
+    # are out of any controller's reach there, and nowhere else.
+    assert 4.0 < top_speed_m_s(PX4_VEHICLE) < 5.0
+    beyond = {n for n, m in fitted["px4"]["scenarios"].items() if m["target_beyond_vehicle"]}
+    assert beyond == {n for n in SCENARIOS if n.startswith("drive")}
+    assert not any(m["target_beyond_vehicle"] for m in fitted["ardupilot"]["scenarios"].values())
+    # the controller does ask for the speed (it is the vehicle that falls behind) ...
+    assert fitted["px4"]["scenarios"]["drive_straight"]["peak_forward_m_s"] >= 5.0
+    # ... and a 3 m/s target (where its drag still leaves room to catch up) is followed within the targets
+    for name in ("drive_straight", "drive_circle"):
+        fast = replace(SCENARIOS[name], name=f"{name}_3ms", speed_m_s=3.0)
+        assert run_scenario(fast, FollowConfig(), HarnessSetup(vehicle=PX4_VEHICLE)).metrics["pass"], name
+
+
+def test_the_old_yaw_gains_missed_the_margin_on_ardupilot() -> None:
+    old = FollowConfig.from_dict({"gains": {"yaw": {"kp": 2.2, "ki": 0.05, "kd": 0.12, "d_filter_tau_s": 0.1,
+                                                    "i_limit": 5.0}}})
+    assert measure(old, HarnessSetup(vehicle=VEHICLES["ardupilot"])).delay_margin_ms < 100.0
