@@ -78,3 +78,46 @@ def test_export_stores_tracking_defaults_that_the_tracker_uses(tmp_path):
     trk = SGDViTTracker(checkpoint=out, precision="fp32", lr=0.1)  # the caller's value wins
     assert trk.config.lr == 0.1 and trk.config.window_influence == 0.3
     assert main(["export", str(ckpt), str(out), "--tracking", "window_influence=7"]) == 2
+
+
+def test_average_and_rank_checkpoints(tmp_path):
+    import json
+
+    import cv2
+    import numpy as np
+    import torch
+
+    from tracker.train.config import config_from_dict
+    from tracker.train.tools import main, multi_start_auc
+    from tracker.train.trainer import Trainer
+
+    cfg = config_from_dict({"run_dir": str(tmp_path / "run"), "variant": "tiny",
+                            "data": {"pairs_per_epoch": 2, "datasets": [{"kind": "synthetic", "n_scenes": 1}]},
+                            "optim": {"epochs": 2, "batch_size": 2}})
+    Trainer(cfg, show_progress=False).fit()
+    ck = tmp_path / "run" / "checkpoints"
+    avg = tmp_path / "avg.pt"
+    assert main(["average", str(ck / "epoch_001.pt"), str(ck / "epoch_002.pt"), "--out", str(avg)]) == 0
+    a, b, m = (torch.load(p, weights_only=False)["model"] for p in (ck / "epoch_001.pt", ck / "epoch_002.pt", avg))
+    key = "heads.loc_out.weight"
+    assert torch.allclose(m[key], (a[key] + b[key]) / 2)
+    assert main(["average", str(ck / "epoch_001.pt"), "--out", str(avg)]) == 2  # one is not an average
+
+    (tmp_path / "val" / "s" / "img").mkdir(parents=True)
+    for k in range(8):
+        frame = np.full((120, 160, 3), 100, np.uint8)
+        frame[40:70, 50 + 2 * k:80 + 2 * k] = 250
+        cv2.imwrite(str(tmp_path / "val" / "s" / "img" / f"{k + 1:04d}.jpg"), frame)
+    (tmp_path / "val" / "s" / "groundtruth_rect.txt").write_text("".join(f"{50 + 2 * k},40,30,30\n" for k in range(8)))
+    out = tmp_path / "rank.json"
+    assert main(["rank", str(avg), str(ck / "epoch_002.pt"), "--dataset", str(tmp_path / "val"), "--starts", "3",
+                 "--precision", "fp32", "--json", str(out)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert len(rows) == 2 and rows[0]["success_auc"] >= rows[1]["success_auc"]
+    assert main(["rank", str(avg), "--dataset", str(tmp_path / "val"), "--starts", "0"]) == 2
+    from tracker.eval.datasets import load_dataset
+    from tracker.inference import _load_model
+
+    seq = load_dataset(tmp_path / "val")[0]
+    net = _load_model(avg, torch.device("cpu"))
+    assert 0.0 <= multi_start_auc(net, seq, 3, "fp32") <= 1.0

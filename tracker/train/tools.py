@@ -94,26 +94,74 @@ def parse_grid(items: list[str]) -> dict[str, list[float]]:
     return grid
 
 
-def tune_postprocess(net: torch.nn.Module, sequences: list, grid: dict[str, list[float]],
-                     precision: str = "bf16") -> list[dict]:
-    """Success AUC (mean over `sequences`) of every combination in `grid`, best first. For validation data only:
-    the tracking-step hyper-parameters are chosen here, never on the evaluation sequences."""
-    import itertools
+def average_checkpoints(paths: list[Path], out: Path) -> Path:
+    """Uniform weight average of training checkpoints of one run (floating tensors averaged, BatchNorm counters
+    from the last); written as a training checkpoint of the last one's state, so `export` and `rank` take it."""
+    if len(paths) < 2:
+        raise TrackerError(f"average: needs at least 2 checkpoints; got {len(paths)}")
+    blobs = [model_from_training_checkpoint(Path(p))[1] for p in paths]
+    keys = set(blobs[0]["model"])
+    for p, b in zip(paths, blobs):
+        if set(b["model"]) != keys or b.get("variant") != blobs[0].get("variant"):
+            raise TrackerError(f"average: {p} is not the same model as {paths[0]}")
+    merged = dict(blobs[-1])
+    merged["model"] = {k: (torch.stack([b["model"][k].float() for b in blobs]).mean(0).to(blobs[-1]["model"][k].dtype)
+                           if blobs[-1]["model"][k].is_floating_point() else blobs[-1]["model"][k])
+                       for k in blobs[-1]["model"]}
+    merged["averaged_from"] = [str(p) for p in paths]
+    torch.save(merged, out)
+    return out
 
+
+def multi_start_auc(net: torch.nn.Module, seq, starts: int, precision: str = "bf16", **hp: float) -> float:
+    """Mean success AUC of OPE runs started at `starts` evenly spaced frames of `seq` (each initialised on that
+    frame's ground truth and run to the end; the last start keeps at least a quarter of the sequence). One
+    drift decides a single OPE run, so on short validation sequences this is a much steadier estimate."""
     from tracker.eval.metrics import score_sequence
     from tracker.inference import SGDViTTracker
     from tracker.train.validate import track_frames
+
+    n = len(seq.frames)
+    span = 0.75 * (n - 2) / max(starts - 1, 1)
+    firsts = sorted({round(k * span) for k in range(starts)}) if starts > 1 else [0]
+    aucs = []
+    for first in firsts:
+        gt = seq.gt[first:]
+        if not np.all(np.isfinite(gt[0])) or gt[0][2] <= 0 or gt[0][3] <= 0:
+            continue
+        trk = SGDViTTracker(model=net, precision=precision, **hp)
+        aucs.append(score_sequence(gt, track_frames(trk, list(seq.frames[first:]), gt[0])).success_auc)
+    return float(np.mean(aucs)) if aucs else float("nan")
+
+
+def tune_postprocess(net: torch.nn.Module, sequences: list, grid: dict[str, list[float]],
+                     precision: str = "bf16", starts: int = 1) -> list[dict]:
+    """Success AUC (mean over `sequences`, `starts` runs each) of every combination in `grid`, best first. For
+    validation data only: the tracking-step hyper-parameters are chosen here, never on the evaluation sequences."""
+    import itertools
 
     keys = sorted(grid)
     rows = []
     for values in itertools.product(*(grid[k] for k in keys)):
         hp = dict(zip(keys, values))
-        aucs = []
-        for seq in sequences:
-            trk = SGDViTTracker(model=net, precision=precision, **hp)
-            aucs.append(score_sequence(seq.gt, track_frames(trk, list(seq.frames), seq.gt[0])).success_auc)
+        aucs = [multi_start_auc(net, seq, starts, precision, **hp) for seq in sequences]
         rows.append({**hp, "success_auc": float(np.mean(aucs)), "per_sequence": [round(a, 4) for a in aucs]})
         log.info("%s: mean AUC %.4f", hp, rows[-1]["success_auc"])
+    return sorted(rows, key=lambda r: -r["success_auc"])
+
+
+def rank_checkpoints(paths: list[Path], sequences: list, starts: int, precision: str = "bf16",
+                     **hp: float) -> list[dict]:
+    """Validation AUC (multi-start, mean over `sequences`) of each training checkpoint, best first."""
+    from tracker.inference import _load_model
+
+    rows = []
+    for path in paths:
+        net = _load_model(path, torch.device("cpu"))
+        aucs = [multi_start_auc(net, seq, starts, precision, **hp) for seq in sequences]
+        rows.append({"checkpoint": str(path), "success_auc": float(np.mean(aucs)),
+                     "per_sequence": [round(a, 4) for a in aucs]})
+        log.info("%s: mean AUC %.4f", path, rows[-1]["success_auc"])
     return sorted(rows, key=lambda r: -r["success_auc"])
 
 
@@ -144,7 +192,19 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--sequence", action="append", default=[], help="only these sequences (repeatable)")
     t.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...", required=True)
     t.add_argument("--precision", default="bf16", choices=["bf16", "fp32"])
+    t.add_argument("--starts", type=int, default=1, help="OPE runs per sequence from evenly spaced frames")
     t.add_argument("--json", default=None)
+    a = sub.add_parser("average", help="uniform weight average of training checkpoints (-> a training .pt)")
+    a.add_argument("checkpoints", nargs="+")
+    a.add_argument("--out", required=True)
+    r = sub.add_parser("rank", help="rank training checkpoints by validation AUC (never the evaluation set)")
+    r.add_argument("checkpoints", nargs="+", help="checkpoints (.pt or .safetensors)")
+    r.add_argument("--dataset", required=True, help="folder of validation sequences")
+    r.add_argument("--sequence", action="append", default=[], help="only these sequences (repeatable)")
+    r.add_argument("--starts", type=int, default=4, help="OPE runs per sequence from evenly spaced frames")
+    r.add_argument("--sgdvit-param", action="append", default=[], metavar="KEY=VALUE")
+    r.add_argument("--precision", default="bf16", choices=["bf16", "fp32"])
+    r.add_argument("--json", default=None)
     args = p.parse_args(sys.argv[1:] if argv is None else argv)
     if not logging.getLogger().handlers:
         logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -160,6 +220,11 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if args.cmd == "tune":
             return _tune_main(args)
+        if args.cmd == "rank":
+            return _rank_main(args)
+        if args.cmd == "average":
+            print(average_checkpoints([Path(p) for p in args.checkpoints], Path(args.out)))
+            return 0
         if args.tracker == "sgdvit":
             from tracker.eval.cli import parse_params
             from tracker.inference import SGDViTTracker
@@ -186,18 +251,38 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _validation_sequences(args: argparse.Namespace) -> list:
+    from tracker.eval.datasets import load_dataset, select_named
+
+    if not 1 <= args.starts <= 50:
+        raise TrackerError(f"--starts {args.starts}: allowed 1..50")
+    sequences = list(load_dataset(Path(args.dataset)))
+    if args.sequence:
+        sequences = select_named(sequences, args.sequence, f"--sequence ({args.dataset})")
+    return sequences
+
+
+def _rank_main(args: argparse.Namespace) -> int:
+    from tracker.eval.cli import parse_params
+
+    sequences = _validation_sequences(args)
+    rows = rank_checkpoints([Path(p) for p in args.checkpoints], sequences, args.starts, args.precision,
+                            **parse_params(args.sgdvit_param))
+    print(f"{'mean AUC':>8}  checkpoint  per sequence ({', '.join(s.name for s in sequences)})")
+    for r in rows:
+        print(f"{r['success_auc']:>8.4f}  {r['checkpoint']}  {r['per_sequence']}")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"sequences": [s.name for s in sequences], "rows": rows}, indent=2))
+    return 0
+
+
 def _tune_main(args: argparse.Namespace) -> int:
-    from tracker.eval.datasets import load_dataset
     from tracker.inference import _load_model
 
     grid = parse_grid(args.grid)
-    sequences = list(load_dataset(Path(args.dataset)))
-    if args.sequence:
-        from tracker.eval.datasets import select_named
-
-        sequences = select_named(sequences, args.sequence, f"--sequence ({args.dataset})")
+    sequences = _validation_sequences(args)
     net = _load_model(Path(args.checkpoint), torch.device("cpu"))
-    rows = tune_postprocess(net, sequences, grid, args.precision)
+    rows = tune_postprocess(net, sequences, grid, args.precision, args.starts)
     keys = sorted(grid)
     print("  ".join(f"{k:>16}" for k in keys) + f"  {'mean AUC':>8}  per sequence ({', '.join(s.name for s in sequences)})")
     for r in rows:
