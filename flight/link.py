@@ -457,6 +457,7 @@ class FlightLink:
         self._takeover_at_s = math.nan  # when the last pilot takeover was seen
         self._commands_rejected = 0
         self._last_send_time_s = math.nan
+        self._last_sent_cmd: VelocityBodyCmd | None = None
         self._send_times: deque[float] = deque(maxlen=8192)
         self._stop_threads = threading.Event()
         self._wake = threading.Event()  # wakes the sender early (takeover: stop the library's re-send now)
@@ -619,6 +620,7 @@ class FlightLink:
                     log.error("setpoint send failed (%d so far): %s", self._send_errors, exc)
                 return None
             self._setpoints_sent += 1
+            self._last_sent_cmd = cmd
             self._last_send_time_s = now_s
             self._send_times.append(now_s)
             return cmd
@@ -880,6 +882,8 @@ class FlightLink:
                 "link_losses": self._link_losses,
                 "commands_rejected": self._commands_rejected,
                 "last_send_time_s": self._last_send_time_s,
+                # the setpoint last handed to the backend, as a plain dict (None: none yet)
+                "last_sent_cmd": None if self._last_sent_cmd is None else dataclasses.asdict(self._last_sent_cmd),
                 "last_heartbeat_s": self._last_heartbeat_s,
                 "link_lost_at_s": self._link_lost_at_s,
                 "flight_mode": self._last_mode,

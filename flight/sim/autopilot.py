@@ -42,7 +42,16 @@ from flight.sim.personality import (
     personality,
     px4_custom_mode,
 )
-from flight.sim.transport import Peer, TcpEndpoint, UdpEndpoint, parse_address
+from flight.sim.transport import (
+    Peer,
+    PtyEndpoint,
+    TcpClientEndpoint,
+    TcpEndpoint,
+    UdpEndpoint,
+    parse_address,
+)
+
+Endpoint = UdpEndpoint | TcpEndpoint | TcpClientEndpoint | PtyEndpoint
 from flight.sim.vehicle import (
     VehicleParams,
     VehicleTruth,
@@ -265,9 +274,11 @@ class SimAutopilot:
             for text in self.config.listen:
                 addr = parse_address(text, "listen")
                 if addr.kind == "udp":
-                    ep: UdpEndpoint | TcpEndpoint = UdpEndpoint(
-                        addr.host, addr.port, self._on_data, self._on_peer
-                    )
+                    ep: Endpoint = UdpEndpoint(addr.host, addr.port, self._on_data, self._on_peer)
+                elif addr.kind == "tcpout":
+                    ep = TcpClientEndpoint(addr.host, addr.port, self._on_data, self._on_peer, self._on_gone)
+                elif addr.kind == "pty":
+                    ep = PtyEndpoint(self._on_data, self._on_peer, self._on_gone)
                 else:
                     ep = TcpEndpoint(addr.host, addr.port, self._on_data, self._on_peer, self._on_gone)
                 self._endpoints.append(ep)
@@ -314,15 +325,18 @@ class SimAutopilot:
     def __exit__(self, *exc: object) -> None:
         self.stop()
 
-    def url(self, backend: str = "mavsdk", transport: str | None = None) -> str:
-        """The connection URL a client uses: mavsdk 'udpout://H:P' / 'tcpout://H:P', pymavlink 'udpout:H:P' / 'tcp:H:P'."""
+    def url(self, backend: str = "mavsdk", transport: str | None = None, baud: int = 57600) -> str:
+        """The connection URL a client uses: mavsdk 'udpout://H:P' / 'tcpout://H:P', pymavlink 'udpout:H:P' / 'tcp:H:P';
+        for the pty (transport "serial"), mavsdk 'serial:///dev/pts/N:BAUD', pymavlink '/dev/pts/N,BAUD'."""
         if transport is None:
             transport = "udp" if "udp" in self.endpoints else "tcp"
-        if transport not in self.endpoints:
+        if transport not in self.endpoints or transport == "tcpout":
             raise ConfigError(
                 f"transport={transport!r} is not listening; listening: {', '.join(self.endpoints) or 'none'}"
             )
         host, port = self.endpoints[transport]
+        if transport == "serial":
+            return f"serial://{host}:{baud}" if backend == "mavsdk" else f"{host},{baud}"
         if backend == "mavsdk":
             return f"{'udpout' if transport == 'udp' else 'tcpout'}://{host}:{port}"
         if backend == "pymavlink":
@@ -391,6 +405,15 @@ class SimAutopilot:
         """Both directions silent for duration_s wall seconds (None = until restore_link())."""
         self.faults.drop_link(duration_s)
         log.info("fault: link dropped for %s", "ever" if duration_s is None else f"{duration_s:g} s")
+
+    def pull_cable(self) -> None:
+        """The serial cable pulled: the pty this autopilot serves ("pty" in listen) is closed on both sides."""
+        ptys = [ep for ep in self._endpoints if isinstance(ep, PtyEndpoint)]
+        if not ptys:
+            raise ConfigError("pull_cable: no pty in listen; add 'pty' to SimConfig.listen")
+        for ep in ptys:
+            ep.hang_up()
+        log.info("fault: serial cable pulled")
 
     def restore_link(self) -> None:
         self.faults.restore_link()

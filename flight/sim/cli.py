@@ -40,8 +40,10 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         default=None,
         metavar="URL",
-        help="udp:127.0.0.1:PORT or tcp:127.0.0.1:PORT to listen on, repeatable (default, as the real SITL: "
-        "px4 sends to udp:127.0.0.1:14540 and :14550 from its own port; ardupilot listens on tcp:127.0.0.1:5760)",
+        help="udp:127.0.0.1:PORT or tcp:127.0.0.1:PORT to listen on, tcpout:127.0.0.1:PORT to call a link that "
+        "listens (tcpin), or pty for a pseudo-terminal standing in for a serial cable (its device is printed); "
+        "repeatable (default, as the real SITL: px4 sends to udp:127.0.0.1:14540 and :14550 from its own port; "
+        "ardupilot listens on tcp:127.0.0.1:5760)",
     )
     parser.add_argument(
         "--gcs-out",
@@ -165,8 +167,13 @@ def main(argv: list[str]) -> int:
         signal.signal(signal.SIGTERM, on_signal)
     try:
         for kind, (host, port) in sim.endpoints.items():
+            if kind == "tcpout":
+                print(f"simulated {config.autopilot} calling tcp:{host}:{port} until a link listens there  "
+                      f"(MAVSDK: tcpin://{host}:{port}  pymavlink: tcpin:{host}:{port})", flush=True)
+                continue
+            where = f"serial pty {host}" if kind == "serial" else f"{kind}:{host}:{port}"
             print(
-                f"simulated {config.autopilot} listening on {kind}:{host}:{port}  "
+                f"simulated {config.autopilot} listening on {where}  "
                 f"(MAVSDK: {sim.url('mavsdk', kind)}  pymavlink: {sim.url('pymavlink', kind)})",
                 flush=True,
             )
