@@ -2,15 +2,18 @@
 PX4 and ArduCopter traces (simulated time only: no clocks, no sockets)."""
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import replace
 
 import pytest
 
+import flight.margins
 from flight.follow_config import FollowConfig
-from flight.harness import SCENARIOS, VEHICLES, HarnessSetup, bench_vehicle, run_scenario
+from flight.harness import SCENARIOS, VEHICLES, HarnessSetup, bench_main, bench_vehicle, run_scenario
 from flight.margins import (
     OSCILLATION_CROSSINGS,
+    Margins,
     crossings,
     first_failure,
     measure,
@@ -142,3 +145,21 @@ def test_the_old_yaw_gains_missed_the_margin_on_ardupilot() -> None:
     old = FollowConfig.from_dict({"gains": {"yaw": {"kp": 2.2, "ki": 0.05, "kd": 0.12, "d_filter_tau_s": 0.1,
                                                     "i_limit": 5.0}}})
     assert measure(old, HarnessSetup(vehicle=VEHICLES["ardupilot"])).delay_margin_ms < 100.0
+
+
+def test_bench_prints_the_margins(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    seen: list[object] = []
+
+    def fake_measure(config: FollowConfig, setup: HarnessSetup) -> Margins:
+        seen.append(setup.vehicle)
+        return Margins(base_latency_ms=50.0, delay_margin_ms=123.0, gain_margin=2.5, limiting_delay="yaw_step",
+                       limiting_gain="walk_circle")
+
+    monkeypatch.setattr(flight.margins, "measure", fake_measure)
+    assert bench_main(["--scenario", "lost_2s"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("delay +123 ms (yaw_step), gain x2.50 (walk_circle)") == 2
+    assert seen == [PX4_VEHICLE, ARDUPILOT_VEHICLE]
+    assert bench_main(["--scenario", "lost_2s", "--vehicle", "ardupilot", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["vehicles"]["ardupilot"]["margins"]["delay_margin_ms"] == 123.0
