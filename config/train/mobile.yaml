@@ -28,7 +28,7 @@ data:
        exclude: [uav123_10fps_person11, uav123_10fps_boat5, uavdt_S0601, spbacfdemo_Biker]}
     - {kind: synthetic, name: synthetic, weight: 0.1, n_scenes: 24}
 optim:
-  epochs: 32
+  epochs: 26
   batch_size: 16
   base_lr: 0.01
   backbone_lr_mult: 0.1
