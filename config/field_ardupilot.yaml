@@ -26,7 +26,11 @@ camera:
   height_px: 360
   mount_pitch_down_deg: 25
 tracker:
-  name: sgdvit
+  # NanoTrack v2 measures best on real footage today (success AUC 0.781 on the shared UAV sequences; the shipped
+  # SGDViT weights 0.399, see tracker/weights/MODEL_CARD.md). Point nano_model_dir (or $FOLLOWME_NANO_MODEL) at
+  # the folder holding nanotrack_backbone_sim.onnx and nanotrack_head_sim.onnx; without it the pre-flight check
+  # stops with exit 5 before anything connects. For SGDViT: name: sgdvit (the shipped weights) or a checkpoint.
+  name: nano
   precision: bf16
 target:
   box: null
