@@ -283,7 +283,8 @@ class Trainer:
         o = self.cfg.optim
         layers = frozenset(o.backbone_train_layers) if epoch >= o.backbone_train_epoch else frozenset()
         if hasattr(self.model, "set_backbone_trainable") and layers != self._ddp_layers:
-            self.model.set_backbone_trainable(set(layers), freeze_bn=o.backbone_bn_frozen)
+            extra = {"freeze_bn": True} if o.backbone_bn_frozen else {}
+            self.model.set_backbone_trainable(set(layers), **extra)
             log.info("epoch %d: backbone layers trained: %s", epoch, sorted(layers) or "none (frozen)")
         if self.distributed and (self._ddp is None or layers != self._ddp_layers):
             # DDP registers its hooks for the parameters that need grad at wrap time: re-wrap on change.
