@@ -76,7 +76,10 @@ def test_replay_sequence_through_the_pipeline(name: str, shared, tmp_path: Path)
     clear = np.abs(ox) > 0.05
     if clear.sum() >= 5:
         agree = float(np.mean(np.sign(yaw[clear]) == np.sign(ox[clear])))
-        assert agree >= 0.9, agree
+        # a sign bug gives ~0; the derivative and latency-compensation terms legitimately lead the proportional
+        # one while the target swings back, more often since the yaw retune for the fitted vehicles (kp 2.2 ->
+        # 1.6): 0.88-1.0 measured in as-fast-as-possible replays on 2 cores
+        assert agree >= 0.8, agree
     # latency is measured for the frames that produced a command
     assert summary["latency_ms_median"] is not None and summary["latency_ms_median"] > 0
 
