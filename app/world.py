@@ -174,23 +174,13 @@ class SyntheticWorld:
         return image, info
 
 
-class WorldSource:
-    """A frame source rendering the world at `fps` in simulated time, from the simulated autopilot's pose.
+class _RenderedSource:
+    """What both world sources share: a render thread feeding a latest-frame mailbox, stop, and the stats that
+    the pipeline reads like any video source's."""
 
-    `truth_fn()` returns the vehicle truth (with its sim time); `clock()` is the pipeline's mission clock.
-    Frames that the pipeline has not taken when the next is ready are dropped and counted (latest-frame mailbox).
-    """
+    THREAD_NAME = "world"
 
-    def __init__(self, world: SyntheticWorld, truth_fn: Callable[[], VehicleTruth], clock: Callable[[], float],
-                 speedup: float, fps: float = 30.0, duration_s: float | None = None,
-                 stall: Callable[[float], float] | None = None) -> None:
-        self.world = world
-        self.truth_fn = truth_fn
-        self.clock = clock
-        self.speedup = speedup
-        self.fps = fps
-        self.duration_s = duration_s
-        self.stall = stall  # fault injection: f(sim_time) -> seconds to freeze the stream (0 = none)
+    def _init_rendering(self) -> None:
         self.mailbox = FrameMailbox(lossless=False)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -198,11 +188,13 @@ class WorldSource:
         self.render_s: list[float] = []
         self.error = ""
         self.ended = False
-        self.start_sim_time_s: float | None = None
 
-    def start(self) -> None:
-        self._thread = threading.Thread(target=self._run, name="world", daemon=True)
+    def _start_thread(self) -> None:
+        self._thread = threading.Thread(target=self._run, name=self.THREAD_NAME, daemon=True)
         self._thread.start()
+
+    def _run(self) -> None:  # pragma: no cover - each source defines its loop
+        raise NotImplementedError
 
     def stop(self) -> None:
         self._stop.set()
@@ -222,6 +214,30 @@ class WorldSource:
             "error": self.error,
             "render_ms_median": float(np.median(self.render_s) * 1000.0) if self.render_s else None,
         }
+
+
+class WorldSource(_RenderedSource):
+    """A frame source rendering the world at `fps` in simulated time, from the simulated autopilot's pose.
+
+    `truth_fn()` returns the vehicle truth (with its sim time); `clock()` is the pipeline's mission clock.
+    Frames that the pipeline has not taken when the next is ready are dropped and counted (latest-frame mailbox).
+    """
+
+    def __init__(self, world: SyntheticWorld, truth_fn: Callable[[], VehicleTruth], clock: Callable[[], float],
+                 speedup: float, fps: float = 30.0, duration_s: float | None = None,
+                 stall: Callable[[float], float] | None = None) -> None:
+        self.world = world
+        self.truth_fn = truth_fn
+        self.clock = clock
+        self.speedup = speedup
+        self.fps = fps
+        self.duration_s = duration_s
+        self.stall = stall  # fault injection: f(sim_time) -> seconds to freeze the stream (0 = none)
+        self._init_rendering()
+        self.start_sim_time_s: float | None = None
+
+    def start(self) -> None:
+        self._start_thread()
 
     def _wait_sim_time(self, target_s: float) -> bool:
         while not self._stop.is_set():
@@ -279,7 +295,7 @@ def pose_from_state(state: VehicleState, time_s: float) -> VehicleTruth | None:
                         roll_deg=roll, pitch_deg=pitch, armed=state.armed)
 
 
-class TelemetryWorldSource:
+class TelemetryWorldSource(_RenderedSource):
     """The synthetic world for `fly` against any autopilot: each frame is rendered from the link's telemetry
     (position, attitude) and the camera model, at `fps` of wall-clock time (1x), never from simulator internals.
 
@@ -296,15 +312,9 @@ class TelemetryWorldSource:
         self.fps = fps
         self.pose_timeout_s = pose_timeout_s
         self.world: SyntheticWorld | None = None
-        self.mailbox = FrameMailbox(lossless=False)
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._init_rendering()
         self._t0 = time.monotonic()
         self._pending_release = False
-        self.frames_rendered = 0
-        self.render_s: list[float] = []
-        self.error = ""
-        self.ended = False
 
     def world_time_s(self) -> float:
         return time.monotonic() - self._t0
@@ -315,29 +325,11 @@ class TelemetryWorldSource:
         else:
             self._pending_release = True
 
+    THREAD_NAME = "world-telemetry"
+
     def start(self) -> None:
         self._t0 = time.monotonic()
-        self._thread = threading.Thread(target=self._run, name="world-telemetry", daemon=True)
-        self._thread.start()
-
-    def stop(self) -> None:
-        self._stop.set()
-        self.mailbox.close()
-        if self._thread is not None and self._thread is not threading.current_thread():
-            self._thread.join(timeout=5.0)
-
-    def stats(self) -> dict:
-        return {
-            "frames_read": self.frames_rendered,
-            "frames_delivered": self.mailbox.delivered,
-            "frames_dropped": self.mailbox.dropped,
-            "frames_corrupt": 0,
-            "stalls": 0,
-            "reconnects": 0,
-            "ended": self.ended,
-            "error": self.error,
-            "render_ms_median": float(np.median(self.render_s) * 1000.0) if self.render_s else None,
-        }
+        self._start_thread()
 
     def _pose(self) -> VehicleTruth | None:
         return pose_from_state(self.state_fn(), self.world_time_s())
