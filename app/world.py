@@ -8,6 +8,7 @@ smaller speed-up (chosen by calibration), not a different closed loop.
 """
 from __future__ import annotations
 
+import abc
 import logging
 import math
 import threading
@@ -174,7 +175,7 @@ class SyntheticWorld:
         return image, info
 
 
-class _RenderedSource:
+class _RenderedSource(abc.ABC):
     """What both world sources share: a render thread feeding a latest-frame mailbox, stop, and the stats that
     the pipeline reads like any video source's."""
 
@@ -193,8 +194,9 @@ class _RenderedSource:
         self._thread = threading.Thread(target=self._run, name=self.THREAD_NAME, daemon=True)
         self._thread.start()
 
-    def _run(self) -> None:  # pragma: no cover - each source defines its loop
-        raise NotImplementedError
+    @abc.abstractmethod
+    def _run(self) -> None:
+        """The render loop (each source its own)."""
 
     def stop(self) -> None:
         self._stop.set()
