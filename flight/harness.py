@@ -285,7 +285,7 @@ def run_scenario(
                           requested_actions=actions)
 
 
-def _sign_changes(values: list[float], eps: float) -> int:
+def sign_changes(values: list[float], eps: float) -> int:
     """Sign flips, ignoring values within +-eps of zero (so a settled zero does not count as chatter)."""
     count, last = 0, 0
     for v in values:
@@ -338,7 +338,7 @@ def _metrics(
             and abs(b.cmd.yawspeed_deg_s - a.cmd.yawspeed_deg_s) <= limits.max_yaw_accel_deg_s2 * dt + tol
         )
 
-    sign_changes = _sign_changes([r.cmd.yawspeed_deg_s for r in trace], 0.5) + _sign_changes(
+    n_sign_changes = sign_changes([r.cmd.yawspeed_deg_s for r in trace], 0.5) + sign_changes(
         [r.cmd.forward_m_s for r in trace], 0.05
     )
     eval_rows = [i for i, t in enumerate(times) if t >= sc.eval_from_s]
@@ -425,7 +425,7 @@ def _metrics(
         "overshoot_frac": num(overshoot),
         "range_err_frac": num(range_err),
         "center_err_frac": num(center_err),
-        "sign_changes": sign_changes,
+        "sign_changes": n_sign_changes,
         "within_limits": ok_limits,
         "stable": stable,
         "oscillation_growth": num(growth),

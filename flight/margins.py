@@ -15,7 +15,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
 from flight.follow_config import FollowConfig, FollowGains
-from flight.harness import SCENARIOS, HarnessSetup, Scenario, ScenarioResult, run_scenario
+from flight.harness import SCENARIOS, HarnessSetup, Scenario, ScenarioResult, run_scenario, sign_changes
 from flight.pid import PidGains
 
 OSCILLATION_CROSSINGS = 3  # sign changes outside the band that count as sustained oscillation
@@ -31,16 +31,7 @@ MAX_GAIN_FACTOR = 10.0
 
 def crossings(times_s: Sequence[float], error: Sequence[float], band: float, from_s: float) -> int:
     """Sign changes of `error` from `from_s` on, counting only excursions beyond +-band (pure)."""
-    count, last = 0, 0
-    for t, e in zip(times_s, error):
-        if t < from_s or not math.isfinite(e):
-            continue
-        s = 1 if e > band else (-1 if e < -band else 0)
-        if s and last and s != last:
-            count += 1
-        if s:
-            last = s
-    return count
+    return sign_changes([e for t, e in zip(times_s, error) if t >= from_s and math.isfinite(e)], band)
 
 
 def oscillates(result: ScenarioResult, follow_distance_m: float) -> bool:
