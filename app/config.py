@@ -16,18 +16,12 @@ from typing import Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from app.errors import StationConfigError
 from flight.types import CameraModel
 
 log = logging.getLogger(__name__)
 
 
-class StationConfigError(ValueError):
-    """A station config is invalid; `problems` lists one line per bad key (key, value, allowed range)."""
-
-    def __init__(self, source: str, problems: list[str]) -> None:
-        self.source = source
-        self.problems = problems
-        super().__init__(f"{source}: {len(problems)} problem(s):\n  " + "\n  ".join(problems))
 
 
 class _Strict(BaseModel):

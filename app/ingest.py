@@ -16,6 +16,8 @@ from typing import Protocol
 import cv2
 import numpy as np
 
+from app.errors import IngestError
+
 log = logging.getLogger(__name__)
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
@@ -23,8 +25,6 @@ VIDEO_SUFFIXES = (".mp4", ".avi", ".mkv", ".mov", ".m4v", ".webm", ".mpg", ".mpe
 STREAM_SCHEMES = ("rtsp://", "rtsps://", "rtmp://", "udp://", "tcp://", "http://", "https://", "srt://")
 
 
-class IngestError(RuntimeError):
-    """A source cannot be opened or is not supported on this machine."""
 
 
 @dataclass(frozen=True)

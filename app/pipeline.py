@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from app.config import StationConfig, parse_box
+from app.errors import OperatorRefused, PipelineError
 from app.ingest import Frame, FrameSource
 from app.operator import OperatorStatus
 from app.recording import FlightLog, VideoRecorder, annotate, plot_log, read_log
@@ -45,8 +46,6 @@ log = logging.getLogger(__name__)
 S = AppState
 
 
-class PipelineError(RuntimeError):
-    """The run could not go on (the link's safe stop has run); the message says why."""
 
 
 class OracleTracker:
@@ -224,17 +223,17 @@ class Pipeline:
     def select_target(self, box_norm: tuple[float, float, float, float]) -> None:
         values = tuple(float(v) for v in box_norm)
         if len(values) != 4 or not all(math.isfinite(v) for v in values):
-            raise ValueError(f"select_target: box {box_norm!r} must be 4 finite numbers x, y, w, h (0..1)")
+            raise OperatorRefused(f"select_target: box {box_norm!r} must be 4 finite numbers x, y, w, h (0..1)")
         x, y, w, h = values
         if w <= 0 or h <= 0:
-            raise ValueError(f"select_target: box {box_norm!r} is empty (w and h must be > 0)")
+            raise OperatorRefused(f"select_target: box {box_norm!r} is empty (w and h must be > 0)")
         if x < 0 or y < 0 or x + w > 1.0 + 1e-6 or y + h > 1.0 + 1e-6:
-            raise ValueError(f"select_target: box {box_norm!r} is outside the frame (x, y, x+w, y+h in 0..1)")
+            raise OperatorRefused(f"select_target: box {box_norm!r} is outside the frame (x, y, x+w, y+h in 0..1)")
         min_px = self.config.tracker.min_box_px
         if w * self._frame_size[0] < min_px or h * self._frame_size[1] < min_px:
-            raise ValueError(f"select_target: box {box_norm!r} is smaller than {min_px} px")
+            raise OperatorRefused(f"select_target: box {box_norm!r} is smaller than {min_px} px")
         if self.sm.state == S.DISCONNECTED:
-            raise ValueError("select_target: not connected to the vehicle yet")
+            raise OperatorRefused("select_target: not connected to the vehicle yet")
         with self._lock:
             self._pending_select = values  # applied by the tracking thread on the newest frame
 
@@ -245,12 +244,12 @@ class Pipeline:
                 if state in (S.FOLLOWING, S.LOST):
                     return
                 if not self._locked:
-                    raise ValueError(f"start_follow: no target locked (state {state.value}); select one first")
+                    raise OperatorRefused(f"start_follow: no target locked (state {state.value}); select one first")
                 if self.link.events.link_lost.is_set():
                     raise FlightLinkError("start_follow: the link to the vehicle is lost")
                 obs = self._obs
                 if obs is None or not obs.valid:
-                    raise ValueError(
+                    raise OperatorRefused(
                         f"start_follow: the tracker has no valid box of the target now (state {state.value})")
                 # a dry run first: a box or vehicle state the controller refuses must not engage the autopilot
                 self._ctl.engage(self._ctl_state, obs, self._vehicle(), self.clock(), self.follow_config)

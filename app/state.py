@@ -9,6 +9,8 @@ import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from app.errors import StateError
+
 log = logging.getLogger(__name__)
 
 
@@ -37,8 +39,6 @@ ALLOWED: dict[AppState, set[AppState]] = {
 }
 
 
-class StateError(RuntimeError):
-    """A transition the state machine does not allow."""
 
 
 @dataclass(frozen=True)

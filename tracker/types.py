@@ -15,6 +15,10 @@ class TrackerError(Exception):
     """Bad input to a tracker or model (wrong frame, box, shape, dtype, checkpoint)."""
 
 
+class DatasetError(TrackerError):
+    """A dataset (training or evaluation) is missing, empty or malformed; the message names the file (and line)."""
+
+
 MAX_LISTED_PROBLEMS = 12
 
 
@@ -59,7 +63,7 @@ class BoxXYWH:
         return (self.x, self.y, self.w, self.h)
 
     @classmethod
-    def from_any(cls, box: "BoxXYWH | tuple[float, float, float, float] | list[float] | np.ndarray") -> "BoxXYWH":
+    def from_any(cls, box: BoxXYWH | tuple[float, float, float, float] | list[float] | np.ndarray) -> BoxXYWH:
         if isinstance(box, BoxXYWH):
             return box
         values = [float(v) for v in box]
@@ -93,6 +97,6 @@ class Tracker(Protocol):
 
     name: str
 
-    def initialize(self, frame_bgr: np.ndarray, box_xywh: "BoxXYWH | tuple[float, float, float, float]") -> None: ...
+    def initialize(self, frame_bgr: np.ndarray, box_xywh: BoxXYWH | tuple[float, float, float, float]) -> None: ...
 
     def track(self, frame_bgr: np.ndarray, timestamp_s: float | None = None) -> TrackResult: ...

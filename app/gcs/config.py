@@ -12,6 +12,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from app.errors import GcsError
 from flight.types import ConfigError
 
 
@@ -19,8 +20,6 @@ class GcsConfigError(ConfigError):
     """A ground-station setting is unknown, of the wrong type, out of range, or inconsistent."""
 
 
-class GcsError(RuntimeError):
-    """Root of the ground-station runtime errors (a port that cannot be opened, a missing key file)."""
 
 
 LOOPBACK_ONLY_BIND = ("127.0.0.1", "localhost", "::1")

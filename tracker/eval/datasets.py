@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tracker.types import TrackerError
+from tracker.types import DatasetError, TrackerError
 
 logger = logging.getLogger(__name__)
 
@@ -27,8 +27,6 @@ DTB70_ATTRIBUTES = ("SV", "ARV", "OCC", "DEF", "FCM", "IPR", "OPR", "OV", "BC", 
 UAVTRACK112_ATTRIBUTES = ("ARC", "BC", "CM", "FM", "FOC", "IV", "LR", "OV", "POC", "SOB", "SV", "VC", "MB")
 
 
-class DatasetError(Exception):
-    """A dataset folder or annotation file does not match the expected layout."""
 
 
 @dataclass(frozen=True)

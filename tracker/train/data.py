@@ -29,15 +29,13 @@ from tracker.train.augmentation import (
     context_size,
 )
 from tracker.train.labels import background_labels, build_labels
-from tracker.types import TrackerError
+from tracker.types import DatasetError, TrackerError
 
 log = logging.getLogger(__name__)
 
 IMAGE_EXTS = (".jpg", ".jpeg", ".png", ".bmp")
 
 
-class DatasetError(TrackerError):
-    """A training dataset is missing, empty or malformed (the message names the file and line)."""
 
 
 class CorruptImage(TrackerError):
