@@ -17,6 +17,7 @@ from flight.sim.autopilot import SimAutopilot, SimConfig
 
 
 @pytest.mark.slow
+@pytest.mark.shared
 def test_fly_against_sim_as_sitl(shared, tmp_path: Path) -> None:
     seq = shared("data/sequences/uav123_10fps_person12_1")
     nano = shared("models/nanotrack_v2")

@@ -19,6 +19,7 @@ SEQUENCES = ["uav123_10fps_boat1", "uav123_10fps_person12_1", "dtb70_MountainBik
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", SEQUENCES)
+@pytest.mark.shared
 def test_replay_sequence_through_the_pipeline(name: str, shared, tmp_path: Path) -> None:
     seq = shared(f"data/sequences/{name}")
     nano = shared("models/nanotrack_v2")

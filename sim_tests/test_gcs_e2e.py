@@ -139,6 +139,7 @@ def test_ground_station_selects_follows_and_stops_the_target(tmp_path) -> None:
 
 
 @pytest.mark.timeout(240)
+@pytest.mark.browser
 def test_web_page_drives_the_real_pipeline(tmp_path) -> None:
     from tests.app.test_gcs_browser import CHROMIUM, LAUNCH_ARGS, _need_browser
 

@@ -150,6 +150,7 @@ def test_demo_names_its_tracker_and_substitutes_only_the_shipped_weights(monkeyp
         demo.demo_tracker(validate_dict({"tracker": {"name": "sgdvit", "checkpoint": "/x.safetensors"}}).tracker)
 
 
+@pytest.mark.shared
 def test_demo_nano_model_option_reaches_the_tracker(shared) -> None:
     from app import demo
     from app.config import validate_dict

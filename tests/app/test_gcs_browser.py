@@ -58,6 +58,7 @@ def _scene(control: FakeControl) -> None:
     control.frame = frame
 
 
+@pytest.mark.browser
 def test_drag_follow_abort_in_the_browser(browser_page) -> None:
     control = FakeControl()
     _scene(control)
@@ -91,6 +92,7 @@ def test_drag_follow_abort_in_the_browser(browser_page) -> None:
         gcs.stop()
 
 
+@pytest.mark.browser
 def test_beyond_loopback_the_browser_needs_the_token(browser_page, tmp_path) -> None:
     token = "browser-test-token-123"
     token_file = tmp_path / "web.token"

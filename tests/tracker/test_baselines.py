@@ -66,6 +66,7 @@ def test_opencv_trackers_reject_bad_input():
         t.track(_scene(1)[:, :, 0])
 
 
+@pytest.mark.shared
 def test_nano_tracks_and_scores_in_unit_range(shared):
     model = shared("models/nanotrack_v2")
     t = make_tracker("nano", model_dir=str(model))

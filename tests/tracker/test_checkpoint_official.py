@@ -43,6 +43,7 @@ def layout(shared):
     return _official_layout(shared("reference/sgdvit_state_dict.txt"))
 
 
+@pytest.mark.shared
 def test_layout_file_has_202_entries_and_the_official_parameter_count(layout):
     assert len(layout) == 202
     learnable = sum(torch.Size(s).numel() for k, s in layout.items()
@@ -50,6 +51,7 @@ def test_layout_file_has_202_entries_and_the_official_parameter_count(layout):
     assert learnable == 23_579_978
 
 
+@pytest.mark.shared
 def test_mapping_table_is_a_bijection_onto_the_model(layout):
     model = build_sgdvit("reference")
     table = checkpoint.official_key_table(model.config)
@@ -61,6 +63,7 @@ def test_mapping_table_is_a_bijection_onto_the_model(layout):
         assert tuple(ours[target].shape) == layout[key], key
 
 
+@pytest.mark.shared
 def test_random_official_checkpoint_loads_strictly(layout, tmp_path):
     state = _random_state(layout, prefix="module.")
     path = tmp_path / "result.pth"
@@ -78,6 +81,7 @@ def test_random_official_checkpoint_loads_strictly(layout, tmp_path):
     assert set(back) == set(layout)
 
 
+@pytest.mark.shared
 def test_missing_key_is_named(layout, tmp_path):
     state = _random_state(layout)
     del state["grader.layer2.layer5.0.weight"]
@@ -88,6 +92,7 @@ def test_missing_key_is_named(layout, tmp_path):
     assert "[1, 256, 1, 1]" in text and "absent" in text
 
 
+@pytest.mark.shared
 def test_unexpected_key_is_named(layout):
     state = _random_state(layout)
     state["grader.layer2.layer13.0.weight"] = torch.zeros(3, 4)
@@ -96,6 +101,7 @@ def test_unexpected_key_is_named(layout):
     assert "unexpected key 'grader.layer2.layer13.0.weight' with shape [3, 4]" in str(info.value)
 
 
+@pytest.mark.shared
 def test_wrong_shape_names_key_and_both_shapes(layout):
     state = _random_state(layout)
     state["grader.layer2.layer5.0.weight"] = torch.zeros(256, 256, 1, 1)  # the e126fda layout

@@ -171,6 +171,7 @@ def test_unknown_layout_and_format(tmp_path):
         load_dataset(tmp_path / "nope")
 
 
+@pytest.mark.shared
 def test_shared_sequences_read_as_otb(shared):
     seqs = {s.name: s for s in load_dataset(shared("data/sequences"))}
     assert len(seqs["uav123_10fps_boat1"]) == 301

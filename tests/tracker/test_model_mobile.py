@@ -44,6 +44,7 @@ def test_config_preset_and_limits():
     assert make_config("reference").backbone == "alexnet"
 
 
+@pytest.mark.shared
 def test_key_table_covers_every_backbone_tensor_one_to_one(nano_state):
     model = build_sgdvit("mobile")
     table = nanotrack_key_table(model)
@@ -55,6 +56,7 @@ def test_key_table_covers_every_backbone_tensor_one_to_one(nano_state):
     assert len(table) == 168
 
 
+@pytest.mark.shared
 def test_load_is_strict(nano_state):
     model = build_sgdvit("mobile")
     missing = {k: v for k, v in nano_state.items() if k != "backbone.features.8.conv.7.weight"}
@@ -72,12 +74,14 @@ def test_load_is_strict(nano_state):
         read_nanotrack_state("/nonexistent/nanotrackv2.pth")
 
 
+@pytest.mark.shared
 def test_weights_are_copied(mobile, nano_state):
     sd = mobile.state_dict()
     for theirs, ours in nanotrack_key_table(mobile).items():
         assert torch.equal(sd[ours], nano_state[theirs].to(sd[ours].dtype)), ours
 
 
+@pytest.mark.shared
 def test_backbone_matches_nanotrack_onnx(mobile):
     ort = pytest.importorskip("onnxruntime")
     sess = ort.InferenceSession(str(shared_path(f"{NANO_DIR}/nanotrack_backbone_sim.onnx")),
@@ -92,6 +96,7 @@ def test_backbone_matches_nanotrack_onnx(mobile):
     assert err <= 1e-4 * max(1.0, float(np.abs(expected).max())), err
 
 
+@pytest.mark.shared
 def test_feature_geometry_matches_the_reference_blocks(mobile):
     with torch.no_grad():
         zf = mobile.backbone(torch.rand(2, 3, 127, 127) * 255)
@@ -103,6 +108,7 @@ def test_feature_geometry_matches_the_reference_blocks(mobile):
     assert out["cls2"].shape == (2, 1, 11, 11) and out["saliency"].shape == (2, 1, 16, 16)
 
 
+@pytest.mark.shared
 def test_feature_adapter_is_spatially_aligned(mobile):
     """A bright spot moved by 8 px in the search crop moves the adapter's response by one cell."""
     def peak(shift_px: int) -> tuple[int, int]:
@@ -121,6 +127,7 @@ def test_feature_adapter_is_spatially_aligned(mobile):
     assert 10 <= r0 <= 15 and 10 <= c0 <= 15  # crop centre 143 px ~ cell 12.9 (cells at 40 + 8k)
 
 
+@pytest.mark.shared
 def test_inference_twin_matches_in_fp32_and_bf16(mobile):
     torch.manual_seed(1)
     z = torch.rand(1, 3, 127, 127) * 255
@@ -156,6 +163,7 @@ def test_backbone_freezing_groups_and_adapter_trains():
     assert model.backbone.body.features[8].training and not model.backbone.body.features[6].training
 
 
+@pytest.mark.shared
 def test_checkpoint_roundtrip_keeps_backbone(mobile, tmp_path):
     from tracker.checkpoint import load, save
 

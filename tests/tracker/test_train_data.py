@@ -148,6 +148,7 @@ def test_all_images_corrupt_raises(tmp_path):
         ds[0]
 
 
+@pytest.mark.shared
 def test_shared_training_sequences_read(shared):
     tracks = read_otb_folder(shared("data/train"))
     assert len(tracks) == 9

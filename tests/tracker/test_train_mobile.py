@@ -118,6 +118,7 @@ def test_image_cache_keeps_decoded_frames(tmp_path):
     assert not tiny._cache  # over the budget: read every time
 
 
+@pytest.mark.shared
 def test_trainer_initialises_the_backbone_and_trains_the_adapter_at_full_rate(tmp_path):
     pth = shared_path("models/nanotrack_v2/nanotrackv2.pth")
     from tracker.train.trainer import Trainer
