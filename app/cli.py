@@ -27,8 +27,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
 BENCHES: dict[str, tuple[str, str, str]] = {
     "model": ("tracker.bench", "model_main", "per-frame network speed, FLOPs and compute floor"),
     "tracker": ("tracker.bench_tracker", "main", "whole track() step: SGDViT fp32/bf16, Nano, MIL"),
-    "control": ("flight.harness", "bench_main", "closed-loop controller scenarios"),
-    "link": ("flight.bench", "link_main", "setpoint rate and jitter per backend"),
+    "control": ("flight.sim.control_bench", "bench_main", "closed-loop controller scenarios"),
+    "link": ("flight.sim.bench", "link_main", "setpoint rate and jitter per backend"),
     "pipeline": ("app.bench", "main", "end-to-end latency and throughput of the pipeline"),
 }
 

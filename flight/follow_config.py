@@ -19,7 +19,7 @@ LOST_ACTIONS = ("hold", "rtl", "land")
 
 
 def _default_yaw_gains() -> PidGains:
-    # deg/s of yaw rate per degree of bearing error; tuned in flight/harness.py on the vehicles fitted to real PX4
+    # deg/s of yaw rate per degree of bearing error; tuned in flight/sim/harness.py on the vehicles fitted to real PX4
     # and ArduCopter (docs/controller.md): kp 2.2 / ki 0.05 left ArduCopter (60 deg/s cap, 22 % yaw overshoot)
     # 80 ms of delay margin; ki 0.05 also wound up during a 30 deg step and held the bearing off by 1.5-2 deg.
     return PidGains(kp=1.6, ki=0.02, kd=0.12, d_filter_tau_s=0.1, i_limit=5.0)

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import json
 
-from flight.bench import link_main
+from flight.sim.bench import link_main
 
 
 def test_bench_link_json_reports_rate_jitter_and_cpu(capsys):

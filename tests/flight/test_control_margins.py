@@ -1,4 +1,4 @@
-"""Stability margins (flight/margins.py) on known cases, and the closed-loop targets on the vehicles fitted to real
+"""Stability margins (flight/sim/margins.py) on known cases, and the closed-loop targets on the vehicles fitted to real
 PX4 and ArduCopter traces (simulated time only: no clocks, no sockets)."""
 from __future__ import annotations
 
@@ -8,10 +8,12 @@ from dataclasses import replace
 
 import pytest
 
-import flight.margins
+import flight.sim.margins
 from flight.follow_config import FollowConfig
-from flight.harness import SCENARIOS, VEHICLES, HarnessSetup, bench_main, bench_vehicle, run_scenario
-from flight.margins import (
+from flight.pid import PidGains
+from flight.sim.control_bench import VEHICLES, bench_main, bench_vehicle
+from flight.sim.harness import SCENARIOS, HarnessSetup, run_scenario
+from flight.sim.margins import (
     OSCILLATION_CROSSINGS,
     Margins,
     crossings,
@@ -20,7 +22,6 @@ from flight.margins import (
     oscillates,
     scale_gains,
 )
-from flight.pid import PidGains
 from flight.sim.vehicle import ARDUPILOT_VEHICLE, PX4_VEHICLE, top_speed_m_s
 
 
@@ -155,7 +156,7 @@ def test_bench_prints_the_margins(monkeypatch: pytest.MonkeyPatch, capsys: pytes
         return Margins(base_latency_ms=50.0, delay_margin_ms=123.0, gain_margin=2.5, limiting_delay="yaw_step",
                        limiting_gain="walk_circle")
 
-    monkeypatch.setattr(flight.margins, "measure", fake_measure)
+    monkeypatch.setattr(flight.sim.margins, "measure", fake_measure)
     assert bench_main(["--scenario", "lost_2s"]) == 0
     out = capsys.readouterr().out
     assert out.count("delay +123 ms (yaw_step), gain x2.50 (walk_circle)") == 2

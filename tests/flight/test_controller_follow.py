@@ -184,7 +184,7 @@ def test_bearing_is_propagated_between_frames() -> None:
 
 def test_horizontal_bearing_accounts_for_the_camera_tilt() -> None:
     # a point 30 deg right on the ground seen through a 30 deg tilted camera
-    from flight.harness import project_target
+    from flight.sim.harness import project_target
     from flight.sim.vehicle import VehicleTruth
 
     truth = VehicleTruth(armed=True, down_m=-6.0)
@@ -401,7 +401,7 @@ def test_property_command_is_finite_and_within_limits(mode: str, inputs: list) -
 def _walker(config: FollowConfig, speed_m_s: float, own_speed_m_s: float, seconds: float,
             jump_at: float | None = None) -> ctl.ControllerState:
     """A target straight ahead moving away at speed_m_s while we fly after it at own_speed_m_s (10 Hz frames)."""
-    from flight.harness import project_target
+    from flight.sim.harness import project_target
     from flight.sim.vehicle import VehicleTruth
 
     state = _engaged(config, box=project_target(VehicleTruth(armed=True, down_m=-6.0), (10.0, 0.0), 1.7, 0.6, CAM),

@@ -9,11 +9,11 @@ from dataclasses import replace
 import pytest
 
 from flight.follow_config import FollowConfig
-from flight.harness import (
+from flight.sim.control_bench import bench_main
+from flight.sim.harness import (
     SCENARIOS,
     HarnessSetup,
     Scenario,
-    bench_main,
     project_target,
     run_all,
     run_scenario,

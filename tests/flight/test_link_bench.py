@@ -5,7 +5,7 @@ import math
 
 import pytest
 
-from flight.bench import interval_stats
+from flight.sim.bench import interval_stats
 
 
 def test_interval_stats_of_a_perfect_stream():

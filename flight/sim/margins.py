@@ -15,8 +15,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
 from flight.follow_config import FollowConfig, FollowGains
-from flight.harness import SCENARIOS, HarnessSetup, Scenario, ScenarioResult, run_scenario, sign_changes
 from flight.pid import PidGains
+from flight.sim.harness import SCENARIOS, HarnessSetup, Scenario, ScenarioResult, run_scenario, sign_changes
 
 OSCILLATION_CROSSINGS = 3  # sign changes outside the band that count as sustained oscillation
 YAW_BAND_FRAC = 0.05  # of the yaw step
