@@ -11,8 +11,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from flight.pid import check_range
-from flight.sim.vehicle import body_to_ned, ned_to_body
+from flight.checks import check_range
+from flight.frames import body_to_ned, ned_to_body
 from flight.types import ConfigError, VehicleState, VelocityBodyCmd
 
 

@@ -10,9 +10,10 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from flight.frames import body_to_ned
 from flight.history import wrap_deg
 from flight.sim.telemetry import lat_lon_to_ne
-from flight.sim.vehicle import VehicleTruth, VelocityTarget, body_to_ned
+from flight.sim.vehicle import VehicleTruth, VelocityTarget
 
 POS_GAIN_1_S = 1.0  # position-hold P gain: m/s of velocity target per m of error
 YAW_GAIN_1_S = 2.0  # yaw-target P gain: deg/s per deg of error

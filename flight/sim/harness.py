@@ -15,13 +15,13 @@ from itertools import pairwise
 
 from flight import controller as ctl
 from flight.follow_config import FollowConfig
+from flight.frames import body_to_camera, body_to_ned, ned_to_body
 from flight.history import yaw_at
 from flight.safety import within_limits
 from flight.sim.vehicle import (
     VehicleParams,
     VehicleTruth,
     VelocityTarget,
-    body_to_ned,
 )
 from flight.sim.vehicle import step as vehicle_step
 from flight.types import CameraModel, FlightMode, Observation, VehicleState, VelocityBodyCmd
@@ -134,14 +134,8 @@ def _target_ne(sc: Scenario, follow_distance_m: float, t_s: float) -> tuple[floa
 
 def _to_camera(truth: VehicleTruth, n: float, e: float, d: float, camera: CameraModel) -> tuple[float, float, float]:
     """NED point -> camera frame (x right, y down in the image, z along the optical axis). Level camera."""
-    dn, de, dd = n - truth.north_m, e - truth.east_m, d - truth.down_m
-    psi = math.radians(truth.yaw_deg)
-    fwd = dn * math.cos(psi) + de * math.sin(psi)
-    right = -dn * math.sin(psi) + de * math.cos(psi)
-    th = math.radians(camera.mount_pitch_down_deg)
-    z = fwd * math.cos(th) + dd * math.sin(th)
-    y = -fwd * math.sin(th) + dd * math.cos(th)
-    return right, y, z
+    fwd, right = ned_to_body(n - truth.north_m, e - truth.east_m, truth.yaw_deg)
+    return body_to_camera(fwd, right, d - truth.down_m, camera.mount_pitch_down_deg)
 
 
 def project_target(
@@ -247,9 +241,7 @@ def run_scenario(
         tn, te = _target_ne(sc, d_m, t)
         box = project_target(truth, (tn, te), sc.target_height_m, sc.target_width_m, camera)
         xc = box[0] + box[2] / 2.0 if box else math.nan
-        psi = math.radians(truth.yaw_deg)
-        dn, de = tn - truth.north_m, te - truth.east_m
-        fwd, right = dn * math.cos(psi) + de * math.sin(psi), -dn * math.sin(psi) + de * math.cos(psi)
+        fwd, right = ned_to_body(tn - truth.north_m, te - truth.east_m, truth.yaw_deg)
         trace.append(TraceRow(
             time_s=t,
             range_m=math.hypot(tn - truth.north_m, te - truth.east_m),

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
+from flight.frames import ned_to_body
 from flight.history import wrap_deg
 
 Vec3 = tuple[float, float, float]
@@ -111,20 +112,6 @@ class VelocityTarget:
     ve_m_s: float = 0.0
     vd_m_s: float = 0.0
     yaw_rate_deg_s: float = 0.0
-
-
-def body_to_ned(forward_m_s: float, right_m_s: float, yaw_deg: float) -> tuple[float, float]:
-    """Rotate a level body-frame horizontal velocity into north/east."""
-    psi = math.radians(yaw_deg)
-    c, s = math.cos(psi), math.sin(psi)
-    return forward_m_s * c - right_m_s * s, forward_m_s * s + right_m_s * c
-
-
-def ned_to_body(vn_m_s: float, ve_m_s: float, yaw_deg: float) -> tuple[float, float]:
-    """Rotate north/east into level body forward/right."""
-    psi = math.radians(yaw_deg)
-    c, s = math.cos(psi), math.sin(psi)
-    return vn_m_s * c + ve_m_s * s, -vn_m_s * s + ve_m_s * c
 
 
 def _clamp(value: float, limit: float) -> float:
@@ -368,8 +355,6 @@ __all__ = [
     "VehicleTruth",
     "VelocityTarget",
     "battery_voltage_v",
-    "body_to_ned",
-    "ned_to_body",
     "reported_vd_m_s",
     "step",
     "top_speed_m_s",

@@ -5,8 +5,9 @@ import math
 
 import pytest
 
+from flight.frames import body_to_ned, ned_to_body
 from flight.history import StateHistory, wrap_deg, yaw_at
-from flight.sim.vehicle import VehicleParams, VehicleTruth, VelocityTarget, body_to_ned, ned_to_body, step
+from flight.sim.vehicle import VehicleParams, VehicleTruth, VelocityTarget, step
 from flight.types import VehicleState
 
 

@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from flight.frames import body_to_ned
 from flight.safety import SafetyLimits, apply_safety, within_limits
-from flight.sim.vehicle import body_to_ned
 from flight.types import ConfigError, VehicleState, VelocityBodyCmd
 
 LIMITS = SafetyLimits()
