@@ -36,6 +36,7 @@ import math
 from dataclasses import dataclass, field, replace
 
 from flight.follow_config import DISTANCE_MODES, LOST_ACTIONS, FollowConfig, FollowGains, LostTargetConfig
+from flight.frames import camera_to_body
 from flight.history import wrap_deg
 from flight.pid import PidGains, PidState, pid_step
 from flight.safety import SafetyLimits, apply_safety
@@ -225,8 +226,7 @@ def _level_ray(camera: CameraModel, x_norm: float, y_norm: float) -> tuple[float
     """Direction (forward, right, down) in the level body frame of the ray through a normalized image point."""
     x = (x_norm - 0.5) * camera.width_px / camera.fx_px
     y = (y_norm - 0.5) * camera.height_px / camera.fy_px
-    th = math.radians(camera.mount_pitch_down_deg)
-    return math.cos(th) - y * math.sin(th), x, math.sin(th) + y * math.cos(th)
+    return camera_to_body(x, y, 1.0, camera.mount_pitch_down_deg)
 
 
 def horizontal_bearing_deg(camera: CameraModel, x_norm: float, y_norm: float) -> float:
