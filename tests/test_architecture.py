@@ -40,7 +40,8 @@ def test_package_does_not_import_forbidden(package: str, forbidden: set[str]) ->
 
 def test_controller_core_is_pure() -> None:
     impure = {"time", "socket", "asyncio", "threading", "mavsdk", "pymavlink", "torch", "cv2"}
-    core = [ROOT / "flight" / name for name in ("pid.py", "controller.py", "safety.py", "types.py", "history.py")]
+    core = [ROOT / "flight" / name
+            for name in ("pid.py", "controller.py", "safety.py", "types.py", "history.py", "frames.py")]
     core.append(ROOT / "flight" / "sim" / "vehicle.py")
     found = {str(p.relative_to(ROOT)): sorted(_imports(p) & impure) for p in core if p.exists()}
     found = {k: v for k, v in found.items() if v and not (k.endswith("history.py") and v == ["threading"])}
@@ -57,3 +58,45 @@ def test_only_link_adapters_import_autopilot_libraries() -> None:
             if libs and rel not in allowed_mavsdk:
                 users[rel] = sorted(libs)
     assert not users, f"only {sorted(allowed_mavsdk)} may import mavsdk: {users}"
+
+
+def _imported_modules(path: Path) -> set[str]:
+    """Full dotted names this file imports (`from flight import sim` counts as flight.sim)."""
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    names: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+            names.update(f"{node.module}.{alias.name}" for alias in node.names)
+    return names
+
+
+# The MAVLink edges: the pymavlink link adapter, the simulated autopilot (a MAVLink endpoint itself) and the
+# ground-station camera component with its client and bench (app/gcs/ speaks MAVLink to QGroundControl).
+PYMAVLINK_FILES = {"flight/mavlink_link.py"}
+PYMAVLINK_DIRS = ("flight/sim/", "app/gcs/")
+
+
+def test_only_mavlink_edges_import_pymavlink() -> None:
+    users = []
+    for package in ("flight", "app", "tracker"):
+        for path in _modules(package):
+            rel = path.relative_to(ROOT).as_posix()
+            if "pymavlink" in _imports(path) and rel not in PYMAVLINK_FILES and not rel.startswith(PYMAVLINK_DIRS):
+                users.append(rel)
+    assert not users, f"only {sorted(PYMAVLINK_FILES)} and {PYMAVLINK_DIRS} may import pymavlink: {users}"
+
+
+def test_flight_core_never_imports_the_simulator() -> None:
+    # what flies a real vehicle must be separable from what only simulates one
+    offenders = {}
+    for path in _modules("flight"):
+        rel = path.relative_to(ROOT).as_posix()
+        if rel.startswith("flight/sim/"):
+            continue
+        sim = sorted(m for m in _imported_modules(path) if m == "flight.sim" or m.startswith("flight.sim."))
+        if sim:
+            offenders[rel] = sim
+    assert not offenders, f"flight/ outside flight/sim/ must not import flight.sim: {offenders}"
