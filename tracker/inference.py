@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -122,6 +123,16 @@ def _from_training_checkpoint(path: Path, blob: dict) -> nn.Module:
     load_state_strict(model, blob["model"], source=str(path))
     logger.info("loaded SGDViT (%s) weights from training checkpoint %s", variant, path)
     return model.eval()
+
+
+@dataclass(frozen=True)
+class SearchHit:
+    """One candidate from `SGDViTTracker.search`: a box in frame pixels, its confidence (as TrackResult.score)
+    and its template check (as TrackResult.verification)."""
+
+    box: BoxXYWH
+    score: float
+    verification: float
 
 
 class SGDViTTracker:
@@ -255,9 +266,20 @@ class SGDViTTracker:
             s_z = self._context_size(w, h)
         scale_z = self.template_px / s_z
         s_x = s_z * self.search_px / self.template_px
-        crop_affine(
-            frame, (self._center[0], self._center[1]), s_x, self.search_px, self._channel_mean, self._x_buf
-        )
+        loc, cls1, cls2 = self._forward(frame, (self._center[0], self._center[1]), s_x)
+        if not (np.isfinite(loc).all() and np.isfinite(cls1).all() and np.isfinite(cls2).all()):
+            logger.warning("frame %d: non-finite network output; reporting a failed frame", self._frame_index)
+            return TrackResult(
+                None, 0.0, self._frame_index, timestamp_s, ok=False, reason="non-finite network output"
+            )
+        return self._postprocess(loc, cls1, cls2, scale_z, timestamp_s)
+
+    def _forward(
+        self, frame: np.ndarray, center_xy: tuple[float, float], s_x: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One search crop of side s_x around center_xy through the network: (loc, cls1, cls2) as numpy, and the
+        backbone search map kept for the template check."""
+        crop_affine(frame, center_xy, s_x, self.search_px, self._channel_mean, self._x_buf)
         self._x_tensor.copy_(torch.from_numpy(self._x_buf).permute(2, 0, 1).unsqueeze(0))
         verify = self._template_vec is not None
         with torch.inference_mode(), self._autocast():
@@ -267,16 +289,13 @@ class SGDViTTracker:
             cls1 = out["cls1"][0].float().cpu().numpy()
             cls2 = out["cls2"][0].float().cpu().numpy()
             self._search_map = out["search_features"][0].numpy() if verify else None
-        if not (np.isfinite(loc).all() and np.isfinite(cls1).all() and np.isfinite(cls2).all()):
-            logger.warning("frame %d: non-finite network output; reporting a failed frame", self._frame_index)
-            return TrackResult(
-                None, 0.0, self._frame_index, timestamp_s, ok=False, reason="non-finite network output"
-            )
-        return self._postprocess(loc, cls1, cls2, scale_z, timestamp_s)
+        return loc, cls1, cls2
 
-    def _postprocess(
-        self, loc: np.ndarray, cls1: np.ndarray, cls2: np.ndarray, scale_z: float, timestamp_s: float | None
-    ) -> TrackResult:
+    def _decode(
+        self, loc: np.ndarray, cls1: np.ndarray, cls2: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
+        """Per cell: foreground probability, cls2 logit, fused score and the box (cx, cy, w, h) in crop pixels
+        relative to the crop centre."""
         n = loc.shape[-1]
         if n != self._grid_n:
             self._prepare_grid(n)
@@ -287,22 +306,29 @@ class SGDViTTracker:
         p_fg = e[1] / e.sum(axis=0)
         logit2 = cls2.reshape(-1)
         score = (p_fg * cfg.cls1_weight + logit2 * cfg.cls2_weight) / 2.0
-
         half = self.search_px // 2
         d = np.clip(loc.reshape(4, -1), -LOC_CLAMP, LOC_CLAMP)
         l, r, t, b = np.arctanh(d) * half
-        pred_cx = self._cell_x + (r - l) / 2.0
-        pred_cy = self._cell_y + (b - t) / 2.0
-        pred_w = l + r
-        pred_h = t + b
+        return p_fg, logit2, score, (self._cell_x + (r - l) / 2.0, self._cell_y + (b - t) / 2.0, l + r, t + b)
 
+    def _size_penalty(self, pred_w: np.ndarray, pred_h: np.ndarray, w: float, h: float) -> np.ndarray:
+        """The reference's scale/ratio-change penalty of each cell's box against a (w, h) box (crop pixels)."""
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            s_c = _change(_sz(pred_w, pred_h) / _sz(self._size[0] * scale_z, self._size[1] * scale_z))
-            r_c = _change((self._size[0] / self._size[1]) / (pred_w / pred_h))
-            penalty = np.exp(-(r_c * s_c - 1.0) * cfg.penalty_k)
-        penalty = np.where(
-            np.isfinite(penalty), penalty, 0.0
-        )  # degenerate (<= 0 size) cells are never picked
+            s_c = _change(_sz(pred_w, pred_h) / _sz(w, h))
+            r_c = _change((w / h) / (pred_w / pred_h))
+            penalty = np.exp(-(r_c * s_c - 1.0) * self.config.penalty_k)
+        return np.where(np.isfinite(penalty), penalty, 0.0)  # degenerate (<= 0 size) cells are never picked
+
+    @staticmethod
+    def _confidence(p_fg: float, logit2: float) -> float:
+        return 0.5 * (float(p_fg) + 1.0 / (1.0 + math.exp(-float(np.clip(logit2, -60, 60)))))
+
+    def _postprocess(
+        self, loc: np.ndarray, cls1: np.ndarray, cls2: np.ndarray, scale_z: float, timestamp_s: float | None
+    ) -> TrackResult:
+        cfg = self.config
+        p_fg, logit2, score, (pred_cx, pred_cy, pred_w, pred_h) = self._decode(loc, cls1, cls2)
+        penalty = self._size_penalty(pred_w, pred_h, self._size[0] * scale_z, self._size[1] * scale_z)
         pscore = penalty * score * (1.0 - cfg.window_influence) + self._window * cfg.window_influence
         best = int(np.argmax(pscore))
 
@@ -321,9 +347,7 @@ class SGDViTTracker:
         self._center = np.array([cx, cy])
         self._size = np.array([new_w, new_h])
         self.last_raw_score = float(score[best])
-        confidence = 0.5 * (
-            float(p_fg[best]) + 1.0 / (1.0 + math.exp(-float(np.clip(logit2[best], -60, 60))))
-        )
+        confidence = self._confidence(p_fg[best], logit2[best])
         box = BoxXYWH(cx - new_w / 2.0, cy - new_h / 2.0, new_w, new_h)
         verification = self._verification(pred_cx[best], pred_cy[best])
         self.last_confidence = confidence
@@ -352,3 +376,60 @@ class SGDViTTracker:
         if not math.isfinite(norm) or norm <= 1e-12:
             return math.nan
         return float(np.dot(window, self._template_vec) / norm)
+
+    # -- re-acquisition (tracker/reacquire.py) -----------------------------------------------------------------
+    def search(
+        self,
+        frame_bgr: np.ndarray,
+        center_xy: tuple[float, float],
+        target_wh: tuple[float, float],
+        crop_scale: float = 1.0,
+        top_k: int = 3,
+    ) -> list[SearchHit]:
+        """Look for the initial template in one search crop around `center_xy`, sized for a target of
+        `target_wh` (times `crop_scale`), without touching the tracking state.
+
+        Returns up to `top_k` candidates, best penalised score first, at least two score cells apart; no cosine
+        window (the target may be anywhere in the crop). Empty on a non-finite network output."""
+        if self._zf is None or self._frame_hw is None:
+            raise TrackerError("sgdvit: search() called before initialize()")
+        frame = check_frame(frame_bgr, self._frame_hw)
+        w, h = float(target_wh[0]), float(target_wh[1])
+        if not (w > 0 and h > 0 and crop_scale > 0):
+            raise TrackerError(f"search: target_wh={target_wh} and crop_scale={crop_scale} must be > 0")
+        s_x = self._context_size(w, h) * self.search_px / self.template_px * crop_scale
+        scale_z = self.search_px / s_x
+        loc, cls1, cls2 = self._forward(frame, (float(center_xy[0]), float(center_xy[1])), s_x)
+        if not (np.isfinite(loc).all() and np.isfinite(cls1).all() and np.isfinite(cls2).all()):
+            return []
+        p_fg, logit2, score, (pred_cx, pred_cy, pred_w, pred_h) = self._decode(loc, cls1, cls2)
+        pscore = self._size_penalty(pred_w, pred_h, w * scale_z, h * scale_z) * score
+        n = self._grid_n
+        rows, cols = np.divmod(np.arange(n * n), n)
+        height, width = self._frame_hw
+        hits: list[SearchHit] = []
+        for _ in range(top_k):
+            best = int(np.argmax(pscore))
+            if not np.isfinite(pscore[best]) or pscore[best] <= -np.inf:
+                break
+            pscore = np.where((np.abs(rows - rows[best]) <= 1) & (np.abs(cols - cols[best]) <= 1), -np.inf, pscore)
+            cx = float(np.clip(pred_cx[best] / scale_z + center_xy[0], 0, width))
+            cy = float(np.clip(pred_cy[best] / scale_z + center_xy[1], 0, height))
+            bw = float(np.clip(pred_w[best] / scale_z, self.config.min_size_px, width))
+            bh = float(np.clip(pred_h[best] / scale_z, self.config.min_size_px, height))
+            if not all(math.isfinite(v) for v in (cx, cy, bw, bh)):
+                continue
+            hits.append(SearchHit(BoxXYWH(cx - bw / 2, cy - bh / 2, bw, bh), self._confidence(p_fg[best], logit2[best]),
+                                  self._verification(pred_cx[best], pred_cy[best])))
+        return hits
+
+    def resume(self, frame_bgr: np.ndarray, box_xywh: BoxXYWH | tuple[float, float, float, float]) -> None:
+        """Go on tracking from `box_xywh` in this frame with the ORIGINAL template (re-acquisition): only the
+        search state (centre, size) is reset; the template, its features and the frame count are kept."""
+        if self._zf is None or self._frame_hw is None:
+            raise TrackerError("sgdvit: resume() called before initialize()")
+        frame = check_frame(frame_bgr, self._frame_hw)
+        box = check_box(box_xywh, frame.shape[:2])
+        self._center = np.array([box.x + box.w / 2.0, box.y + box.h / 2.0])
+        self._size = np.array([box.w, box.h])
+        self.last_raw_score = math.nan
