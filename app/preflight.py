@@ -53,7 +53,8 @@ FIRST_FRAME_TIMEOUT_S = 10.0  # a live source (camera, stream) must deliver its 
 # --- single checks ------------------------------------------------------------------------------------------
 def check_url(config: StationConfig, *, allow_sim: bool, origin: str = "link.url") -> None:
     """link.url parses for link.backend (and 'sim' only where the built-in simulator is meant)."""
-    from flight.link import BadUrl, parse_url
+    from flight.endpoint import parse_url
+    from flight.types import BadUrl
 
     url = config.link.url
     if url == "sim":

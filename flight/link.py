@@ -1,25 +1,27 @@
-"""The backend-independent flight link: config, fixed-rate setpoint sender, stale-command decay, safe stop.
+"""The backend-independent flight link: fixed-rate setpoint sender, stale-command decay, link loss, safe stop.
 
 `connect(url, autopilot=..., backend=...)` opens a MAVSDK or pymavlink backend and wraps it in a FlightLink.
+Settings are `flight.link_config.LinkConfig`; URLs `flight.endpoint`; the backend seam `flight.backend`.
 """
 from __future__ import annotations
 
 import dataclasses
 import logging
 import math
-import re
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from types import MappingProxyType
-from typing import Any, Protocol
+from typing import Any
 
+from flight.backend import ConnectProgress, LinkBackend
+from flight.checks import check_choice, check_range
+from flight.endpoint import Endpoint, parse_url
 from flight.history import StateHistory
+from flight.link_config import AUTOPILOTS, BACKENDS, DEFAULT_BACKEND, LinkConfig, clamp_command
 from flight.types import (
     ZERO_CMD,
-    BadUrl,
     CommandRejected,
     ConfigError,
     FlightMode,
@@ -30,366 +32,6 @@ from flight.types import (
 )
 
 log = logging.getLogger(__name__)
-
-AUTOPILOTS = ("px4", "ardupilot")
-BACKENDS = ("mavsdk", "pymavlink")
-DEFAULT_BACKEND = {"px4": "mavsdk", "ardupilot": "pymavlink"}
-PROGRESS_EVERY_S = 5.0  # while connecting: one line this often saying what is awaited
-TCP_REFUSED_RETRY_S = 10.0  # a refused TCP port is retried this long (an autopilot still starting), then fails
-
-
-class ConnectProgress:
-    """Progress lines while waiting for the vehicle: what is awaited, elapsed / allowed time, what to check."""
-
-    def __init__(self, what: str, timeout_s: float, check: str, clock: Callable[[], float] = time.monotonic,
-                 every_s: float = PROGRESS_EVERY_S) -> None:
-        self.what = what
-        self.timeout_s = timeout_s
-        self.check = check
-        self._clock = clock
-        self._every_s = every_s
-        self._start = clock()
-        self._next = self._start + every_s
-        self.lines = 0
-
-    def tick(self, detail: str = "") -> None:
-        now = self._clock()
-        if now < self._next:
-            return
-        self._next = now + self._every_s
-        self.lines += 1
-        log.warning("waiting for %s%s: %.0f s of %.0f s; %s", self.what, f" ({detail})" if detail else "",
-                    now - self._start, self.timeout_s, self.check)
-
-# ArduPilot streams nothing until asked; these are the messages the link reads, at the rates it asks for.
-DEFAULT_REQUEST_RATES_HZ: Mapping[str, float] = MappingProxyType(
-    {
-        "ATTITUDE": 20.0,
-        "LOCAL_POSITION_NED": 10.0,
-        "GLOBAL_POSITION_INT": 10.0,
-        "SYS_STATUS": 2.0,
-        "GPS_RAW_INT": 2.0,
-        "BATTERY_STATUS": 1.0,
-        "EXTENDED_SYS_STATE": 2.0,
-        "HOME_POSITION": 0.5,
-        "EKF_STATUS_REPORT": 2.0,
-    }
-)
-
-
-# --- configuration ------------------------------------------------------------------------------------------
-def _check_range(name: str, value: object, lo: float, hi: float, integer: bool = False) -> None:
-    ok_type = isinstance(value, int) if integer else isinstance(value, (int, float))
-    if isinstance(value, bool) or not ok_type or not math.isfinite(float(value)) or not lo <= value <= hi:
-        kind = "an integer" if integer else "a number"
-        raise ConfigError(f"link.{name}={value!r} is out of range; allowed {kind} in {lo}..{hi}")
-
-
-@dataclass(frozen=True)
-class LinkConfig:
-    """Everything the link needs besides the URL; values are validated on construction."""
-
-    setpoint_rate_hz: float = 20.0  # the stream's floor rate: re-sent at least this often (PX4 needs > 2 Hz)
-    # a fresh command is sent at once (and the floor timer restarts from it) instead of at the next tick:
-    # saves up to one period of latency; the stream then runs at the command rate, capped below
-    send_on_new_command: bool = True
-    max_setpoint_rate_hz: float = 50.0  # cap on the stream when commands arrive faster (send_on_new_command)
-    command_timeout_s: float = 0.5  # a command older than this is replaced by zero velocity (hover)
-    link_loss_s: float = 1.5  # no HEARTBEAT for this long sets `events.link_lost`
-    max_forward_m_s: float = 8.0  # last-line clamp on forward speed
-    max_backward_m_s: float = 3.0  # last-line clamp on backward speed
-    max_lateral_m_s: float = 4.0  # last-line clamp on |right| speed
-    max_vertical_m_s: float = 1.5  # last-line clamp on |down| speed
-    max_yawspeed_deg_s: float = 60.0  # last-line clamp on |yaw rate|
-    ardupilot_hold_mode: str = "BRAKE"  # mode stop_follow switches ArduPilot to: BRAKE or LOITER
-    request_rates_hz: Mapping[str, float] = field(default_factory=lambda: dict(DEFAULT_REQUEST_RATES_HZ))
-    # HEARTBEAT rate asked of the autopilot (both): a mode change shows within one period (0 = keep its 1 Hz)
-    heartbeat_rate_hz: float = 10.0
-    history_s: float = 5.0  # how far back link.history keeps states
-    sysid: int = 245  # our MAVLink system id (245: ground station range)
-    compid: int = 190  # our MAVLink component id (190: MAV_COMP_ID_MISSIONPLANNER)
-    connect_timeout_s: float = 10.0  # wait this long for the first autopilot HEARTBEAT in connect()
-    command_ack_timeout_s: float = 1.0  # wait per try for a COMMAND_ACK
-    command_retries: int = 2  # re-sends of an unanswered command before giving up
-    mode_change_timeout_s: float = 3.0  # wait for the HEARTBEAT to show a requested mode
-    prime_setpoints: int = 5  # PX4: setpoints streamed before asking for OFFBOARD
-
-    def __post_init__(self) -> None:
-        _check_range("setpoint_rate_hz", self.setpoint_rate_hz, 2.5, 200.0)
-        if not isinstance(self.send_on_new_command, bool):
-            raise ConfigError(f"link.send_on_new_command={self.send_on_new_command!r} must be true or false")
-        _check_range("max_setpoint_rate_hz", self.max_setpoint_rate_hz, 2.5, 200.0)
-        if self.max_setpoint_rate_hz < self.setpoint_rate_hz:
-            raise ConfigError(
-                f"link.max_setpoint_rate_hz={self.max_setpoint_rate_hz!r} is below link.setpoint_rate_hz="
-                f"{self.setpoint_rate_hz!r}; allowed: at least setpoint_rate_hz"
-            )
-        _check_range("command_timeout_s", self.command_timeout_s, 0.02, 2.5)
-        _check_range("link_loss_s", self.link_loss_s, 0.1, 60.0)
-        _check_range("max_forward_m_s", self.max_forward_m_s, 0.0, 30.0)
-        _check_range("max_backward_m_s", self.max_backward_m_s, 0.0, 30.0)
-        _check_range("max_lateral_m_s", self.max_lateral_m_s, 0.0, 30.0)
-        _check_range("max_vertical_m_s", self.max_vertical_m_s, 0.0, 10.0)
-        _check_range("max_yawspeed_deg_s", self.max_yawspeed_deg_s, 0.0, 360.0)
-        if self.ardupilot_hold_mode not in ("BRAKE", "LOITER"):
-            raise ConfigError(
-                f"link.ardupilot_hold_mode={self.ardupilot_hold_mode!r} is not allowed; allowed 'BRAKE' or 'LOITER'"
-            )
-        if not isinstance(self.request_rates_hz, Mapping):
-            raise ConfigError(
-                f"link.request_rates_hz={self.request_rates_hz!r} must be a mapping of MAVLink message name to Hz"
-            )
-        for name, hz in self.request_rates_hz.items():
-            if not isinstance(name, str) or not re.fullmatch(r"[A-Z0-9_]+", name):
-                raise ConfigError(f"link.request_rates_hz key {name!r} is not a MAVLink message name (A-Z, 0-9, _)")
-            _check_range(f"request_rates_hz.{name}", hz, 0.0, 200.0)
-        _check_range("heartbeat_rate_hz", self.heartbeat_rate_hz, 0.0, 50.0)
-        _check_range("history_s", self.history_s, 0.1, 600.0)
-        _check_range("sysid", self.sysid, 1, 255, integer=True)
-        _check_range("compid", self.compid, 1, 255, integer=True)
-        _check_range("connect_timeout_s", self.connect_timeout_s, 0.1, 600.0)
-        _check_range("command_ack_timeout_s", self.command_ack_timeout_s, 0.05, 30.0)
-        _check_range("command_retries", self.command_retries, 0, 10, integer=True)
-        _check_range("mode_change_timeout_s", self.mode_change_timeout_s, 0.1, 60.0)
-        _check_range("prime_setpoints", self.prime_setpoints, 1, 100, integer=True)
-
-    @classmethod
-    def from_mapping(cls, values: Mapping[str, Any]) -> LinkConfig:
-        """Build from a YAML-style mapping; unknown keys are errors naming the allowed ones."""
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ConfigError(f"link: unknown key(s) {unknown}; allowed keys: {sorted(known)}")
-        return cls(**dict(values))
-
-    def with_overrides(self, **overrides: Any) -> LinkConfig:
-        """A copy with some fields replaced (the `**limits` of `connect`), validated the same way."""
-        known = {f.name for f in dataclasses.fields(self)}
-        unknown = sorted(set(overrides) - known)
-        if unknown:
-            raise ConfigError(f"link: unknown key(s) {unknown}; allowed keys: {sorted(known)}")
-        return dataclasses.replace(self, **overrides)
-
-
-# --- command clamping (pure) ----------------------------------------------------------------------------------
-def clamp_command(cmd: VelocityBodyCmd, config: LinkConfig) -> tuple[VelocityBodyCmd, bool]:
-    """Clamp a command to the configured limits; NaN/inf components become 0. Returns (command, was_changed)."""
-
-    def limit(value: float, lo: float, hi: float) -> float:
-        if not math.isfinite(value):
-            return 0.0
-        return min(max(value, lo), hi)
-
-    out = VelocityBodyCmd(
-        forward_m_s=limit(cmd.forward_m_s, -config.max_backward_m_s, config.max_forward_m_s),
-        right_m_s=limit(cmd.right_m_s, -config.max_lateral_m_s, config.max_lateral_m_s),
-        down_m_s=limit(cmd.down_m_s, -config.max_vertical_m_s, config.max_vertical_m_s),
-        yawspeed_deg_s=limit(cmd.yawspeed_deg_s, -config.max_yawspeed_deg_s, config.max_yawspeed_deg_s),
-    )
-    changed = not cmd.is_finite() or out != cmd
-    return out, changed
-
-
-# --- URLs -----------------------------------------------------------------------------------------------------
-URL_FORMS = (
-    "udpin://HOST:PORT or udpin:HOST:PORT (listen), udpout://HOST:PORT or udpout:HOST:PORT (send to), "
-    "udp:HOST:PORT (pymavlink spelling of udpin), tcpout://HOST:PORT or tcp:HOST:PORT (connect to), "
-    "tcpin://HOST:PORT or tcpin:HOST:PORT (listen), serial:///dev/ttyX:BAUD or /dev/ttyX[,BAUD] or COM3[,BAUD]"
-)
-
-
-@dataclass(frozen=True)
-class Endpoint:
-    """A parsed connection URL, independent of how either library spells it."""
-
-    kind: str  # udpin | udpout | tcpout | tcpin | serial
-    host: str = ""
-    port: int = 0
-    device: str = ""
-    baud: int = 57600
-
-    def mavsdk_url(self) -> str:
-        if self.kind == "serial":
-            return f"serial://{self.device}:{self.baud}"
-        return f"{self.kind}://{self.host}:{self.port}"
-
-    def pymavlink_url(self) -> str:
-        if self.kind == "serial":
-            return self.device
-        spelling = {"udpin": "udpin", "udpout": "udpout", "tcpout": "tcp", "tcpin": "tcpin"}[self.kind]
-        return f"{spelling}:{self.host}:{self.port}"
-
-
-_NET = re.compile(r"^(?P<scheme>udpin|udpout|udp|tcpout|tcpin|tcp)(?::/{0,2}|://)(?P<host>[^:/]*):(?P<port>\d+)$")
-_SERIAL_MAVSDK = re.compile(r"^serial://(?P<device>/?[^:]+)(?::(?P<baud>\d+))?$")
-_SERIAL_PLAIN = re.compile(r"^(?P<device>/dev/[^,:]+|COM\d+)(?:[,:](?P<baud>\d+))?$")
-
-
-def parse_url(url: str) -> Endpoint:
-    """Parse a MAVSDK- or pymavlink-style URL; raise BadUrl naming the URL and the accepted forms."""
-    if not isinstance(url, str) or not url.strip():
-        raise BadUrl(f"bad connection URL {url!r}; accepted forms: {URL_FORMS}")
-    text = url.strip()
-    m = _NET.match(text)
-    if m:
-        scheme = m.group("scheme")
-        host = m.group("host") or ("0.0.0.0" if scheme in ("udpin", "udp", "tcpin") else "")
-        port = int(m.group("port"))
-        if not host:
-            raise BadUrl(f"bad connection URL {url!r}: missing host; accepted forms: {URL_FORMS}")
-        if not 0 < port < 65536:
-            raise BadUrl(f"bad connection URL {url!r}: port {port} outside 1..65535; accepted forms: {URL_FORMS}")
-        kind = {"udp": "udpin", "tcp": "tcpout"}.get(scheme, scheme)
-        return Endpoint(kind=kind, host=host, port=port)
-    for pattern in (_SERIAL_MAVSDK, _SERIAL_PLAIN):
-        m = pattern.match(text)
-        if m:
-            baud = int(m.group("baud") or 57600)
-            return Endpoint(kind="serial", device=m.group("device"), baud=baud)
-    raise BadUrl(f"bad connection URL {url!r}; accepted forms: {URL_FORMS}")
-
-
-# --- flight-mode numbering (pure) ----------------------------------------------------------------------------
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
-MAV_MODE_FLAG_SAFETY_ARMED = 128
-
-# PX4 custom_mode = main_mode << 16 | sub_mode << 24 (px4_custom_mode.h)
-_PX4_MODES: dict[tuple[int, int], str] = {
-    (1, 0): FlightMode.MANUAL,
-    (2, 0): FlightMode.ALTCTL,
-    (3, 0): FlightMode.POSCTL,
-    (4, 1): FlightMode.HOLD,  # AUTO.READY
-    (4, 2): FlightMode.TAKEOFF,
-    (4, 3): FlightMode.HOLD,  # AUTO.LOITER
-    (4, 4): FlightMode.MISSION,
-    (4, 5): FlightMode.RTL,
-    (4, 6): FlightMode.LAND,
-    (5, 0): FlightMode.MANUAL,  # ACRO
-    (6, 0): FlightMode.OFFBOARD,
-    (7, 0): FlightMode.STABILIZE,
-}
-_PX4_MODE_NUMBERS: dict[str, tuple[int, int]] = {
-    FlightMode.MANUAL: (1, 0),
-    FlightMode.ALTCTL: (2, 0),
-    FlightMode.POSCTL: (3, 0),
-    FlightMode.HOLD: (4, 3),
-    FlightMode.TAKEOFF: (4, 2),
-    FlightMode.MISSION: (4, 4),
-    FlightMode.RTL: (4, 5),
-    FlightMode.LAND: (4, 6),
-    FlightMode.OFFBOARD: (6, 0),
-    FlightMode.STABILIZE: (7, 0),
-}
-# ArduCopter custom_mode numbers
-_COPTER_MODES: dict[int, str] = {
-    0: FlightMode.STABILIZE,
-    1: FlightMode.MANUAL,  # ACRO
-    2: FlightMode.ALTCTL,  # ALT_HOLD
-    3: FlightMode.MISSION,  # AUTO
-    4: FlightMode.GUIDED,
-    5: FlightMode.LOITER,
-    6: FlightMode.RTL,
-    9: FlightMode.LAND,
-    16: FlightMode.POSCTL,  # POSHOLD
-    17: FlightMode.BRAKE,
-}
-_COPTER_MODE_NUMBERS: dict[str, int] = {
-    FlightMode.STABILIZE: 0,
-    FlightMode.ALTCTL: 2,
-    FlightMode.MISSION: 3,
-    FlightMode.GUIDED: 4,
-    FlightMode.LOITER: 5,
-    FlightMode.RTL: 6,
-    FlightMode.LAND: 9,
-    FlightMode.POSCTL: 16,
-    FlightMode.BRAKE: 17,
-}
-
-
-def decode_mode(autopilot: str, base_mode: int, custom_mode: int) -> str:
-    """FlightMode name of a HEARTBEAT's (base_mode, custom_mode) for `autopilot`."""
-    if not base_mode & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-        return FlightMode.UNKNOWN
-    if autopilot == "px4":
-        main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
-        return _PX4_MODES.get((main, sub if main == 4 else 0), FlightMode.UNKNOWN)
-    return _COPTER_MODES.get(custom_mode, FlightMode.UNKNOWN)
-
-
-def px4_mode_numbers(mode: str) -> tuple[int, int]:
-    """(main_mode, sub_mode) of a FlightMode for PX4's MAV_CMD_DO_SET_MODE params 2 and 3."""
-    if mode not in _PX4_MODE_NUMBERS:
-        raise ConfigError(f"mode={mode!r} is not a PX4 mode; allowed {sorted(_PX4_MODE_NUMBERS)}")
-    return _PX4_MODE_NUMBERS[mode]
-
-
-def copter_mode_number(mode: str) -> int:
-    """ArduCopter custom_mode number of a FlightMode."""
-    if mode not in _COPTER_MODE_NUMBERS:
-        raise ConfigError(f"mode={mode!r} is not an ArduCopter mode; allowed {sorted(_COPTER_MODE_NUMBERS)}")
-    return _COPTER_MODE_NUMBERS[mode]
-
-
-# --- the backend seam -----------------------------------------------------------------------------------------
-class TelemetrySink(Protocol):
-    """What a backend reports to the link (called from the backend's receive thread)."""
-
-    def on_heartbeat(self, time_s: float, flight_mode: str) -> None: ...
-
-    def on_state(self, state: VehicleState) -> None: ...
-
-
-class LinkBackend(Protocol):
-    """One autopilot connection through one library. Blocking calls; the link owns the threads and the policy."""
-
-    name: str  # "mavsdk" | "pymavlink"
-    autopilot: str  # "px4" | "ardupilot"
-    follow_mode: str  # the FlightMode that means "following": OFFBOARD (PX4) or GUIDED (ArduPilot)
-
-    def open(self, sink: TelemetrySink, timeout_s: float) -> None:
-        """Connect and wait for the first autopilot HEARTBEAT; raise LinkTimeout naming what is missing."""
-
-    def readiness(self) -> dict[str, bool]:
-        """What wait_ready waits for: heartbeat, position, home (each True once seen valid)."""
-
-    def ekf_uses_gps(self) -> bool:
-        """True once the estimator navigates on GPS (ArduPilot arms in GUIDED only then)."""
-
-    def send_setpoint(self, cmd: VelocityBodyCmd) -> None:
-        """Transmit one body-velocity + yaw-rate setpoint now."""
-
-    def stop_setpoints(self) -> None:
-        """Make sure the library itself re-sends nothing (MAVSDK's own offboard re-send)."""
-
-    def set_mode(self, mode: str) -> None:
-        """Switch to a FlightMode name (OFFBOARD, GUIDED, HOLD, BRAKE, LOITER, RTL, LAND); CommandRejected on refusal."""
-
-    def arm(self) -> None:
-        """Arm, in the mode the backend takes off from (pymavlink+ArduPilot: GUIDED); CommandRejected on refusal."""
-
-    def takeoff(self, alt_m: float) -> None:
-        """Command a take-off to alt_m above home; CommandRejected on refusal."""
-
-    def close(self) -> None:
-        """Release sockets and threads. Idempotent."""
-
-
-class StateAssembler:
-    """Accumulates telemetry fields from separate messages into VehicleState snapshots (thread-safe)."""
-
-    def __init__(self, clock: Callable[[], float]) -> None:
-        self._clock = clock
-        self._lock = threading.Lock()
-        self._state = VehicleState(time_s=clock())
-
-    def update(self, **fields: Any) -> VehicleState:
-        with self._lock:
-            self._state = dataclasses.replace(self._state, time_s=self._clock(), **fields)
-            return self._state
-
-    def get(self) -> VehicleState:
-        with self._lock:
-            return self._state
 
 
 # --- events and stats -----------------------------------------------------------------------------------------
@@ -716,7 +358,7 @@ class FlightLink:
 
         ArduPilot arms in GUIDED only once the EKF uses GPS: that is waited for, with a LinkTimeout naming it.
         """
-        _check_range("arm_and_takeoff.alt_m", alt_m, 0.5, 500.0)
+        check_range("arm_and_takeoff.alt_m", alt_m, 0.5, 500.0)
         deadline = self._clock() + timeout_s
         while True:
             missing = [name for name, ok in self._backend.readiness().items() if not ok]
@@ -851,8 +493,7 @@ class FlightLink:
         An explicit operator request is sent even after a pilot takeover. CommandRejected on refusal.
         """
         modes = {"hold": self._hold_mode(), "rtl": FlightMode.RTL, "land": FlightMode.LAND}
-        if action not in modes:
-            raise ConfigError(f"request_action: action={action!r} is not allowed; allowed {sorted(modes)}")
+        check_choice("request_action.action", action, sorted(modes))
         self._leave_follow(modes[action], f"request_action({action})", override_pilot=True)
 
     def read_params(self, names: list[str], timeout_s: float = 5.0) -> dict[str, float | None]:
@@ -923,11 +564,9 @@ def connect(
     backend defaults to "mavsdk" for PX4 and "pymavlink" for ArduPilot; pymavlink also drives PX4. `limits`
     override LinkConfig fields (e.g. `max_forward_m_s=3.0`). Raises BadUrl, ConfigError or LinkTimeout.
     """
-    if autopilot not in AUTOPILOTS:
-        raise ConfigError(f"link.autopilot={autopilot!r} is not allowed; allowed {list(AUTOPILOTS)}")
+    check_choice("link.autopilot", autopilot, AUTOPILOTS)
     backend = backend or DEFAULT_BACKEND[autopilot]
-    if backend not in BACKENDS:
-        raise ConfigError(f"link.backend={backend!r} is not allowed; allowed {list(BACKENDS)}")
+    check_choice("link.backend", backend, BACKENDS)
     cfg = (config or LinkConfig()).with_overrides(**limits) if limits else (config or LinkConfig())
     endpoint = parse_url(url)
     if backend == "mavsdk" and autopilot == "ardupilot" and cfg.ardupilot_hold_mode == "LOITER":

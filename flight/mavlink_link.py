@@ -14,15 +14,12 @@ from typing import Any
 
 from pymavlink import mavutil
 
-from flight.link import (
+from flight.backend import TCP_REFUSED_RETRY_S, ConnectProgress, StateAssembler, TelemetrySink
+from flight.endpoint import Endpoint
+from flight.link_config import LinkConfig
+from flight.modes import (
     MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
     MAV_MODE_FLAG_SAFETY_ARMED,
-    TCP_REFUSED_RETRY_S,
-    ConnectProgress,
-    Endpoint,
-    LinkConfig,
-    StateAssembler,
-    TelemetrySink,
     copter_mode_number,
     decode_mode,
     px4_mode_numbers,
@@ -84,7 +81,7 @@ class _AckWaiter:
 
 
 class PymavlinkBackend:
-    """LinkBackend over pymavlink for PX4 and ArduPilot (see flight.link.LinkBackend)."""
+    """LinkBackend over pymavlink for PX4 and ArduPilot (see flight.backend.LinkBackend)."""
 
     name = "pymavlink"
 

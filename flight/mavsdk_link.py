@@ -19,15 +19,10 @@ from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkDirectError, Mav
 from mavsdk.plugins.offboard import Offboard, OffboardError, OffboardResult, VelocityBodyYawspeed
 from mavsdk.plugins.telemetry import Telemetry, TelemetryError
 
-from flight.link import (
-    PROGRESS_EVERY_S,
-    ConnectProgress,
-    Endpoint,
-    LinkConfig,
-    StateAssembler,
-    TelemetrySink,
-    decode_mode,
-)
+from flight.backend import PROGRESS_EVERY_S, ConnectProgress, StateAssembler, TelemetrySink
+from flight.endpoint import Endpoint
+from flight.link_config import LinkConfig
+from flight.modes import decode_mode
 from flight.types import (
     CommandRejected,
     ConfigError,
@@ -87,7 +82,7 @@ def _raise_for(what: str, exc: ActionError | OffboardError) -> None:
 
 
 class MavsdkBackend:
-    """LinkBackend over MAVSDK (see flight.link.LinkBackend)."""
+    """LinkBackend over MAVSDK (see flight.backend.LinkBackend)."""
 
     name = "mavsdk"
 

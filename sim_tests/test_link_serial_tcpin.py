@@ -11,7 +11,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from flight.link import FlightLink, connect, parse_url
+from flight.endpoint import parse_url
+from flight.link import FlightLink, connect
 from flight.sim.autopilot import SimAutopilot, SimConfig
 from flight.types import FlightLinkError, FlightMode, VelocityBodyCmd
 

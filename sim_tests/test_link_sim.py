@@ -12,7 +12,8 @@ import time
 import pytest
 
 from flight.history import wrap_deg
-from flight.link import FlightLink, LinkConfig, connect
+from flight.link import FlightLink, connect
+from flight.link_config import LinkConfig
 from flight.sim.autopilot import SimAutopilot, SimConfig
 from flight.types import BadUrl, CommandRejected, ConfigError, FlightMode, LinkTimeout, VelocityBodyCmd
 

@@ -20,7 +20,8 @@ import time
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from flight.link import LinkConfig, connect
+from flight.link import connect
+from flight.link_config import LinkConfig
 from flight.types import FlightLinkError, VelocityBodyCmd
 
 log = logging.getLogger(__name__)

@@ -5,15 +5,10 @@ import math
 
 import pytest
 
-from flight.link import (
-    LinkConfig,
-    clamp_command,
-    connect,
-    copter_mode_number,
-    decode_mode,
-    parse_url,
-    px4_mode_numbers,
-)
+from flight.endpoint import parse_url
+from flight.link import connect
+from flight.link_config import LinkConfig, clamp_command
+from flight.modes import copter_mode_number, decode_mode, px4_mode_numbers
 from flight.types import BadUrl, ConfigError, FlightMode, VelocityBodyCmd
 
 
@@ -27,6 +22,11 @@ from flight.types import BadUrl, ConfigError, FlightMode, VelocityBodyCmd
         ("sysid", 1.5, "1..255"),
         ("command_retries", True, "0..10"),
         ("heartbeat_rate_hz", 100.0, "0.0..50"),
+        ("max_forward_m_s", "5", "0.0..30"),  # strict: a string is not a number
+        ("link_loss_s", math.inf, "0.1..60"),
+        ("send_on_new_command", "yes", "[True, False]"),  # strict: 'yes' is not a bool
+        ("send_on_new_command", 1, "[True, False]"),
+        ("ardupilot_hold_mode", "POSHOLD", "['BRAKE', 'LOITER']"),
     ],
 )
 def test_config_errors_name_key_value_and_range(key, value, allowed):
@@ -37,14 +37,38 @@ def test_config_errors_name_key_value_and_range(key, value, allowed):
 
 
 def test_config_rejects_unknown_hold_mode_and_unknown_keys():
-    with pytest.raises(ConfigError, match="'BRAKE' or 'LOITER'"):
-        LinkConfig(ardupilot_hold_mode="POSHOLD")
     with pytest.raises(ConfigError, match="max_speed_m_s"):
         LinkConfig.from_mapping({"max_speed_m_s": 3.0})
     with pytest.raises(ConfigError, match="request_rates_hz.ATTITUDE"):
         LinkConfig(request_rates_hz={"ATTITUDE": 1000.0})
+    with pytest.raises(ConfigError, match=r"request_rates_hz key 'attitude'"):
+        LinkConfig(request_rates_hz={"attitude": 1.0})
     assert LinkConfig.from_mapping({"setpoint_rate_hz": 50}).setpoint_rate_hz == 50
     assert LinkConfig().with_overrides(max_forward_m_s=2.0).max_forward_m_s == 2.0
+
+
+def test_every_problem_is_named_at_once_and_ints_are_fine_for_float_fields():
+    with pytest.raises(ConfigError) as info:
+        LinkConfig(max_forward_m_s="5", send_on_new_command="yes")
+    assert "link.max_forward_m_s='5'" in str(info.value) and "link.send_on_new_command='yes'" in str(info.value)
+    config = LinkConfig(max_forward_m_s=5, request_rates_hz={"ATTITUDE": 20})  # YAML ints
+    assert isinstance(config.max_forward_m_s, float) and config.request_rates_hz == {"ATTITUDE": 20.0}
+
+
+def test_config_is_frozen_and_overrides_are_validated():
+    config = LinkConfig()
+    with pytest.raises(ValueError, match="frozen"):
+        config.max_forward_m_s = 9.0  # type: ignore[misc]
+    with pytest.raises(ConfigError, match=r"link.max_forward_m_s=31.0 is out of range; allowed a number in 0.0..30.0"):
+        config.with_overrides(max_forward_m_s=31.0)
+
+
+def test_the_one_set_of_defaults():
+    # what a station file without these keys flies, and what connect() uses without a config
+    config = LinkConfig()
+    assert (config.max_forward_m_s, config.max_backward_m_s, config.max_lateral_m_s, config.max_vertical_m_s,
+            config.max_yawspeed_deg_s) == (5.0, 3.0, 3.0, 1.0, 60.0)
+    assert config.connect_timeout_s == 30.0 and config.link_loss_s == 1.5 and config.setpoint_rate_hz == 20.0
 
 
 def test_connect_rejects_unknown_limit_autopilot_and_backend_before_opening_anything():

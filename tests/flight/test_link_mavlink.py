@@ -6,7 +6,8 @@ import math
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from flight.link import LinkConfig, parse_url
+from flight.endpoint import parse_url
+from flight.link_config import LinkConfig
 from flight.mavlink_link import VELOCITY_YAWRATE_TYPE_MASK, PymavlinkBackend
 from flight.types import CommandRejected, FlightMode, LinkTimeout, VelocityBodyCmd
 

@@ -10,7 +10,8 @@ import time
 
 import pytest
 
-from flight.link import FlightLink, LinkConfig
+from flight.link import FlightLink
+from flight.link_config import LinkConfig
 from flight.types import CommandRejected, ConfigError, FlightMode, LinkTimeout, VehicleState, VelocityBodyCmd
 
 
