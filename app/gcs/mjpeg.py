@@ -1,5 +1,5 @@
 """MJPEG video for browsers and players: one encoder thread turns the pipeline's newest annotated frame into JPEG
-(at most `max_fps`, only when the frame changed), and any number of HTTP clients wait for the next one.
+(at most `max_fps`, only when the frame changed) once for every viewer, and hands each new JPEG to its listeners.
 
 Served by web.py as `multipart/x-mixed-replace; boundary=frame` on /video.mjpg and as one JPEG on /snapshot.jpg.
 """
@@ -19,7 +19,10 @@ BOUNDARY = "frame"
 
 
 class MjpegEncoder:
-    """Keeps the latest JPEG; `wait_next(seq, timeout_s)` blocks until a newer one exists."""
+    """Keeps the latest JPEG (`latest()`); each listener is called with (seq, jpeg) after every new one.
+
+    `encodes` counts the JPEGs made: one per new frame, however many viewers watch it.
+    """
 
     def __init__(
         self,
@@ -30,13 +33,25 @@ class MjpegEncoder:
         self._source = frame_source
         self._quality = int(quality)
         self._period_s = 1.0 / max_fps
-        self._cond = threading.Condition()
+        self._lock = threading.Lock()
+        self._listeners: list[Callable[[int, bytes], None]] = []
         self._jpeg: bytes | None = None
         self._seq = 0
         self._last_frame: object = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.encode_ms: float | None = None
+        self.encodes = 0
+
+    def add_listener(self, callback: Callable[[int, bytes], None]) -> None:
+        """`callback(seq, jpeg)` runs on the encoder thread after each new JPEG; it must not block."""
+        with self._lock:
+            self._listeners.append(callback)
+
+    def remove_listener(self, callback: Callable[[int, bytes], None]) -> None:
+        with self._lock:
+            if callback in self._listeners:
+                self._listeners.remove(callback)
 
     def start(self) -> None:
         if self._thread is None:
@@ -45,8 +60,6 @@ class MjpegEncoder:
 
     def stop(self) -> None:
         self._stop.set()
-        with self._cond:
-            self._cond.notify_all()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
 
@@ -75,28 +88,22 @@ class MjpegEncoder:
         if not ok:
             return False
         self.encode_ms = (time.perf_counter() - started) * 1000.0
-        with self._cond:
-            self._jpeg = buf.tobytes()
+        jpeg = buf.tobytes()
+        with self._lock:
+            self._jpeg = jpeg
             self._seq += 1
+            self.encodes += 1
             self._last_frame = frame
-            self._cond.notify_all()
+            seq, listeners = self._seq, list(self._listeners)
+        for callback in listeners:
+            try:
+                callback(seq, jpeg)
+            except Exception:
+                log.exception("MJPEG: a frame listener failed")
         return True
 
     def latest(self) -> tuple[int, bytes | None]:
-        with self._cond:
-            return self._seq, self._jpeg
-
-    def wait_next(self, after_seq: int, timeout_s: float) -> tuple[int, bytes | None]:
-        """The first JPEG newer than `after_seq`, or (after_seq, None) on timeout or stop."""
-        deadline = time.monotonic() + timeout_s
-        with self._cond:
-            while self._seq <= after_seq and not self._stop.is_set():
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return after_seq, None
-                self._cond.wait(left)
-            if self._seq <= after_seq:
-                return after_seq, None
+        with self._lock:
             return self._seq, self._jpeg
 
 

@@ -1,40 +1,53 @@
-"""The web operator page and its HTTP API (stdlib ThreadingHTTPServer): live MJPEG video, drag-to-select,
-Follow / Stop / Abort, a status panel. Binds 127.0.0.1 by default; any other address needs a token, which every
-control request must carry (`Authorization: Bearer TOKEN`); refused requests are logged.
+"""The web operator page and its HTTP API (starlette on uvicorn, in its own thread and event loop): live MJPEG
+video, drag-to-select, Follow / Stop / Abort, and a status panel that the server pushes over a WebSocket.
 
-Cross-site protection on loopback as well: control requests must be JSON POSTs (a foreign page cannot send those
-without a CORS pre-flight, which is never granted), a foreign Origin is refused, and on a loopback bind the Host
-header must name the loopback (DNS rebinding).
+Binds 127.0.0.1 by default; any other address needs a token, which every control and status request must carry
+(`Authorization: Bearer TOKEN`). The security rules (token, Host, Origin, JSON-only control, body limit) are one
+middleware, web_guard.py, that runs before any route. The routes only call the pipeline's operator protocol
+(quick, non-blocking calls), so the web side never holds up the control path.
 """
 from __future__ import annotations
 
+import asyncio
 import dataclasses
-import hmac
 import json
 import logging
 import math
-import re
 import socket
 import threading
-import time
 from collections.abc import Callable
-from http import HTTPStatus
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
 from typing import Any
-from urllib.parse import parse_qs, urlsplit
+
+import uvicorn
+from starlette.applications import Starlette
+from starlette.middleware import Middleware
+from starlette.requests import Request
+from starlette.responses import JSONResponse, Response
+from starlette.routing import Route, WebSocketRoute
 
 from app.gcs.config import GcsError, WebConfig, read_secret_file
-from app.gcs.mjpeg import BOUNDARY, STREAM_START, MjpegEncoder, multipart_chunk
+from app.gcs.mjpeg import MjpegEncoder, multipart_chunk
+from app.gcs.web_guard import LOOPBACK_BINDS, Access, AccessRules, Refusals, WebGuard
+from app.gcs.web_push import (
+    IDLE_REPEAT_S,
+    Latest,
+    MjpegStream,
+    mjpeg_headers,
+    serve_status_socket,
+    status_message,
+)
 from app.operator import OperatorControl, OperatorStatus
 
 log = logging.getLogger(__name__)
 
 STATIC_FILES = {"index.html": "text/html; charset=utf-8", "app.js": "text/javascript; charset=utf-8",
                 "style.css": "text/css; charset=utf-8"}
-MAX_BODY_BYTES = 4096
+PAGE_CSP = "default-src 'self'; img-src 'self' blob: data:; connect-src 'self'"
 CONTROL_PATHS = ("/api/select", "/api/follow", "/api/stop", "/api/clear", "/api/abort")
-LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "[::1]", "::1")
+STATUS_SOCKET_PATH = "/ws/status"
+START_TIMEOUT_S = 10.0
+STOP_TIMEOUT_S = 5.0
 
 
 def status_to_json(status: OperatorStatus, extra: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -57,28 +70,32 @@ def status_to_json(status: OperatorStatus, extra: dict[str, Any] | None = None) 
     return data
 
 
-class _Refusals:
-    """Logs refused requests, at most one line per client and reason every 5 s (with a count)."""
+def access_of(path: str) -> Access:
+    """Which rule a path falls under; anything not listed needs the token (default deny)."""
+    if path in ("/", "/index.html", "/api/info") or path.startswith("/static/"):
+        return Access.PUBLIC
+    if path in ("/video.mjpg", "/snapshot.jpg"):
+        return Access.VIEW
+    return Access.CONTROL
 
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self._last: dict[tuple[str, str], tuple[float, int]] = {}
-        self.count = 0
 
-    def log(self, client: str, reason: str, path: str) -> None:
-        now = time.monotonic()
-        with self._lock:
-            self.count += 1
-            last, held = self._last.get((client, reason), (-math.inf, 0))
-            if now - last >= 5.0:
-                log.warning("web: refused %s from %s: %s%s", path, client, reason, f" (+{held} similar)" if held else "")
-                self._last[(client, reason)] = (now, 0)
-            else:
-                self._last[(client, reason)] = (last, held + 1)
+def _error(code: int, text: str) -> JSONResponse:
+    return JSONResponse({"ok": False, "error": text}, status_code=code)
+
+
+class _AsgiEndpoint:
+    """Wraps a coroutine taking (scope, receive, send): starlette mounts an object that is not a function as a
+    raw ASGI app (the status socket speaks plain ASGI messages, web_push.py)."""
+
+    def __init__(self, handler: Callable[..., Any]) -> None:
+        self._handler = handler
+
+    async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
+        await self._handler(scope, receive, send)
 
 
 class WebServer:
-    """Owns the HTTP server thread and the MJPEG encoder. `url` is where the page is once started."""
+    """Owns the web server's thread and event loop. `url` is where the page is once started."""
 
     def __init__(
         self,
@@ -92,45 +109,103 @@ class WebServer:
         self._cfg = config
         self._encoder = encoder
         self._extra_status = extra_status
-        self._video_slots = threading.BoundedSemaphore(max_video_clients)
-        self.refusals = _Refusals()
-        self._token: str | None = None
+        self._max_video_clients = max_video_clients
+        self.refusals = Refusals()
+        token: str | None = None
         if config.token_file is not None:
-            self._token = read_secret_file(config.token_file, "web token").decode("utf-8", "replace")
-            if len(self._token) < 8:
+            token = read_secret_file(config.token_file, "web token").decode("utf-8", "replace")
+            if len(token) < 8:
                 raise GcsError(f"the web token in {config.token_file} is shorter than 8 characters")
-        elif config.bind not in ("127.0.0.1", "localhost", "::1"):
+        elif config.bind not in LOOPBACK_BINDS:
             raise GcsError(f"web.bind={config.bind!r} listens beyond 127.0.0.1 and needs web.token_file")
-        self._httpd: ThreadingHTTPServer | None = None
+        self._rules = AccessRules(bind=config.bind, token=token, public_video=config.public_video)
+        self._static = {name: resources.files("app.gcs").joinpath("static", name).read_bytes()
+                        for name in STATIC_FILES}
+        self.video_clients = 0  # these two change on the event loop only
+        self.status_clients = 0
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._frames: Latest | None = None  # multipart parts, one per encoded frame
+        self._statuses: Latest | None = None  # status messages, one per pushed status
+        self._dirty: asyncio.Event | None = None
+        self._dirty_pending = False
+        self._server: uvicorn.Server | None = None
+        self._sock: socket.socket | None = None
         self._thread: threading.Thread | None = None
+        self._ready = threading.Event()
+        self._listening = False
 
     @property
     def token_required(self) -> bool:
-        return self._token is not None
+        return self._rules.token_required
 
+    # --- lifecycle --------------------------------------------------------------------------------------------
     def start(self) -> None:
-        handler = _make_handler(self)
-        family = socket.AF_INET6 if ":" in self._cfg.bind else socket.AF_INET
-
-        class Server(ThreadingHTTPServer):
-            address_family = family
-            daemon_threads = True
-            allow_reuse_address = True
-
-        try:
-            self._httpd = Server((self._cfg.bind, self._cfg.port), handler)
-        except OSError as exc:
-            raise GcsError(f"cannot listen on {self._cfg.bind}:{self._cfg.port}: {exc.strerror or exc}") from exc
-        self._thread = threading.Thread(target=self._httpd.serve_forever, kwargs={"poll_interval": 0.2},
-                                        name="gcs-web", daemon=True)
+        """Listen, then serve from the `gcs-web` thread; raises GcsError (nothing left running) on failure."""
+        self._sock = self._listen()
+        config = uvicorn.Config(
+            self._build_app(), log_config=None, log_level="warning", access_log=False, lifespan="off",
+            http="h11", ws="websockets-sansio", ws_max_size=4096, ws_per_message_deflate=False,
+            proxy_headers=False, server_header=False, timeout_keep_alive=5, timeout_graceful_shutdown=2,
+            limit_concurrency=128, h11_max_incomplete_event_size=16 * 1024,
+        )
+        config.load()
+        self._server = uvicorn.Server(config)
+        self._thread = threading.Thread(target=self._run, name="gcs-web", daemon=True)
         self._thread.start()
+        if not self._ready.wait(START_TIMEOUT_S) or not self._listening:
+            self.stop()
+            raise GcsError(f"the web server on {self._cfg.bind}:{self._cfg.port} did not start")
+        self._control.add_status_listener(self._on_status)
         log.info("web operator page on %s (token %s, public video %s)", self.url,
-                 "required" if self._token else "off", self._cfg.public_video)
+                 "required" if self.token_required else "off", self._cfg.public_video)
+
+    def _listen(self) -> socket.socket:
+        family = socket.AF_INET6 if ":" in self._cfg.bind else socket.AF_INET
+        sock = socket.socket(family, socket.SOCK_STREAM)
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            sock.bind((self._cfg.bind, self._cfg.port))
+            sock.listen(128)
+        except OSError as exc:
+            sock.close()
+            raise GcsError(f"cannot listen on {self._cfg.bind}:{self._cfg.port}: {exc.strerror or exc}") from exc
+        sock.setblocking(False)
+        return sock
+
+    def _run(self) -> None:
+        try:
+            asyncio.run(self._serve())
+        except BaseException:  # uvicorn exits the process on a failed start: keep that inside this thread
+            log.exception("web server stopped with an error")
+        finally:
+            self._ready.set()
+            if self._sock is not None:
+                self._sock.close()
+
+    async def _serve(self) -> None:
+        assert self._server is not None and self._sock is not None
+        self._frames, self._statuses, self._dirty = Latest(), Latest(), asyncio.Event()
+        _, jpeg = self._encoder.latest()
+        if jpeg is not None:
+            self._frames.publish(multipart_chunk(jpeg))
+        self._loop = asyncio.get_running_loop()
+        self._encoder.add_listener(self._on_jpeg)
+        pump = asyncio.ensure_future(self._pump_status())
+        serving = asyncio.ensure_future(self._server.serve(sockets=[self._sock]))
+        while not self._server.started and not serving.done():
+            await asyncio.sleep(0.01)
+        self._listening = self._server.started
+        self._ready.set()
+        try:
+            await serving
+        finally:
+            pump.cancel()
+            self._encoder.remove_listener(self._on_jpeg)
 
     @property
     def port(self) -> int:
-        assert self._httpd is not None, "not started"
-        return int(self._httpd.server_address[1])
+        assert self._sock is not None, "not started"
+        return int(self._sock.getsockname()[1])
 
     @property
     def url(self) -> str:
@@ -138,30 +213,78 @@ class WebServer:
         return f"http://{host}:{self.port}/"
 
     def stop(self) -> None:
-        if self._httpd is not None:
-            self._httpd.shutdown()
-            self._httpd.server_close()
+        """End the streams and status sockets, then the server; joins its thread (idempotent)."""
+        loop = self._loop
+        if loop is not None:
+            try:
+                loop.call_soon_threadsafe(self._close_pushes)
+            except RuntimeError:  # the loop has already ended
+                pass
+        if self._server is not None:
+            self._server.should_exit = True
         if self._thread is not None:
-            self._thread.join(timeout=2.0)
+            self._thread.join(timeout=STOP_TIMEOUT_S)
+            if self._thread.is_alive():
+                log.warning("web server thread did not end within %.0f s", STOP_TIMEOUT_S)
+        if self._sock is not None:
+            self._sock.close()
+        self._loop = None
 
-    # --- checks (used by the handler) -------------------------------------------------------------------------
-    def token_ok(self, presented: str | None) -> bool:
-        if self._token is None:
-            return True
-        return presented is not None and hmac.compare_digest(presented.encode(), self._token.encode())
+    def _close_pushes(self) -> None:
+        for slot in (self._frames, self._statuses):
+            if slot is not None:
+                slot.close()
 
-    def host_ok(self, host_header: str | None) -> bool:
-        if self._cfg.bind not in ("127.0.0.1", "localhost", "::1") and self._token is not None:
-            return True  # reachable by name on a network: the token is the guard
-        if not host_header:
-            return False
-        host = host_header.rsplit(":", 1)[0] if not host_header.endswith("]") else host_header
-        return host in LOOPBACK_HOSTS or host == self._cfg.bind
+    # --- pushes: called from the encoder and pipeline threads, handed to the loop -----------------------------
+    def _on_jpeg(self, _seq: int, jpeg: bytes) -> None:
+        loop, frames = self._loop, self._frames
+        if loop is None or frames is None:
+            return
+        part = multipart_chunk(jpeg)  # built once per frame for every viewer
+        try:
+            loop.call_soon_threadsafe(frames.publish, part)
+        except RuntimeError:  # the loop has ended
+            pass
 
+    def _on_status(self, _status: OperatorStatus) -> None:
+        loop = self._loop
+        if loop is None or self._dirty_pending:  # one wake-up per push period, not one per frame
+            return
+        self._dirty_pending = True
+        try:
+            loop.call_soon_threadsafe(self._mark_dirty)
+        except RuntimeError:
+            pass
+
+    def _mark_dirty(self) -> None:
+        self._dirty_pending = False
+        if self._dirty is not None:
+            self._dirty.set()
+
+    async def _pump_status(self) -> None:
+        """Publishes one status message for every status socket: on a change, at most status_hz times a second,
+        and at least once a second while anyone listens."""
+        assert self._dirty is not None and self._statuses is not None
+        period_s = 1.0 / self._cfg.status_hz
+        while not self._statuses.closed:
+            try:
+                await asyncio.wait_for(self._dirty.wait(), IDLE_REPEAT_S)
+            except asyncio.TimeoutError:
+                pass
+            self._dirty.clear()
+            if self.status_clients and not self._statuses.closed:
+                try:
+                    self._statuses.publish(status_message(self._statuses.seq + 1, self.status_json()))
+                except Exception:
+                    log.exception("web: building the status failed")
+            await asyncio.sleep(period_s)
+
+    # --- the API ----------------------------------------------------------------------------------------------
     def status_json(self) -> dict[str, Any]:
-        extra = self._extra_status() if self._extra_status is not None else {}
-        extra = dict(extra)
+        extra = dict(self._extra_status() if self._extra_status is not None else {})
         extra["video_encode_ms"] = self._encoder.encode_ms
+        extra["video_clients"] = self.video_clients
+        extra["status_clients"] = self.status_clients
         return status_to_json(self._control.status(), extra)
 
     def control_action(self, path: str, body: dict[str, Any]) -> str:
@@ -195,181 +318,92 @@ class WebServer:
             return "abort: safe stop"
         raise KeyError(path)
 
+    def _build_app(self) -> Starlette:
+        routes = [
+            Route("/", self._page, methods=["GET"]),
+            Route("/index.html", self._page, methods=["GET"]),
+            Route("/static/{name}", self._static_file, methods=["GET"]),
+            Route("/api/info", self._info, methods=["GET"]),
+            Route("/api/status", self._status, methods=["GET"]),
+            Route("/snapshot.jpg", self._snapshot, methods=["GET"]),
+            Route("/video.mjpg", self._video, methods=["GET"]),
+            *(Route(path, self._control_request, methods=["POST"]) for path in CONTROL_PATHS),
+            WebSocketRoute(STATUS_SOCKET_PATH, _AsgiEndpoint(self._status_socket)),
+        ]
 
-def _make_handler(server: WebServer) -> type[BaseHTTPRequestHandler]:
-    class Handler(BaseHTTPRequestHandler):
-        server_version = "followme-gcs"
-        sys_version = ""
-        timeout = 10  # a client that stops sending mid-request does not hold a thread for long
-        protocol_version = "HTTP/1.1"
+        async def not_found(_request: Request, _exc: Exception) -> Response:
+            return _error(404, "not found")
 
-        def log_message(self, fmt: str, *args: object) -> None:  # route http.server's lines to logging
-            text = re.sub(r"token=[^&\s\"]*", "token=<redacted>", fmt % args)  # never log the token
-            log.debug("web %s: %s", self.client_address[0], text)
+        async def not_allowed(_request: Request, _exc: Exception) -> Response:
+            return _error(405, "method not allowed")
 
-        # --- helpers ------------------------------------------------------------------------------------------
-        def _client(self) -> str:
-            return str(self.client_address[0])
+        return Starlette(routes=routes, exception_handlers={404: not_found, 405: not_allowed},
+                         middleware=[Middleware(WebGuard, rules=self._rules, access_of=access_of,
+                                                refusals=self.refusals)])
 
-        def _presented_token(self, allow_query: bool) -> str | None:
-            auth = self.headers.get("Authorization", "")
-            if auth.startswith("Bearer "):
-                return auth[len("Bearer "):].strip()
-            header = self.headers.get("X-Followme-Token")
-            if header:
-                return header.strip()
-            if allow_query:
-                values = parse_qs(urlsplit(self.path).query).get("token")
-                if values:
-                    return values[0]
-            return None
+    async def _page(self, _request: Request) -> Response:
+        return self._file("index.html")
 
-        def _send(self, code: int, body: bytes, content_type: str, extra: dict[str, str] | None = None) -> None:
-            self.send_response(code)
-            self.send_header("Content-Type", content_type)
-            self.send_header("Content-Length", str(len(body)))
-            self.send_header("Cache-Control", "no-store")
-            self.send_header("X-Content-Type-Options", "nosniff")
-            self.send_header("X-Frame-Options", "DENY")
-            for key, value in (extra or {}).items():
-                self.send_header(key, value)
-            self.end_headers()
-            if self.command != "HEAD":
-                self.wfile.write(body)
+    async def _static_file(self, request: Request) -> Response:
+        return self._file(request.path_params["name"])
 
-        def _json(self, code: int, data: dict[str, Any]) -> None:
-            self._send(code, json.dumps(data).encode("utf-8"), "application/json")
+    def _file(self, name: str) -> Response:
+        if name not in STATIC_FILES:
+            return _error(404, "not found")
+        return Response(self._static[name], media_type=STATIC_FILES[name],
+                        headers={"Content-Security-Policy": PAGE_CSP})
 
-        def _refuse(self, code: int, reason: str) -> None:
-            server.refusals.log(self._client(), reason, urlsplit(self.path).path)
-            self._json(code, {"ok": False, "error": reason})
+    async def _info(self, _request: Request) -> Response:
+        return JSONResponse({"token_required": self.token_required, "public_video": self._cfg.public_video,
+                             "status_hz": self._cfg.status_hz, "status_socket": STATUS_SOCKET_PATH})
 
-        def _guard(self, needs_token: bool, allow_query_token: bool) -> bool:
-            if not server.host_ok(self.headers.get("Host")):
-                self._refuse(HTTPStatus.FORBIDDEN, "Host header is not this server (DNS rebinding?)")
-                return False
-            if needs_token and not server.token_ok(self._presented_token(allow_query_token)):
-                self._refuse(HTTPStatus.UNAUTHORIZED, "missing or wrong token")
-                return False
-            return True
+    async def _status(self, _request: Request) -> Response:
+        return JSONResponse(self.status_json())
 
-        # --- GET ----------------------------------------------------------------------------------------------
-        def do_HEAD(self) -> None:
-            self.do_GET()
+    async def _snapshot(self, _request: Request) -> Response:
+        _, jpeg = self._encoder.latest()
+        if jpeg is None:
+            return _error(503, "no video yet")
+        return Response(jpeg, media_type="image/jpeg")
 
-        def do_GET(self) -> None:
-            path = urlsplit(self.path).path
-            view_needs_token = server.token_required and not server._cfg.public_video
-            try:
-                if path in ("/", "/index.html"):
-                    if self._guard(False, False):
-                        self._static("index.html")
-                elif path.startswith("/static/"):
-                    if self._guard(False, False):
-                        self._static(path[len("/static/"):])
-                elif path == "/api/info":
-                    if self._guard(False, False):
-                        self._json(HTTPStatus.OK, {"token_required": server.token_required,
-                                                   "public_video": server._cfg.public_video,
-                                                   "status_hz": server._cfg.status_hz})
-                elif path == "/api/status":
-                    if self._guard(server.token_required, False):
-                        self._json(HTTPStatus.OK, server.status_json())
-                elif path == "/snapshot.jpg":
-                    if self._guard(view_needs_token, True):
-                        _, jpeg = server._encoder.latest()
-                        if jpeg is None:
-                            self._json(HTTPStatus.SERVICE_UNAVAILABLE, {"ok": False, "error": "no video yet"})
-                        else:
-                            self._send(HTTPStatus.OK, jpeg, "image/jpeg")
-                elif path == "/video.mjpg":
-                    if self._guard(view_needs_token, True):
-                        self._stream()
-                else:
-                    self._json(HTTPStatus.NOT_FOUND, {"ok": False, "error": "not found"})
-            except OSError as exc:  # the client went away or stopped reading (send timeout)
-                log.debug("web: %s to %s ended: %s", path, self._client(), exc)
+    async def _video(self, request: Request) -> Response | MjpegStream:
+        if request.method == "HEAD":
+            return Response(b"", headers={k.decode(): v.decode() for k, v in mjpeg_headers()})
+        if self.video_clients >= self._max_video_clients or self._frames is None:
+            return _error(503, "too many video clients")
+        self.video_clients += 1
 
-        def _static(self, name: str) -> None:
-            if name not in STATIC_FILES:
-                self._json(HTTPStatus.NOT_FOUND, {"ok": False, "error": "not found"})
-                return
-            body = resources.files("app.gcs").joinpath("static", name).read_bytes()
-            self._send(HTTPStatus.OK, body, STATIC_FILES[name],
-                       {"Content-Security-Policy": "default-src 'self'; img-src 'self' blob: data:"})
+        def ended() -> None:
+            self.video_clients -= 1
 
-        def _stream(self) -> None:
-            if not server._video_slots.acquire(blocking=False):
-                self._json(HTTPStatus.SERVICE_UNAVAILABLE, {"ok": False, "error": "too many video clients"})
-                return
-            try:
-                self.send_response(HTTPStatus.OK)
-                self.send_header("Content-Type", f"multipart/x-mixed-replace; boundary={BOUNDARY}")
-                self.send_header("Cache-Control", "no-store")
-                self.send_header("Connection", "close")
-                self.end_headers()
-                self.close_connection = True
-                if self.command == "HEAD":
-                    return
-                self.wfile.write(STREAM_START)
-                seq, jpeg = server._encoder.latest()
-                while not server._encoder.stopped:
-                    if jpeg is not None:
-                        self.wfile.write(multipart_chunk(jpeg))
-                        self.wfile.flush()
-                    new_seq, new_jpeg = server._encoder.wait_next(seq, timeout_s=1.0)
-                    if new_jpeg is not None:
-                        seq, jpeg = new_seq, new_jpeg
-                    # else: no new frame for 1 s (paused video): repeat the last one, which also notices a
-                    # client that went away
+        return MjpegStream(self._frames, ended)
 
-            finally:
-                server._video_slots.release()
+    async def _control_request(self, request: Request) -> Response:
+        path = request.url.path
+        try:
+            raw = await request.body()
+            body = json.loads(raw.decode("utf-8")) if raw else {}
+            if not isinstance(body, dict):
+                raise ValueError("the body must be a JSON object")  # noqa: TRY004 - answered as 400
+        except (ValueError, UnicodeDecodeError) as exc:
+            return _error(400, f"bad JSON: {exc}")
+        try:
+            message = self.control_action(path, body)
+        except ValueError as exc:  # bad input, or the pipeline's OperatorRefused (a ValueError with .reason)
+            return _error(400, getattr(exc, "reason", None) or str(exc))
+        except Exception as exc:  # noqa: BLE001 - the pipeline refused: tell the operator why
+            log.warning("web: %s refused by the pipeline: %s", path, exc)
+            return _error(409, str(exc) or type(exc).__name__)
+        client = request.client.host if request.client else "?"
+        log.info("web: %s from %s: %s", path, client, message)
+        self._mark_dirty()  # the status sockets hear of the change now
+        return JSONResponse({"ok": True, "message": message, "status": self.status_json()})
 
-        # --- POST ---------------------------------------------------------------------------------------------
-        def do_POST(self) -> None:
-            path = urlsplit(self.path).path
-            try:
-                length = int(self.headers.get("Content-Length", "0"))
-            except ValueError:
-                length = -1
-            if not 0 <= length <= MAX_BODY_BYTES:
-                self.close_connection = True
-                self._refuse(HTTPStatus.REQUEST_ENTITY_TOO_LARGE, "bad or too large Content-Length")
-                return
-            try:
-                raw = self.rfile.read(length) if length else b""
-            except (TimeoutError, ConnectionResetError):
-                return
-            if path not in CONTROL_PATHS:
-                self._json(HTTPStatus.NOT_FOUND, {"ok": False, "error": "not found"})
-                return
-            if not self._guard(server.token_required, False):
-                return
-            origin = self.headers.get("Origin")
-            if origin and urlsplit(origin).netloc != self.headers.get("Host"):
-                self._refuse(HTTPStatus.FORBIDDEN, f"cross-site request from {origin}")
-                return
-            if self.headers.get("Content-Type", "").split(";")[0].strip() != "application/json":
-                self._refuse(HTTPStatus.UNSUPPORTED_MEDIA_TYPE, "control requests must be application/json")
-                return
-            try:
-                body = json.loads(raw.decode("utf-8")) if raw else {}
-                if not isinstance(body, dict):
-                    raise ValueError("the body must be a JSON object")  # noqa: TRY004 - answered as 400
-            except (ValueError, UnicodeDecodeError) as exc:
-                self._json(HTTPStatus.BAD_REQUEST, {"ok": False, "error": f"bad JSON: {exc}"})
-                return
-            try:
-                message = server.control_action(path, body)
-            except ValueError as exc:
-                self._json(HTTPStatus.BAD_REQUEST, {"ok": False, "error": str(exc)})
-                return
-            except Exception as exc:  # noqa: BLE001 - the pipeline refused: tell the operator why
-                log.warning("web: %s refused by the pipeline: %s", path, exc)
-                self._json(HTTPStatus.CONFLICT, {"ok": False, "error": str(exc) or type(exc).__name__})
-                return
-            log.info("web: %s from %s: %s", path, self._client(), message)
-            self._json(HTTPStatus.OK, {"ok": True, "message": message, "status": server.status_json()})
-
-    return Handler
+    async def _status_socket(self, scope: Any, receive: Any, send: Any) -> None:
+        assert self._statuses is not None
+        self.status_clients += 1
+        try:
+            await serve_status_socket(scope, receive, send, self._statuses,
+                                      lambda: status_message(self._statuses.seq, self.status_json()))
+        finally:
+            self.status_clients -= 1

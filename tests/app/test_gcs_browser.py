@@ -124,3 +124,21 @@ def test_beyond_loopback_the_browser_needs_the_token(browser_page, tmp_path) -> 
         assert control.calls == [("abort",)]
     finally:
         gcs.stop()
+
+
+def test_the_page_hears_of_changes_made_elsewhere_over_the_status_socket(browser_page) -> None:
+    control = FakeControl()
+    _scene(control)
+    gcs = start_ground_station(control, GcsConfig.from_dict({"mavlink": {"enabled": False}, "web": {"port": 0}}))
+    page = browser_page
+    try:
+        page.goto(gcs.web_url)
+        page.wait_for_function("document.getElementById('st-state').textContent === 'AWAITING_TARGET'")
+        assert gcs.web.status_clients == 1  # the page listens on /ws/status; it does not poll
+        control.select_target((0.4, 0.4, 0.2, 0.2))  # selected in QGroundControl, say
+        page.wait_for_function("document.getElementById('st-state').textContent === 'TRACKING'")
+        control.abort()
+        page.wait_for_function("document.getElementById('st-state').textContent === 'HOLDING'")
+        assert page.text_content("#conn") == "connected"
+    finally:
+        gcs.stop()

@@ -1,13 +1,16 @@
 // followme operator page: live MJPEG video, drag a box to select the target, Follow / Stop / Abort, status panel.
 // Vanilla JS, no build step. The access token (when the server needs one) comes from the URL fragment
-// (#token=...) or the token field, is kept in sessionStorage, and is sent as "Authorization: Bearer".
+// (#token=...) or the token field, is kept in sessionStorage, and is sent as "Authorization: Bearer" (as
+// ?token= on the video and the status WebSocket, which cannot carry headers). The server pushes the status
+// over the WebSocket /ws/status: {"type": "status", "seq": N, "status": {...GET /api/status...}}.
 "use strict";
 
 const $ = (id) => document.getElementById(id);
 let token = sessionStorage.getItem("followme-token") || "";
-let info = { token_required: false, public_video: false, status_hz: 5 };
+let info = { token_required: false, public_video: false };
 let drag = null;          // {x0, y0, x1, y1} in canvas pixels while dragging
-let pollTimer = null;
+let socket = null;        // the status WebSocket while open
+let retryTimer = null;
 
 function readFragmentToken() {
   const m = /(?:^|[#&])token=([^&]+)/.exec(location.hash);
@@ -81,23 +84,43 @@ function showStatus(s) {
   $("st-latency").textContent = fmt(s.latency_ms, 0, " ms");
 }
 
-async function poll() {
+function connState(text, ok) {
+  $("conn").textContent = text;
+  $("conn").className = "badge " + (ok ? "ok" : "bad");
+}
+
+function connectStatus() {
+  // status pushed by the server; when the socket closes, one GET /api/status says why (401: token) and
+  // shows the latest status, then the socket is tried again
+  clearTimeout(retryTimer);
+  if (socket) { socket.onclose = null; socket.close(); }
+  const scheme = location.protocol === "https:" ? "wss://" : "ws://";
+  const q = token ? "?token=" + encodeURIComponent(token) : "";
+  socket = new WebSocket(scheme + location.host + "/ws/status" + q);
+  socket.onmessage = (ev) => {
+    const m = JSON.parse(ev.data);
+    if (m.type === "status") {
+      showStatus(m.status);
+      connState("connected", true);
+    }
+  };
+  socket.onclose = () => { socket = null; checkStatus(); };
+}
+
+async function checkStatus() {
   try {
     const r = await fetch("/api/status", { headers: headers(false), cache: "no-store" });
     if (r.status === 401) {
-      $("conn").textContent = "token needed";
-      $("conn").className = "badge bad";
+      connState("token needed", false);
       $("token-form").hidden = false;
-      return;
+      return;  // tried again once a token is entered
     }
-    const s = await r.json();
-    showStatus(s);
-    $("conn").textContent = "connected";
-    $("conn").className = "badge ok";
+    if (r.ok) showStatus(await r.json());
+    connState("reconnecting…", false);
   } catch (e) {
-    $("conn").textContent = "no connection";
-    $("conn").className = "badge bad";
+    connState("no connection", false);
   }
+  retryTimer = setTimeout(connectStatus, 2000);
 }
 
 // --- drag to select ---------------------------------------------------------------------------------------
@@ -169,7 +192,7 @@ async function init() {
     sessionStorage.setItem("followme-token", token);
     $("token-form").hidden = true;
     startVideo();
-    poll();
+    connectStatus();
   });
   $("btn-follow").addEventListener("click", () => control("/api/follow"));
   $("btn-stop").addEventListener("click", () => control("/api/stop"));
@@ -179,8 +202,7 @@ async function init() {
   setupVideoReconnect();
   window.addEventListener("resize", drawDrag);
   startVideo();
-  poll();
-  pollTimer = setInterval(poll, 1000 / Math.max(0.2, info.status_hz || 5));
+  connectStatus();
 }
 
 init();
