@@ -6,6 +6,9 @@ It serves its own ground-station links (see transport.py) and, optionally, the v
 (through `message_hooks`, so whoever reads that connection keeps reading it). Commands count only from the
 configured ground-station system ids and, with a signing key, only when signed; every parameter is checked
 (finite, in range) before anything is applied, and no input, however garbled, can raise out of the component.
+
+This module owns the links, threads, filtering and the tracking mode; the pure parameter checks are in
+camera_commands.py and what is sent in camera_messages.py.
 """
 from __future__ import annotations
 
@@ -19,6 +22,34 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mav2
 
+from app.gcs.camera_commands import (
+    Reply,
+    as_int,
+    camera_id_matches,
+    check_message_interval,
+    check_track_point,
+    check_track_rectangle,
+    point_to_box_norm,
+)
+from app.gcs.camera_messages import (
+    CAMERA_CAPTURE_STATUS_ID,
+    CAMERA_INFORMATION_ID,
+    CAMERA_MESSAGE_IDS,
+    CAMERA_SETTINGS_ID,
+    HEARTBEAT_ID,
+    NAN,
+    TRACKING_STATUS_ID,
+    VIDEO_STREAM_INFORMATION_ID,
+    VideoStreamInfo,
+    frame_size,
+    has_box,
+    send_camera_information,
+    send_camera_settings,
+    send_capture_status,
+    send_heartbeat,
+    send_video_stream_information,
+    tracking_status_fields,
+)
 from app.gcs.config import GcsError, MavlinkConfig
 from app.gcs.signing import apply_signing, load_signing_key
 from app.gcs.transport import Transport
@@ -26,15 +57,9 @@ from app.operator import OperatorControl, OperatorStatus
 
 log = logging.getLogger(__name__)
 
-CAMERA_INFORMATION_ID = mav2.MAVLINK_MSG_ID_CAMERA_INFORMATION  # 259
-TRACKING_STATUS_ID = mav2.MAVLINK_MSG_ID_CAMERA_TRACKING_IMAGE_STATUS  # 275
-VIDEO_STREAM_INFORMATION_ID = mav2.MAVLINK_MSG_ID_VIDEO_STREAM_INFORMATION  # 269
-HEARTBEAT_ID = mav2.MAVLINK_MSG_ID_HEARTBEAT
-CAMERA_SETTINGS_ID = mav2.MAVLINK_MSG_ID_CAMERA_SETTINGS  # 260: QGroundControl asks for these two at discovery
-CAMERA_CAPTURE_STATUS_ID = mav2.MAVLINK_MSG_ID_CAMERA_CAPTURE_STATUS  # 262
-CAMERA_MESSAGE_IDS = (CAMERA_INFORMATION_ID, TRACKING_STATUS_ID, VIDEO_STREAM_INFORMATION_ID, CAMERA_SETTINGS_ID,
-                      CAMERA_CAPTURE_STATUS_ID)
-TRACKING_FLAGS = mav2.CAMERA_CAP_FLAGS_HAS_TRACKING_RECTANGLE | mav2.CAMERA_CAP_FLAGS_HAS_TRACKING_POINT
+# what tests and the ground-station wiring import from here
+__all__ = ["CameraComponent", "ComponentCounters", "Reply", "VideoStreamInfo", "point_to_box_norm"]
+
 NO_TARGET_STATES = ("DISCONNECTED", "CONNECTED", "AWAITING_TARGET")  # the selection mode is forgotten here
 MAX_PEERS_PER_LINK = 32
 _TRACK_COMMANDS = (
@@ -46,19 +71,6 @@ _TRACK_COMMANDS = (
     mav2.MAV_CMD_REQUEST_CAMERA_CAPTURE_STATUS,
 )
 _GENERIC_COMMANDS = (mav2.MAV_CMD_SET_MESSAGE_INTERVAL, mav2.MAV_CMD_REQUEST_MESSAGE)
-_NAN = float("nan")
-
-
-@dataclass(frozen=True)
-class VideoStreamInfo:
-    """What VIDEO_STREAM_INFORMATION advertises (only when RTP is really streaming)."""
-
-    uri: str  # e.g. "udp://0.0.0.0:5600" as QGroundControl expects for RTP/UDP
-    width_px: int
-    height_px: int
-    fps: float
-    bitrate_kbit_s: int
-    hfov_deg: float = 0.0
 
 
 @dataclass
@@ -73,13 +85,6 @@ class ComponentCounters:
     denied: int = 0
     failed: int = 0
     handler_errors: int = 0
-
-
-@dataclass(frozen=True)
-class Reply:
-    result: int
-    param2: int = 0
-    text: str = ""
 
 
 class _Writer:
@@ -119,17 +124,6 @@ class _LogLimiter:
             self._last[key] = (last, held + 1)
 
 
-def _finite(*values: float) -> bool:
-    return all(isinstance(v, (int, float)) and math.isfinite(v) for v in values)
-
-
-def _camera_id_matches(value: float, component_id: int) -> bool | None:
-    """True: for us; False: for another camera; None: not a valid camera id."""
-    if not _finite(value) or value != int(value) or not 0 <= value <= 255:
-        return None
-    return int(value) in (0, component_id)
-
-
 class CameraComponent:
     """One camera component on any number of links. Thread-safe; `start()` runs its threads, `stop()` ends them."""
 
@@ -166,7 +160,7 @@ class CameraComponent:
             1.0 / config.tracking_status_hz if config.tracking_status_hz > 0 else None
         )
         self._mode = mav2.CAMERA_TRACKING_MODE_NONE
-        self._point_radius_norm = _NAN
+        self._point_radius_norm = NAN
         self._follow_pending = False
 
     # --- links ------------------------------------------------------------------------------------------------
@@ -351,7 +345,7 @@ class CameraComponent:
             return
         command = int(msg.command)  # type: ignore[attr-defined]
         ours = command in _TRACK_COMMANDS or (
-            command in _GENERIC_COMMANDS and (targeted or _as_int(msg.param1) in CAMERA_MESSAGE_IDS)  # type: ignore
+            command in _GENERIC_COMMANDS and (targeted or as_int(msg.param1) in CAMERA_MESSAGE_IDS)  # type: ignore
         )
         if not ours and not targeted:
             return  # a broadcast for someone else (the autopilot answers it)
@@ -401,17 +395,17 @@ class CameraComponent:
         p = [float(getattr(msg, f"param{i}")) for i in range(1, 8)]
         cid = self._cfg.component_id
         if command == mav2.MAV_CMD_CAMERA_TRACK_RECTANGLE:
-            match = _camera_id_matches(p[4], cid)
+            match = camera_id_matches(p[4], cid)
             if match is None:
                 return Reply(mav2.MAV_RESULT_DENIED, 5, "track rect: bad camera id"), None
             return (self._track_rectangle(p[0], p[1], p[2], p[3]) if match else None), None
         if command == mav2.MAV_CMD_CAMERA_TRACK_POINT:
-            match = _camera_id_matches(p[3], cid)
+            match = camera_id_matches(p[3], cid)
             if match is None:
                 return Reply(mav2.MAV_RESULT_DENIED, 4, "track point: bad camera id"), None
             return (self._track_point(p[0], p[1], p[2]) if match else None), None
         if command == mav2.MAV_CMD_CAMERA_STOP_TRACKING:
-            match = _camera_id_matches(p[0], cid)
+            match = camera_id_matches(p[0], cid)
             if match is None:
                 return Reply(mav2.MAV_RESULT_DENIED, 1, "stop tracking: bad camera id"), None
             return (self._stop_tracking() if match else None), None
@@ -431,38 +425,19 @@ class CameraComponent:
             return self._set_message_interval(p[0], p[1]), None
         return Reply(mav2.MAV_RESULT_UNSUPPORTED), None
 
-    def _frame_size(self, status: OperatorStatus) -> tuple[int, int]:
-        return int(status.frame_width_px or 0), int(status.frame_height_px or 0)
-
     def _track_rectangle(self, x1: float, y1: float, x2: float, y2: float) -> Reply:
-        for index, value in enumerate((x1, y1, x2, y2), start=1):
-            if not _finite(value):
-                return Reply(mav2.MAV_RESULT_DENIED, index, f"track rect: param{index} not finite")
-            if not 0.0 <= value <= 1.0:
-                return Reply(mav2.MAV_RESULT_DENIED, index, f"track rect: param{index}={value:.3g} not in 0..1")
-        if x2 <= x1:
-            return Reply(mav2.MAV_RESULT_DENIED, 3, "track rect: right edge not right of left")
-        if y2 <= y1:
-            return Reply(mav2.MAV_RESULT_DENIED, 4, "track rect: bottom edge not below top")
-        status = self._control.status()
-        width_px, height_px = self._frame_size(status)
-        too_small = (x2 - x1) * width_px < self._cfg.min_box_px or (y2 - y1) * height_px < self._cfg.min_box_px
-        if width_px > 0 and height_px > 0 and too_small:
-            return Reply(mav2.MAV_RESULT_DENIED, 3, f"track rect: under {self._cfg.min_box_px} px")
-        return self._select((x1, y1, x2 - x1, y2 - y1), mav2.CAMERA_TRACKING_MODE_RECTANGLE, _NAN)
+        width_px, height_px = frame_size(self._control.status())
+        checked = check_track_rectangle(x1, y1, x2, y2, width_px, height_px, self._cfg.min_box_px)
+        if isinstance(checked, Reply):
+            return checked
+        return self._select(checked, mav2.CAMERA_TRACKING_MODE_RECTANGLE, NAN)
 
     def _track_point(self, x: float, y: float, radius: float) -> Reply:
-        for index, value in enumerate((x, y, radius), start=1):
-            if not _finite(value):
-                return Reply(mav2.MAV_RESULT_DENIED, index, f"track point: param{index} not finite")
-            if not 0.0 <= value <= 1.0:
-                return Reply(mav2.MAV_RESULT_DENIED, index, f"track point: param{index}={value:.3g} not in 0..1")
-        status = self._control.status()
-        width_px, height_px = self._frame_size(status)
-        if width_px <= 0 or height_px <= 0:
-            return Reply(mav2.MAV_RESULT_TEMPORARILY_REJECTED, 0, "track point: no video yet")
-        box = point_to_box_norm(x, y, radius, width_px, height_px, self._cfg.min_box_px)
-        return self._select(box, mav2.CAMERA_TRACKING_MODE_POINT, radius)
+        width_px, height_px = frame_size(self._control.status())
+        checked = check_track_point(x, y, radius, width_px, height_px, self._cfg.min_box_px)
+        if isinstance(checked, Reply):
+            return checked
+        return self._select(checked, mav2.CAMERA_TRACKING_MODE_POINT, radius)
 
     def _select(self, box_norm: tuple[float, float, float, float], mode: int, radius: float) -> Reply:
         try:
@@ -514,12 +489,12 @@ class CameraComponent:
             return Reply(mav2.MAV_RESULT_FAILED, 0, f"stop tracking: {exc}")
         with self._lock:
             self._mode = mav2.CAMERA_TRACKING_MODE_NONE
-            self._point_radius_norm = _NAN
+            self._point_radius_norm = NAN
         log.info("camera component: tracking stopped by the ground station")
         return Reply(mav2.MAV_RESULT_ACCEPTED)
 
     def _request_message(self, message_id: float) -> tuple[Reply, Callable[[_Link], None] | None]:
-        mid = _as_int(message_id)
+        mid = as_int(message_id)
         senders: dict[int, Callable[[_Link], None]] = {
             CAMERA_INFORMATION_ID: self._send_camera_information,
             TRACKING_STATUS_ID: self._send_tracking_status,
@@ -534,28 +509,14 @@ class CameraComponent:
         return Reply(mav2.MAV_RESULT_ACCEPTED), senders[mid]
 
     def _set_message_interval(self, message_id: float, interval_us: float) -> Reply:
-        if _as_int(message_id) != TRACKING_STATUS_ID:
-            return Reply(mav2.MAV_RESULT_DENIED, 1, f"msg interval: only {TRACKING_STATUS_ID} settable")
-        if not _finite(interval_us):
-            return Reply(mav2.MAV_RESULT_DENIED, 2, "msg interval: param2 not finite")
-        if interval_us == -1:
-            new_interval: float | None = None
-        elif interval_us == 0:
-            hz = self._cfg.tracking_status_hz
-            new_interval = 1.0 / hz if hz > 0 else None
-        elif interval_us > 0:
-            if 1e6 / interval_us > self._cfg.max_tracking_status_hz:
-                return Reply(mav2.MAV_RESULT_DENIED, 2,
-                             f"msg interval: over {self._cfg.max_tracking_status_hz:g} Hz")
-            if interval_us > 3600e6:
-                return Reply(mav2.MAV_RESULT_DENIED, 2, "msg interval: over 1 hour")
-            new_interval = interval_us / 1e6
-        else:
-            return Reply(mav2.MAV_RESULT_DENIED, 2, "msg interval: negative (only -1 = off)")
+        reply, new_interval = check_message_interval(message_id, interval_us, TRACKING_STATUS_ID,
+                                                     self._cfg.tracking_status_hz, self._cfg.max_tracking_status_hz)
+        if reply.result != mav2.MAV_RESULT_ACCEPTED:
+            return reply
         self._status_interval_s = new_interval
         self._wake.set()
         log.info("camera component: tracking status interval now %s", new_interval)
-        return Reply(mav2.MAV_RESULT_ACCEPTED)
+        return reply
 
     # --- output -----------------------------------------------------------------------------------------------
     def _time_boot_ms(self) -> int:
@@ -563,68 +524,40 @@ class CameraComponent:
 
     def _send_heartbeat(self, link: _Link) -> None:
         with self._lock:
-            link.encoder.heartbeat_send(mav2.MAV_TYPE_CAMERA, mav2.MAV_AUTOPILOT_INVALID, 0, 0, mav2.MAV_STATE_ACTIVE)
+            send_heartbeat(link.encoder)
 
     def _send_camera_information(self, link: _Link) -> None:
         status = self._control.status()
-        width_px, height_px = self._frame_size(status)
-        flags = TRACKING_FLAGS | (mav2.CAMERA_CAP_FLAGS_HAS_VIDEO_STREAM if self._video_stream is not None else 0)
         with self._lock:
-            link.encoder.camera_information_send(
-                self._time_boot_ms(),
-                list(self._cfg.vendor_name.encode("ascii", "replace")[:32].ljust(32, b"\0")),
-                list(self._cfg.model_name.encode("ascii", "replace")[:32].ljust(32, b"\0")),
-                0, _NAN, _NAN, _NAN, width_px & 0xFFFF, height_px & 0xFFFF, 0, flags, 0, b"", 0, 0,
-            )
+            send_camera_information(link.encoder, self._time_boot_ms(), self._cfg.vendor_name,
+                                    self._cfg.model_name, status, self._video_stream)
 
     def _send_camera_settings(self, link: _Link) -> None:
-        with self._lock:  # a video camera without zoom or focus control
-            link.encoder.camera_settings_send(self._time_boot_ms(), mav2.CAMERA_MODE_VIDEO, _NAN, _NAN)
+        with self._lock:
+            send_camera_settings(link.encoder, self._time_boot_ms())
 
     def _send_capture_status(self, link: _Link) -> None:
-        with self._lock:  # never capturing: the application records on its own
-            link.encoder.camera_capture_status_send(self._time_boot_ms(), 0, 0, 0.0, 0, _NAN, 0)
+        with self._lock:
+            send_capture_status(link.encoder, self._time_boot_ms())
 
     def _send_video_stream_information(self, link: _Link) -> None:
-        info = self._video_stream
-        if info is None:
+        if self._video_stream is None:
             return
         with self._lock:
-            link.encoder.video_stream_information_send(
-                1, 1, mav2.VIDEO_STREAM_TYPE_RTPUDP, mav2.VIDEO_STREAM_STATUS_FLAGS_RUNNING, info.fps,
-                info.width_px, info.height_px, info.bitrate_kbit_s * 1000, 0, int(info.hfov_deg),
-                b"followme", info.uri.encode("ascii")[:160],
-            )
+            send_video_stream_information(link.encoder, self._video_stream)
 
     def tracking_status_fields(self, status: OperatorStatus) -> dict[str, float | int]:
-        """CAMERA_TRACKING_IMAGE_STATUS fields for a pipeline status: ACTIVE with the box while the pipeline has a
-        tracked box (also while holding), ACTIVE|COASTING while LOST, IDLE with NaN fields otherwise."""
-        nan = _NAN
-        box = status.box_norm
-        has_box = box is not None and len(box) == 4 and _finite(*box)
+        """CAMERA_TRACKING_IMAGE_STATUS fields for a pipeline status (camera_messages.tracking_status_fields),
+        with the selection mode kept up to date: forgotten without a target, RECTANGLE when selected elsewhere."""
+        boxed = has_box(status)
         with self._lock:
-            if not has_box and status.state in NO_TARGET_STATES:
+            if not boxed and status.state in NO_TARGET_STATES:
                 self._mode = mav2.CAMERA_TRACKING_MODE_NONE
-                self._point_radius_norm = nan
-            if has_box and self._mode == mav2.CAMERA_TRACKING_MODE_NONE:
+                self._point_radius_norm = NAN
+            if boxed and self._mode == mav2.CAMERA_TRACKING_MODE_NONE:
                 self._mode = mav2.CAMERA_TRACKING_MODE_RECTANGLE  # selected elsewhere (web page, config)
             mode, radius = self._mode, self._point_radius_norm
-        flags = mav2.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE if (has_box or status.state == "LOST") \
-            else mav2.CAMERA_TRACKING_STATUS_FLAGS_IDLE
-        if status.state == "LOST":
-            flags |= mav2.CAMERA_TRACKING_STATUS_FLAGS_COASTING
-        if not has_box:
-            return {"tracking_status": flags, "tracking_mode": mode if flags else mav2.CAMERA_TRACKING_MODE_NONE,
-                    "target_data": 0, "point_x": nan, "point_y": nan, "radius": nan, "rec_top_x": nan,
-                    "rec_top_y": nan, "rec_bottom_x": nan, "rec_bottom_y": nan}
-        x, y, w, h = (min(1.0, max(0.0, float(v))) for v in box)  # type: ignore[union-attr]
-        return {
-            "tracking_status": flags, "tracking_mode": mode,
-            "target_data": mav2.CAMERA_TRACKING_TARGET_DATA_IN_STATUS | mav2.CAMERA_TRACKING_TARGET_DATA_RENDERED,
-            "point_x": min(1.0, x + w / 2), "point_y": min(1.0, y + h / 2),
-            "radius": radius if mode == mav2.CAMERA_TRACKING_MODE_POINT else nan,
-            "rec_top_x": x, "rec_top_y": y, "rec_bottom_x": min(1.0, x + w), "rec_bottom_y": min(1.0, y + h),
-        }
+        return tracking_status_fields(status, mode, radius)
 
     def _send_tracking_status(self, link: _Link) -> None:
         fields = self.tracking_status_fields(self._control.status())
@@ -641,27 +574,3 @@ class CameraComponent:
         with self._lock:
             seen = [lk.last_gcs_heartbeat_s for lk in self._links if lk.last_gcs_heartbeat_s is not None]
         return (self._clock() - max(seen)) if seen else None
-
-
-def _as_int(value: float) -> int | None:
-    if not _finite(value) or value != int(value):
-        return None
-    return int(value)
-
-
-def point_to_box_norm(
-    x_norm: float, y_norm: float, radius_norm: float, width_px: int, height_px: int, min_box_px: int
-) -> tuple[float, float, float, float]:
-    """TRACK_POINT's point + radius (radius normalized to the image width) as a square box clipped to the frame."""
-    half_px = max(radius_norm * width_px, min_box_px / 2.0)
-    cx_px, cy_px = x_norm * width_px, y_norm * height_px
-    left = max(0.0, cx_px - half_px)
-    top = max(0.0, cy_px - half_px)
-    right = min(float(width_px), cx_px + half_px)
-    bottom = min(float(height_px), cy_px + half_px)
-    # keep the minimum size at the edges by shifting the box inwards
-    if right - left < min_box_px:
-        left, right = (0.0, float(min_box_px)) if left <= 0.0 else (width_px - float(min_box_px), float(width_px))
-    if bottom - top < min_box_px:
-        top, bottom = (0.0, float(min_box_px)) if top <= 0.0 else (height_px - float(min_box_px), float(height_px))
-    return (left / width_px, top / height_px, (right - left) / width_px, (bottom - top) / height_px)
