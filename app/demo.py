@@ -60,8 +60,8 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--config", default="demo", help="station file (default demo: ./config/ first)")
     parser.add_argument("--tracker", choices=["sgdvit", "nano", "mil", "oracle"], help="override the tracker")
     parser.add_argument("--checkpoint", help="SGDViT weights (default: the shipped ones)")
-    parser.add_argument("--nano-model", help="NanoTrack model folder for --tracker nano (default: "
-                                             "$FOLLOWME_NANO_MODEL, else ../shared/models/nanotrack_v2)")
+    parser.add_argument("--nano-model", help="NanoTrack model folder for --tracker nano (default: the station's "
+                                             "tracker.nano_model_dir, else $FOLLOWME_NANO_MODEL)")
     parser.add_argument("--precision", choices=["bf16", "fp32"])
     parser.add_argument("--speedup", type=float, help="fixed sim speed-up instead of calibrating")
     parser.add_argument("--autopilot", choices=["px4", "ardupilot"], help="simulated autopilot personality")

@@ -149,12 +149,11 @@ def check_box(box_text: str, frame_shape: tuple[int, ...], min_box_px: float, or
 
 def build_checked_tracker(section: Any) -> Any:
     """The configured tracker, exactly as configured; PreflightError(TRACKER) naming why it does not load."""
-    from app.pipeline import build_tracker
-    from tracker.types import TrackerError
+    from app.pipeline import TRACKER_LOAD_ERRORS, build_tracker
 
     try:
         return build_tracker(section)
-    except (TrackerError, OSError, ImportError, ValueError, RuntimeError) as exc:
+    except TRACKER_LOAD_ERRORS as exc:
         raise PreflightError(Exit.TRACKER, tracker_problem(section, exc)) from None
 
 

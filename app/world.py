@@ -15,18 +15,90 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
 from app.ingest import Frame, FrameMailbox
-from flight.sim.vehicle import VehicleTruth
-from flight.types import CameraModel, VehicleState
 from tracker.synthetic import AerialScene, SceneObject, make_object, random_color_bgr
 from tracker.types import BoxXYWH
 
 log = logging.getLogger(__name__)
 
 _PATH_DT_S = 0.02
+
+
+# The world renders with the tracker package's scene; what it reads of the vehicle side is stated here as
+# Protocols (flight.sim.vehicle.VehicleTruth, flight.types.VehicleState and CameraModel fit them), so that only
+# app.pipeline joins tracker and flight (tests/test_architecture.py).
+class CameraView(Protocol):
+    """The camera the world renders through (flight.types.CameraModel fits)."""
+
+    @property
+    def hfov_deg(self) -> float: ...
+
+    @property
+    def width_px(self) -> int: ...
+
+    @property
+    def height_px(self) -> int: ...
+
+    @property
+    def mount_pitch_down_deg(self) -> float: ...
+
+
+class VehiclePose(Protocol):
+    """Where the camera's vehicle is at a simulated time (flight.sim.vehicle.VehicleTruth fits), NED, z down."""
+
+    @property
+    def time_s(self) -> float: ...
+
+    @property
+    def north_m(self) -> float: ...
+
+    @property
+    def east_m(self) -> float: ...
+
+    @property
+    def down_m(self) -> float: ...
+
+    @property
+    def yaw_deg(self) -> float: ...
+
+    @property
+    def roll_deg(self) -> float: ...
+
+    @property
+    def pitch_deg(self) -> float: ...
+
+
+class Telemetry(Protocol):
+    """The part of a link's vehicle state the telemetry-driven world reads (flight.types.VehicleState fits)."""
+
+    @property
+    def ned_position_m(self) -> tuple[float, float, float]: ...
+
+    @property
+    def yaw_deg(self) -> float: ...
+
+    @property
+    def roll_deg(self) -> float: ...
+
+    @property
+    def pitch_deg(self) -> float: ...
+
+
+@dataclass(frozen=True)
+class Pose:
+    """A VehiclePose taken from telemetry."""
+
+    time_s: float
+    north_m: float
+    east_m: float
+    down_m: float
+    yaw_deg: float
+    roll_deg: float = 0.0
+    pitch_deg: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -90,7 +162,7 @@ class TargetPath:
 class SyntheticWorld:
     """Ground, target, distractors; renders the camera view of a vehicle pose at a simulated time."""
 
-    def __init__(self, config: object, camera: CameraModel, vehicle_start: tuple[float, float] = (0.0, 0.0),
+    def __init__(self, config: object, camera: CameraView, vehicle_start: tuple[float, float] = (0.0, 0.0),
                  gimbal: bool = True, vehicle_heading_deg: float = 0.0) -> None:
         self.config = config
         self.camera = camera
@@ -140,7 +212,7 @@ class SyntheticWorld:
         speed = self.path.speed_m_s if release is not None else 0.0
         return TargetPose(n, e, h, speed, visible)
 
-    def render(self, truth: VehicleTruth, sim_time_s: float | None = None) -> tuple[np.ndarray, dict]:
+    def render(self, truth: VehiclePose, sim_time_s: float | None = None) -> tuple[np.ndarray, dict]:
         """The camera image from `truth` and the ground truth of the frame (target box, range, bearing)."""
         t = truth.time_s if sim_time_s is None else sim_time_s
         pose = self.target_pose(t)
@@ -155,7 +227,7 @@ class SyntheticWorld:
         if not self.gimbal:
             pitch_down -= truth.pitch_deg
             roll = truth.roll_deg
-        alt = max(truth.altitude_m, 0.3)
+        alt = max(-truth.down_m, 0.3)
         image, boxes = self.scene.render(
             objects, truth.north_m, truth.east_m, alt, truth.yaw_deg, pitch_down, self.camera.hfov_deg,
             self.camera.width_px, self.camera.height_px, cam_roll_deg=roll,
@@ -225,7 +297,7 @@ class WorldSource(_RenderedSource):
     Frames that the pipeline has not taken when the next is ready are dropped and counted (latest-frame mailbox).
     """
 
-    def __init__(self, world: SyntheticWorld, truth_fn: Callable[[], VehicleTruth], clock: Callable[[], float],
+    def __init__(self, world: SyntheticWorld, truth_fn: Callable[[], VehiclePose], clock: Callable[[], float],
                  speedup: float, fps: float = 30.0, duration_s: float | None = None,
                  stall: Callable[[float], float] | None = None) -> None:
         self.world = world
@@ -286,15 +358,15 @@ class WorldSource(_RenderedSource):
             self.mailbox.close()
 
 
-def pose_from_state(state: VehicleState, time_s: float) -> VehicleTruth | None:
+def pose_from_state(state: Telemetry, time_s: float) -> Pose | None:
     """The camera pose the world renders from, taken from the link's telemetry (None until it has a position)."""
     n, e, d = state.ned_position_m
     if not all(math.isfinite(v) for v in (n, e, d, state.yaw_deg)):
         return None
     roll = state.roll_deg if math.isfinite(state.roll_deg) else 0.0
     pitch = state.pitch_deg if math.isfinite(state.pitch_deg) else 0.0
-    return VehicleTruth(time_s=time_s, north_m=n, east_m=e, down_m=d, yaw_deg=state.yaw_deg % 360.0,
-                        roll_deg=roll, pitch_deg=pitch, armed=state.armed)
+    return Pose(time_s=time_s, north_m=n, east_m=e, down_m=d, yaw_deg=state.yaw_deg % 360.0, roll_deg=roll,
+                pitch_deg=pitch)
 
 
 class TelemetryWorldSource(_RenderedSource):
@@ -305,7 +377,7 @@ class TelemetryWorldSource(_RenderedSource):
     `world.start_range_m` straight ahead and drives its scripted path once `release_target()` is called.
     """
 
-    def __init__(self, world_config: object, camera: CameraModel, state_fn: Callable[[], VehicleState],
+    def __init__(self, world_config: object, camera: CameraView, state_fn: Callable[[], Telemetry],
                  clock: Callable[[], float], fps: float = 30.0, pose_timeout_s: float = 10.0) -> None:
         self.world_config = world_config
         self.camera = camera
@@ -333,7 +405,7 @@ class TelemetryWorldSource(_RenderedSource):
         self._t0 = time.monotonic()
         self._start_thread()
 
-    def _pose(self) -> VehicleTruth | None:
+    def _pose(self) -> Pose | None:
         return pose_from_state(self.state_fn(), self.world_time_s())
 
     def _run(self) -> None:
@@ -382,4 +454,4 @@ class TelemetryWorldSource(_RenderedSource):
             self.mailbox.close()
 
 
-__all__ = ["SyntheticWorld", "TargetPath", "TargetPose", "TelemetryWorldSource", "WorldSource", "pose_from_state"]
+__all__ = ["CameraView", "Pose", "SyntheticWorld", "TargetPath", "TargetPose", "Telemetry", "TelemetryWorldSource", "VehiclePose", "WorldSource", "pose_from_state"]

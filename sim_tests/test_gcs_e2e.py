@@ -15,9 +15,10 @@ import pytest
 from pymavlink.dialects.v20 import common as m
 
 from app import config as station
+from app.eval_oracle import OracleTracker
 from app.gcs import GcsConfig, start_ground_station
 from app.gcs.client import GcsClient
-from app.pipeline import OracleTracker, Pipeline
+from app.pipeline import Pipeline
 from app.simrun import WORLD_FPS, sim_session, takeoff_fn
 from app.world import SyntheticWorld, WorldSource
 

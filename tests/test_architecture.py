@@ -100,3 +100,19 @@ def test_flight_core_never_imports_the_simulator() -> None:
         if sim:
             offenders[rel] = sim
     assert not offenders, f"flight/ outside flight/sim/ must not import flight.sim: {offenders}"
+
+
+# The app modules that may import both tracker/ and flight/ (directly): the pipeline package wires them; the
+# station file's schema names a section of each. Everything else in app/ stays on one side (app/world.py renders
+# with tracker.synthetic and reads the vehicle through Protocols of its own).
+APP_MODULES_JOINING_TRACKER_AND_FLIGHT = ("app/pipeline/", "app/config.py")
+
+
+def test_only_the_pipeline_wiring_joins_tracker_and_flight() -> None:
+    joiners = sorted(
+        str(p.relative_to(ROOT)) for p in _modules("app") if {"tracker", "flight"} <= _imports(p)
+    )
+    stray = [m for m in joiners if not m.startswith(APP_MODULES_JOINING_TRACKER_AND_FLIGHT)]
+    assert not stray, (f"only {list(APP_MODULES_JOINING_TRACKER_AND_FLIGHT)} may import both tracker and flight; "
+                       f"also: {stray}")
+    assert any(m.startswith("app/pipeline/") for m in joiners)  # the rule is about something real

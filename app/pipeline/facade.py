@@ -1,0 +1,489 @@
+"""The Pipeline: wires the tracking loop, the control loop, the link-event monitor and the run's bookkeeping and
+records; implements the operator-control seam (app.operator.OperatorControl), status() and the run's life cycle.
+
+Threads: the source (ingest or synthetic world) fills a latest-frame mailbox; `run()`'s thread tracks each
+newest frame; a control thread steps the controller at `control.rate_hz` on the newest observation (or once per
+tracked frame with `control.schedule: per_frame`); the link streams setpoints on its own thread. All times the
+controller sees are on the mission clock: (wall monotonic - start) x time_scale (the simulator's speed-up; 1 on
+a real vehicle). Any exception anywhere ends in the link's safe stop (zero velocity, then hold).
+"""
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from app.config import StationConfig
+from app.errors import OperatorRefused, PipelineError
+from app.ingest import Frame, FrameSource
+from app.operator import OperatorStatus
+from app.pipeline.bookkeeping import FrameRate, FreshFramePicker, LatencyBook
+from app.pipeline.control import ControlLoop
+from app.pipeline.link_events import FOLLOW_STATES, LinkEventMonitor, hold_quietly
+from app.pipeline.ports import MissionClock, PipelineLink
+from app.pipeline.records import RunRecords, frame_record, setpoint_rate_hz
+from app.pipeline.tracking import BoxPx, TrackingLoop, checked_selection
+from app.state import AppState, StateMachine, Transition
+from app.stopping import StopSignal, deferred_signals, stop_under_way
+from flight.follow_config import FollowConfig
+from flight.types import ZERO_CMD, FlightLinkError
+from tracker.types import Tracker, TrackResult
+
+log = logging.getLogger(__name__)
+
+S = AppState
+# states a stop (safe stop, abort, end of run) leaves for HOLDING
+_ACTIVE_STATES = (S.FOLLOWING, S.LOST, S.TRACKING, S.AWAITING_TARGET, S.CONNECTED)
+
+
+class Pipeline:
+    """One run of the application. Implements app.operator.OperatorControl (thread-safe).
+
+    `source` may be given after construction (`pipe.source = ...`, before `run()`): sources that stamp frames
+    on the pipeline's mission clock need `pipe.clock` first."""
+
+    def __init__(
+        self,
+        config: StationConfig,
+        *,
+        link: PipelineLink,
+        source: FrameSource | None,
+        tracker: Tracker,
+        out_dir: Path,
+        time_scale: float = 1.0,
+        follow_config: FollowConfig | None = None,
+        auto_box_from_truth: bool = False,
+        on_tick: Callable[[Pipeline], None] | None = None,
+        extra_summary: Callable[[], dict] | None = None,
+    ) -> None:
+        self.config = config
+        self.link = link
+        self.source = source
+        self.out_dir = Path(out_dir)
+        self.time_scale = float(time_scale)
+        self.follow_config = follow_config if follow_config is not None else config.follow_config()
+        self.camera = config.camera.model()
+        self.on_tick = on_tick
+        self.extra_summary = extra_summary
+        self.mission_clock = MissionClock(self.time_scale)
+        self.sm = StateMachine(self.clock)
+        self._lock = threading.RLock()  # control state, operator calls
+        self._op_lock = threading.Lock()  # start_follow serialisation
+        self._stop = threading.Event()
+        self._new_obs = threading.Event()
+        self._listeners: list[Callable[[OperatorStatus], None]] = []
+        self._error: BaseException | None = None
+        self._control_thread: threading.Thread | None = None
+        self.end_reason = ""  # why the run ended (source ended, mission time, operator quit, signal, error)
+        self.frames_processed = 0
+        self.follow_started_wall_s: float | None = None
+        self.follow_started_mission_s: float | None = None
+        self.summary: dict = {}
+        self.records = RunRecords(self.out_dir, config, self.follow_config)
+        self.flog = self.records.flog
+        self.book = LatencyBook()
+        self.rate = FrameRate()
+        self.picker = FreshFramePicker(config.source.max_frame_age_ms, self.time_scale, self.clock)
+        self.tracking = TrackingLoop(tracker, config.target, config.tracker.min_box_px,
+                                     (self.camera.width_px, self.camera.height_px), self._lock, auto_box_from_truth)
+        self.monitor = LinkEventMonitor(link, self.sm)
+        self.control = ControlLoop(
+            control=config.control, follow_config=self.follow_config, camera=self.camera, link=link,
+            clock=self.mission_clock, sm=self.sm, lock=self._lock, tracking=self.tracking, monitor=self.monitor,
+            book=self.book, flog=self.flog, leave=self._leave, source_idle_s=self._source_idle_s)
+        self.sm.add_listener(self._on_transition)
+
+    # --- wiring ---------------------------------------------------------------------------------------------
+    @property
+    def tracker(self) -> Tracker:
+        return self.tracking.tracker
+
+    @tracker.setter
+    def tracker(self, tracker: Tracker) -> None:
+        self.tracking.tracker = tracker
+
+    @property
+    def frames_skipped_stale(self) -> int:
+        """Newest frames passed over for a fresher one (source.max_frame_age_ms)."""
+        return self.picker.skipped_stale
+
+    def clock(self) -> float:
+        """Mission clock (s): wall monotonic since start times the simulator speed-up."""
+        return self.mission_clock.now()
+
+    def to_wall(self, mission_s: float) -> float:
+        return self.mission_clock.to_wall(mission_s)
+
+    def to_mission(self, wall_s: float) -> float:
+        return self.mission_clock.to_mission(wall_s)
+
+    def _source_idle_s(self) -> float | None:
+        return self.source.mailbox.source_idle_s() if self.source is not None else None
+
+    def _on_transition(self, tr: Transition) -> None:
+        self.flog.write({"type": "state", "t_s": tr.time_s, "from": tr.from_state.value, "to": tr.to_state.value,
+                         "reason": tr.reason})
+        self._notify()
+
+    def _notify(self) -> None:
+        if not self._listeners:
+            return
+        status = self.status()
+        for cb in list(self._listeners):
+            try:
+                cb(status)
+            except Exception:
+                log.exception("status listener failed")
+
+    # --- OperatorControl ------------------------------------------------------------------------------------
+    def select_target(self, box_norm: tuple[float, float, float, float]) -> None:
+        values = checked_selection(box_norm, self.tracking.frame_size_px, self.config.tracker.min_box_px)
+        if self.sm.state == S.DISCONNECTED:
+            raise OperatorRefused("select_target: not connected to the vehicle yet")
+        self.tracking.request(values)  # applied by the tracking thread on the newest frame
+
+    def start_follow(self, reason: str = "operator start") -> None:
+        with self._op_lock:  # one engage / stop at a time; the control lock is not held while the link engages
+            with self._lock:
+                state = self.sm.state
+                if state in FOLLOW_STATES:
+                    return
+                if not self.tracking.locked:
+                    raise OperatorRefused(f"start_follow: no target locked (state {state.value}); select one first")
+                if self.monitor.link_lost:
+                    raise FlightLinkError("start_follow: the link to the vehicle is lost")
+                obs = self.tracking.obs
+                if obs is None or not obs.valid:
+                    raise OperatorRefused(
+                        f"start_follow: the tracker has no valid box of the target now (state {state.value})")
+                # a dry run first: a box or vehicle state the controller refuses must not engage the autopilot
+                self.control.engage(obs, self.clock(), dry_run=True)
+            try:
+                self.link.start_follow()  # tracking goes on meanwhile (PX4: setpoint priming, then OFFBOARD)
+            except FlightLinkError as exc:
+                self.flog.write({"type": "event", "t_s": self.clock(), "event": "start_follow_refused",
+                                 "error": str(exc)})
+                log.error("follow refused: %s", exc)
+                raise
+            with self._lock:
+                newest = self.tracking.obs
+                newest = newest if newest is not None and newest.valid else obs
+                now = self.clock()
+                try:
+                    self.control.engage(newest, now)
+                except ValueError:
+                    hold_quietly(self.link)
+                    raise
+                self.control.engaged(newest, now)
+                self.follow_started_wall_s = self.follow_started_wall_s or time.monotonic()
+                if self.follow_started_mission_s is None:
+                    self.follow_started_mission_s = now
+                self.sm.to(S.FOLLOWING, reason)
+
+    def _auto_follow(self) -> None:
+        try:
+            self.start_follow("auto-follow after lock-on")
+        except Exception as exc:  # noqa: BLE001 - ends the run, which re-raises it after the safe stop
+            self._error = exc
+            self._stop.set()
+
+    def stop_follow(self) -> None:
+        self._leave(S.HOLDING, "operator stop")
+
+    def clear_target(self) -> None:
+        with self._lock:
+            self._leave(S.HOLDING, "target cleared")
+            self.tracking.clear()  # the panel shows no box and no score of the old target
+            if self.sm.state not in (S.DISCONNECTED, S.AWAITING_TARGET, S.DISENGAGED):
+                self.sm.to(S.AWAITING_TARGET, "target cleared")
+
+    def abort(self) -> None:
+        with self._lock:
+            log.warning("operator abort: safe stop")
+            try:
+                self.link.send(ZERO_CMD)
+                self.control.last_cmd = ZERO_CMD
+                self.link.stop_follow()
+            except FlightLinkError as exc:
+                log.error("abort: %s", exc)
+            if self.sm.state in _ACTIVE_STATES:
+                self.sm.to(S.HOLDING, "operator abort (safe stop)")
+
+    def status(self) -> OperatorStatus:
+        st = self.link.state()
+        res = self.tracking.latest_result
+        w, h = self.tracking.frame_size_px
+        stats = self.link.stats()
+        return OperatorStatus(
+            state=self.sm.state.value,
+            reason=self.sm.reason,
+            box_norm=self.tracking.box_norm(),
+            score=None if res is None else float(res.score),
+            flight_mode=st.flight_mode,
+            armed=bool(st.armed),
+            relative_alt_m=None if not math.isfinite(st.relative_alt_m) else st.relative_alt_m,
+            battery_remaining_frac=(None if not math.isfinite(st.battery_remaining_frac)
+                                    else st.battery_remaining_frac),
+            link_ok=not self.monitor.link_lost,
+            setpoint_hz=float(stats.get("rate_hz") or 0.0),
+            fps=self.rate.fps(),
+            latency_ms=self.book.last_latency_ms,
+            frame_width_px=w,
+            frame_height_px=h,
+        )
+
+    def latest_annotated_frame(self) -> np.ndarray | None:
+        return self.records.latest_annotated
+
+    def add_status_listener(self, callback: Callable[[OperatorStatus], None]) -> None:
+        self._listeners.append(callback)
+
+    # --- follow / hold --------------------------------------------------------------------------------------
+    def _command_link(self, action: str) -> None:
+        """Hold through the link's safe stop (zero velocity, then hold); other actions as the autopilot's mode."""
+        if action == "hold":
+            self.link.stop_follow()
+        else:
+            self.link.request_action(action)
+
+    def _leave(self, new_state: AppState, reason: str, action: str = "hold") -> None:
+        with self._lock:
+            state = self.sm.state
+            try:
+                self._command_link(action)
+            except FlightLinkError as exc:
+                log.error("%s: %s failed: %s", reason, action, exc)
+                self.flog.write({"type": "event", "t_s": self.clock(), "event": f"{action}_failed", "error": str(exc)})
+            if state in FOLLOW_STATES or (state == S.TRACKING and new_state != S.TRACKING):
+                self.sm.to(new_state, reason)
+
+    def command_in_force(self) -> dict[str, float] | None:
+        """The command the vehicle is flying now: the last one sent while following; None when nothing is
+        commanded (not following, HOLDING, DISENGAGED, after abort or link loss)."""
+        if self.sm.state not in FOLLOW_STATES or not self.link.following:
+            return None
+        cmd = self.control.last_cmd
+        return {"forward_m_s": cmd.forward_m_s, "right_m_s": cmd.right_m_s, "down_m_s": cmd.down_m_s,
+                "yawspeed_deg_s": cmd.yawspeed_deg_s}
+
+    def control_tick(self) -> None:
+        """One controller step on the newest observation; also handles link events and video stalls."""
+        self.control.tick()
+
+    # --- tracking -------------------------------------------------------------------------------------------
+    def _lock_on(self, frame: Frame, box_px: BoxPx, why: str) -> None:
+        obs = self.tracking.initialize(frame, box_px)
+        with self._lock:
+            self.tracking.adopt(obs)
+            if self.sm.state in FOLLOW_STATES:
+                self.control.engage(obs, self.clock())
+                self.flog.write({"type": "event", "t_s": self.clock(), "event": "target_changed", "box": box_px})
+            else:
+                self.sm.to(S.TRACKING, why)
+        log.info("locked on %s (%s)", [round(v, 1) for v in box_px], why)
+
+    def process_frame(self, frame: Frame) -> None:
+        """Track one frame, publish its observation, record it (and step the controller when per_frame)."""
+        self.tracking.see(frame)
+        self.control.stall.frame_arrived(self.clock())  # stall detection: when frames arrive, not when captured
+        self.rate.tick(time.monotonic())
+        track_ms = None
+        result: TrackResult | None = None
+        selection = self.tracking.take_request()
+        if selection is not None:
+            try:
+                self._lock_on(frame, selection, "operator selection")
+            except ValueError as exc:
+                log.error("selection refused: %s", exc)
+                self.tracking.select_error = str(exc)
+        elif not self.tracking.locked and self.sm.state == S.AWAITING_TARGET and not self.tracking.auto_follow_done:
+            initial = self.tracking.initial_box(frame)
+            if initial is not None:
+                self._lock_on(frame, initial[0], initial[1])
+                if self.config.target.auto_follow:
+                    self.tracking.auto_follow_done = True
+                    threading.Thread(target=self._auto_follow, name="auto-follow", daemon=True).start()
+        elif self.tracking.locked:
+            result, track_ms = self.tracking.track(frame)
+            self._new_obs.set()
+        self.frames_processed += 1
+        if self.config.control.schedule == "per_frame":
+            # one controller step per tracked frame, before recording, so the record carries its own command
+            self.control_tick()
+            self._after_tick()
+        self._record_frame(frame, result, track_ms)
+        self._flush_pending()
+
+    def _after_tick(self) -> None:
+        if self.on_tick is not None:
+            self.on_tick(self)
+
+    def _control_failed(self, exc: Exception) -> None:
+        self._error = exc
+        self._stop.set()
+
+    def _record_frame(self, frame: Frame, result: TrackResult | None, track_ms: float | None) -> None:
+        state = self.sm.state.value
+        box, score = self.tracking.shown_box(result)
+        record = frame_record(frame, state=state, box=box, score=score, track_ms=track_ms,
+                              command=self.command_in_force(), phase=self.control.phase, vehicle=self.link.state())
+        self.records.with_desired_range(record, frame)
+        self.records.overlay(frame, record, self.rate.fps(), self.book.last_latency_ms, wanted=bool(self._listeners))
+        self.book.add(record, frame.capture_time_s, self.to_wall(frame.capture_time_s), tracked=result is not None)
+        self._notify()
+
+    def _flush_pending(self, final: bool = False) -> None:
+        """Write frame records once the setpoint carrying their command has been sent (their latency known)."""
+        if not self.book.holding:
+            return
+        following = self.sm.state in FOLLOW_STATES
+        for record in self.book.release(self.link.send_times(), time.monotonic(), following, final):
+            self.flog.write(record)
+
+    # --- the run --------------------------------------------------------------------------------------------
+    def connected(self) -> None:
+        self.sm.to(S.CONNECTED, f"link up ({self.link.backend_name}/{self.link.autopilot})")
+
+    def _source(self) -> FrameSource:
+        if self.source is None:
+            raise PipelineError("the pipeline has no frame source (set pipe.source before run())")
+        return self.source
+
+    def run(self, duration_s: float | None = None, takeoff: Callable[[], None] | None = None,
+            end_action: str | None = None) -> dict:
+        """Run until the source ends, `duration_s` of mission time has passed while following, or stop();
+        then `end_action` (hold, land, rtl, none). Returns the summary (also in self.summary / summary.json)."""
+        started_wall = time.monotonic()
+        try:
+            source = self._source()
+            if self.sm.state == S.DISCONNECTED:
+                self.connected()
+            if takeoff is not None:
+                takeoff()
+            self.sm.to(S.AWAITING_TARGET, "waiting for a target box")
+            source.start()
+            if self.config.control.schedule == "fixed_rate":
+                self._control_thread = threading.Thread(
+                    target=self.control.run_fixed_rate, name="control", daemon=True,
+                    args=(self._stop, self._new_obs, self._after_tick, self._control_failed))
+                self._control_thread.start()
+            while not self._stop.is_set():
+                frame = source.mailbox.get(timeout_s=0.1)
+                if frame is None:
+                    if source.mailbox.closed:
+                        log.info("video source ended")
+                        self.end_reason = self.end_reason or "video source ended"
+                        break
+                    if self.config.control.schedule == "per_frame":
+                        self.control_tick()  # no frames: stall handling still runs
+                    self._flush_pending()
+                else:
+                    self.process_frame(self.picker.pick(frame, source.mailbox, self.tracking.locked))
+                t0 = self.follow_started_mission_s
+                if duration_s is not None and t0 is not None and self.clock() - t0 >= duration_s:
+                    log.info("mission time %.1f s reached", duration_s)
+                    self.end_reason = self.end_reason or f"mission time {duration_s:g} s reached"
+                    break
+            if self._error is not None:
+                if isinstance(self._error, (FlightLinkError, ValueError)):
+                    raise self._error
+                raise PipelineError(f"control loop failed: {self._error}") from self._error
+            self._stop.set()
+            self._new_obs.set()
+            if self._control_thread is not None:
+                self._control_thread.join(timeout=5.0)
+            if end_action is not None:
+                self.end_action(end_action)
+        except BaseException as exc:
+            # one safe stop for every way of ending: signals, Ctrl-C, exceptions (a second signal is deferred)
+            with deferred_signals():
+                if isinstance(exc, (StopSignal, KeyboardInterrupt)):
+                    name = exc.name if isinstance(exc, StopSignal) else "SIGINT"
+                    self.end_reason = f"signal {name}"
+                    log.warning("%s received: safe stop", name)
+                    self.flog.write({"type": "event", "t_s": self.clock(), "event": "signal", "signal": name})
+                    self._safe_stop(f"{name}: safe stop")
+                else:
+                    stop_under_way()
+                    self._error = self._error or exc
+                    self.end_reason = f"error: {type(exc).__name__}: {exc}"
+                    log.error("run ended by %s: %s; safe stop", type(exc).__name__, exc)
+                    self.flog.write({"type": "event", "t_s": self.clock(), "event": "error",
+                                     "error": f"{type(exc).__name__}: {exc}"})
+                    self._safe_stop(f"error: {type(exc).__name__}: {exc}")
+            raise
+        finally:
+            with deferred_signals():
+                self._stop.set()
+                self._new_obs.set()
+                if self._control_thread is not None:
+                    self._control_thread.join(timeout=5.0)
+                if self.source is not None:
+                    self.source.stop()
+                try:
+                    self._flush_pending(final=True)
+                    self.finish(started_wall)
+                except Exception:
+                    log.exception("writing the run's records failed")
+        return self.summary
+
+    def _safe_stop(self, reason: str) -> None:
+        try:
+            self.link.send(ZERO_CMD)
+            self.link.stop_follow()
+        except Exception as exc:  # noqa: BLE001 - the safe stop must be attempted fully and never mask the cause
+            log.error("safe stop failed: %s", exc)
+        if self.sm.state in _ACTIVE_STATES:
+            self.sm.to(S.HOLDING, reason)
+
+    def end_action(self, action: str) -> None:
+        """What the mission does at the end: hold, land, rtl or none."""
+        if action == "none":
+            self._safe_stop("run ended")
+            return
+        with self._lock:
+            state = self.sm.state
+            try:
+                self._command_link(action)
+            except FlightLinkError as exc:
+                log.error("end action %s failed: %s", action, exc)
+            if state in _ACTIVE_STATES:
+                self.sm.to(S.HOLDING, f"run ended: {action}")
+
+    def finish(self, started_wall: float) -> dict:
+        """Write the end record, the plots and summary.json; returns the summary."""
+        stats = self.link.stats()
+        ingest = self.source.stats() if self.source is not None else {}
+        now_wall = time.monotonic()
+        end = {
+            "type": "end",
+            "t_s": self.clock(),
+            "final_state": self.sm.state.value,
+            "link_stats": stats,
+            "ingest_stats": ingest,
+            "frames_skipped_stale": self.frames_skipped_stale,
+            "setpoint_hz": setpoint_rate_hz(self.link.send_times(), self.follow_started_wall_s),
+            "speedup": self.time_scale,
+            "wall_s": now_wall - started_wall,
+            "follow_wall_s": None if self.follow_started_wall_s is None else now_wall - self.follow_started_wall_s,
+            "max_abs_command": self.control.max_abs_cmd,
+            "reason": self.end_reason or "stopped",
+            "error": None if self._error is None else f"{type(self._error).__name__}: {self._error}",
+        }
+        if self.extra_summary is not None:
+            end.update(self.extra_summary())
+        self.summary = self.records.finish(end, self.control.max_abs_cmd)
+        return self.summary
+
+    def write_summary(self) -> Path:
+        """(Re)write DIR/summary.json from self.summary."""
+        return self.records.write_summary(self.summary)
+
+    def stop(self, reason: str = "operator quit") -> None:
+        self.end_reason = self.end_reason or reason
+        self._stop.set()

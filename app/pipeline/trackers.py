@@ -1,0 +1,44 @@
+"""The tracker a station names (app.config.TrackerSection): SGDViT, NanoTrack, MIL, or the synthetic world's
+ground truth (evaluation only). The NanoTrack folder comes from the station, --nano-model or the environment.
+"""
+from __future__ import annotations
+
+import os
+from typing import Any
+
+from app.config import TrackerSection
+from tracker.baselines import NANO_MODEL_ENV
+from tracker.types import Tracker, TrackerError
+
+# what building a tracker raises when its weights, model files or libraries are missing or broken
+TRACKER_LOAD_ERRORS: tuple[type[Exception], ...] = (TrackerError, OSError, ImportError, ValueError, RuntimeError)
+NANO_MODEL_SETTINGS = f"tracker.nano_model_dir in the station file, --nano-model DIR or ${NANO_MODEL_ENV}"
+
+
+def nano_model_dir(configured: str | None = None) -> str | None:
+    """The NanoTrack model folder: the station's (or --nano-model's) setting, else $FOLLOWME_NANO_MODEL; None."""
+    return configured or os.environ.get(NANO_MODEL_ENV) or None
+
+
+def build_tracker(section: TrackerSection) -> Tracker:
+    """The tracker named by the section (raises with a clear message if weights or the model folder are missing)."""
+    if section.name == "oracle":
+        from app.eval_oracle import OracleTracker
+
+        return OracleTracker()
+    if section.name == "sgdvit":
+        from tracker.inference import SGDViTTracker
+
+        kwargs: dict[str, Any] = {"device": section.device, "precision": section.precision,
+                                  **section.postprocess}
+        if section.checkpoint:
+            kwargs["checkpoint"] = section.checkpoint
+        return SGDViTTracker(**kwargs)
+    from tracker.baselines import make_tracker
+
+    if section.name == "nano":
+        folder = nano_model_dir(section.nano_model_dir)
+        if folder is None:
+            raise TrackerError(f"no NanoTrack model folder: set {NANO_MODEL_SETTINGS}")
+        return make_tracker("nano", model_dir=folder)
+    return make_tracker(section.name)

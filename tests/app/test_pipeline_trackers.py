@@ -1,0 +1,51 @@
+"""The tracker a station names (app/pipeline/trackers.py): where the NanoTrack folder comes from (never an
+implicit ../shared), the oracle for the synthetic world, and what a failed load raises."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from app.config import TrackerSection
+from app.eval_oracle import OracleTracker
+from app.pipeline.trackers import TRACKER_LOAD_ERRORS, build_tracker, nano_model_dir
+from tracker.baselines import NANO_MODEL_ENV
+from tracker.types import TrackerError
+
+
+@pytest.mark.parametrize(
+    ("configured", "env", "expected"),
+    [
+        ("/station/nano", "/env/nano", "/station/nano"),  # the station (or --nano-model) first
+        (None, "/env/nano", "/env/nano"),
+        (None, None, None),  # nothing implicit, not even a ../shared beside the clone
+        ("", "", None),
+    ],
+)
+def test_the_nano_model_folder_comes_only_from_the_station_or_the_environment(monkeypatch, configured, env,
+                                                                              expected) -> None:
+    if env is None:
+        monkeypatch.delenv(NANO_MODEL_ENV, raising=False)
+    else:
+        monkeypatch.setenv(NANO_MODEL_ENV, env)
+    assert nano_model_dir(configured) == expected
+
+
+def test_nano_without_a_folder_names_every_way_to_give_one(monkeypatch) -> None:
+    monkeypatch.delenv(NANO_MODEL_ENV, raising=False)
+    with pytest.raises(TrackerError) as info:
+        build_tracker(TrackerSection(name="nano"))
+    text = str(info.value)
+    for setting in ("tracker.nano_model_dir", "--nano-model DIR", f"${NANO_MODEL_ENV}"):
+        assert setting in text
+    assert isinstance(info.value, TRACKER_LOAD_ERRORS)
+
+
+def test_nano_with_a_folder_missing_its_files_says_which(tmp_path: Path) -> None:
+    with pytest.raises(TRACKER_LOAD_ERRORS, match="model file missing"):
+        build_tracker(TrackerSection(name="nano", nano_model_dir=str(tmp_path)))
+
+
+def test_oracle_and_mil_build_without_files() -> None:
+    assert isinstance(build_tracker(TrackerSection(name="oracle")), OracleTracker)
+    assert build_tracker(TrackerSection(name="mil")).name == "mil"
