@@ -30,6 +30,7 @@ BENCHES: dict[str, tuple[str, str, str]] = {
     "control": ("flight.sim.control_bench", "bench_main", "closed-loop controller scenarios"),
     "link": ("flight.sim.bench", "link_main", "setpoint rate and jitter per backend"),
     "pipeline": ("app.bench", "main", "end-to-end latency and throughput of the pipeline"),
+    "gcs": ("app.gcs.bench", "main", "ground station: command round trip, tracking-status rate, MJPEG encode"),
 }
 
 

@@ -1,7 +1,7 @@
 """Ground-station figures on this machine: command round trip (TRACK_RECTANGLE -> COMMAND_ACK) over loopback UDP,
 the CAMERA_TRACKING_IMAGE_STATUS rate achieved, MJPEG encode time, and hostile-input throughput.
 
-Run: `python -m app.gcs.bench [--json]` (a stand-in pipeline; nothing is flown).
+Run: `followme bench gcs [--json]` (a stand-in pipeline; nothing is flown).
 """
 from __future__ import annotations
 
@@ -56,7 +56,8 @@ class _StandIn:
     def add_status_listener(self, callback: object) -> None: ...
 
 
-def run(rounds: int = 50, width_px: int = 640, height_px: int = 360) -> dict:
+def run(rounds: int = 50, width_px: int = 640, height_px: int = 360, status_s: float = 3.0,
+        mjpeg_frames: int = 30) -> dict:
     control = _StandIn(width_px, height_px)
     component = CameraComponent(control, MavlinkConfig(gcs_url="udpin:127.0.0.1:0"))
     transport = open_transport("udpin:127.0.0.1:0")
@@ -77,7 +78,7 @@ def run(rounds: int = 50, width_px: int = 640, height_px: int = 360) -> dict:
         out["track_rectangle_ack_ms_median"] = statistics.median(rtts)
         out["track_rectangle_ack_ms_p95"] = sorted(rtts)[int(0.95 * (len(rtts) - 1))]
         count, t0 = 0, time.monotonic()
-        while time.monotonic() - t0 < 3.0:
+        while time.monotonic() - t0 < status_s:
             count += sum(1 for x in client.poll(0.05) if x.get_type() == "CAMERA_TRACKING_IMAGE_STATUS")
         out["tracking_status_hz"] = count / (time.monotonic() - t0)
         rng = random.Random(1)
@@ -92,7 +93,7 @@ def run(rounds: int = 50, width_px: int = 640, height_px: int = 360) -> dict:
         component.stop()
     encoder = MjpegEncoder(control.latest_annotated_frame, quality=80)
     times = []
-    for _ in range(30):
+    for _ in range(mjpeg_frames):
         control.frame = control.frame.copy()
         encoder.encode_once()
         times.append(encoder.encode_ms)
@@ -103,11 +104,23 @@ def run(rounds: int = 50, width_px: int = 640, height_px: int = 360) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m app.gcs.bench", description=__doc__)
-    parser.add_argument("--json", action="store_true")
+    parser = argparse.ArgumentParser(prog="followme bench gcs", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--json", action="store_true", help="print the figures as JSON")
+    parser.add_argument("--rounds", type=int, default=50, help="TRACK_RECTANGLE round trips (default 50)")
+    parser.add_argument("--status-s", type=float, default=3.0,
+                        help="seconds of tracking-status stream to count (default 3)")
     args = parser.parse_args(argv)
+    if args.rounds < 1 or not args.status_s > 0:
+        parser.error("--rounds must be >= 1 and --status-s > 0")
     logging.basicConfig(level=logging.WARNING)
-    result = run()
+    gcs_log = logging.getLogger("app.gcs")
+    level = gcs_log.level
+    gcs_log.setLevel(logging.WARNING)  # not one INFO line per benchmarked selection
+    try:
+        result = run(rounds=args.rounds, status_s=args.status_s)
+    finally:
+        gcs_log.setLevel(level)
     if args.json:
         print(json.dumps(result, indent=2))
     else:
