@@ -111,7 +111,7 @@ class WebConfig(_Strict):
     port: int = Field(default=8080, ge=0, le=65535)  # 0 = any free port
     token_file: Path | None = None  # file with the access token (first line); required off 127.0.0.1
     public_video: bool = False  # the video (and snapshot) need no token; control and status still do
-    status_hz: float = Field(default=5.0, gt=0.0, le=30.0)  # how often the page polls the status
+    status_hz: float = Field(default=5.0, gt=0.0, le=30.0)  # most status pushes per second on /ws/status
 
     @field_validator("bind")
     @classmethod

@@ -63,10 +63,6 @@ class MjpegEncoder:
         if self._thread is not None:
             self._thread.join(timeout=2.0)
 
-    @property
-    def stopped(self) -> bool:
-        return self._stop.is_set()
-
     def _run(self) -> None:
         while not self._stop.is_set():
             started = time.monotonic()
