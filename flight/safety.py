@@ -169,7 +169,7 @@ def apply_safety(
             limited.append("position_unknown")
             forward, right = 0.0, 0.0
         else:
-            dist = math.hypot(north, east)
+            dist = vehicle.horizontal_distance_from_home_m
             if dist >= limits.geofence_radius_m:
                 un, ue = north / dist, east / dist
                 vn, ve = body_to_ned(forward, right, yaw)

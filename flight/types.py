@@ -167,12 +167,3 @@ class CameraModel:
         """Vertical angle of a normalized image row below the optical axis (down positive)."""
         y_px = (y_norm - 0.5) * self.height_px
         return math.degrees(math.atan2(y_px, self.fy_px))
-
-
-@dataclass(frozen=True)
-class StateSample:
-    """A timestamped yaw sample, for latency compensation."""
-
-    time_s: float
-    yaw_deg: float
-

@@ -79,8 +79,8 @@ class Commands:
             mav.MAV_CMD_NAV_LAND: self.cmd_land,
             mav.MAV_CMD_NAV_RETURN_TO_LAUNCH: self.cmd_rtl,
             mav.MAV_CMD_DO_SET_MODE: self.cmd_set_mode,
-            mav.MAV_CMD_SET_MESSAGE_INTERVAL: lambda lk, p: self.streams.cmd_set_interval(lk, p),
-            mav.MAV_CMD_GET_MESSAGE_INTERVAL: lambda lk, p: self.streams.cmd_get_interval(lk, p),
+            mav.MAV_CMD_SET_MESSAGE_INTERVAL: self.streams.cmd_set_interval,
+            mav.MAV_CMD_GET_MESSAGE_INTERVAL: self.streams.cmd_get_interval,
             mav.MAV_CMD_REQUEST_MESSAGE: lambda lk, p: self.cmd_request_message(lk, p, msg),
             mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: lambda lk, p: self.cmd_request_message(
                 lk, [mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION], msg

@@ -62,10 +62,6 @@ class NetworkFaults:
         with self._lock:
             return self._loss_frac
 
-    def link_down(self) -> bool:
-        with self._lock:
-            return self._down_locked()
-
     def _down_locked(self) -> bool:
         if self._drop_until_s is None:
             return False
