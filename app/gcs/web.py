@@ -28,7 +28,7 @@ from starlette.routing import Route, WebSocketRoute
 
 from app.gcs.config import GcsError, WebConfig, read_secret_file
 from app.gcs.mjpeg import MjpegEncoder, multipart_chunk
-from app.gcs.web_guard import LOOPBACK_BINDS, Access, AccessRules, Refusals, WebGuard
+from app.gcs.web_guard import LOOPBACK_BINDS, Access, AccessRules, Refusals, WebGuard, redact_server_logs
 from app.gcs.web_push import (
     IDLE_REPEAT_S,
     Latest,
@@ -142,6 +142,7 @@ class WebServer:
     def start(self) -> None:
         """Listen, then serve from the `gcs-web` thread; raises GcsError (nothing left running) on failure."""
         self._sock = self._listen()
+        redact_server_logs()
         config = uvicorn.Config(
             self._build_app(), log_config=None, log_level="warning", access_log=False, lifespan="off",
             http="h11", ws="websockets-sansio", ws_max_size=4096, ws_per_message_deflate=False,

@@ -110,6 +110,24 @@ def redact(text: str) -> str:
     return _TOKEN_IN_QUERY.sub("token=<redacted>", text)
 
 
+class RedactTokens(logging.Filter):
+    """On the server's own loggers (uvicorn logs a WebSocket's path with its query at INFO)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        text = record.getMessage()
+        if "token=" in text:
+            record.msg, record.args = redact(text), None
+        return True
+
+
+def redact_server_logs() -> None:
+    """Idempotent: the uvicorn loggers get one RedactTokens filter each."""
+    for name in ("uvicorn.error", "uvicorn.access"):
+        logger = logging.getLogger(name)
+        if not any(isinstance(f, RedactTokens) for f in logger.filters):
+            logger.addFilter(RedactTokens())
+
+
 def _canonical(name: bytes) -> bytes:
     """`Content-Type`, not `content-type`: names are case-insensitive, but the usual spelling spares clients
     (and scripts reading headers into a dict) a surprise."""

@@ -7,6 +7,7 @@ import base64
 import hashlib
 import http.client
 import json
+import logging
 import os
 import socket
 import threading
@@ -98,7 +99,7 @@ def test_status_socket_pushes_each_change(local) -> None:
     assert gcs.web.status_clients == 0, "a closed socket is forgotten"
 
 
-def test_status_socket_is_guarded_like_the_api(local, remote) -> None:
+def test_status_socket_is_guarded_like_the_api(local, remote, caplog) -> None:
     _, gcs = local
     assert _handshake(gcs) == 101
     assert _handshake(gcs, origin="http://evil.example") == 403  # cross-site WebSocket hijacking
@@ -106,8 +107,11 @@ def test_status_socket_is_guarded_like_the_api(local, remote) -> None:
     control, gcs_remote = remote
     assert _handshake(gcs_remote) == 401
     assert _handshake(gcs_remote, query="?token=wrong-token-123") == 401
-    with _socket(gcs_remote, query=f"?token={TOKEN}") as ws:
+    with caplog.at_level(logging.DEBUG, logger="uvicorn.error"), \
+            _socket(gcs_remote, query=f"?token={TOKEN}") as ws:
         _next_state(ws, "AWAITING_TARGET")
+    assert any("token=<redacted>" in r.getMessage() for r in caplog.records)
+    assert not any(TOKEN in r.getMessage() for r in caplog.records), "the token must never reach the log"
     assert gcs.web.refusals.count == 2 and gcs_remote.web.refusals.count == 2
     assert control.calls == []
 
