@@ -1,7 +1,8 @@
 """Ground-station configuration: the strict schema of config/*.yaml, loading, and `followme check-config`.
 
 Unknown keys, wrong types and out-of-range values are errors that name the key, the value and the allowed range.
-The controller section is validated by `flight.controller.FollowConfig.from_dict` (the controller owns it).
+The `link:` section is `flight.link_config.LinkConfig` plus where to connect; the controller section is validated
+by `flight.follow_config.FollowConfig.from_dict` (the controller owns it).
 """
 from __future__ import annotations
 
@@ -11,69 +12,39 @@ import math
 import re
 import sys
 from pathlib import Path
-from typing import Any, Literal
+from types import UnionType
+from typing import Annotated, Any, Literal, Union, get_args, get_origin
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from app.errors import StationConfigError
+from flight.link_config import Autopilot, Backend, LinkConfig
 from flight.types import CameraModel
 
 log = logging.getLogger(__name__)
 
 
-
-
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+    # strict: '5' is not 5.0 and 'yes' is not true (a YAML int for a float field is fine); frozen; no extras
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, strict=True, allow_inf_nan=False)
 
 
-class LinkSection(_Strict):
-    """How to reach the autopilot."""
+class LinkSection(LinkConfig):
+    """How to reach the autopilot, and the link's settings: every field but the three below is LinkConfig's own
+    (one definition, one set of limits and defaults), strict and frozen like it."""
+
+    # validated field by field inside the station file (each problem listed with its allowed range), not through
+    # LinkConfig's __init__, which folds them into one ConfigError
+    __init__ = BaseModel.__init__
 
     url: str = "udpin://0.0.0.0:14540"  # MAVSDK or pymavlink connection URL; "sim" = the built-in simulator
-    autopilot: Literal["px4", "ardupilot"] = "px4"
-    backend: Literal["mavsdk", "pymavlink"] | None = None  # None: mavsdk for PX4, pymavlink for ArduPilot
-    connect_timeout_s: float = Field(30.0, gt=0.0, le=600.0)  # wait for heartbeat + telemetry
-    setpoint_rate_hz: float = Field(20.0, ge=2.5, le=100.0)  # floor rate of the setpoint stream
-    send_on_new_command: bool = True  # send each new command at once (lower latency), not at the next tick
-    max_setpoint_rate_hz: float = Field(50.0, ge=2.5, le=200.0)  # cap on the stream with send_on_new_command
-    command_timeout_s: float = Field(0.5, ge=0.02, le=2.5)  # older commands are replaced by zero velocity
-    link_loss_s: float = Field(1.5, ge=0.1, le=30.0)  # no heartbeat for this long = link lost
-    ardupilot_hold_mode: Literal["BRAKE", "LOITER"] = "BRAKE"
-    max_forward_m_s: float = Field(5.0, ge=0.0, le=20.0)  # last-line clamp in the link
-    max_backward_m_s: float = Field(3.0, ge=0.0, le=20.0)
-    max_lateral_m_s: float = Field(3.0, ge=0.0, le=20.0)
-    max_vertical_m_s: float = Field(1.0, ge=0.0, le=5.0)
-    max_yawspeed_deg_s: float = Field(60.0, ge=0.0, le=360.0)
+    autopilot: Autopilot = "px4"
+    backend: Backend | None = None  # None: mavsdk for PX4, pymavlink for ArduPilot
 
-    @model_validator(mode="after")
-    def _rate_order(self) -> LinkSection:
-        if self.max_setpoint_rate_hz < self.setpoint_rate_hz:
-            raise ValueError(
-                f"max_setpoint_rate_hz={self.max_setpoint_rate_hz} is below setpoint_rate_hz="
-                f"{self.setpoint_rate_hz}; allowed: at least setpoint_rate_hz"
-            )
-        return self
-
-    def link_config(self) -> Any:
-        """The flight link's LinkConfig from this section."""
-        from flight.link import LinkConfig
-
-        return LinkConfig(
-            setpoint_rate_hz=self.setpoint_rate_hz,
-            send_on_new_command=self.send_on_new_command,
-            max_setpoint_rate_hz=self.max_setpoint_rate_hz,
-            command_timeout_s=self.command_timeout_s,
-            link_loss_s=self.link_loss_s,
-            max_forward_m_s=self.max_forward_m_s,
-            max_backward_m_s=self.max_backward_m_s,
-            max_lateral_m_s=self.max_lateral_m_s,
-            max_vertical_m_s=self.max_vertical_m_s,
-            max_yawspeed_deg_s=self.max_yawspeed_deg_s,
-            ardupilot_hold_mode=self.ardupilot_hold_mode,
-            connect_timeout_s=min(self.connect_timeout_s, 600.0),
-        )
+    def link_config(self) -> LinkConfig:
+        """The flight link's LinkConfig: this section without where to connect."""
+        return LinkConfig(**self.settings())
 
 
 class SourceSection(_Strict):
@@ -182,7 +153,7 @@ class ControlSection(_Strict):
     wake_on_frame: bool = True  # fixed_rate: also step at once when a new observation arrives (lower latency)
     video_stall_hover_s: float = Field(0.3, gt=0.0, le=10.0)  # no frame for this long: zero velocity
     video_stall_hold_s: float = Field(3.0, gt=0.0, le=120.0)  # no frame for this long: stop follow, hold
-    follow: dict[str, Any] = Field(default_factory=dict)  # flight.controller.FollowConfig.from_dict
+    follow: dict[str, Any] = Field(default_factory=dict)  # flight.follow_config.FollowConfig.from_dict
 
     @model_validator(mode="after")
     def _stall_order(self) -> ControlSection:
@@ -274,10 +245,7 @@ class StationConfig(_Strict):
         """The controller's FollowConfig built from `control.follow` (raises flight ConfigError)."""
         import dataclasses
 
-        try:
-            from flight.controller import FollowConfig
-        except ImportError:
-            from flight.follow_config import FollowConfig
+        from flight.follow_config import FollowConfig
 
         config = FollowConfig.from_dict(dict(self.control.follow))
         # The controller plans within the tighter of its own limits and the link's last-line clamp, so that it
@@ -310,22 +278,38 @@ class StationConfig(_Strict):
 
 
 # --- error formatting ---------------------------------------------------------------------------------------
-def _field_range(model: type[BaseModel], loc: tuple[Any, ...]) -> str:
-    """Describe the allowed values of the field at `loc` (bounds, choices, type)."""
+def _walk(model: type[BaseModel], loc: tuple[Any, ...]) -> tuple[Any, list[Any], int]:
+    """(annotation, constraints, loc parts that name it) of the value at `loc`: models are walked by field name,
+    list indices and a mapping field's key are part of the name; the parts after a plain field (pydantic's tags of
+    the union member that was tried) are not."""
     current: Any = model
-    info = None
-    for part in loc:
+    annotation: Any = None
+    metadata: list[Any] = []
+    used = 0
+    for i, part in enumerate(loc):
         if isinstance(current, type) and issubclass(current, BaseModel) and part in current.model_fields:
             info = current.model_fields[part]
-            current = _unwrap_model(info.annotation)
+            annotation, metadata, used = info.annotation, list(info.metadata), i + 1
+            current = _unwrap_model(annotation)
+        elif isinstance(part, int) and current is not None:
+            used = i + 1
+        elif used == i and get_origin(annotation) in (dict, tuple, list):  # a mapping's key or a list index:
+            item = get_args(annotation)[-1 if get_origin(annotation) is dict else 0]  # the item's type, limits
+            annotation, *metadata = get_args(item) if get_origin(item) is Annotated else (item,)
+            used = i + 1
+            break
         else:
-            if isinstance(part, int):
-                continue
-            return ""
-    if info is None or _unwrap_model(info.annotation) is not None:
+            break
+    return (None if current is not None else annotation), metadata, used
+
+
+def _field_range(model: type[BaseModel], loc: tuple[Any, ...]) -> str:
+    """Describe the allowed values of the field at `loc` (bounds, choices, type)."""
+    annotation, metadata, _ = _walk(model, loc)
+    if annotation is None:
         return ""
     bounds = {}
-    for meta in info.metadata:
+    for meta in [m for item in metadata for m in getattr(item, "metadata", [item])]:  # Field(...) in Annotated
         for key in ("gt", "ge", "lt", "le", "min_length", "max_length"):
             value = getattr(meta, key, None)
             if value is not None:
@@ -337,10 +321,27 @@ def _field_range(model: type[BaseModel], loc: tuple[Any, ...]) -> str:
         lo_s = "" if lo is None else ("> " if "gt" in bounds else ">= ") + str(lo)
         hi_s = "" if hi is None else ("< " if "lt" in bounds else "<= ") + str(hi)
         parts.append(" and ".join(s for s in (lo_s, hi_s) if s))
-    annotation = str(info.annotation).replace("typing.", "")
-    if "Literal" in annotation or not parts:
-        parts.append(annotation)
+    shown = _type_name(annotation)
+    if "one of" in shown or "true or false" in shown or not parts:
+        parts.append(shown)
     return "; ".join(p for p in parts if p)
+
+
+def _type_name(annotation: Any) -> str:
+    """`float | None` -> 'float or null', Literal -> 'one of [...]', bool -> 'true or false'."""
+    if get_origin(annotation) is Annotated:
+        return _type_name(get_args(annotation)[0])
+    if annotation is bool:
+        return "true or false"
+    if annotation is type(None):
+        return "null"
+    if get_origin(annotation) is Literal:
+        return f"one of {list(get_args(annotation))}"
+    if get_origin(annotation) in (tuple, list):
+        return f"a list of {_type_name(get_args(annotation)[0])}"
+    if get_origin(annotation) in (Union, UnionType):
+        return " or ".join(_type_name(arg) for arg in get_args(annotation))
+    return getattr(annotation, "__name__", None) or str(annotation).replace("typing.", "")
 
 
 def _unwrap_model(annotation: Any) -> Any:
@@ -353,23 +354,30 @@ def _unwrap_model(annotation: Any) -> Any:
     return None
 
 
-def _format_validation(exc: ValidationError) -> list[str]:
-    problems = []
+def describe_problems(exc: ValidationError, model: type[BaseModel], prefix: tuple[str, ...] = ()) -> list[str]:
+    """One line per problem of `exc` (raised validating `model`, found under `prefix` in the station file): the key,
+    the value and what is allowed (bounds, choices, type), or the unknown key and the keys allowed there."""
+    problems: dict[str, str] = {}
     for err in exc.errors():
         loc = tuple(err.get("loc", ()))
-        key = ".".join(str(p) for p in loc) or "(top level)"
         value = err.get("input")
         value_s = "missing" if err.get("type") == "missing" else repr(value)
         if isinstance(value, dict) and err.get("type") != "extra_forbidden":
             value_s = "{...}"
         if err.get("type") == "extra_forbidden":
-            allowed = _allowed_keys(StationConfig, loc[:-1])
-            problems.append(f"{key}: unknown key (value {value_s}); allowed keys here: {', '.join(allowed)}")
+            key = ".".join(str(p) for p in (*prefix, *loc))
+            allowed = _allowed_keys(model, loc[:-1])
+            problems[key] = f"{key}: unknown key (value {value_s}); allowed keys here: {', '.join(allowed)}"
             continue
-        allowed = _field_range(StationConfig, loc)
+        _, _, used = _walk(model, loc)
+        key = ".".join(str(p) for p in (*prefix, *loc[:max(used, 1)])) or "(top level)"
+        allowed = _field_range(model, loc)
         msg = err.get("msg", "invalid")
-        problems.append(f"{key} = {value_s}: {msg}" + (f" (allowed: {allowed})" if allowed else ""))
-    return problems
+        if key in problems:  # another member of a union refused it too: one line says what each wanted
+            problems[key] = problems[key].replace(" (allowed:", f" / {msg} (allowed:", 1)
+            continue
+        problems[key] = f"{key} = {value_s}: {msg}" + (f" (allowed: {allowed})" if allowed else "")
+    return list(problems.values())
 
 
 def _allowed_keys(model: type[BaseModel], loc: tuple[Any, ...]) -> list[str]:
@@ -395,7 +403,7 @@ def validate_dict(data: Any, source: str = "<config>", check_sections: bool = Tr
     try:
         config = StationConfig.model_validate(data)
     except ValidationError as exc:
-        raise StationConfigError(source, _format_validation(exc)) from None
+        raise StationConfigError(source, describe_problems(exc, StationConfig)) from None
     if check_sections:
         problems = []
         try:
@@ -408,9 +416,9 @@ def validate_dict(data: Any, source: str = "<config>", check_sections: bool = Tr
             try:
                 config.gcs_config()
             except ValidationError as exc:
-                for err in exc.errors():
-                    key = "gcs." + ".".join(str(p) for p in err.get("loc", ()))
-                    problems.append(f"{key} = {err.get('input')!r}: {err.get('msg')}")
+                from app.gcs.config import GcsConfig
+
+                problems.extend(describe_problems(exc, GcsConfig, ("gcs",)))
             except (ValueError, TypeError) as exc:
                 problems.append(f"gcs: {exc}")
         if problems:

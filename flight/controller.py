@@ -4,11 +4,7 @@ Pure (no clocks, sockets, threads): time is the `now_s` argument, state is an im
 
 Public API (kept stable for app/pipeline.py)::
 
-    FollowConfig                      frozen, validated on construction; FollowConfig.from_dict(d) (strict) / .to_dict()
-      .distance_mode                  "box_height" | "ground_range" | "yaw_only"
-      .follow_distance_m, .target_height_ratio (None = lock-on), .altitude_m (None = lock-on)
-      .score_threshold, .reacquire_frames, .max_obs_age_s, dead bands, .latency_compensation
-      .gains (FollowGains: yaw/distance/altitude PidGains), .limits (SafetyLimits), .lost (LostTargetConfig)
+    FollowConfig                      its configuration: flight.follow_config (frozen, strict from_dict / to_dict)
     ControllerState                   frozen snapshot; initial_state(config) -> ControllerState (phase IDLE)
     engage(state, obs, vehicle, now_s, config) -> ControllerState
         lock-on: reference box height and altitude, PIDs reset, phase FOLLOWING; raises EngageRefused
@@ -35,11 +31,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
-from flight.follow_config import DISTANCE_MODES, LOST_ACTIONS, FollowConfig, FollowGains, LostTargetConfig
+from flight.follow_config import FollowConfig, FollowGains, LostTargetConfig
 from flight.frames import camera_to_body
 from flight.history import wrap_deg
-from flight.pid import PidGains, PidState, pid_step
-from flight.safety import SafetyLimits, apply_safety
+from flight.pid import PidState, pid_step
+from flight.safety import apply_safety
 from flight.types import ZERO_CMD, CameraModel, FlightError, Observation, VehicleState, VelocityBodyCmd
 
 IDLE = "IDLE"
@@ -586,26 +582,6 @@ def step(
 
 
 __all__ = [
-    "COASTING",
-    "DECAYING",
-    "DISTANCE_MODES",
-    "FOLLOWING",
-    "IDLE",
-    "LOST_ACTION",
-    "LOST_ACTIONS",
-    "LOST_HOVER",
-    "PHASES",
-    "REACQUIRING",
-    "ControlStatus",
-    "ControllerState",
-    "EngageRefused",
-    "FollowConfig",
-    "FollowGains",
-    "LostTargetConfig",
-    "PidGains",
-    "SafetyLimits",
-    "disengage",
-    "engage",
-    "initial_state",
-    "step",
+    "COASTING", "DECAYING", "FOLLOWING", "IDLE", "LOST_ACTION", "LOST_HOVER", "PHASES", "REACQUIRING", "ControlStatus",
+    "ControllerState", "EngageRefused", "disengage", "engage", "initial_state", "step",
 ]

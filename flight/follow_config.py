@@ -5,12 +5,12 @@ Every error is a `flight.types.ConfigError` naming the dotted key, the value and
 from __future__ import annotations
 
 import dataclasses
-import math
 import typing
 from dataclasses import dataclass, field
 from typing import Any
 
-from flight.pid import PidGains, check_range
+from flight.checks import check_choice, check_range
+from flight.pid import PidGains
 from flight.safety import SafetyLimits
 from flight.types import ConfigError
 
@@ -84,8 +84,7 @@ class LostTargetConfig:
         check_range(f"{prefix}.coast_s", self.coast_s, 0.0, 60.0)
         check_range(f"{prefix}.lost_hover_s", self.lost_hover_s, self.coast_s, 600.0)
         check_range(f"{prefix}.lost_action_s", self.lost_action_s, self.lost_hover_s, 3600.0)
-        if self.action not in LOST_ACTIONS:
-            raise ConfigError(f"{prefix}.action={self.action!r} is not allowed; allowed {', '.join(LOST_ACTIONS)}")
+        check_choice(f"{prefix}.action", self.action, LOST_ACTIONS)
 
 
 @dataclass(frozen=True)
@@ -109,23 +108,19 @@ class FollowConfig:
     lost: LostTargetConfig = field(default_factory=LostTargetConfig)  # lost-target timings and action
 
     def __post_init__(self) -> None:
-        if self.distance_mode not in DISTANCE_MODES:
-            raise ConfigError(
-                f"distance_mode={self.distance_mode!r} is not allowed; allowed {', '.join(DISTANCE_MODES)}"
-            )
+        check_choice("distance_mode", self.distance_mode, DISTANCE_MODES)
         check_range("follow_distance_m", self.follow_distance_m, 1.0, 500.0)
         if self.target_height_ratio is not None:
             check_range("target_height_ratio", self.target_height_ratio, 0.005, 1.0)
         check_range("score_threshold", self.score_threshold, 0.0, 1.0)
-        if isinstance(self.reacquire_frames, bool) or not isinstance(self.reacquire_frames, int):
-            raise ConfigError(f"reacquire_frames={self.reacquire_frames!r} is not an integer; allowed 1..100")
-        check_range("reacquire_frames", self.reacquire_frames, 1, 100)
+        check_range("reacquire_frames", self.reacquire_frames, 1, 100, integer=True)
         check_range("max_obs_age_s", self.max_obs_age_s, 0.01, 10.0)
         check_range("bearing_dead_band_deg", self.bearing_dead_band_deg, 0.0, 20.0)
         check_range("range_dead_band_frac", self.range_dead_band_frac, 0.0, 0.5)
         check_range("min_depression_deg", self.min_depression_deg, 0.1, 45.0)
-        if not isinstance(self.latency_compensation, bool):
-            raise ConfigError(f"latency_compensation={self.latency_compensation!r} is not allowed; allowed true, false")
+        if not isinstance(self.latency_compensation, bool):  # not check_choice: 1 == True would pass it
+            raise ConfigError(f"latency_compensation={self.latency_compensation!r} is not allowed; allowed one of "
+                              "[True, False]")
         check_range("max_dt_s", self.max_dt_s, 0.01, 5.0)
         for name, cls in (("gains", FollowGains), ("limits", SafetyLimits), ("lost", LostTargetConfig)):
             value = getattr(self, name)
@@ -175,20 +170,8 @@ def _from_dict(cls: type, data: Any, prefix: str) -> Any:
                 raise ConfigError(f"{key}=None is not allowed; allowed a value of type {'/'.join(t.__name__ for t in types)}")
             kwargs[name] = None
             continue
-        if bool in types:
-            if not isinstance(value, bool):
-                raise ConfigError(f"{key}={value!r} is not allowed; allowed true, false")
-        elif int in types and float not in types:
-            if isinstance(value, bool) or not isinstance(value, int):
-                raise ConfigError(f"{key}={value!r} is not an integer; allowed an integer")
-        elif float in types:
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ConfigError(f"{key}={value!r} is not a number; allowed a finite number")
-            value = float(value)
-            if not math.isfinite(value):
-                raise ConfigError(f"{key}={value!r} is not a finite number; allowed a finite number")
-        elif str in types and not isinstance(value, str):
-            raise ConfigError(f"{key}={value!r} is not a string; allowed a string")
+        if float in types and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)  # a YAML int for a float field; types and ranges are checked on construction
         kwargs[name] = value
     try:
         return cls(**kwargs)

@@ -11,7 +11,6 @@ from collections.abc import Mapping
 from types import MappingProxyType
 from typing import Annotated, Any, Literal, get_args, get_origin
 
-from annotated_types import Interval
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from flight.checks import check_choice, check_range
@@ -67,7 +66,7 @@ class LinkConfig(BaseModel):
     max_yawspeed_deg_s: float = Field(60.0, ge=0.0, le=360.0)  # clamp on |yaw rate|
     ardupilot_hold_mode: Literal["BRAKE", "LOITER"] = "BRAKE"  # the mode stop_follow switches ArduPilot to
     # MAVLink message name -> Hz asked of ArduPilot
-    request_rates_hz: dict[str, Annotated[float, Interval(ge=0.0, le=200.0)]] = Field(
+    request_rates_hz: dict[str, Annotated[float, Field(ge=0.0, le=200.0)]] = Field(
         default_factory=lambda: dict(DEFAULT_REQUEST_RATES_HZ))
     # HEARTBEAT rate asked of the autopilot (both): a mode change shows within one period (0 = keep its 1 Hz)
     heartbeat_rate_hz: float = Field(10.0, ge=0.0, le=50.0)
@@ -137,6 +136,7 @@ def _describe(err: Any, model: type[BaseModel], prefix: str) -> str:
         annotation, metadata = info.annotation, list(info.metadata)
         if len(loc) == 2 and get_origin(annotation) is dict:  # a value of a mapping field (request_rates_hz)
             annotation, *metadata = get_args(get_args(annotation)[1])
+        metadata = [m for meta in metadata for m in getattr(meta, "metadata", [meta])]  # Field(...) in Annotated
         bounds = {name: getattr(meta, name) for meta in metadata for name in ("ge", "le")
                   if getattr(meta, name, None) is not None}
         if annotation is bool:  # not check_choice: 1 == True would pass it

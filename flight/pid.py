@@ -14,16 +14,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from flight.types import ConfigError
-
-
-def check_range(key: str, value: object, lo: float, hi: float) -> float:
-    """Return `value` as float if it is a finite number in [lo, hi]; else raise ConfigError naming all three."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ConfigError(f"{key}={value!r} is not a finite number; allowed {lo}..{hi}")
-    if not lo <= value <= hi:
-        raise ConfigError(f"{key}={value!r} is out of range; allowed {lo}..{hi}")
-    return float(value)
+from flight.checks import check_range
 
 
 @dataclass(frozen=True)
@@ -116,4 +107,4 @@ def pid_step(
     return new_state, output, PidTerms(p, integral, d)
 
 
-__all__ = ["PidGains", "PidState", "PidTerms", "check_range", "pid_step"]
+__all__ = ["PidGains", "PidState", "PidTerms", "pid_step"]

@@ -8,10 +8,11 @@ from __future__ import annotations
 import ipaddress
 import math
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from app.config import describe_problems
 from app.errors import GcsError
 from flight.types import ConfigError
 
@@ -20,19 +21,19 @@ class GcsConfigError(ConfigError):
     """A ground-station setting is unknown, of the wrong type, out of range, or inconsistent."""
 
 
-
-
 LOOPBACK_ONLY_BIND = ("127.0.0.1", "localhost", "::1")
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+    # strict like the rest of the station file: '5' is not 5 and 'yes' is not true; paths and id lists are read
+    # from YAML strings and lists (strict=False on those fields only)
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, strict=True, allow_inf_nan=False)
 
 
 class SigningConfig(_Strict):
     """MAVLink 2 message signing of the camera component's links."""
 
-    key_file: Path | None = None  # file holding the 32-byte secret (raw, 64 hex chars, or a passphrase line)
+    key_file: Path | None = Field(None, strict=False)  # file holding the 32-byte secret (raw, 64 hex chars, or a passphrase line)
     require_signed_commands: bool = True  # with a key: unsigned / badly signed commands are dropped and logged
     link_id: int = Field(default=0, ge=0, le=255)  # MAVLink signing link id of our outgoing packets
     sign_vehicle_link: bool = False  # also sign what the application sends on its pymavlink vehicle connection
@@ -52,7 +53,8 @@ class MavlinkConfig(_Strict):
     on_vehicle_link: bool = False  # also serve the component on the vehicle link the application passes in
     system_id: int = Field(default=1, ge=1, le=255)  # normally the vehicle's system id (QGC groups cameras by it)
     component_id: int = Field(default=100, ge=1, le=255)  # MAV_COMP_ID_CAMERA
-    allowed_gcs_system_ids: tuple[int, ...] = (255,)  # commands from any other system id are ignored and logged
+    # commands from any other system id are ignored and logged
+    allowed_gcs_system_ids: tuple[Annotated[int, Field(ge=1, le=255)], ...] = Field((255,), strict=False)
     tracking_status_hz: float = Field(default=20.0, ge=0.0, le=50.0)  # CAMERA_TRACKING_IMAGE_STATUS rate, 0 = off
     max_tracking_status_hz: float = Field(default=50.0, gt=0.0, le=200.0)  # fastest SET_MESSAGE_INTERVAL accepted
     heartbeat_hz: float = Field(default=1.0, gt=0.0, le=10.0)
@@ -64,12 +66,9 @@ class MavlinkConfig(_Strict):
 
     @field_validator("allowed_gcs_system_ids")
     @classmethod
-    def _ids_in_range(cls, value: tuple[int, ...]) -> tuple[int, ...]:
+    def _some_ids(cls, value: tuple[int, ...]) -> tuple[int, ...]:
         if not value:
             raise ValueError("needs at least one system id (1..255)")
-        for item in value:
-            if not 1 <= item <= 255:
-                raise ValueError(f"system id {item} out of range; allowed 1..255")
         return value
 
     @field_validator("gcs_url")
@@ -109,7 +108,7 @@ class WebConfig(_Strict):
     enabled: bool = True
     bind: str = "127.0.0.1"  # any other address needs token_file
     port: int = Field(default=8080, ge=0, le=65535)  # 0 = any free port
-    token_file: Path | None = None  # file with the access token (first line); required off 127.0.0.1
+    token_file: Path | None = Field(None, strict=False)  # file with the access token (first line); required off 127.0.0.1
     public_video: bool = False  # the video (and snapshot) need no token; control and status still do
     status_hz: float = Field(default=5.0, gt=0.0, le=30.0)  # most status pushes per second on /ws/status
 
@@ -149,23 +148,8 @@ class GcsConfig(_Strict):
         try:
             return cls.model_validate(data or {})
         except ValidationError as exc:
-            raise GcsConfigError(describe_validation_error(exc, prefix="gcs")) from exc
-
-
-def describe_validation_error(exc: ValidationError, prefix: str) -> str:
-    """One line per problem: `gcs.web.port=70000: Input should be less than or equal to 65535`."""
-    lines = []
-    for err in exc.errors():
-        key = ".".join([prefix, *(str(p) for p in err["loc"])])
-        value = err.get("input")
-        if err["type"] == "extra_forbidden":
-            lines.append(f"{key}: unknown key")
-        elif err["type"] == "missing":
-            lines.append(f"{key}: missing")
-        else:
-            shown = value if not isinstance(value, dict) else "{...}"
-            lines.append(f"{key}={shown!r}: {err['msg']}")
-    return "; ".join(lines)
+            # the station file's one message format: key, value, what is allowed there
+            raise GcsConfigError("; ".join(describe_problems(exc, cls, ("gcs",)))) from exc
 
 
 def read_secret_file(path: Path, what: str) -> bytes:

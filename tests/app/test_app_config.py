@@ -28,8 +28,25 @@ def test_station_file_validates(path: Path) -> None:
 @pytest.mark.parametrize(
     ("data", "fragments"),
     [
-        ({"link": {"setpoint_rate_hz": 500}}, ["link.setpoint_rate_hz", "500", "<= 100"]),
-        ({"link": {"autopilot": "inav"}}, ["link.autopilot", "'inav'", "px4", "ardupilot"]),
+        ({"link": {"setpoint_rate_hz": 500}}, ["link.setpoint_rate_hz", "500", "<= 200.0"]),
+        # strict: no string for a number, no 'yes' for true (every section, the link's and the gcs section too)
+        ({"link": {"max_forward_m_s": "5"}}, ["link.max_forward_m_s = '5'", "valid number", ">= 0.0 and <= 30.0"]),
+        ({"link": {"send_on_new_command": "yes"}}, ["link.send_on_new_command = 'yes'", "true or false"]),
+        ({"source": {"fps": "30"}}, ["source.fps = '30'", "> 0.0 and <= 240.0"]),
+        ({"source": {"loop": "yes"}}, ["source.loop = 'yes'", "true or false"]),
+        ({"camera": {"width_px": 640.5}}, ["camera.width_px = 640.5", "valid integer", ">= 16 and <= 8192"]),
+        ({"target": {"auto_follow": 1}}, ["target.auto_follow = 1", "true or false"]),
+        ({"recording": {"video": "no"}}, ["recording.video = 'no'", "true or false"]),
+        ({"mission": {"takeoff_alt_m": "10"}}, ["mission.takeoff_alt_m = '10'", ">= 1.0 and <= 120.0"]),
+        ({"sim": {"speedup": "2"}}, ["sim.speedup = '2'", "float or one of ['auto']"]),
+        ({"world": {"seed": "7"}}, ["world.seed = '7'", "valid integer"]),
+        ({"control": {"rate_hz": "20"}}, ["control.rate_hz = '20'", ">= 2.0 and <= 200.0"]),
+        ({"gcs": {"web": {"port": "8080"}}}, ["gcs.web.port = '8080'", ">= 0 and <= 65535"]),
+        ({"gcs": {"web": {"public_video": "yes"}}}, ["gcs.web.public_video = 'yes'", "true or false"]),
+        ({"link": {"request_rates_hz": {"ATTITUDE": 500}}}, ["link.request_rates_hz.ATTITUDE = 500", "<= 200.0"]),
+        ({"link": {"link_loss_s": 61}}, ["link.link_loss_s = 61", "<= 60.0"]),
+        ({"link": {"max_forward_m_s": 31}}, ["link.max_forward_m_s = 31", "<= 30.0"]),
+        ({"link": {"autopilot": "inav"}}, ["link.autopilot", "'inav'", "one of ['px4', 'ardupilot']"]),
         ({"link": {"bogus": 1}}, ["link.bogus", "unknown key", "setpoint_rate_hz"]),
         ({"camera": {"hfov_deg": "wide"}}, ["camera.hfov_deg", "'wide'"]),
         ({"tracker": {"precision": "int8"}}, ["tracker.precision", "bf16", "fp32"]),
@@ -38,7 +55,7 @@ def test_station_file_validates(path: Path) -> None:
         ({"control": {"video_stall_hover_s": 2, "video_stall_hold_s": 1}}, ["video_stall_hold_s"]),
         ({"link": {"setpoint_rate_hz": 40, "max_setpoint_rate_hz": 30}}, ["max_setpoint_rate_hz", "30", "at least"]),
         ({"link": {"send_on_new_command": "often"}}, ["link.send_on_new_command", "'often'"]),
-        ({"tracker": {"postprocess": {"window_influence": 1.5}}}, ["tracker.postprocess", "window_influence", "[0.0, 1.0]"]),
+        ({"tracker": {"postprocess": {"window_influence": 1.5}}}, ["tracker.postprocess", "window_influence=1.5 is out of range; allowed a number in 0.0..1.0"]),
         ({"tracker": {"postprocess": {"windw": 0.5}}}, ["tracker.postprocess", "windw", "window_influence"]),
         ({"typo_section": {}}, ["typo_section", "unknown key", "link"]),
     ],
@@ -49,6 +66,40 @@ def test_bad_values_name_key_value_and_range(data: dict, fragments: list[str]) -
     text = str(info.value)
     for fragment in fragments:
         assert fragment in text, (fragment, text)
+
+
+def test_yaml_ints_are_fine_for_float_fields() -> None:
+    config = validate_dict({"link": {"max_forward_m_s": 4, "link_loss_s": 1}, "source": {"fps": 10}})
+    assert config.link.max_forward_m_s == 4.0 and isinstance(config.link.link_loss_s, float)
+    assert isinstance(config.source.fps, float)
+
+
+def test_the_link_section_is_the_link_config() -> None:
+    # one definition: every link setting of the station file is LinkConfig's own field, with its limits and
+    # default; the section adds only where to connect
+    from app.config import LinkSection, StationConfig
+    from flight.link_config import LinkConfig
+
+    assert StationConfig.model_fields["link"].annotation is LinkSection and issubclass(LinkSection, LinkConfig)
+    assert set(LinkSection.model_fields) - set(LinkConfig.model_fields) == {"url", "autopilot", "backend"}
+    for name, info in LinkConfig.model_fields.items():
+        section = LinkSection.model_fields[name]
+        assert (section.annotation, section.metadata, section.default) == (info.annotation, info.metadata,
+                                                                           info.default), name
+    station = validate_dict({"link": {"max_forward_m_s": 4.5, "connect_timeout_s": 12}})
+    assert station.link.link_config() == LinkConfig(max_forward_m_s=4.5, connect_timeout_s=12.0)
+    assert type(station.link.link_config()) is LinkConfig
+    assert validate_dict({}).link.link_config() == LinkConfig()  # the same defaults
+
+
+def test_link_section_refuses_what_link_config_refuses() -> None:
+    from pydantic import ValidationError
+
+    from app.config import LinkSection
+
+    with pytest.raises(ValidationError) as info:
+        LinkSection(max_forward_m_s="5", send_on_new_command="yes")  # accepted before issue 15
+    assert {err["loc"] for err in info.value.errors()} == {("max_forward_m_s",), ("send_on_new_command",)}
 
 
 def test_check_config_cli_exit_codes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

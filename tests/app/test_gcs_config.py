@@ -23,15 +23,17 @@ def test_defaults_are_loopback_and_qgc_ports() -> None:
     ("data", "needle"),
     [
         ({"web": {"bogus": 1}}, "gcs.web.bogus: unknown key"),
-        ({"web": {"port": 70000}}, "gcs.web.port=70000"),
-        ({"mavlink": {"tracking_status_hz": 500}}, "gcs.mavlink.tracking_status_hz=500"),
-        ({"mavlink": {"allowed_gcs_system_ids": [0]}}, "allowed 1..255"),
+        ({"web": {"port": 70000}}, "gcs.web.port = 70000"),
+        ({"mavlink": {"tracking_status_hz": 500}}, "gcs.mavlink.tracking_status_hz = 500"),
+        ({"mavlink": {"allowed_gcs_system_ids": [0]}}, "allowed_gcs_system_ids.0 = 0: Input should be greater than or equal to 1 (allowed: >= 1 and <= 255)"),
         ({"mavlink": {"gcs_url": "serial:/dev/ttyUSB0"}}, "udpin:HOST:PORT"),
         ({"mavlink": {"gcs_url": "udpout:127.0.0.1:0"}}, "port 0 out of range"),
         ({"web": {"bind": "not-an-ip"}}, "gcs.web.bind"),
         ({"web": {"bind": "0.0.0.0"}}, "needs web.token_file"),
         ({"web": {"bind": "127.0.0.2"}}, "needs web.token_file"),
         ({"mavlink": {"signing": {"key": "abc"}}}, "gcs.mavlink.signing.key: unknown key"),
+        ({"web": {"status_hz": "5"}}, "gcs.web.status_hz = '5': Input should be a valid number (allowed: > 0.0 and <= 30.0)"),
+        ({"web": {"public_video": "yes"}}, "gcs.web.public_video = 'yes': Input should be a valid boolean (allowed: true or false)"),
     ],
 )
 def test_bad_values_name_the_key(data, needle) -> None:

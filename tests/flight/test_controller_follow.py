@@ -11,7 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from flight import controller as ctl
-from flight.controller import FollowConfig, engage, initial_state, step
+from flight.controller import engage, initial_state, step
+from flight.follow_config import FollowConfig
 from flight.safety import within_limits
 from flight.types import CameraModel, ConfigError, Observation, VehicleState, VelocityBodyCmd
 
@@ -342,11 +343,11 @@ def test_config_round_trip() -> None:
         ({"reacquire_frames": 2.5}, ["reacquire_frames=2.5", "integer"]),
         ({"reacquire_frames": 0}, ["reacquire_frames=0", "1..100"]),
         ({"lost": {"coast_s": 3.0, "lost_hover_s": 2.0}}, ["lost.lost_hover_s=2.0", "3.0..600.0"]),
-        ({"lost": {"action": "explode"}}, ["lost.action='explode'", "hold, rtl, land"]),
+        ({"lost": {"action": "explode"}}, ["lost.action='explode'", "['hold', 'rtl', 'land']"]),
         ({"limits": {"max_yaw_rate_deg_s": 1000}}, ["limits.max_yaw_rate_deg_s=1000", "0.0..360.0"]),
         ({"gains": {"distance": {"kp": -1}}}, ["gains.distance.kp=-1.0", "0.0..1000.0"]),
         ({"altitude_m": 100.0}, ["altitude_m=100.0", "2.0..40.0"]),
-        ({"latency_compensation": "yes"}, ["latency_compensation='yes'", "true, false"]),
+        ({"latency_compensation": "yes"}, ["latency_compensation='yes'", "[True, False]"]),
         ({"limits": None}, ["limits=None"]),
         ({"follow_distance_m": math.nan}, ["follow_distance_m=nan"]),
     ],
