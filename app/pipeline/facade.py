@@ -24,21 +24,20 @@ from app.ingest import Frame, FrameSource
 from app.operator import OperatorStatus
 from app.pipeline.bookkeeping import FrameRate, FreshFramePicker, LatencyBook
 from app.pipeline.control import ControlLoop
-from app.pipeline.link_events import FOLLOW_STATES, LinkEventMonitor, hold_quietly
+from app.pipeline.engagement import Engagement
+from app.pipeline.link_events import FOLLOW_STATES, LinkEventMonitor
 from app.pipeline.ports import MissionClock, PipelineLink
 from app.pipeline.records import RunRecords, frame_record, setpoint_rate_hz
 from app.pipeline.tracking import BoxPx, TrackingLoop, checked_selection
 from app.state import AppState, StateMachine, Transition
 from app.stopping import StopSignal, deferred_signals, stop_under_way
 from flight.follow_config import FollowConfig
-from flight.types import ZERO_CMD, FlightLinkError
+from flight.types import FlightLinkError
 from tracker.types import Tracker, TrackResult
 
 log = logging.getLogger(__name__)
 
 S = AppState
-# states a stop (safe stop, abort, end of run) leaves for HOLDING
-_ACTIVE_STATES = (S.FOLLOWING, S.LOST, S.TRACKING, S.AWAITING_TARGET, S.CONNECTED)
 
 
 class Pipeline:
@@ -73,7 +72,6 @@ class Pipeline:
         self.mission_clock = MissionClock(self.time_scale)
         self.sm = StateMachine(self.clock)
         self._lock = threading.RLock()  # control state, operator calls
-        self._op_lock = threading.Lock()  # start_follow serialisation
         self._stop = threading.Event()
         self._new_obs = threading.Event()
         self._listeners: list[Callable[[OperatorStatus], None]] = []
@@ -81,8 +79,6 @@ class Pipeline:
         self._control_thread: threading.Thread | None = None
         self.end_reason = ""  # why the run ended (source ended, mission time, operator quit, signal, error)
         self.frames_processed = 0
-        self.follow_started_wall_s: float | None = None
-        self.follow_started_mission_s: float | None = None
         self.summary: dict = {}
         self.records = RunRecords(self.out_dir, config, self.follow_config)
         self.flog = self.records.flog
@@ -96,6 +92,9 @@ class Pipeline:
             control=config.control, follow_config=self.follow_config, camera=self.camera, link=link,
             clock=self.mission_clock, sm=self.sm, lock=self._lock, tracking=self.tracking, monitor=self.monitor,
             book=self.book, flog=self.flog, leave=self._leave, source_idle_s=self._source_idle_s)
+        self.engagement = Engagement(link=link, sm=self.sm, lock=self._lock, tracking=self.tracking,
+                                     control=self.control, monitor=self.monitor, flog=self.flog,
+                                     clock=self.mission_clock)
         self.sm.add_listener(self._on_transition)
 
     # --- wiring ---------------------------------------------------------------------------------------------
@@ -106,6 +105,15 @@ class Pipeline:
     @tracker.setter
     def tracker(self, tracker: Tracker) -> None:
         self.tracking.tracker = tracker
+
+    @property
+    def follow_started_mission_s(self) -> float | None:
+        """When follow first started (mission s), None before."""
+        return self.engagement.follow_started_mission_s
+
+    @property
+    def follow_started_wall_s(self) -> float | None:
+        return self.engagement.follow_started_wall_s
 
     @property
     def frames_skipped_stale(self) -> int:
@@ -148,42 +156,7 @@ class Pipeline:
         self.tracking.request(values)  # applied by the tracking thread on the newest frame
 
     def start_follow(self, reason: str = "operator start") -> None:
-        with self._op_lock:  # one engage / stop at a time; the control lock is not held while the link engages
-            with self._lock:
-                state = self.sm.state
-                if state in FOLLOW_STATES:
-                    return
-                if not self.tracking.locked:
-                    raise OperatorRefused(f"start_follow: no target locked (state {state.value}); select one first")
-                if self.monitor.link_lost:
-                    raise FlightLinkError("start_follow: the link to the vehicle is lost")
-                obs = self.tracking.obs
-                if obs is None or not obs.valid:
-                    raise OperatorRefused(
-                        f"start_follow: the tracker has no valid box of the target now (state {state.value})")
-                # a dry run first: a box or vehicle state the controller refuses must not engage the autopilot
-                self.control.engage(obs, self.clock(), dry_run=True)
-            try:
-                self.link.start_follow()  # tracking goes on meanwhile (PX4: setpoint priming, then OFFBOARD)
-            except FlightLinkError as exc:
-                self.flog.write({"type": "event", "t_s": self.clock(), "event": "start_follow_refused",
-                                 "error": str(exc)})
-                log.error("follow refused: %s", exc)
-                raise
-            with self._lock:
-                newest = self.tracking.obs
-                newest = newest if newest is not None and newest.valid else obs
-                now = self.clock()
-                try:
-                    self.control.engage(newest, now)
-                except ValueError:
-                    hold_quietly(self.link)
-                    raise
-                self.control.engaged(newest, now)
-                self.follow_started_wall_s = self.follow_started_wall_s or time.monotonic()
-                if self.follow_started_mission_s is None:
-                    self.follow_started_mission_s = now
-                self.sm.to(S.FOLLOWING, reason)
+        self.engagement.start_follow(reason)
 
     def _auto_follow(self) -> None:
         try:
@@ -203,16 +176,7 @@ class Pipeline:
                 self.sm.to(S.AWAITING_TARGET, "target cleared")
 
     def abort(self) -> None:
-        with self._lock:
-            log.warning("operator abort: safe stop")
-            try:
-                self.link.send(ZERO_CMD)
-                self.control.last_cmd = ZERO_CMD
-                self.link.stop_follow()
-            except FlightLinkError as exc:
-                log.error("abort: %s", exc)
-            if self.sm.state in _ACTIVE_STATES:
-                self.sm.to(S.HOLDING, "operator abort (safe stop)")
+        self.engagement.abort()
 
     def status(self) -> OperatorStatus:
         st = self.link.state()
@@ -244,23 +208,8 @@ class Pipeline:
         self._listeners.append(callback)
 
     # --- follow / hold --------------------------------------------------------------------------------------
-    def _command_link(self, action: str) -> None:
-        """Hold through the link's safe stop (zero velocity, then hold); other actions as the autopilot's mode."""
-        if action == "hold":
-            self.link.stop_follow()
-        else:
-            self.link.request_action(action)
-
     def _leave(self, new_state: AppState, reason: str, action: str = "hold") -> None:
-        with self._lock:
-            state = self.sm.state
-            try:
-                self._command_link(action)
-            except FlightLinkError as exc:
-                log.error("%s: %s failed: %s", reason, action, exc)
-                self.flog.write({"type": "event", "t_s": self.clock(), "event": f"{action}_failed", "error": str(exc)})
-            if state in FOLLOW_STATES or (state == S.TRACKING and new_state != S.TRACKING):
-                self.sm.to(new_state, reason)
+        self.engagement.leave(new_state, reason, action)
 
     def command_in_force(self) -> dict[str, float] | None:
         """The command the vehicle is flying now: the last one sent while following; None when nothing is
@@ -407,7 +356,7 @@ class Pipeline:
                     self.end_reason = f"signal {name}"
                     log.warning("%s received: safe stop", name)
                     self.flog.write({"type": "event", "t_s": self.clock(), "event": "signal", "signal": name})
-                    self._safe_stop(f"{name}: safe stop")
+                    self.engagement.safe_stop(f"{name}: safe stop")
                 else:
                     stop_under_way()
                     self._error = self._error or exc
@@ -415,7 +364,7 @@ class Pipeline:
                     log.error("run ended by %s: %s; safe stop", type(exc).__name__, exc)
                     self.flog.write({"type": "event", "t_s": self.clock(), "event": "error",
                                      "error": f"{type(exc).__name__}: {exc}"})
-                    self._safe_stop(f"error: {type(exc).__name__}: {exc}")
+                    self.engagement.safe_stop(f"error: {type(exc).__name__}: {exc}")
             raise
         finally:
             with deferred_signals():
@@ -432,28 +381,9 @@ class Pipeline:
                     log.exception("writing the run's records failed")
         return self.summary
 
-    def _safe_stop(self, reason: str) -> None:
-        try:
-            self.link.send(ZERO_CMD)
-            self.link.stop_follow()
-        except Exception as exc:  # noqa: BLE001 - the safe stop must be attempted fully and never mask the cause
-            log.error("safe stop failed: %s", exc)
-        if self.sm.state in _ACTIVE_STATES:
-            self.sm.to(S.HOLDING, reason)
-
     def end_action(self, action: str) -> None:
         """What the mission does at the end: hold, land, rtl or none."""
-        if action == "none":
-            self._safe_stop("run ended")
-            return
-        with self._lock:
-            state = self.sm.state
-            try:
-                self._command_link(action)
-            except FlightLinkError as exc:
-                log.error("end action %s failed: %s", action, exc)
-            if state in _ACTIVE_STATES:
-                self.sm.to(S.HOLDING, f"run ended: {action}")
+        self.engagement.end_action(action)
 
     def finish(self, started_wall: float) -> dict:
         """Write the end record, the plots and summary.json; returns the summary."""
