@@ -4,7 +4,8 @@ Pure tables and three functions, shared by both link backends.
 """
 from __future__ import annotations
 
-from flight.types import ConfigError, FlightMode
+from flight.checks import check_choice
+from flight.types import FlightMode
 
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 MAV_MODE_FLAG_SAFETY_ARMED = 128
@@ -74,14 +75,12 @@ def decode_mode(autopilot: str, base_mode: int, custom_mode: int) -> str:
 
 def px4_mode_numbers(mode: str) -> tuple[int, int]:
     """(main_mode, sub_mode) of a FlightMode for PX4's MAV_CMD_DO_SET_MODE params 2 and 3."""
-    if mode not in _PX4_MODE_NUMBERS:
-        raise ConfigError(f"mode={mode!r} is not a PX4 mode; allowed {sorted(_PX4_MODE_NUMBERS)}")
+    check_choice("PX4 mode", mode, sorted(_PX4_MODE_NUMBERS))
     return _PX4_MODE_NUMBERS[mode]
 
 
 def copter_mode_number(mode: str) -> int:
     """ArduCopter custom_mode number of a FlightMode."""
-    if mode not in _COPTER_MODE_NUMBERS:
-        raise ConfigError(f"mode={mode!r} is not an ArduCopter mode; allowed {sorted(_COPTER_MODE_NUMBERS)}")
+    check_choice("ArduCopter mode", mode, sorted(_COPTER_MODE_NUMBERS))
     return _COPTER_MODE_NUMBERS[mode]
 

@@ -140,15 +140,13 @@ class CameraModel:
     mount_pitch_down_deg: float = 30.0  # 0 = looking at the horizon, 90 = straight down
 
     def __post_init__(self) -> None:
-        for name, value, lo, hi in (
-            ("hfov_deg", self.hfov_deg, 1.0, 179.0),
-            ("vfov_deg", self.vfov_deg, 1.0, 179.0),
-            ("width_px", self.width_px, 1, 100000),
-            ("height_px", self.height_px, 1, 100000),
-            ("mount_pitch_down_deg", self.mount_pitch_down_deg, -90.0, 90.0),
-        ):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and lo <= value <= hi):
-                raise ConfigError(f"camera.{name}={value!r} is out of range; allowed {lo}..{hi}")
+        from flight.checks import check_range  # here, not at the top: flight.checks imports this module
+
+        check_range("camera.hfov_deg", self.hfov_deg, 1.0, 179.0)
+        check_range("camera.vfov_deg", self.vfov_deg, 1.0, 179.0)
+        check_range("camera.width_px", self.width_px, 1, 100000, integer=True)
+        check_range("camera.height_px", self.height_px, 1, 100000, integer=True)
+        check_range("camera.mount_pitch_down_deg", self.mount_pitch_down_deg, -90.0, 90.0)
 
     @property
     def fx_px(self) -> float:

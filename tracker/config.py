@@ -8,6 +8,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
+from tracker.checks import check_number
 from tracker.types import TrackerError
 
 
@@ -50,12 +51,7 @@ class SGDViTTrackerConfig:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            value = getattr(self, f.name)
-            lo, hi = _RANGES[f.name]
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise TrackerConfigError(f"{f.name}={value!r} must be a number in [{lo}, {hi}]")
-            if not lo <= float(value) <= hi:
-                raise TrackerConfigError(f"{f.name}={value} is out of range; allowed [{lo}, {hi}]")
+            check_number(f.name, getattr(self, f.name), *_RANGES[f.name], TrackerConfigError)
 
     @classmethod
     def from_kwargs(cls, **kwargs: Any) -> SGDViTTrackerConfig:

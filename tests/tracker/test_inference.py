@@ -200,7 +200,7 @@ def test_hyperparameters_are_strict():
     with pytest.raises(TrackerConfigError, match="unknown SGDViT tracker hyper-parameters"):
         _tracker(windw_influence=0.3)
     with pytest.raises(
-        TrackerConfigError, match=r"window_influence=1.5 is out of range; allowed \[0.0, 1.0\]"
+        TrackerConfigError, match=r"window_influence=1.5 is out of range; allowed a number in 0.0..1.0"
     ):
         _tracker(window_influence=1.5)
     with pytest.raises(TrackerError, match="precision"):

@@ -51,10 +51,10 @@ def test_template_batch_of_one_broadcasts(tiny):
 
 @pytest.mark.parametrize("key, value, fragment", [
     ("window_mode", "middle", "window_mode='middle'"),
-    ("num_fine_windows", 10, "num_fine_windows=10"),
+    ("num_fine_windows", 10, "num_fine_windows=10 is not allowed; allowed one of [0, 3, 11, 16]"),
     ("num_heads", 3, "divisible"),
-    ("dropout", 1.5, "dropout=1.5 is out of range; allowed [0.0, 1.0]"),
-    ("search_size_px", 255, "search_size_px=255 is out of range; allowed [287, 287]"),
+    ("dropout", 1.5, "dropout=1.5 is out of range; allowed a number in 0.0..1.0"),
+    ("search_size_px", 255, "search_size_px=255 is out of range; allowed an integer in 287..287"),
 ])
 def test_bad_config_values_name_key_value_and_range(key, value, fragment):
     with pytest.raises(ModelConfigError) as info:

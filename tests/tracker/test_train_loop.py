@@ -135,7 +135,7 @@ def test_cli_reports_missing_dataset(tmp_path, capsys):
     assert "path not found" in capsys.readouterr().err
     cfg.write_text("optim: {momentum: 3}\n")
     assert main(["--config", str(cfg)]) == 2
-    assert "optim.momentum = 3 is out of range; allowed [0, 1]" in capsys.readouterr().err
+    assert "optim.momentum=3 is out of range; allowed a number in 0..1" in capsys.readouterr().err
 
 
 def test_shipped_configs_validate():

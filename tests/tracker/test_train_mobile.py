@@ -32,12 +32,12 @@ def _write_seq(root, name, n=4, size=(120, 160)):
 
 @pytest.mark.parametrize("raw, message", [
     ({"data": {"negative_labels": "none", "datasets": [{"kind": "synthetic"}]}},
-     "data.negative_labels = 'none': allowed values are ['reference', 'background']"),
+     "data.negative_labels='none' is not allowed; allowed one of ['reference', 'background']"),
     ({"data": {"image_cache_mb": -1, "datasets": [{"kind": "synthetic"}]}},
-     "data.image_cache_mb = -1 is out of range"),
+     "data.image_cache_mb=-1 is out of range; allowed an integer in 0..65536"),
     ({"data": {"datasets": [{"kind": "otb", "path": "x", "exclude": "seq"}]}},
-     "expected a list of sequence folder names"),
-    ({"validation": {"include": [1]}, **SYN}, "expected a list of sequence folder names"),
+     "allowed a list of sequence folder names"),
+    ({"validation": {"include": [1]}, **SYN}, "validation.include=[1] is not allowed; allowed a list of sequence folder names"),
     ({"backbone_init": "nano.pth", **SYN}, "backbone_init is for variant 'mobile'"),
 ])
 def test_new_config_keys_are_strict(raw, message):
@@ -235,7 +235,7 @@ def test_validation_postprocess_is_checked_and_used(tmp_path, monkeypatch):
 
     with pytest.raises(TrainConfigError, match="validation.postprocess: .*windw"):
         config_from_dict({"validation": {"postprocess": {"windw": 1}}, **SYN})
-    with pytest.raises(TrainConfigError, match="expected a mapping"):
+    with pytest.raises(TrainConfigError, match=r"validation.postprocess=\[1\] is not allowed; allowed a mapping"):
         config_from_dict({"validation": {"postprocess": [1]}, **SYN})
     _write_seq(tmp_path, "a")
     vcfg = config_from_dict({"validation": {"sequences": str(tmp_path), "postprocess": {"cls2_weight": 0.0}},

@@ -35,12 +35,12 @@ def test_per_step_schedule_is_smooth_and_ends_at_end():
 
 
 @pytest.mark.parametrize("raw, message", [
-    ({"optim": {"batch_size": 0}}, "optim.batch_size = 0 is out of range; allowed [1, 4096]"),
+    ({"optim": {"batch_size": 0}}, "optim.batch_size=0 is out of range; allowed an integer in 1..4096"),
     ({"optim": {"lr": 1}}, "unknown key optim.lr"),
-    ({"optim": {"epochs": 2.5}}, "optim.epochs = 2.5: expected an integer"),
-    ({"variant": "huge"}, "variant = 'huge': allowed values are ['reference', 'mobile', 'tiny']"),
-    ({"data": {"search_aug": {"blur": 2}}}, "data.search_aug.blur = 2 is out of range; allowed [0, 1]"),
-    ({"optim": {"backbone_train_layers": [0, 3]}}, "expected a list of backbone layers in 1..5"),
+    ({"optim": {"epochs": 2.5}}, "optim.epochs=2.5 is out of range; allowed an integer in 1..10000"),
+    ({"variant": "huge"}, "variant='huge' is not allowed; allowed one of ['reference', 'mobile', 'tiny']"),
+    ({"data": {"search_aug": {"blur": 2}}}, "data.search_aug.blur=2 is out of range; allowed a number in 0..1"),
+    ({"optim": {"backbone_train_layers": [0, 3]}}, "optim.backbone_train_layers[0]=0 is out of range; allowed an integer in 1..5"),
 ])
 def test_config_errors_name_key_value_and_range(raw, message):
     merged = {**SYN, **raw}

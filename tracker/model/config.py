@@ -8,6 +8,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+from tracker.checks import check_choice, check_number
 from tracker.types import TrackerError
 
 MOBILE_STAGE_WIDTHS = (16, 24, 40, 48)  # MobileNetV3-small stem, stride 8, stride 16 (40), NanoTrack output
@@ -54,10 +55,10 @@ class SGDViTConfig:
     attn_dropout: float = 0.1  # attention-probability dropout (training only)
 
     def __post_init__(self) -> None:
-        _check_choice("variant", self.variant, VARIANTS)
-        _check_choice("window_mode", self.window_mode, WINDOW_MODES)
-        _check_choice("backbone", self.backbone, BACKBONES)
-        _check_choice("decoder_residual", self.decoder_residual, DECODER_RESIDUALS)
+        check_choice("variant", self.variant, VARIANTS, ModelConfigError)
+        check_choice("window_mode", self.window_mode, WINDOW_MODES, ModelConfigError)
+        check_choice("backbone", self.backbone, BACKBONES, ModelConfigError)
+        check_choice("decoder_residual", self.decoder_residual, DECODER_RESIDUALS, ModelConfigError)
         _check_int("template_size_px", self.template_size_px, 127, 127)
         _check_int("search_size_px", self.search_size_px, 287, 287)
         if len(self.backbone_channels) != 5:
@@ -77,15 +78,12 @@ class SGDViTConfig:
         _check_int("head_groups", self.head_groups, 1, 1024)
         _check_int("head_depth", self.head_depth, 0, 16)
         _check_int("window_cells", self.window_cells, 4, 4)
-        if self.num_fine_windows not in FINE_WINDOW_CHOICES:
-            raise ModelConfigError(
-                f"num_fine_windows={self.num_fine_windows!r} is not allowed; choose one of "
-                f"{list(FINE_WINDOW_CHOICES)} (the patches must tile a square token map)"
-            )
+        # the patches must tile a square token map
+        check_choice("num_fine_windows", self.num_fine_windows, FINE_WINDOW_CHOICES, ModelConfigError)
         _check_int("pos_table_size", self.pos_table_size, 16, 1024)
-        _check_float("gumbel_tau", self.gumbel_tau, 1e-3, 100.0)
-        _check_float("dropout", self.dropout, 0.0, 1.0)
-        _check_float("attn_dropout", self.attn_dropout, 0.0, 1.0)
+        check_number("gumbel_tau", self.gumbel_tau, 1e-3, 100.0, ModelConfigError)
+        check_number("dropout", self.dropout, 0.0, 1.0, ModelConfigError)
+        check_number("attn_dropout", self.attn_dropout, 0.0, 1.0, ModelConfigError)
         if self.backbone_channels[-1] != self.embed_dim:
             raise ModelConfigError(
                 f"backbone_channels[-1]={self.backbone_channels[-1]} must equal embed_dim={self.embed_dim} "
@@ -137,7 +135,7 @@ class SGDViTConfig:
 
 def make_config(variant: str = "reference", **overrides: Any) -> SGDViTConfig:
     """The named preset with `overrides` applied (each checked like any config value)."""
-    _check_choice("variant", variant, VARIANTS)
+    check_choice("variant", variant, VARIANTS, ModelConfigError)
     base = PRESETS[variant].to_dict()
     known = set(base)
     unknown = sorted(set(overrides) - known)
@@ -147,23 +145,8 @@ def make_config(variant: str = "reference", **overrides: Any) -> SGDViTConfig:
     return SGDViTConfig.from_dict(base)
 
 
-def _check_choice(key: str, value: object, allowed: tuple[str, ...]) -> None:
-    if value not in allowed:
-        raise ModelConfigError(f"{key}={value!r} is not allowed; choose one of {list(allowed)}")
-
-
 def _check_int(key: str, value: object, lo: int, hi: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ModelConfigError(f"{key}={value!r} must be an integer in [{lo}, {hi}]")
-    if not lo <= value <= hi:
-        raise ModelConfigError(f"{key}={value} is out of range; allowed [{lo}, {hi}]")
-
-
-def _check_float(key: str, value: object, lo: float, hi: float) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ModelConfigError(f"{key}={value!r} must be a number in [{lo}, {hi}]")
-    if not lo <= float(value) <= hi:
-        raise ModelConfigError(f"{key}={value} is out of range; allowed [{lo}, {hi}]")
+    check_number(key, value, lo, hi, ModelConfigError, integer=True)
 
 
 REFERENCE = SGDViTConfig()

@@ -11,6 +11,7 @@ from typing import Any
 
 import yaml
 
+from tracker.checks import check_choice, check_number
 from tracker.types import TrackerError
 
 
@@ -176,17 +177,16 @@ def _coerce(owner: str, name: str, key: str, value: Any, default: Any) -> Any:
         return _build(type(default), value, key)
     if name == "datasets":
         if not isinstance(value, list):
-            raise TrainConfigError(f"{key}: expected a list of datasets, got {value!r}")
+            raise TrainConfigError(f"{key}={value!r} is not allowed; allowed a list of datasets")
         return tuple(_build(DatasetConfig, item, f"{key}[{i}]") for i, item in enumerate(value))
     if isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise TrainConfigError(f"{key} = {value!r}: expected true or false")
+        check_choice(key, value, (True, False), TrainConfigError)
         return value
     if rule == "ValidationConfig.postprocess":
         from tracker.config import SGDViTTrackerConfig, TrackerConfigError
 
         if not isinstance(value, dict):
-            raise TrainConfigError(f"{key} = {value!r}: expected a mapping of tracking hyper-parameters")
+            raise TrainConfigError(f"{key}={value!r} is not allowed; allowed a mapping of tracking hyper-parameters")
         try:
             SGDViTTrackerConfig.from_kwargs(**value)
         except TrackerConfigError as exc:
@@ -194,26 +194,19 @@ def _coerce(owner: str, name: str, key: str, value: Any, default: Any) -> Any:
         return dict(value)
     if isinstance(default, tuple) and rule in NAME_LISTS:
         if not isinstance(value, list) or not all(isinstance(v, str) and v for v in value):
-            raise TrainConfigError(f"{key} = {value!r}: expected a list of sequence folder names")
+            raise TrainConfigError(f"{key}={value!r} is not allowed; allowed a list of sequence folder names")
         return tuple(value)
-    if isinstance(default, tuple):
-        if not isinstance(value, list) or not all(isinstance(v, int) and 1 <= v <= 5 for v in value):
-            raise TrainConfigError(f"{key} = {value!r}: expected a list of backbone layers in 1..5")
-        return tuple(value)
-    if isinstance(default, (int, float)):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise TrainConfigError(f"{key} = {value!r}: expected a number")
-        if isinstance(default, int) and not isinstance(value, int):
-            raise TrainConfigError(f"{key} = {value!r}: expected an integer")
-        lo, hi = RANGES.get(rule, (-float("inf"), float("inf")))
-        if not lo <= value <= hi:
-            raise TrainConfigError(f"{key} = {value!r} is out of range; allowed [{lo:g}, {hi:g}]")
-        return type(default)(value)
+    if isinstance(default, tuple):  # backbone_train_layers
+        if not isinstance(value, list):
+            raise TrainConfigError(f"{key}={value!r} is not allowed; allowed a list of backbone layers in 1..5")
+        return tuple(check_number(f"{key}[{i}]", v, 1, 5, TrainConfigError, integer=True) for i, v in enumerate(value))
+    if isinstance(default, (int, float)):  # every number has its range in RANGES
+        return type(default)(check_number(key, value, *RANGES[rule], TrainConfigError, integer=isinstance(default, int)))
     if isinstance(default, str):
-        if not isinstance(value, str):
-            raise TrainConfigError(f"{key} = {value!r}: expected a string")
-        if rule in CHOICES and value not in CHOICES[rule]:
-            raise TrainConfigError(f"{key} = {value!r}: allowed values are {list(CHOICES[rule])}")
+        if rule in CHOICES:
+            check_choice(key, value, CHOICES[rule], TrainConfigError)
+        elif not isinstance(value, str):
+            raise TrainConfigError(f"{key}={value!r} is not allowed; allowed a string")
         return value
     raise TrainConfigError(f"{key}: unsupported value {value!r}")  # pragma: no cover
 
