@@ -29,6 +29,7 @@ BENCHES: dict[str, tuple[str, str, str]] = {
     "tracker": ("tracker.bench_tracker", "main", "whole track() step: SGDViT fp32/bf16, Nano, MIL"),
     "control": ("flight.sim.control_bench", "bench_main", "closed-loop controller scenarios"),
     "link": ("flight.sim.bench", "link_main", "setpoint rate and jitter per backend"),
+    "sim": ("flight.sim.probe", "main", "simulated autopilot: CPU share, telemetry rate, round trip, curve test"),
     "pipeline": ("app.bench", "main", "end-to-end latency and throughput of the pipeline"),
     "gcs": ("app.gcs.bench", "main", "ground station: command round trip, tracking-status rate, MJPEG encode"),
 }

@@ -1,13 +1,15 @@
 """Measure what the simulated autopilot costs and delivers: CPU share, telemetry rate, command round trip,
 and the facts page's curve test (`--curve`: 5 s of 2 m/s forward + 20 deg/s yaw rate from a 5 m hover).
 
-`python -m flight.sim.probe px4:1 px4:10 ardupilot:1 [--seconds 10] [--curve]`; one raw pymavlink client per run.
+`followme bench sim [px4:1 px4:10 ardupilot:1] [--seconds 10] [--curve] [--json]` (also
+`python -m flight.sim.probe`); one raw pymavlink client per run, on loopback.
 """
 
 from __future__ import annotations
 
 import argparse
 import itertools
+import json
 import math
 import resource
 import statistics
@@ -17,6 +19,7 @@ import time
 from pymavlink import mavutil
 
 from flight.sim.autopilot import SimAutopilot, SimConfig
+from flight.sim.personality import AUTOPILOTS
 
 mav = mavutil.mavlink
 
@@ -125,7 +128,7 @@ def curve(autopilot: str, speedup: float = 2.0) -> dict:
         samples = []
         send(0.0, 0.0)
         if autopilot == "px4":
-            time.sleep(0.2)
+            time.sleep(0.4 / speedup)  # 0.4 simulated s of setpoints before OFFBOARD (COM_OF_LOSS_T is 1 s)
             _command(conn, mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6, 0)
         start = sim.truth()
         sim.add_step_listener(samples.append)
@@ -148,25 +151,44 @@ def curve(autopilot: str, speedup: float = 2.0) -> dict:
         sim.stop()
 
 
+def _parse_run(text: str) -> tuple[str, float]:
+    autopilot, _, speed = text.partition(":")
+    try:
+        speedup = float(speed or 1.0)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected AUTOPILOT:SPEEDUP, e.g. px4:10") from None
+    if autopilot not in AUTOPILOTS:
+        raise argparse.ArgumentTypeError(f"{text!r}: autopilot {autopilot!r}; allowed: {', '.join(AUTOPILOTS)}")
+    return autopilot, speedup
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m flight.sim.probe", description=__doc__)
+    parser = argparse.ArgumentParser(prog="followme bench sim", description=__doc__.splitlines()[0])
     parser.add_argument(
-        "runs", nargs="*", default=["px4:1", "px4:10", "ardupilot:1"], help="AUTOPILOT:SPEEDUP"
+        "runs", nargs="*", type=_parse_run, default=[("px4", 1.0), ("px4", 10.0), ("ardupilot", 1.0)],
+        help="AUTOPILOT:SPEEDUP (default px4:1 px4:10 ardupilot:1)",
     )
-    parser.add_argument("--seconds", type=float, default=10.0)
+    parser.add_argument("--seconds", type=float, default=10.0, help="wall seconds of each run")
     parser.add_argument("--curve", action="store_true", help="run the curve test on both autopilots instead")
+    parser.add_argument("--curve-speedup", type=float, default=2.0, help="simulated seconds per wall second")
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     args = parser.parse_args(argv)
     if args.curve:
-        for autopilot in ("px4", "ardupilot"):
-            r = curve(autopilot)
+        curves = [curve(autopilot, args.curve_speedup) for autopilot in ("px4", "ardupilot")]
+        if args.json:
+            print(json.dumps({"curves": curves}))
+            return 0
+        for r in curves:
             print(
-                f"{autopilot:<9} 5 s of 2 m/s + 20 deg/s: path {r['path_m']:.1f} m, displacement "
+                f"{r['autopilot']:<9} 5 s of 2 m/s + 20 deg/s: path {r['path_m']:.1f} m, displacement "
                 f"{r['displacement_m']:.1f} m, turn +{r['turn_deg']:.1f} deg, max {r['max_speed_m_s']:.2f} m/s"
             )
         return 0
-    for run in args.runs:
-        autopilot, _, speed = run.partition(":")
-        r = probe(autopilot, float(speed or 1.0), args.seconds)
+    results = [probe(autopilot, speedup, args.seconds) for autopilot, speedup in args.runs]
+    if args.json:
+        print(json.dumps({"runs": results}))
+        return 0
+    for r in results:
         print(
             f"{r['autopilot']:<9} x{r['speedup']:<4g} CPU {r['cpu_pct_one_core']:5.1f}% of a core (sim + reader), "
             f"{r['msgs_per_wall_s']:6.0f} msg/s, sim/wall {r['sim_per_wall']:.2f}, "
