@@ -6,6 +6,7 @@ import math
 import pytest
 
 from flight.pid import PidGains, PidState, pid_step
+from flight.types import ConfigError
 
 
 def _run(gains: PidGains, setpoint: float, measurements: list[float], dt: float = 0.02,
@@ -85,3 +86,18 @@ def test_dead_banded_error_overrides_the_proportional_error() -> None:
 def test_reset_state_is_the_default_state() -> None:
     assert PidState() == PidState(integral_term=0.0, d_filtered=0.0, last_output=0.0)
     assert math.isnan(PidState().prev_measurement)
+
+
+@pytest.mark.parametrize(
+    ("gains", "message"),
+    [
+        (PidGains(kp="5"), "gains.yaw.kp='5' is out of range; allowed a number in 0.0..1000.0"),  # type: ignore[arg-type]
+        (PidGains(ki=-1.0), "gains.yaw.ki=-1.0 is out of range; allowed a number in 0.0..1000.0"),
+        (PidGains(kd=math.nan), "gains.yaw.kd=nan is out of range; allowed a number in 0.0..1000.0"),
+        (PidGains(i_limit=True), "gains.yaw.i_limit=True is out of range; allowed a number in 0.0..1000000.0"),  # type: ignore[arg-type]
+    ],
+)
+def test_gain_errors_use_the_flight_range_check_message(gains: PidGains, message: str) -> None:
+    with pytest.raises(ConfigError) as info:
+        gains.validate("gains.yaw")
+    assert str(info.value) == message
