@@ -8,7 +8,11 @@ import json
 import logging
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from app.config import TrackerSection
+    from app.pipeline import Tracker
 
 log = logging.getLogger(__name__)
 
@@ -17,7 +21,7 @@ def default_out_dir(prefix: str) -> Path:
     return Path("runs") / f"{prefix}-{time.strftime('%Y%m%d-%H%M%S')}"
 
 
-def demo_tracker(section: Any) -> tuple[Any, str, str]:
+def demo_tracker(section: TrackerSection) -> tuple[Tracker, str, str]:
     """(tracker, name, why) for the demo. Only here, and only for the shipped SGDViT weights (no checkpoint
     configured), a tracker that does not load is replaced by a baseline - and the reason says so. A tracker the
     user chose (--tracker, --checkpoint, --nano-model) is used as chosen or fails the pre-flight."""

@@ -12,16 +12,21 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from app.config import StationConfig, StationConfigError, announce_station, load, parse_box
+
+if TYPE_CHECKING:
+    from app.pipeline import Pipeline, Tracker
+    from app.recording import FlightLog
+    from flight.link import FlightLink
 
 log = logging.getLogger(__name__)
 
 TERMINAL_HELP = "keys + Enter: f = start follow, s = stop follow (hold), c = clear target, a = abort, q = quit"
 
 
-def _terminal_operator(pipe: Any, stop: threading.Event) -> None:
+def _terminal_operator(pipe: Pipeline, stop: threading.Event) -> None:
     """A minimal operator console on stdin (used when no ground station is configured)."""
     print(TERMINAL_HELP, file=sys.stderr)
     while not stop.is_set():
@@ -53,7 +58,7 @@ def out_dir_for(config: StationConfig) -> Path:
     return Path(pattern.format(station=config.station, time=time.strftime("%Y%m%d-%H%M%S")))
 
 
-def fly(config: StationConfig, out_dir: Path, tracker: Any, *, stdin_operator: bool = True) -> dict:
+def fly(config: StationConfig, out_dir: Path, tracker: Tracker, *, stdin_operator: bool = True) -> dict:
     """Connect, (take off when configured), follow until the video ends, the duration passes or the operator quits.
 
     A vehicle that cannot be reached raises PreflightError(Exit.LINK) before anything is armed."""
@@ -80,7 +85,7 @@ def fly(config: StationConfig, out_dir: Path, tracker: Any, *, stdin_operator: b
         except flight.LinkTimeout as exc:
             raise PreflightError(Exit.LINK, f"{exc}") from None
         failsafes = read_failsafes(link, config)
-        pipe = Pipeline(config, link=link, source=None, tracker=tracker, out_dir=out_dir,  # type: ignore[arg-type]
+        pipe = Pipeline(config, link=link, source=None, tracker=tracker, out_dir=out_dir,
                         auto_box_from_truth=world_source, extra_summary=lambda: {"failsafes": failsafes})
         log_failsafes(pipe.flog, failsafes)
         if world_source:
@@ -124,7 +129,7 @@ def fly(config: StationConfig, out_dir: Path, tracker: Any, *, stdin_operator: b
                 gcs.stop()
 
 
-def wait_landed(link: Any, timeout_s: float) -> bool:
+def wait_landed(link: FlightLink, timeout_s: float) -> bool:
     """After a land end action: wait (wall clock) until the telemetry says on the ground; True when it did."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -137,7 +142,7 @@ def wait_landed(link: Any, timeout_s: float) -> bool:
     return False
 
 
-def read_failsafes(link: Any, config: StationConfig) -> dict:
+def read_failsafes(link: FlightLink, config: StationConfig) -> dict:
     """The autopilot's own failsafe settings (app.failsafes), printed in the pre-flight summary."""
     from app.failsafes import check_failsafes, format_failsafes
 
@@ -147,7 +152,7 @@ def read_failsafes(link: Any, config: StationConfig) -> dict:
     return report
 
 
-def log_failsafes(flog: Any, report: dict) -> None:
+def log_failsafes(flog: FlightLog, report: dict) -> None:
     flog.write({"type": "event", "t_s": 0.0, "event": "failsafes", **report})
     for warning in report.get("warnings", []):
         log.warning("failsafe: %s", warning)

@@ -8,14 +8,17 @@ import logging
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from app.config import StationConfig
+
+if TYPE_CHECKING:
+    from app.pipeline import Tracker
 
 log = logging.getLogger(__name__)
 
 
-def run_replay(config: StationConfig, out_dir: Path, tracker: Any, *, speedup: float | None = None,
+def run_replay(config: StationConfig, out_dir: Path, tracker: Tracker, *, speedup: float | None = None,
                on_session: Any = None, truth_boxes: list | None = None) -> dict:
     """Replay config.source through the pipeline against the simulated autopilot; returns the summary.
     `truth_boxes`: the sequence's ground truth per frame (recorded beside the tracker's box, scored)."""
@@ -29,7 +32,7 @@ def run_replay(config: StationConfig, out_dir: Path, tracker: Any, *, speedup: f
         if on_session is not None:
             on_session(session)
         extras = {"tracker": getattr(tracker, "name", type(tracker).__name__), "source": config.source.uri}
-        pipe = Pipeline(config, link=session.link, source=None, tracker=tracker, out_dir=out_dir,  # type: ignore[arg-type]
+        pipe = Pipeline(config, link=session.link, source=None, tracker=tracker, out_dir=out_dir,
                         time_scale=speedup, extra_summary=lambda: extras)
         src = config.source
         pipe.source = VideoSource(src.uri, pace=src.pace, fps=src.fps, loop=False, stall_report_s=src.stall_report_s,

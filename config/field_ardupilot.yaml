@@ -31,6 +31,9 @@ tracker:
   # the folder holding nanotrack_backbone_sim.onnx and nanotrack_head_sim.onnx; without it the pre-flight check
   # stops with exit 5 before anything connects. For SGDViT: name: sgdvit (the shipped weights) or a checkpoint.
   name: nano
+  # REQUIRED on this station: the NanoTrack folder, e.g. /opt/followme/models/nanotrack_v2 (or pass
+  # --nano-model DIR, or set $FOLLOWME_NANO_MODEL); null stops check-config and fly with exit 5, naming this key.
+  nano_model_dir: null
   precision: bf16
 target:
   box: null

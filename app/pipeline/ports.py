@@ -8,6 +8,9 @@ import time
 from typing import Any, Protocol, runtime_checkable
 
 from flight.types import VehicleState, VelocityBodyCmd
+from tracker.types import Tracker
+
+__all__ = ["LinkEventFlags", "MissionClock", "PipelineLink", "Tracker", "TruthObserver", "YawHistory"]
 
 
 class LinkEventFlags(Protocol):
