@@ -176,20 +176,36 @@ class WebGuard:
         query = scope.get("query_string", b"").decode("latin-1")
         client = str((scope.get("client") or ("?", 0))[0])
         access = self._access_of(path)
-        status = {"code": 0}
+        logged = False
+
+        def log_access(outcome: object) -> None:
+            # as the answer starts, before the client can have it: a test (or a person) reading the log just
+            # after the answer finds the line there
+            nonlocal logged
+            if not logged:
+                logged = True
+                log.debug("web %s: %s %s%s %s", client, method, path, f"?{redact(query)}" if query else "", outcome)
+
+        async def send_logged(message: Message) -> None:
+            kind = message["type"]
+            if kind in ("http.response.start", "websocket.http.response.start"):
+                log_access(message["status"])
+            elif kind == "websocket.accept":
+                log_access(101)
+            elif kind == "websocket.close":
+                log_access(f"closed {message.get('code', 1000)}")
+            await send(message)
 
         async def refuse(code: int, reason: str, close: bool = False) -> None:
             self._refusals.log(client, reason, path)
-            status["code"] = code
-            await _answer(scope, send, code, {"ok": False, "error": reason}, close)
+            await _answer(scope, send_logged, code, {"ok": False, "error": reason}, close)
 
         async def send_secured(message: Message) -> None:
             if message["type"] == "http.response.start":
-                status["code"] = message["status"]
                 present = {k.lower() for k, _ in message.get("headers", [])}
                 headers = list(message.get("headers", [])) + [(k, v) for k, v in SECURITY_HEADERS if k not in present]
                 message["headers"] = [(_canonical(k), v) for k, v in headers]
-            await send(message)
+            await send_logged(message)
 
         try:
             if not self._rules.host_ok(headers.get("host")):
@@ -209,7 +225,7 @@ class WebGuard:
                 await refuse(403, f"cross-site request from {headers.get('origin')}")
                 return
             if websocket:
-                await self._app(scope, receive, send)
+                await self._app(scope, receive, send_logged)
                 return
             if unsafe:
                 if headers.get("content-type", "").split(";")[0].strip().lower() != "application/json":
@@ -228,8 +244,7 @@ class WebGuard:
                 receive = _replay(body, receive)
             await self._app(scope, receive, send_secured)
         finally:
-            log.debug("web %s: %s %s%s %s", client, method, path, f"?{redact(query)}" if query else "",
-                      status["code"] or "-")
+            log_access("-")  # no answer (the client went away)
 
 
 class _TooLarge(Exception):

@@ -60,6 +60,36 @@ async def _until_disconnect(receive: Receive, kind: str) -> None:
         pass
 
 
+class _Follower:
+    """One client following a `Latest` slot: the next newer item, or nothing once the client has gone (it reads
+    the client's messages until the disconnect) or the slot has closed."""
+
+    def __init__(self, slot: Latest, receive: Receive, disconnect: str) -> None:
+        self._slot = slot
+        self.seq = slot.seq
+        self.gone = asyncio.ensure_future(_until_disconnect(receive, disconnect))
+
+    @property
+    def over(self) -> bool:
+        return self.gone.done() or self._slot.closed
+
+    async def next(self, timeout_s: float) -> Any:
+        """The next newer item; None after `timeout_s`, on close, or when the client has gone."""
+        waiter = asyncio.ensure_future(self._slot.next(self.seq, timeout_s))
+        await asyncio.wait({waiter, self.gone}, return_when=asyncio.FIRST_COMPLETED)
+        if not waiter.done():
+            waiter.cancel()
+            return None
+        newer = waiter.result()
+        if newer is None:
+            return None
+        self.seq, value = newer
+        return value
+
+    def close(self) -> None:
+        self.gone.cancel()
+
+
 class MjpegStream:
     """The ASGI response of /video.mjpg: STREAM_START, then each part of `frames` as it comes (the last one again
     after IDLE_REPEAT_S), until the client goes away or the server stops. `on_end` runs once either way."""
@@ -69,28 +99,21 @@ class MjpegStream:
         self._on_end = on_end
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        gone = asyncio.ensure_future(_until_disconnect(receive, "http.disconnect"))
+        follower = _Follower(self._frames, receive, "http.disconnect")
         try:
             await send({"type": "http.response.start", "status": 200, "headers": mjpeg_headers()})
             await send({"type": "http.response.body", "body": STREAM_START, "more_body": True})
-            seq, part = self._frames.seq, self._frames.value
-            while not self._frames.closed and not gone.done():
+            part = self._frames.value
+            while not follower.over:
                 if part is not None:
                     await send({"type": "http.response.body", "body": part, "more_body": True})
-                waiter = asyncio.ensure_future(self._frames.next(seq, IDLE_REPEAT_S))
-                await asyncio.wait({waiter, gone}, return_when=asyncio.FIRST_COMPLETED)
-                if not waiter.done():
-                    waiter.cancel()
-                    break
-                newer = waiter.result()
-                if newer is not None:
-                    seq, part = newer
-            if not gone.done():
+                part = (await follower.next(IDLE_REPEAT_S)) or part
+            if not follower.gone.done():
                 await send({"type": "http.response.body", "body": b"", "more_body": False})
         except OSError:  # the client went away while we wrote
             pass
         finally:
-            gone.cancel()
+            follower.close()
             self._on_end()
 
 
@@ -113,24 +136,16 @@ async def serve_status_socket(scope: Scope, receive: Receive, send: Send, status
     if message["type"] != "websocket.connect":
         return
     await send({"type": "websocket.accept"})
-    gone = asyncio.ensure_future(_until_disconnect(receive, "websocket.disconnect"))
+    follower = _Follower(statuses, receive, "websocket.disconnect")
     try:
-        seq = statuses.seq
         await send({"type": "websocket.send", "text": first()})
-        while not gone.done():
-            waiter = asyncio.ensure_future(statuses.next(seq, 2 * IDLE_REPEAT_S))
-            await asyncio.wait({waiter, gone}, return_when=asyncio.FIRST_COMPLETED)
-            if not waiter.done():
-                waiter.cancel()
-                break
-            newer = waiter.result()
-            if newer is not None:
-                seq, text = newer
+        while not follower.over:
+            text = await follower.next(2 * IDLE_REPEAT_S)
+            if text is not None:
                 await send({"type": "websocket.send", "text": text})
-            elif statuses.closed:
-                await send({"type": "websocket.close", "code": 1001, "reason": "server stopping"})
-                break
+        if statuses.closed and not follower.gone.done():
+            await send({"type": "websocket.close", "code": 1001, "reason": "server stopping"})
     except OSError:  # the client went away while we wrote
         pass
     finally:
-        gone.cancel()
+        follower.close()

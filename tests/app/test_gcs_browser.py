@@ -126,19 +126,18 @@ def test_beyond_loopback_the_browser_needs_the_token(browser_page, tmp_path) -> 
         gcs.stop()
 
 
+def _shows(page, state: str) -> None:
+    page.wait_for_function(f"document.getElementById('st-state').textContent === '{state}'")
+
+
 def test_the_page_hears_of_changes_made_elsewhere_over_the_status_socket(browser_page) -> None:
     control = FakeControl()
-    _scene(control)
-    gcs = start_ground_station(control, GcsConfig.from_dict({"mavlink": {"enabled": False}, "web": {"port": 0}}))
-    page = browser_page
-    try:
-        page.goto(gcs.web_url)
-        page.wait_for_function("document.getElementById('st-state').textContent === 'AWAITING_TARGET'")
+    with start_ground_station(control, GcsConfig.from_dict({"mavlink": {"enabled": False}})) as gcs:
+        browser_page.goto(gcs.web_url)
+        _shows(browser_page, "AWAITING_TARGET")
         assert gcs.web.status_clients == 1  # the page listens on /ws/status; it does not poll
         control.select_target((0.4, 0.4, 0.2, 0.2))  # selected in QGroundControl, say
-        page.wait_for_function("document.getElementById('st-state').textContent === 'TRACKING'")
+        _shows(browser_page, "TRACKING")
         control.abort()
-        page.wait_for_function("document.getElementById('st-state').textContent === 'HOLDING'")
-        assert page.text_content("#conn") == "connected"
-    finally:
-        gcs.stop()
+        _shows(browser_page, "HOLDING")
+        assert browser_page.text_content("#conn") == "connected"

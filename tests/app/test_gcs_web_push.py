@@ -17,32 +17,12 @@ import numpy as np
 import pytest
 from websockets.sync.client import connect
 
-from app.gcs import GcsConfig, start_ground_station
+import tests.app.test_gcs_web as api_tests
+from app.gcs import start_ground_station
 from tests.app.gcs_fakes import FakeControl
 
-TOKEN = "push-test-token-1234"
-
-
-def _cfg(**web: object) -> GcsConfig:
-    return GcsConfig.from_dict({"mavlink": {"enabled": False}, "web": {"port": 0, **web}})
-
-
-@pytest.fixture
-def local():
-    control = FakeControl()
-    gcs = start_ground_station(control, _cfg())
-    yield control, gcs
-    gcs.stop()
-
-
-@pytest.fixture
-def remote(tmp_path):
-    token_file = tmp_path / "web.token"
-    token_file.write_text(TOKEN + "\n")
-    control = FakeControl()
-    gcs = start_ground_station(control, _cfg(bind="127.0.0.2", token_file=str(token_file)))
-    yield control, gcs
-    gcs.stop()
+# the HTTP API tests' stations, as fixtures here too: loopback without a token, and 127.0.0.2 with TOKEN
+TOKEN, _cfg, local, remote = api_tests.TOKEN, api_tests._cfg, api_tests.local, api_tests.remote
 
 
 def _socket(gcs, query: str = "", origin: str | None = None):
