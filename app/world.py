@@ -47,7 +47,18 @@ class CameraView(Protocol):
     def mount_pitch_down_deg(self) -> float: ...
 
 
-class VehiclePose(Protocol):
+class _Attitude(Protocol):
+    @property
+    def yaw_deg(self) -> float: ...
+
+    @property
+    def roll_deg(self) -> float: ...
+
+    @property
+    def pitch_deg(self) -> float: ...
+
+
+class VehiclePose(_Attitude, Protocol):
     """Where the camera's vehicle is at a simulated time (flight.sim.vehicle.VehicleTruth fits), NED, z down."""
 
     @property
@@ -62,30 +73,12 @@ class VehiclePose(Protocol):
     @property
     def down_m(self) -> float: ...
 
-    @property
-    def yaw_deg(self) -> float: ...
 
-    @property
-    def roll_deg(self) -> float: ...
-
-    @property
-    def pitch_deg(self) -> float: ...
-
-
-class Telemetry(Protocol):
+class Telemetry(_Attitude, Protocol):
     """The part of a link's vehicle state the telemetry-driven world reads (flight.types.VehicleState fits)."""
 
     @property
     def ned_position_m(self) -> tuple[float, float, float]: ...
-
-    @property
-    def yaw_deg(self) -> float: ...
-
-    @property
-    def roll_deg(self) -> float: ...
-
-    @property
-    def pitch_deg(self) -> float: ...
 
 
 @dataclass(frozen=True)

@@ -29,11 +29,8 @@ class YawHistory(Protocol):
 class PipelineLink(Protocol):
     """The part of flight.link.FlightLink the pipeline uses (fakes in the tests implement just this)."""
 
-    @property
-    def events(self) -> LinkEventFlags: ...
-
-    @property
-    def history(self) -> YawHistory: ...
+    events: LinkEventFlags  # set by the link's telemetry thread
+    history: YawHistory  # the vehicle states received, for the heading at a frame's capture time
 
     @property
     def backend_name(self) -> str: ...
