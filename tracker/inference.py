@@ -356,9 +356,10 @@ class SGDViTTracker:
             confidence *= min(1.0, max(0.0, gate))
         return TrackResult(box, confidence, self._frame_index, timestamp_s, verification=verification)
 
-    def _verification(self, dx_px: float, dy_px: float) -> float:
+    def _verification(self, dx_px: float, dy_px: float, slack_cells: int = 0) -> float:
         """Cosine similarity of the search features under the new box centre (a template-sized window) to the
-        first frame's template features: high on the selected target, low on a distractor or background."""
+        first frame's template features: high on the selected target, low on a distractor or background.
+        With `slack_cells`, the best over the window shifted by up to that many feature cells (alignment)."""
         xf = self._search_map
         if xf is None or self._template_vec is None:
             return math.nan
@@ -371,11 +372,16 @@ class SGDViTTracker:
             return int(np.clip(round(cell - (k - 1) / 2.0), 0, n - k))
 
         c0, r0 = start(float(dx_px)), start(float(dy_px))
-        window = xf[:, r0:r0 + k, c0:c0 + k].ravel()
-        norm = float(np.linalg.norm(window))
-        if not math.isfinite(norm) or norm <= 1e-12:
-            return math.nan
-        return float(np.dot(window, self._template_vec) / norm)
+        best = math.nan
+        for r in sorted({int(np.clip(r0 + d, 0, n - k)) for d in range(-slack_cells, slack_cells + 1)}):
+            for c in sorted({int(np.clip(c0 + d, 0, n - k)) for d in range(-slack_cells, slack_cells + 1)}):
+                window = xf[:, r:r + k, c:c + k].ravel()
+                norm = float(np.linalg.norm(window))
+                if math.isfinite(norm) and norm > 1e-12:
+                    value = float(np.dot(window, self._template_vec) / norm)
+                    if math.isnan(best) or value > best:
+                        best = value
+        return best
 
     # -- re-acquisition (tracker/reacquire.py) -----------------------------------------------------------------
     def search(
@@ -385,19 +391,20 @@ class SGDViTTracker:
         target_wh: tuple[float, float],
         crop_scale: float = 1.0,
         top_k: int = 3,
+        slack_cells: int = 1,
     ) -> list[SearchHit]:
         """Look for the initial template in one search crop around `center_xy`, sized for a target of
         `target_wh` (times `crop_scale`), without touching the tracking state.
 
         Returns up to `top_k` candidates, best penalised score first, at least two score cells apart; no cosine
-        window (the target may be anywhere in the crop). Empty on a non-finite network output."""
+        window (the target may be anywhere in the crop); the template check is the best within `slack_cells`
+        feature cells of the candidate (a fresh detection is not aligned to the feature grid as a tracked box is).
+        Empty on a non-finite network output."""
         if self._zf is None or self._frame_hw is None:
             raise TrackerError("sgdvit: search() called before initialize()")
         frame = check_frame(frame_bgr, self._frame_hw)
         w, h = float(target_wh[0]), float(target_wh[1])
-        if not (w > 0 and h > 0 and crop_scale > 0):
-            raise TrackerError(f"search: target_wh={target_wh} and crop_scale={crop_scale} must be > 0")
-        s_x = self._context_size(w, h) * self.search_px / self.template_px * crop_scale
+        s_x = self.search_crop_px((w, h), crop_scale)
         scale_z = self.search_px / s_x
         loc, cls1, cls2 = self._forward(frame, (float(center_xy[0]), float(center_xy[1])), s_x)
         if not (np.isfinite(loc).all() and np.isfinite(cls1).all() and np.isfinite(cls2).all()):
@@ -420,8 +427,15 @@ class SGDViTTracker:
             if not all(math.isfinite(v) for v in (cx, cy, bw, bh)):
                 continue
             hits.append(SearchHit(BoxXYWH(cx - bw / 2, cy - bh / 2, bw, bh), self._confidence(p_fg[best], logit2[best]),
-                                  self._verification(pred_cx[best], pred_cy[best])))
+                                  self._verification(pred_cx[best], pred_cy[best], slack_cells)))
         return hits
+
+    def search_crop_px(self, target_wh: tuple[float, float], crop_scale: float = 1.0) -> float:
+        """Side in frame pixels of the search crop for a target of `target_wh` (as track() uses), times crop_scale."""
+        w, h = float(target_wh[0]), float(target_wh[1])
+        if not (w > 0 and h > 0 and crop_scale > 0):
+            raise TrackerError(f"search: target_wh={target_wh} and crop_scale={crop_scale} must be > 0")
+        return self._context_size(w, h) * self.search_px / self.template_px * crop_scale
 
     def resume(self, frame_bgr: np.ndarray, box_xywh: BoxXYWH | tuple[float, float, float, float]) -> None:
         """Go on tracking from `box_xywh` in this frame with the ORIGINAL template (re-acquisition): only the

@@ -1,0 +1,254 @@
+"""Re-acquisition: the consecutive-frame rule, the widening schedule, the time budget, config errors, distractors;
+and SGDViTTracker.search / resume with the default weights."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tracker.config import TrackerConfigError
+from tracker.inference import SearchHit
+from tracker.reacquire import (
+    Proposal,
+    ReacquireConfig,
+    Reacquirer,
+    rings_to_cover,
+    sweep_rings,
+    tile_centres,
+)
+from tracker.types import BoxXYWH, TrackerError
+
+W, H = 640, 360
+FRAME = np.zeros((H, W, 3), np.uint8)
+CROP_PX = 100.0  # the fake's search crop; a crop sees objects within +-28 px of its centre (the score map's span)
+
+
+class FakeSearch:
+    """A tracker whose search() sees the objects set for the current frame when they fall inside the crop."""
+
+    def __init__(self, clock: list[float] | None = None, crop_ms: float = 10.0) -> None:
+        self.objects: list[tuple[BoxXYWH, float, float]] = []  # box, score, verification
+        self.calls: list[tuple[float, float]] = []
+        self.resumed: BoxXYWH | None = None
+        self.clock, self.crop_ms = clock, crop_ms
+
+    def search_crop_px(self, target_wh, crop_scale=1.0) -> float:
+        return CROP_PX * crop_scale
+
+    def search(self, frame_bgr, center_xy, target_wh, crop_scale=1.0, top_k=3) -> list[SearchHit]:
+        self.calls.append(center_xy)
+        if self.clock is not None:
+            self.clock[0] += self.crop_ms / 1000.0
+        reach = 0.28 * CROP_PX * crop_scale
+        return [SearchHit(b, s, v) for b, s, v in self.objects
+                if abs(b.center[0] - center_xy[0]) <= reach and abs(b.center[1] - center_xy[1]) <= reach]
+
+    def resume(self, frame_bgr, box_xywh) -> None:
+        self.resumed = box_xywh
+
+
+def _box(cx: float, cy: float, w: float = 30.0, h: float = 20.0) -> BoxXYWH:
+    return BoxXYWH(cx - w / 2, cy - h / 2, w, h)
+
+
+def _run(reacq: Reacquirer, frames: int) -> list[Proposal | None]:
+    return [reacq.step(FRAME) for _ in range(frames)]
+
+
+def test_proposes_only_after_confirm_frames_in_a_row():
+    fake = FakeSearch()
+    reacq = Reacquirer(fake, ReacquireConfig(confirm_frames=3))
+    reacq.start(_box(320, 180), (W, H), reference_verification=0.8)
+    fake.objects = [(_box(330, 185), 0.9, 0.8)]  # next to the last position: found by the first crop
+    out = _run(reacq, 3)
+    assert out[0] is None and out[1] is None
+    assert out[2] is not None and out[2].frames_held == 3
+    assert out[2].box == _box(330, 185) and out[2].verification == pytest.approx(0.8)
+
+
+def test_a_missed_frame_restarts_the_count():
+    fake = FakeSearch()
+    reacq = Reacquirer(fake, ReacquireConfig(confirm_frames=3))
+    reacq.start(_box(320, 180), (W, H), reference_verification=0.8)
+    target = (_box(330, 185), 0.9, 0.8)
+    out = []
+    for visible in [True, True, False] + [True] * 60:
+        fake.objects = [target] if visible else []
+        out.append(reacq.step(FRAME))
+    first = next(i for i, p in enumerate(out) if p is not None)
+    assert first >= 5 and out[first].frames_held == 3  # held 2, missed, then 3 in a row from the new find
+
+
+def test_a_jump_is_not_a_consistent_position():
+    fake = FakeSearch()
+    reacq = Reacquirer(fake, ReacquireConfig(confirm_frames=3, max_step_frac=0.5))
+    reacq.start(_box(320, 180), (W, H), reference_verification=0.8)
+    for cx in (330, 330, 352):  # the last move (22 px) is more than half the box (15 px): a new candidate
+        fake.objects = [(_box(cx, 185), 0.9, 0.8)]
+        last = reacq.step(FRAME)
+    assert last is None
+
+
+def test_low_score_or_verification_is_no_candidate():
+    fake = FakeSearch()
+    reacq = Reacquirer(fake, ReacquireConfig(confirm_frames=1, score_min=0.6, verify_min=0.6))
+    reacq.start(_box(320, 180), (W, H))
+    fake.objects = [(_box(320, 180), 0.5, 0.9), (_box(330, 180), 0.9, 0.55)]
+    assert _run(reacq, 5) == [None] * 5
+
+
+def test_widening_schedule_starts_at_the_last_position_and_covers_the_frame():
+    assert [r for r, _ in zip(sweep_rings(5), range(7))] == [0, 1, 2, 4, 5, 0, 1]
+    centre = (600.0, 40.0)
+    step = 50.0
+    full = rings_to_cover(centre, (W, H), step)
+    tiles = tile_centres(centre, (W, H), step, full)
+    assert tiles[0] == centre
+    mid = tile_centres((320.0, 180.0), (W, H), step, 3)
+    rings = [max(abs(x - 320.0), abs(y - 180.0)) / step for x, y in mid]
+    assert rings == sorted(rings) and rings[:9] == [0] + [1] * 8  # nearest ring first
+    assert all(0 <= x <= W and 0 <= y <= H for x, y in tiles)
+    grid = np.stack(np.meshgrid(np.arange(0, W + 1, 10), np.arange(0, H + 1, 10)), -1).reshape(-1, 2)
+    t = np.array(tiles)
+    nearest = np.abs(grid[:, None, :] - t[None]).max(axis=2).min(axis=1)
+    assert nearest.max() <= step / 2 + 1e-6  # every point of the frame within half a step of a tile
+
+
+def test_reacquirer_widens_then_searches_the_whole_frame():
+    fake = FakeSearch()
+    reacq = Reacquirer(fake, ReacquireConfig(crops_per_frame=3, tile_step_frac=0.5))
+    reacq.start(_box(100, 100), (W, H))
+    _run(reacq, 60)
+    first = fake.calls[:10]
+    assert first[0] == (100.0, 100.0)
+    reach = [max(abs(x - 100), abs(y - 100)) for x, y in first]
+    assert reach[0] == 0 and max(reach[1:9]) <= 50  # ring 1 after ring 0
+    # a target far from the last position is found once the sweeps reach it
+    fake.calls.clear()
+    fake.objects = [(_box(600, 330), 0.9, 0.8)]
+    out = _run(reacq, 80)
+    assert any(p is not None for p in out)
+
+
+def test_time_budget_limits_crops_per_frame():
+    clock = [0.0]
+    fake = FakeSearch(clock, crop_ms=10.0)
+    reacq = Reacquirer(fake, ReacquireConfig(crops_per_frame=8, budget_ms=25.0), clock=lambda: clock[0])
+    reacq.start(_box(320, 180), (W, H))
+    reacq.step(FRAME)
+    assert reacq.last_stats.crops == 2  # 10 ms each: a third would end at 30 ms > 25 ms
+    assert reacq.crop_ms == pytest.approx(10.0)
+    reacq = Reacquirer(fake, ReacquireConfig(crops_per_frame=8, budget_ms=5.0), clock=lambda: clock[0])
+    reacq.start(_box(320, 180), (W, H))
+    reacq.step(FRAME)
+    assert reacq.last_stats.crops == 1  # the first crop always runs
+    reacq = Reacquirer(fake, ReacquireConfig(crops_per_frame=3), clock=lambda: clock[0])
+    reacq.start(_box(320, 180), (W, H))
+    reacq.step(FRAME)
+    assert reacq.last_stats.crops == 3  # no budget: the crop count alone
+
+
+def test_distractor_with_lower_verification_is_not_proposed():
+    fake = FakeSearch()
+    reacq = Reacquirer(fake, ReacquireConfig(confirm_frames=3, verify_min=0.6, verify_margin=0.15))
+    reacq.start(_box(320, 180), (W, H), reference_verification=0.85)  # proposals need a mean of 0.7 or more
+    distractor = (_box(150, 80), 0.95, 0.65)
+    fake.objects = [distractor]
+    assert all(p is None for p in _run(reacq, 90))
+    fake.objects = [distractor, (_box(335, 190), 0.9, 0.8)]  # the target is back near where it was lost
+    out = [p for p in _run(reacq, 30) if p is not None]
+    assert out and all(p.box == _box(335, 190) for p in out)
+
+
+def test_nearer_of_two_equal_candidates_wins_and_far_needs_more():
+    fake = FakeSearch()
+    reacq = Reacquirer(fake, ReacquireConfig(confirm_frames=1, crops_per_frame=64, rival_margin=0.1))
+    reacq.start(_box(320, 180), (W, H), reference_verification=0.8)
+    near, far = (_box(345, 180), 0.9, 0.76), (_box(40, 30), 0.9, 0.8)
+    fake.objects = [near, far]
+    p = reacq.step(FRAME)
+    assert p is not None and p.box == near[0]
+    assert reacq.verify_threshold(far[0]) > reacq.verify_threshold(near[0])
+
+
+def test_accept_resumes_the_tracker_and_ends_the_search():
+    fake = FakeSearch()
+    reacq = Reacquirer(fake, ReacquireConfig(confirm_frames=1))
+    reacq.start(_box(320, 180), (W, H))
+    fake.objects = [(_box(325, 180), 0.9, 0.8)]
+    p = reacq.step(FRAME)
+    assert p is not None
+    reacq.accept(FRAME, p)
+    assert fake.resumed == p.box and not reacq.active
+    with pytest.raises(TrackerError, match="before start"):
+        reacq.step(FRAME)
+
+
+@pytest.mark.parametrize("kw,match", [
+    ({"crops_per_frame": 0}, r"reacquire.crops_per_frame=0 is out of range; allowed \[1, 64\]"),
+    ({"crops_per_frame": 2.5}, r"reacquire.crops_per_frame=2.5 must be an integer"),
+    ({"confirm_frames": True}, r"reacquire.confirm_frames=True must be an integer"),
+    ({"verify_min": 1.5}, r"reacquire.verify_min=1.5 is out of range; allowed \[-1.0, 1.0\]"),
+    ({"budget_ms": float("nan")}, r"reacquire.budget_ms=nan must be a number"),
+    ({"scales": (1.0, 9.0)}, r"reacquire.scales=\(1.0, 9.0\) must be 1 to 4 numbers"),
+    ({"scales": ()}, r"reacquire.scales"),
+])
+def test_config_errors_name_key_value_and_range(kw, match):
+    with pytest.raises(TrackerConfigError, match=match):
+        ReacquireConfig(**kw)
+
+
+def test_config_from_dict_rejects_unknown_keys_and_takes_lists():
+    assert ReacquireConfig.from_dict({"scales": [1.0, 1.5]}).scales == (1.0, 1.5)
+    with pytest.raises(TrackerConfigError, match=r"unknown reacquire keys \['crops'\]"):
+        ReacquireConfig.from_dict({"crops": 3})
+
+
+def test_start_checks_its_inputs():
+    reacq = Reacquirer(FakeSearch())
+    with pytest.raises(TrackerError, match="last_box"):
+        reacq.start((10, 10, 0, 5), (W, H))
+    with pytest.raises(TrackerError, match="frame_size"):
+        reacq.start((10, 10, 5, 5), (4, 4))
+
+
+# -- with the default weights -------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def sgdvit_episode():
+    from tracker.inference import SGDViTTracker
+    from tracker.synthetic import LossEpisode
+
+    return SGDViTTracker(), LossEpisode(3, "distractor", pre_s=0.5, post_s=2.0, lost_s=3.0)
+
+
+def test_search_finds_the_target_and_leaves_tracking_state_alone(sgdvit_episode):
+    tracker, ep = sgdvit_episode
+    first = ep.frame(0)
+    tracker.initialize(first.image, first.target_box)
+    after = ep.frame(ep.loss_end + 30)
+    centre, size = tracker._center.copy(), tracker._size.copy()
+    tx, ty = after.target_box.center
+    hits = tracker.search(after.image, (tx + 25, ty - 15), (first.target_box.w, first.target_box.h))
+    assert np.array_equal(tracker._center, centre) and np.array_equal(tracker._size, size)
+    best = hits[0]
+    assert abs(best.box.center[0] - tx) < after.target_box.w / 2 and abs(best.box.center[1] - ty) < after.target_box.h / 2
+    assert best.score > 0.6 and best.verification > 0.5
+    dx, dy = after.distractor_box.center
+    d_hits = tracker.search(after.image, (dx, dy), (first.target_box.w, first.target_box.h))
+    assert max(h.verification for h in d_hits) < best.verification
+
+
+def test_resume_keeps_the_original_template(sgdvit_episode):
+    tracker, ep = sgdvit_episode
+    first = ep.frame(0)
+    tracker.initialize(first.image, first.target_box)
+    zf, template = tracker._zf, tracker._template_vec.copy()
+    back = ep.frame(ep.loss_end + 5)
+    tracker.resume(back.image, back.target_box)
+    assert tracker._zf is zf and np.array_equal(tracker._template_vec, template)
+    assert tracker._center == pytest.approx(back.target_box.center)
+    r = tracker.track(ep.frame(ep.loss_end + 6).image)
+    truth = ep.frame(ep.loss_end + 6).target_box
+    assert abs(r.box.center[0] - truth.center[0]) < truth.w / 2
