@@ -2,7 +2,7 @@
 
 Pure (no clocks, sockets, threads): time is the `now_s` argument, state is an immutable value passed in and out.
 
-Public API (kept stable for app/pipeline.py)::
+Public API (kept stable for app/pipeline/)::
 
     FollowConfig                      its configuration: flight.follow_config (frozen, strict from_dict / to_dict)
     ControllerState                   frozen snapshot; initial_state(config) -> ControllerState (phase IDLE)

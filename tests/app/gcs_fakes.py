@@ -1,4 +1,4 @@
-"""A small fake OperatorControl for the ground-station tests (same Protocol as app/pipeline.py)."""
+"""A small fake OperatorControl for the ground-station tests (same Protocol as app.pipeline.Pipeline)."""
 from __future__ import annotations
 
 import math
