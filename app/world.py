@@ -447,4 +447,5 @@ class TelemetryWorldSource(_RenderedSource):
             self.mailbox.close()
 
 
-__all__ = ["CameraView", "Pose", "SyntheticWorld", "TargetPath", "TargetPose", "Telemetry", "TelemetryWorldSource", "VehiclePose", "WorldSource", "pose_from_state"]
+__all__ = ["CameraView", "Pose", "SyntheticWorld", "TargetPath", "TargetPose", "Telemetry", "TelemetryWorldSource",
+           "VehiclePose", "WorldSource", "pose_from_state"]

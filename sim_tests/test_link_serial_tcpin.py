@@ -73,8 +73,8 @@ def test_serial_at_the_field_baud_rate_and_the_cable_pulled_mid_follow(station: 
                 link.send(VelocityBodyCmd(forward_m_s=2.0))
                 lost = link.events.link_lost.wait(0.04)
             assert lost, "cable pulled: link loss not detected within 5 s"
-            # The pipeline's reaction to link loss (app/pipeline/link_events.py: HOLDING, then the safe stop): zero velocity,
-            # then hold. The hold request cannot reach the vehicle any more and says so with a typed error.
+            # The pipeline's reaction to link loss (app/pipeline/link_events.py: HOLDING, then the safe stop): zero
+            # velocity, then hold. The hold request cannot reach the vehicle any more and says so with a typed error.
             with pytest.raises(FlightLinkError, match=HOLD_MODE[autopilot]):
                 link.stop_follow()
             stats = link.stats()
