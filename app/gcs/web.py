@@ -28,7 +28,15 @@ from starlette.routing import Route, WebSocketRoute
 
 from app.gcs.config import GcsError, WebConfig, read_secret_file
 from app.gcs.mjpeg import MjpegEncoder, multipart_chunk
-from app.gcs.web_guard import LOOPBACK_BINDS, Access, AccessRules, Refusals, WebGuard, redact_server_logs
+from app.gcs.web_guard import (
+    LOOPBACK_BINDS,
+    Access,
+    AccessRules,
+    HeadDeadlineProtocol,
+    Refusals,
+    WebGuard,
+    redact_server_logs,
+)
 from app.gcs.web_push import (
     IDLE_REPEAT_S,
     Latest,
@@ -143,13 +151,17 @@ class WebServer:
         """Listen, then serve from the `gcs-web` thread; raises GcsError (nothing left running) on failure."""
         self._sock = self._listen()
         redact_server_logs()
-        config = uvicorn.Config(
-            self._build_app(), log_config=None, log_level="warning", access_log=False, lifespan="off",
-            http="h11", ws="websockets-sansio", ws_max_size=4096, ws_per_message_deflate=False,
-            proxy_headers=False, server_header=False, timeout_keep_alive=5, timeout_graceful_shutdown=2,
-            limit_concurrency=128, h11_max_incomplete_event_size=16 * 1024,
-        )
-        config.load()
+        try:
+            config = uvicorn.Config(
+                self._build_app(), log_config=None, log_level="warning", access_log=False, lifespan="off",
+                http=HeadDeadlineProtocol, ws="websockets-sansio", ws_max_size=4096, ws_per_message_deflate=False,
+                proxy_headers=False, server_header=False, timeout_keep_alive=5, timeout_graceful_shutdown=2,
+                limit_concurrency=128, h11_max_incomplete_event_size=16 * 1024,
+            )
+            config.load()
+        except Exception as exc:
+            self._sock.close()
+            raise GcsError(f"the web server cannot be set up: {exc}") from exc
         self._server = uvicorn.Server(config)
         self._thread = threading.Thread(target=self._run, name="gcs-web", daemon=True)
         self._thread.start()

@@ -18,6 +18,8 @@ from dataclasses import dataclass
 from typing import Any
 from urllib.parse import parse_qs, urlsplit
 
+from uvicorn.protocols.http.h11_impl import H11Protocol
+
 log = logging.getLogger("app.gcs.web")
 
 Scope = MutableMapping[str, Any]
@@ -28,6 +30,7 @@ ASGIApp = Callable[[Scope, Receive, Send], Awaitable[None]]
 
 MAX_BODY_BYTES = 4096
 BODY_TIMEOUT_S = 10.0  # a client that stops sending mid-body does not hold its connection for long
+HEAD_TIMEOUT_S = 10.0  # nor one that connects and never sends a whole request head
 LOOPBACK_BINDS = ("127.0.0.1", "localhost", "::1")
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "[::1]", "::1")
 SAFE_METHODS = ("GET", "HEAD")
@@ -83,6 +86,24 @@ class AccessRules:
         if access is Access.VIEW and self.public_video:
             return False
         return self.token_required
+
+
+class HeadDeadlineProtocol(H11Protocol):
+    """uvicorn's h11 protocol, closing a connection whose first request head has not arrived within
+    HEAD_TIMEOUT_S (uvicorn has no such timeout; after a response its keep-alive timeout takes over)."""
+
+    def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
+        super().connection_made(transport)
+        self._head_deadline = self.loop.call_later(HEAD_TIMEOUT_S, self._head_too_slow)
+
+    def _head_too_slow(self) -> None:
+        if self.cycle is None and not self.transport.is_closing():
+            log.debug("web %s: no request head within %.0f s, closed", (self.client or ("?",))[0], HEAD_TIMEOUT_S)
+            self.transport.close()
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self._head_deadline.cancel()
+        super().connection_lost(exc)
 
 
 class Refusals:

@@ -192,6 +192,18 @@ def test_a_stalled_body_times_out(local, monkeypatch) -> None:
     assert control.calls == []
 
 
+def test_a_silent_connection_is_closed(monkeypatch) -> None:
+    import app.gcs.web_guard as guard
+
+    monkeypatch.setattr(guard, "HEAD_TIMEOUT_S", 0.3)
+    with start_ground_station(FakeControl(), _cfg()) as gcs, \
+            socket.create_connection(("127.0.0.1", gcs.web.port), timeout=5) as sock:
+        started = time.monotonic()
+        sock.sendall(b"GET / HTTP/1.1\r\n")  # and never the rest of the head
+        assert sock.recv(1024) == b"", "closed without an answer"
+        assert time.monotonic() - started < 3.0
+
+
 def test_unknown_paths_need_the_token_beyond_loopback(local, remote) -> None:
     _, gcs = local
     conn = http.client.HTTPConnection("127.0.0.1", gcs.web.port, timeout=5)
