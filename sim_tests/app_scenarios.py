@@ -15,6 +15,7 @@ from app.config import config_dir, load, merge
 from app.pipeline import build_tracker
 from app.recording import read_log
 from app.simrun import run_world
+from flight.sim.faults import parse_fault
 
 SPEEDUP = 2.0
 
@@ -55,8 +56,10 @@ Script = Callable[[Any, Any, float, dict], None]  # (pipeline, session, seconds 
 
 
 def run_scenario(out: Path, seconds: float, overrides: dict | None = None, script: Script | None = None,
-                 stall: Callable[[float], float] | None = None, land: bool = False) -> ScenarioResult:
-    """Run the closed loop; `script` is called ~every 20 ms of wall time once following has started."""
+                 stall: Callable[[float], float] | None = None, land: bool = False,
+                 faults: tuple[str, ...] = ()) -> ScenarioResult:
+    """Run the closed loop; `script` is called ~every 20 ms of wall time once following has started; `faults`
+    are the simulated autopilot's scheduled faults ('AT_S:KIND[:ARG]', flight.sim.faults.parse_fault)."""
     config = station(overrides)
     tracker = build_tracker(config.tracker)
     holder: dict = {}
@@ -83,8 +86,9 @@ def run_scenario(out: Path, seconds: float, overrides: dict | None = None, scrip
     error = None
     summary: dict = {}
     try:
+        sim_overrides = {"faults": tuple(parse_fault(text) for text in faults)} if faults else None
         summary = run_world(config, out, tracker, seconds=seconds, speedup=SPEEDUP, on_pipeline=on_pipeline,
-                            stall=stall, land=land)
+                            stall=stall, land=land, sim_overrides=sim_overrides)
     except Exception as exc:  # noqa: BLE001 - some scenarios expect the run to fail; the test checks which
         error = exc
     finally:

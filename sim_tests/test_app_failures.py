@@ -172,50 +172,18 @@ def test_pilot_takeover_disengages_and_never_reengages(tmp_path: Path) -> None:
 
 
 def test_autopilot_refusing_offboard_is_a_clear_error_and_nothing_flies(tmp_path: Path) -> None:
-    def on_state(pipe, session):
-        pass
-
-    from sim_tests import app_scenarios
-
     def script(pipe, session, t, events):  # never reached: follow never starts
         events["followed"] = True
 
-    # arm the refusal once the vehicle is in the air, right before the auto-follow asks for OFFBOARD
-    import app.pipeline as pipeline_mod
-
-    original = pipeline_mod.Pipeline._lock_on
-
-    def lock_on_then_refuse(self, frame, box, why):
-        self.link  # noqa: B018
-        holder["session"].sim.reject_next_command(176)  # MAV_CMD_DO_SET_MODE
-        return original(self, frame, box, why)
-
-    holder: dict = {}
-    original_run = app_scenarios.run_world
-
-    def run_world_capture(config, out, tracker, **kw):
-        inner = kw.pop("on_pipeline")
-
-        def on_pipeline(pipe, session, world):
-            holder["session"] = session
-            inner(pipe, session, world)
-
-        return original_run(config, out, tracker, on_pipeline=on_pipeline, **kw)
-
-    pipeline_mod.Pipeline._lock_on = lock_on_then_refuse
-    app_scenarios.run_world = run_world_capture
-    try:
-        res = run_scenario(tmp_path, seconds=5.0, script=script)
-    finally:
-        pipeline_mod.Pipeline._lock_on = original
-        app_scenarios.run_world = original_run
+    # the simulated PX4 refuses OFFBOARD (its fault hook); take-off and hold need no other mode change
+    res = run_scenario(tmp_path, seconds=5.0, script=script, faults=("0:refuse_mode:OFFBOARD",))
     assert isinstance(res.error, CommandRejected), res.error
     assert "DENIED" in str(res.error) or "denied" in str(res.error).lower()
     assert "followed" not in res.events
     assert "FOLLOWING" not in res.state_names()
     refused = [r for r in res.records if r.get("event") == "start_follow_refused"]
     assert refused and "rejected" in refused[0]["error"]
-    sim = holder["session"].sim
+    sim = res.sim
     assert sim.mode != "OFFBOARD"
     moving = [sp for sp in sim.setpoints
               if any(abs(sp.fields.get(k) or 0.0) > 1e-6 for k in ("vx", "vy", "vz", "yaw_rate"))]

@@ -257,6 +257,14 @@ class SimAutopilot:
         with self._lock:
             self.commands.reject_next.append(command_id)
 
+    def refuse_mode(self, mode_name: str, refuse: bool = True) -> None:
+        """From now on the autopilot refuses to enter this mode (its own or a neutral name), from a command,
+        SET_MODE or the pilot's switch alike, with its usual refusal (DENIED / FAILED and a STATUSTEXT)."""
+        spec = self.p.resolve_mode_name(mode_name)
+        with self._lock:
+            (self.modes.refused.add if refuse else self.modes.refused.discard)(spec.name)
+        log.info("fault: mode %s %s", spec.name, "refused" if refuse else "allowed again")
+
     def pilot_mode_change(self, mode_name: str) -> bool:
         """As if the pilot flipped the RC mode switch: no command, no ACK, only the new mode in HEARTBEAT.
 
@@ -536,6 +544,8 @@ class SimAutopilot:
             self.set_battery(float(fault.arg))
         elif fault.kind == "reject":
             self.reject_next_command(int(fault.arg) if fault.arg else None)
+        elif fault.kind == "refuse_mode":
+            self.refuse_mode(fault.arg)
 
 
 __all__ = ["SetpointRecord", "SimAutopilot", "SimConfig"]

@@ -31,7 +31,8 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=(
             "Faults: --fault AT_S:KIND[:ARG], KIND one of " + ", ".join(FAULT_KINDS) + ". Examples: "
             "'30:drop:5' (link silent 5 s), '10:latency:0.2', '10:loss:0.3', '20:mode:POSCTL' (pilot flips the "
-            "mode switch), '60:battery:0.12', '15:reject:176' (next DO_SET_MODE denied). AT_S is simulated time."
+            "mode switch), '60:battery:0.12', '15:reject:176' (next DO_SET_MODE denied), '0:refuse_mode:OFFBOARD' "
+            "(the autopilot will not enter that mode). AT_S is simulated time."
         ),
     )
     parser.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")

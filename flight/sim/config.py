@@ -80,6 +80,9 @@ class SimConfig:
         for key, (lo, hi) in ranges.items():
             check_range(f"sim.{key}", getattr(self, key), lo, hi)
         check_range("sim.system_id", self.system_id, 1, 255, integer=True)
+        for fault in self.faults:
+            if fault.kind in ("mode", "refuse_mode"):
+                personality(self.autopilot).resolve_mode_name(fault.arg)  # an unknown mode is a ConfigError now
         specs = {p.name for p in personality(self.autopilot).params}
         for name, value in self.params.items():
             if name not in specs:

@@ -83,7 +83,7 @@ class NetworkFaults:
 
 
 # --- scheduled faults (command line) --------------------------------------------------------------------------
-FAULT_KINDS = ("drop", "latency", "loss", "mode", "battery", "reject")
+FAULT_KINDS = ("drop", "latency", "loss", "mode", "battery", "reject", "refuse_mode")
 
 
 @dataclass(frozen=True)
@@ -99,7 +99,8 @@ class ScheduledFault:
 
 
 def parse_fault(text: str) -> ScheduledFault:
-    """Parse 'AT_S:KIND[:ARG]', e.g. '30:drop:5', '10:mode:POSCTL', '60:battery:0.1', '20:reject:176'."""
+    """Parse 'AT_S:KIND[:ARG]', e.g. '30:drop:5', '10:mode:POSCTL', '60:battery:0.1', '20:reject:176',
+    '0:refuse_mode:OFFBOARD'."""
     parts = text.split(":", 2)
     if len(parts) < 2:
         raise ConfigError(
@@ -124,8 +125,8 @@ def parse_fault(text: str) -> ScheduledFault:
         lo, hi = ranges[kind]
         if not (lo <= value <= hi):
             raise ConfigError(f"fault={text!r}: {kind}={value} is out of range; allowed {lo}..{hi}")
-    if kind == "mode" and not arg:
-        raise ConfigError(f"fault={text!r}: mode needs a mode name, e.g. 10:mode:POSCTL")
+    if kind in ("mode", "refuse_mode") and not arg:
+        raise ConfigError(f"fault={text!r}: {kind} needs a mode name, e.g. 10:{kind}:POSCTL")
     if kind == "reject" and arg:
         try:
             int(arg)

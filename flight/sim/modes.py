@@ -67,6 +67,7 @@ class Modes:
         self.vehicle = vehicle
         self.streams = streams
         self.battery = battery
+        self.refused: set[str] = set()  # injected fault: modes (autopilot names) the autopilot will not enter
 
     def set_mode(self, spec: ModeSpec) -> None:
         if spec.name == self.state.mode.name:
@@ -88,6 +89,8 @@ class Modes:
 
     def refusal(self, spec: ModeSpec) -> str:
         px4 = self.p.name == PX4
+        if spec.name in self.refused:
+            return f"Switching to {spec.name} is currently not available" if px4 else "Flight mode change failed"
         # ArduCopter lets a disarmed vehicle enter any mode and leaves it to the arming checks; PX4 checks now.
         if spec.needs_position and not self.state.position_valid and (px4 or self.state.truth.armed):
             return (

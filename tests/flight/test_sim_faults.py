@@ -1,5 +1,5 @@
-"""Fault injection of the simulated autopilot (link drop, latency, loss, pilot mode switch, battery, rejection),
-plus GCS push, configuration errors and the `followme sim-autopilot` command line."""
+"""Fault injection of the simulated autopilot (link drop, latency, loss, pilot mode switch, battery, rejection,
+refused mode), plus GCS push, configuration errors and the `followme sim-autopilot` command line."""
 
 from __future__ import annotations
 
@@ -130,6 +130,24 @@ def test_sim_fault_reject_next_command(px4):
     assert client.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mav.MAV_RESULT_DENIED
 
 
+def test_sim_fault_refuse_mode_denies_it_from_every_source():
+    # POSCTL (main mode 3): needs no setpoint stream, so only the injected refusal can deny it
+    sim = make_sim("px4", faults=(parse_fault("0.5:refuse_mode:POSCTL"),))
+    client = RawClient(sim)
+    try:
+        assert sim.wait_until(lambda s: s.sim_time_s > 1.0 and s.position_valid, 5.0)
+        assert client.set_mode_px4(3) == mav.MAV_RESULT_DENIED
+        assert sim.pilot_mode_change("POSCTL") is False and sim.autopilot_mode != "POSCTL"
+        text = client.recv("STATUSTEXT", 3.0, cond=lambda m: "POSCTL" in m.text)
+        assert text is not None and "not available" in text.text
+        assert client.set_mode_px4(2) == 0 and sim.autopilot_mode == "ALTCTL"  # other modes are fine
+        sim.refuse_mode("POSCTL", refuse=False)
+        assert client.set_mode_px4(3) == 0 and sim.autopilot_mode == "POSCTL"
+    finally:
+        client.close()
+        sim.stop()
+
+
 def test_sim_gcs_out_pushes_telemetry_unasked():
     listener = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     listener.bind(("127.0.0.1", 0))
@@ -185,9 +203,12 @@ def test_sim_parse_fault_forms_and_errors():
     assert parse_fault("30:drop:5").arg == "5"
     assert parse_fault("10:mode:POSCTL").kind == "mode"
     assert parse_fault("0:drop").arg == ""
-    for bad in ("drop", "x:drop:1", "5:explode", "5:loss:2", "5:mode", "5:reject:arm"):
+    assert parse_fault("0:refuse_mode:OFFBOARD").arg == "OFFBOARD"
+    for bad in ("drop", "x:drop:1", "5:explode", "5:loss:2", "5:mode", "5:reject:arm", "5:refuse_mode"):
         with pytest.raises(ConfigError):
             parse_fault(bad)
+    with pytest.raises(ConfigError, match="NO_SUCH_MODE"):  # the mode is checked against the personality
+        SimConfig(autopilot="px4", faults=(parse_fault("5:refuse_mode:NO_SUCH_MODE"),))
 
 
 def test_sim_scheduled_fault_applies_at_its_sim_time():
