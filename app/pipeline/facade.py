@@ -112,10 +112,6 @@ class Pipeline:
         return self.engagement.follow_started_mission_s
 
     @property
-    def follow_started_wall_s(self) -> float | None:
-        return self.engagement.follow_started_wall_s
-
-    @property
     def frames_skipped_stale(self) -> int:
         """Newest frames passed over for a fresher one (source.max_frame_age_ms)."""
         return self.picker.skipped_stale
@@ -123,12 +119,6 @@ class Pipeline:
     def clock(self) -> float:
         """Mission clock (s): wall monotonic since start times the simulator speed-up."""
         return self.mission_clock.now()
-
-    def to_wall(self, mission_s: float) -> float:
-        return self.mission_clock.to_wall(mission_s)
-
-    def to_mission(self, wall_s: float) -> float:
-        return self.mission_clock.to_mission(wall_s)
 
     def _source_idle_s(self) -> float | None:
         return self.source.mailbox.source_idle_s() if self.source is not None else None
@@ -283,7 +273,8 @@ class Pipeline:
                               command=self.command_in_force(), phase=self.control.phase, vehicle=self.link.state())
         self.records.with_desired_range(record, frame)
         self.records.overlay(frame, record, self.rate.fps(), self.book.last_latency_ms, wanted=bool(self._listeners))
-        self.book.add(record, frame.capture_time_s, self.to_wall(frame.capture_time_s), tracked=result is not None)
+        capture_wall_s = self.mission_clock.to_wall(frame.capture_time_s)
+        self.book.add(record, frame.capture_time_s, capture_wall_s, tracked=result is not None)
         self._notify()
 
     def _flush_pending(self, final: bool = False) -> None:
@@ -390,6 +381,7 @@ class Pipeline:
         stats = self.link.stats()
         ingest = self.source.stats() if self.source is not None else {}
         now_wall = time.monotonic()
+        follow_wall_s = self.engagement.follow_started_wall_s
         end = {
             "type": "end",
             "t_s": self.clock(),
@@ -397,10 +389,10 @@ class Pipeline:
             "link_stats": stats,
             "ingest_stats": ingest,
             "frames_skipped_stale": self.frames_skipped_stale,
-            "setpoint_hz": setpoint_rate_hz(self.link.send_times(), self.follow_started_wall_s),
+            "setpoint_hz": setpoint_rate_hz(self.link.send_times(), follow_wall_s),
             "speedup": self.time_scale,
             "wall_s": now_wall - started_wall,
-            "follow_wall_s": None if self.follow_started_wall_s is None else now_wall - self.follow_started_wall_s,
+            "follow_wall_s": None if follow_wall_s is None else now_wall - follow_wall_s,
             "max_abs_command": self.control.max_abs_cmd,
             "reason": self.end_reason or "stopped",
             "error": None if self._error is None else f"{type(self._error).__name__}: {self._error}",
