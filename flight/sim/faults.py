@@ -11,6 +11,7 @@ import threading
 import time
 from dataclasses import dataclass
 
+from flight.checks import check_range
 from flight.types import ConfigError
 
 
@@ -29,10 +30,8 @@ class NetworkFaults:
 
     def drop_link(self, duration_s: float | None) -> None:
         """Silence both directions for duration_s (None = until restore_link)."""
-        if duration_s is not None and not (math.isfinite(duration_s) and duration_s >= 0):
-            raise ConfigError(
-                f"drop_link duration_s={duration_s!r} is out of range; allowed >= 0 or None (forever)"
-            )
+        if duration_s is not None:
+            check_range("drop_link duration_s", duration_s, 0.0, math.inf)
         with self._lock:
             self._drop_until_s = math.inf if duration_s is None else self._clock() + duration_s
 
@@ -41,14 +40,12 @@ class NetworkFaults:
             self._drop_until_s = None
 
     def set_latency(self, latency_s: float) -> None:
-        if not (math.isfinite(latency_s) and 0.0 <= latency_s <= 10.0):
-            raise ConfigError(f"latency_s={latency_s!r} is out of range; allowed 0..10")
+        check_range("latency_s", latency_s, 0.0, 10.0)
         with self._lock:
             self._latency_s = float(latency_s)
 
     def set_packet_loss(self, frac: float) -> None:
-        if not (math.isfinite(frac) and 0.0 <= frac <= 1.0):
-            raise ConfigError(f"packet_loss={frac!r} is out of range; allowed 0..1")
+        check_range("packet_loss", frac, 0.0, 1.0)
         with self._lock:
             self._loss_frac = float(frac)
 
