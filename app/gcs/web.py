@@ -138,6 +138,7 @@ class WebServer:
         self._dirty_pending = False
         self._server: uvicorn.Server | None = None
         self._sock: socket.socket | None = None
+        self._port: int | None = None
         self._thread: threading.Thread | None = None
         self._ready = threading.Event()
         self._listening = False
@@ -183,6 +184,7 @@ class WebServer:
             sock.close()
             raise GcsError(f"cannot listen on {self._cfg.bind}:{self._cfg.port}: {exc.strerror or exc}") from exc
         sock.setblocking(False)
+        self._port = int(sock.getsockname()[1])
         return sock
 
     def _run(self) -> None:
@@ -198,11 +200,11 @@ class WebServer:
     async def _serve(self) -> None:
         assert self._server is not None and self._sock is not None
         self._frames, self._statuses, self._dirty = Latest(), Latest(), asyncio.Event()
-        _, jpeg = self._encoder.latest()
-        if jpeg is not None:
-            self._frames.publish(multipart_chunk(jpeg))
         self._loop = asyncio.get_running_loop()
         self._encoder.add_listener(self._on_jpeg)
+        _, jpeg = self._encoder.latest()
+        if jpeg is not None:  # a frame encoded before we listened (the encoder normally starts after us)
+            self._frames.publish(multipart_chunk(jpeg))
         pump = asyncio.ensure_future(self._pump_status())
         serving = asyncio.ensure_future(self._server.serve(sockets=[self._sock]))
         while not self._server.started and not serving.done():
@@ -217,8 +219,8 @@ class WebServer:
 
     @property
     def port(self) -> int:
-        assert self._sock is not None, "not started"
-        return int(self._sock.getsockname()[1])
+        assert self._port is not None, "not started"
+        return self._port
 
     @property
     def url(self) -> str:
