@@ -4,6 +4,8 @@ emergency warnings each autopilot announces (PX4 BAT_*_THR; ArduCopter's fixed 2
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from flight.sim.params import ParamStore
@@ -13,16 +15,15 @@ from flight.sim.streams import Streams
 from flight.sim.vehicle import VehicleParams, VehicleTruth, battery_voltage_v
 
 
+@dataclass(eq=False)
 class Battery:
     """Battery accounting and warnings on the shared state."""
 
-    def __init__(self, state: SimState, personality: Personality, params: ParamStore, vehicle: VehicleParams,
-                 streams: Streams) -> None:
-        self.state = state
-        self.p = personality
-        self.params = params
-        self.vehicle = vehicle
-        self.streams = streams
+    state: SimState
+    p: Personality  # the autopilot being simulated (identity, modes, parameters, streams)
+    params: ParamStore
+    vehicle: VehicleParams
+    streams: Streams
 
     def crit_threshold(self) -> float:
         """Charge fraction below which the battery is critical (no arming, MAV_STATE_CRITICAL)."""

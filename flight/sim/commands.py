@@ -9,7 +9,7 @@ import logging
 import math
 from collections import deque
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -33,23 +33,22 @@ UNSUPPORTED = mav.MAV_RESULT_UNSUPPORTED
 FAILED = mav.MAV_RESULT_FAILED
 
 
+@dataclass(eq=False)
 class Commands:
     """Answers commands on the shared state; `received` keeps (sim_time_s, MAV_CMD, MAV_RESULT) of each."""
 
-    def __init__(self, state: SimState, personality: Personality, params: ParamStore, config: SimConfig,
-                 streams: Streams, modes: Modes, battery: Battery, param_protocol: ParamProtocol,
-                 snapshot: Callable[[], telemetry.Snapshot]) -> None:
-        self.state = state
-        self.p = personality
-        self.params = params
-        self.config = config
-        self.streams = streams
-        self.modes = modes
-        self.battery = battery
-        self.param_protocol = param_protocol
-        self.snapshot = snapshot
-        self.received: deque[tuple[float, int, int]] = deque(maxlen=10_000)
-        self.reject_next: list[int | None] = []  # injected faults: deny the next command (of this id, or any)
+    state: SimState
+    p: Personality  # the autopilot being simulated (identity, modes, parameters, streams)
+    params: ParamStore
+    config: SimConfig
+    streams: Streams
+    modes: Modes
+    battery: Battery
+    param_protocol: ParamProtocol
+    snapshot: Callable[[], telemetry.Snapshot]  # what the vehicle reports now
+    received: deque[tuple[float, int, int]] = field(default_factory=lambda: deque(maxlen=10_000))
+    # injected faults: deny the next command (of this id, or any)
+    reject_next: list[int | None] = field(default_factory=list)
 
     def handle_set_mode(self, link: Link, msg) -> None:
         """The SET_MODE message: ArduPilot acks it with its message id (11) as "command"; PX4 turns it into

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -56,18 +56,18 @@ _MANUAL_INPUT_MODES = (
 _FLYING_ALT_M = 0.5  # ArduCopter's land_complete clears once a take-off has really left the ground
 
 
+@dataclass(eq=False)
 class Modes:
     """The mode state machine and what each mode asks of the vehicle's velocity controller."""
 
-    def __init__(self, state: SimState, personality: Personality, params: ParamStore, vehicle: VehicleParams,
-                 streams: Streams, battery: Battery) -> None:
-        self.state = state
-        self.p = personality
-        self.params = params
-        self.vehicle = vehicle
-        self.streams = streams
-        self.battery = battery
-        self.refused: set[str] = set()  # injected fault: modes (autopilot names) the autopilot will not enter
+    state: SimState
+    p: Personality  # the autopilot being simulated (identity, modes, parameters, streams)
+    params: ParamStore
+    vehicle: VehicleParams
+    streams: Streams
+    battery: Battery
+    # injected fault: modes (autopilot names) the autopilot will not enter
+    refused: set[str] = field(default_factory=set)
 
     def set_mode(self, spec: ModeSpec) -> None:
         if spec.name == self.state.mode.name:

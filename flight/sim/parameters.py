@@ -5,6 +5,7 @@ name) and PARAM_SET, each change announced on every link; ArduPilot's SR0_* rate
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -21,12 +22,12 @@ def param_name(raw) -> str:
     return raw.split("\x00", 1)[0].strip()
 
 
+@dataclass(eq=False)
 class ParamProtocol:
     """Serves the parameter store over every link."""
 
-    def __init__(self, params: ParamStore, streams: Streams) -> None:
-        self.params = params
-        self.streams = streams
+    params: ParamStore
+    streams: Streams
 
     def send(self, link: Link, entry) -> None:
         link.encoder.send(

@@ -8,6 +8,7 @@ from __future__ import annotations
 import logging
 import time
 from collections import deque
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 from flight.sim import control
@@ -29,15 +30,15 @@ class SetpointRecord(NamedTuple):
     )
 
 
+@dataclass(eq=False)
 class Setpoints:
     """Turns setpoint messages into the shared state's target; keeps the last 200,000 as `records`."""
 
-    def __init__(self, state: SimState, personality: Personality, config: SimConfig) -> None:
-        self.state = state
-        self.p = personality
-        self.config = config
-        self.records: deque[SetpointRecord] = deque(maxlen=200_000)
-        self._warned_frames: set[int] = set()
+    state: SimState
+    p: Personality  # the autopilot being simulated (identity, modes, parameters, streams)
+    config: SimConfig
+    records: deque[SetpointRecord] = field(default_factory=lambda: deque(maxlen=200_000))
+    _warned_frames: set[int] = field(default_factory=set, init=False)  # frames already logged as ignored
 
     def handle(self, msg) -> None:
         frame = msg.coordinate_frame

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
+from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -57,16 +58,15 @@ def for_me(msg, system_id: int) -> bool:
     return ts in (0, system_id) and tc in (0, mav.MAV_COMP_ID_AUTOPILOT1)
 
 
+@dataclass(eq=False)
 class Streams:
-    """The per-link telemetry schedule and the broadcasts. `snapshot()` gives what the vehicle reports now."""
+    """The per-link telemetry schedule and the broadcasts."""
 
-    def __init__(self, state: SimState, personality: Personality, params: ParamStore, links: dict[str, Link],
-                 snapshot: Callable[[], telemetry.Snapshot]) -> None:
-        self.state = state
-        self.p = personality
-        self.params = params
-        self.links = links
-        self.snapshot = snapshot
+    state: SimState
+    p: Personality  # the autopilot being simulated (identity, modes, parameters, streams)
+    params: ParamStore
+    links: dict[str, Link]  # peer key -> link, shared with the autopilot's socket side
+    snapshot: Callable[[], telemetry.Snapshot]  # what the vehicle reports now
 
     def producible(self, msg_id: int) -> bool:
         if msg_id == mav.MAVLINK_MSG_ID_EKF_STATUS_REPORT or msg_id == mav.MAVLINK_MSG_ID_POWER_STATUS:
