@@ -8,20 +8,16 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from flight.sim.params import ParamStore
-from flight.sim.personality import PX4, Personality
-from flight.sim.state import SimState
+from flight.sim.personality import PX4
+from flight.sim.state import Handler
 from flight.sim.streams import Streams
 from flight.sim.vehicle import VehicleParams, VehicleTruth, battery_voltage_v
 
 
 @dataclass(eq=False)
-class Battery:
+class Battery(Handler):
     """Battery accounting and warnings on the shared state."""
 
-    state: SimState
-    p: Personality  # the autopilot being simulated (identity, modes, parameters, streams)
-    params: ParamStore
     vehicle: VehicleParams
     streams: Streams
 

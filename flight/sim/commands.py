@@ -18,9 +18,8 @@ from flight.sim.battery import Battery
 from flight.sim.config import SimConfig
 from flight.sim.modes import Modes
 from flight.sim.parameters import ParamProtocol
-from flight.sim.params import ParamStore
-from flight.sim.personality import ARDUPILOT, GUIDED, OFFBOARD, PX4, Personality, px4_custom_mode
-from flight.sim.state import SimState
+from flight.sim.personality import ARDUPILOT, GUIDED, OFFBOARD, PX4, px4_custom_mode
+from flight.sim.state import Handler
 from flight.sim.streams import Link, Streams, for_me
 
 log = logging.getLogger(__name__)
@@ -34,12 +33,9 @@ FAILED = mav.MAV_RESULT_FAILED
 
 
 @dataclass(eq=False)
-class Commands:
+class Commands(Handler):
     """Answers commands on the shared state; `received` keeps (sim_time_s, MAV_CMD, MAV_RESULT) of each."""
 
-    state: SimState
-    p: Personality  # the autopilot being simulated (identity, modes, parameters, streams)
-    params: ParamStore
     config: SimConfig
     streams: Streams
     modes: Modes

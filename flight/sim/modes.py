@@ -13,7 +13,6 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from flight.sim import control
 from flight.sim.battery import Battery
-from flight.sim.params import ParamStore
 from flight.sim.personality import (
     ARDUPILOT,
     GUIDED,
@@ -25,9 +24,8 @@ from flight.sim.personality import (
     RTL,
     TAKEOFF,
     ModeSpec,
-    Personality,
 )
-from flight.sim.state import SimState
+from flight.sim.state import Handler
 from flight.sim.streams import Streams
 from flight.sim.vehicle import VehicleParams, VelocityTarget
 
@@ -57,12 +55,9 @@ _FLYING_ALT_M = 0.5  # ArduCopter's land_complete clears once a take-off has rea
 
 
 @dataclass(eq=False)
-class Modes:
+class Modes(Handler):
     """The mode state machine and what each mode asks of the vehicle's velocity controller."""
 
-    state: SimState
-    p: Personality  # the autopilot being simulated (identity, modes, parameters, streams)
-    params: ParamStore
     vehicle: VehicleParams
     streams: Streams
     battery: Battery

@@ -1,5 +1,5 @@
-"""The simulated autopilot's mutable vehicle state, shared by its handlers (modes, commands, setpoints, battery,
-streams). Owned by the autopilot's loop thread: every handler runs under the autopilot's lock.
+"""The simulated autopilot's mutable vehicle state, shared by its handlers (modes, commands, battery, streams;
+their common base `Handler`). Owned by the autopilot's loop thread: every handler runs under its lock.
 """
 
 from __future__ import annotations
@@ -8,7 +8,8 @@ import math
 from dataclasses import dataclass
 
 from flight.sim import control
-from flight.sim.personality import ModeSpec
+from flight.sim.params import ParamStore
+from flight.sim.personality import ModeSpec, Personality
 from flight.sim.vehicle import VehicleTruth
 
 
@@ -39,4 +40,13 @@ class SimState:
     battery_warned: int = 0  # the highest battery warning level already announced
 
 
-__all__ = ["SimState"]
+@dataclass(eq=False)
+class Handler:
+    """What every handler of the simulated autopilot works on: the shared state, the personality, the parameters."""
+
+    state: SimState
+    p: Personality  # the autopilot being simulated (identity, modes, parameters, streams)
+    params: ParamStore
+
+
+__all__ = ["Handler", "SimState"]

@@ -12,15 +12,13 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from flight.sim import telemetry
-from flight.sim.params import ParamStore
 from flight.sim.personality import (
     AP_DATA_STREAM_GROUPS,
     AP_STREAM_GROUP_MESSAGES,
     ARDUPILOT,
     PX4,
-    Personality,
 )
-from flight.sim.state import SimState
+from flight.sim.state import Handler
 from flight.sim.transport import Peer
 
 log = logging.getLogger(__name__)
@@ -59,12 +57,9 @@ def for_me(msg, system_id: int) -> bool:
 
 
 @dataclass(eq=False)
-class Streams:
+class Streams(Handler):
     """The per-link telemetry schedule and the broadcasts."""
 
-    state: SimState
-    p: Personality  # the autopilot being simulated (identity, modes, parameters, streams)
-    params: ParamStore
     links: dict[str, Link]  # peer key -> link, shared with the autopilot's socket side
     snapshot: Callable[[], telemetry.Snapshot]  # what the vehicle reports now
 
