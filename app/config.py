@@ -90,7 +90,7 @@ class TrackerSection(_Strict):
     precision: Literal["bf16", "fp32"] = "bf16"
     device: str = "cpu"
     min_box_px: float = Field(4.0, ge=1.0, le=1000.0)  # smaller selections are refused
-    nano_model_dir: str | None = None  # NanoTrack ONNX folder (None: $FOLLOWME_NANO_MODEL or ../shared/models)
+    nano_model_dir: str | None = None  # NanoTrack ONNX folder (None: $FOLLOWME_NANO_MODEL)
     # SGDViT tracking-step hyper-parameters (tracker.config.SGDViTTrackerConfig; when absent, the weights' own
     # values, else the reference's): window_influence, penalty_k, lr, context_amount, cls1_weight, cls2_weight,
     # min_size_px, large_target_frac, verify_low, verify_high
