@@ -188,19 +188,13 @@ class MissionSection(_Strict):
 class SimSection(_Strict):
     """The built-in simulated autopilot (demo, replay, tests)."""
 
-    speedup: float | Literal["auto"] = "auto"  # sim time / wall time; auto = as fast as the pipeline keeps up
+    # sim time / wall time; auto = as fast as the pipeline keeps up
+    speedup: Annotated[float, Field(ge=0.05, le=10.0)] | Literal["auto"] = "auto"
     max_speedup: float = Field(2.0, gt=0.0, le=10.0)
     min_speedup: float = Field(0.2, gt=0.0, le=10.0)
     wall_budget_s: float | None = Field(140.0, gt=10.0, le=36000.0)  # auto: never slower than this run time
     boot_delay_s: float = Field(0.3, ge=0.0, le=30.0)
     ekf_gps_delay_s: float = Field(1.0, ge=0.0, le=120.0)
-
-    @field_validator("speedup")
-    @classmethod
-    def _check_speedup(cls, value: float | str) -> float | str:
-        if isinstance(value, float) and not (0.05 <= value <= 10.0):
-            raise ValueError(f"speedup={value} out of range; allowed 0.05..10 or 'auto'")
-        return value
 
 
 class OccluderSection(_Strict):
@@ -308,29 +302,34 @@ def _field_range(model: type[BaseModel], loc: tuple[Any, ...]) -> str:
     annotation, metadata, _ = _walk(model, loc)
     if annotation is None:
         return ""
+    bounds = _bounds_text(metadata)
+    shown = _type_name(annotation)
+    if not bounds or "one of" in shown or "true or false" in shown or " or " in shown:
+        return "; ".join(p for p in (bounds, shown) if p)
+    return bounds
+
+
+def _bounds_text(metadata: list[Any]) -> str:
+    """'>= 0.0 and <= 30.0' of a field's constraints (Field(...) inside Annotated included); '' without any."""
     bounds = {}
-    for meta in [m for item in metadata for m in getattr(item, "metadata", [item])]:  # Field(...) in Annotated
+    for meta in [m for item in metadata for m in getattr(item, "metadata", [item])]:
         for key in ("gt", "ge", "lt", "le", "min_length", "max_length"):
             value = getattr(meta, key, None)
             if value is not None:
                 bounds[key] = value
-    parts = []
-    if bounds:
-        lo = bounds.get("ge", bounds.get("gt"))
-        hi = bounds.get("le", bounds.get("lt"))
-        lo_s = "" if lo is None else ("> " if "gt" in bounds else ">= ") + str(lo)
-        hi_s = "" if hi is None else ("< " if "lt" in bounds else "<= ") + str(hi)
-        parts.append(" and ".join(s for s in (lo_s, hi_s) if s))
-    shown = _type_name(annotation)
-    if "one of" in shown or "true or false" in shown or not parts:
-        parts.append(shown)
-    return "; ".join(p for p in parts if p)
+    lo = bounds.get("ge", bounds.get("gt"))
+    hi = bounds.get("le", bounds.get("lt"))
+    lo_s = "" if lo is None else ("> " if "gt" in bounds else ">= ") + str(lo)
+    hi_s = "" if hi is None else ("< " if "lt" in bounds else "<= ") + str(hi)
+    return " and ".join(s for s in (lo_s, hi_s) if s)
 
 
 def _type_name(annotation: Any) -> str:
-    """`float | None` -> 'float or null', Literal -> 'one of [...]', bool -> 'true or false'."""
+    """`float | None` -> 'float or null', Literal -> 'one of [...]', bool -> 'true or false'; a union member's
+    bounds are named with it ('float >= 0.05 and <= 10.0 or one of ['auto']')."""
     if get_origin(annotation) is Annotated:
-        return _type_name(get_args(annotation)[0])
+        inner, *metadata = get_args(annotation)
+        return " ".join(p for p in (_type_name(inner), _bounds_text(metadata)) if p)
     if annotation is bool:
         return "true or false"
     if annotation is type(None):
