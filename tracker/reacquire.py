@@ -43,10 +43,10 @@ class ReacquireConfig:
     budget_ms: float = 0.0  # wall-clock budget per frame for the crops (0 = crops_per_frame alone decides)
     confirm_frames: int = 3  # N: frames in a row a candidate must hold, at consistent positions, to be proposed
     score_min: float = 0.6  # a candidate's confidence (TrackResult.score scale) at least this
-    verify_min: float = 0.6  # a candidate's template check (TrackResult.verification) at least this every frame
+    verify_min: float = 0.55  # a candidate's template check (TrackResult.verification) at least this every frame
     verify_margin: float = 0.15  # to be proposed, its mean over the held frames at least the target's own value
     # while it was tracked (start's reference_verification) minus this (and at least verify_min) ...
-    far_verify_extra: float = 0.1  # ... plus this much more at half the frame's diagonal from the predicted position
+    far_verify_extra: float = 0.2  # ... plus this much more at half the frame's diagonal from the predicted position
     rival_margin: float = 0.1  # a farther candidate must beat a nearer one by this; a new one a held one by this
     max_step_frac: float = 0.6  # a held candidate moves at most this times its size (max of w, h) per frame
     tile_step_frac: float = 0.5  # tile spacing, fraction of the search crop's side (its score map spans ~0.56)

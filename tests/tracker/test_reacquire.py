@@ -252,3 +252,32 @@ def test_resume_keeps_the_original_template(sgdvit_episode):
     r = tracker.track(ep.frame(ep.loss_end + 6).image)
     truth = ep.frame(ep.loss_end + 6).target_box
     assert abs(r.box.center[0] - truth.center[0]) < truth.w / 2
+
+
+# -- the synthetic loss episodes ----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("scenario,lo,hi", [("occluder", 2.8, 5.6), ("leave_frame", 2.0, 4.1)])
+def test_loss_episode_hides_the_target_for_the_planned_time(scenario, lo, hi):
+    from tracker.synthetic import VISIBLE_FRAC, LossEpisode
+
+    ep = LossEpisode(11, scenario)
+    assert lo <= (ep.loss_end - ep.loss_start) / ep.fps <= hi
+    assert ep.loss_start >= 0.8 * ep.fps  # seen for about a second first
+    assert ep.frame(0).target_visible_frac >= VISIBLE_FRAC
+    hidden = ep.frame((ep.loss_start + ep.loss_end) // 2)
+    assert hidden.target_visible_frac < VISIBLE_FRAC
+    assert ep.frame(ep.loss_end).target_visible_frac >= VISIBLE_FRAC
+    again = LossEpisode(11, scenario).frame(ep.loss_end)
+    assert np.array_equal(again.image, ep.frame(ep.loss_end).image)
+
+
+def test_distractor_episode_keeps_a_same_kind_object_in_view():
+    from tracker.synthetic import LossEpisode
+
+    ep = LossEpisode(11, "distractor")
+    assert ep.distractor_path is not None and ep.distractor_color != ep.color
+    mid = ep.frame((ep.loss_start + ep.loss_end) // 2)
+    assert mid.distractor_box is not None
+    with pytest.raises(TrackerError, match="scenario must be one of"):
+        LossEpisode(1, "fog")

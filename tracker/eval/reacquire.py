@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -29,8 +30,9 @@ logger = logging.getLogger(__name__)
 
 FPS = 30.0
 WITHIN_S = 2.0  # re-acquired this soon after the target is visible again (the target)
-LOST_SCORE = 0.5  # the eval's loss rule: score below this, or verification below LOST_VERIFY, ...
-LOST_VERIFY = 0.5
+LOST_SCORE = 0.5  # the eval's loss rule: score below this, or verification below the target's own (median
+LOST_VERIFY_DROP = 0.2  # so far) less this, at least LOST_VERIFY_MIN (a box left on the target's context still
+LOST_VERIFY_MIN = 0.5  # matches about 0.6 of the template), ...
 COAST_S = 0.5  # ... for this long (the controller's default coast_s) declares the target LOST
 HOLD_S = 1.0  # after a re-acquisition, follow on this long to see whether the track holds
 ON_TARGET_IOU = 0.3  # a proposal on the target: IoU with its true box at least this, or its centre inside it
@@ -42,13 +44,15 @@ class EpisodeResult:
     seed: int
     lost_s: float  # how long the target was out of view (less than half its box visible)
     declared_lost_frame: int | None  # when the loss rule fired (None: the tracker never let go)
-    reacquired_frame: int | None  # first accepted proposal on the target
+    reacquired_frame: int | None  # first accepted proposal on the target once it was out of view
+    early_recoveries: int  # accepted proposals on the target before it went out of view (after a false loss)
     reacquire_delay_s: float | None  # from the target visible again to that proposal (negative: before)
     within_2s: bool
     wrong_proposals: int  # accepted proposals not on the target
     held_after: float | None  # fraction of HOLD_S frames after the re-acquisition still on the target
     verification: float | None  # the accepted proposal's template check
-    crops: int  # search crops run
+    crops: int  # network runs: tracking steps and search crops
+    search_ms: list[float]  # wall time of each search crop (SGDViTTracker.search)
     frames: int
 
 
@@ -66,11 +70,12 @@ def run_episode(tracker, scenario: str, seed: int, config: ReacquireConfig) -> E
     first = ep.frame(0)
     tracker.initialize(first.image, first.target_box)
     reacq = Reacquirer(tracker, config)
+    search_ms: list[float] = []
     coast = round(COAST_S * FPS)
     end = min(ep.n_frames, ep.loss_end + round((WITHIN_S + 0.5) * FPS))
     low, good_boxes, good_verif = 0, [(0, first.target_box)], []
     declared = reacquired = None
-    wrong, crops, verification, hold_until, hold_on, hold_n = 0, 0, None, -1, 0, 0
+    wrong, early, crops, verification, hold_until, hold_on, hold_n = 0, 0, 0, None, -1, 0, 0
     i = 0
     for i in range(1, end):
         f = ep.frame(i)
@@ -78,12 +83,15 @@ def run_episode(tracker, scenario: str, seed: int, config: ReacquireConfig) -> E
         if reacq.active:
             proposal = reacq.step(f.image, t)
             crops += reacq.last_stats.crops
+            search_ms.append(reacq.last_stats.elapsed_ms / max(reacq.last_stats.crops, 1))
             if proposal is None:
                 continue
             reacq.accept(f.image, proposal)
             low = 0
             if _on_target(proposal.box, f.target_box, f.target_visible_frac):
-                if reacquired is None:
+                if i < ep.loss_start:
+                    early += 1
+                elif reacquired is None:
                     reacquired, verification = i, proposal.verification
                     hold_until = i + round(HOLD_S * FPS)
             else:
@@ -98,7 +106,9 @@ def run_episode(tracker, scenario: str, seed: int, config: ReacquireConfig) -> E
             hold_on += r.box is not None and _on_target(r.box, f.target_box, f.target_visible_frac)
         if reacquired is not None and i >= hold_until:
             break
-        if r.box is not None and r.score >= LOST_SCORE and not (r.verification < LOST_VERIFY):
+        ref = float(np.nanmedian(good_verif)) if good_verif else math.nan
+        floor = LOST_VERIFY_MIN if not math.isfinite(ref) else max(LOST_VERIFY_MIN, ref - LOST_VERIFY_DROP)
+        if r.box is not None and r.score >= LOST_SCORE and not (r.verification < floor):
             low = 0
             good_boxes.append((i, r.box))
             good_verif.append(r.verification)
@@ -108,16 +118,15 @@ def run_episode(tracker, scenario: str, seed: int, config: ReacquireConfig) -> E
             declared = i if declared is None else declared
             last_i, last_box = good_boxes[-1]
             velocity = _velocity(good_boxes)
-            ref = float(np.nanmedian(good_verif)) if good_verif else None
             reacq.start(last_box, (ep.width_px, ep.height_px), reference_verification=ref,
                         velocity_px_s=velocity, timestamp_s=last_i / FPS)
     delay = None if reacquired is None else (reacquired - ep.loss_end) / FPS
     return EpisodeResult(
-        scenario, seed, round((ep.loss_end - ep.loss_start) / FPS, 3), declared, reacquired,
+        scenario, seed, round((ep.loss_end - ep.loss_start) / FPS, 3), declared, reacquired, early,
         None if delay is None else round(delay, 3),
         delay is not None and delay <= WITHIN_S, wrong,
         None if hold_n == 0 else round(hold_on / hold_n, 3),
-        None if verification is None else round(verification, 3), crops, i + 1,
+        None if verification is None else round(verification, 3), crops, [round(v, 2) for v in search_ms], i + 1,
     )
 
 
@@ -169,6 +178,8 @@ def main(argv: list[str]) -> int:
     args = p.parse_args(argv)
     if args.episodes < 1:
         p.error(f"--episodes must be >= 1; got {args.episodes}")
+    import torch
+
     from tracker.bench_tracker import passive_omp_wait
     from tracker.inference import SGDViTTracker
 
@@ -199,14 +210,20 @@ def main(argv: list[str]) -> int:
               f"{row['wrong_reacquisition_frac']:>6.2f} {row['never_declared_lost']:>10} "
               f"{f'{lo:.1f}-{hi:.1f}':>10} {med:>9} {held:>5}")
     crops = sum(r.crops for r in results)
-    print(f"wall {wall_s:.0f} s, {sum(r.frames for r in results)} frames, {crops} network runs")
+    per_crop = [v for r in results for v in r.search_ms]
+    crop_ms = {"median": round(float(np.median(per_crop)), 2), "p90": round(float(np.percentile(per_crop, 90)), 2)} \
+        if per_crop else None
+    print(f"wall {wall_s:.0f} s, {sum(r.frames for r in results)} frames, {crops} network runs; "
+          f"search step per crop {crop_ms} ms ({tracker.precision}, torch threads {torch.get_num_threads()})")
     if args.json:
         args.json.write_text(json.dumps({
             "command": "python -m tracker.eval.reacquire " + " ".join(argv),
             "config": {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(config).items()},
-            "loss_rule": {"score_below": LOST_SCORE, "verification_below": LOST_VERIFY, "for_s": COAST_S},
+            "loss_rule": {"score_below": LOST_SCORE, "verification_below_own_median_less": LOST_VERIFY_DROP,
+                          "verification_floor": LOST_VERIFY_MIN, "for_s": COAST_S},
             "fps": FPS, "wall_s": round(wall_s, 1), "summary": table,
-            "episodes": [asdict(r) for r in results],
+            "search_ms_per_crop": crop_ms, "precision": tracker.precision, "torch_threads": torch.get_num_threads(),
+            "episodes": [{**asdict(r), "search_ms": None} for r in results],
         }, indent=2) + "\n")
     return 0
 
