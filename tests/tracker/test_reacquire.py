@@ -218,7 +218,7 @@ def test_start_checks_its_inputs():
 @pytest.fixture(scope="module")
 def sgdvit_episode():
     from tracker.inference import SGDViTTracker
-    from tracker.synthetic import LossEpisode
+    from tracker.loss_episodes import LossEpisode
 
     return SGDViTTracker(), LossEpisode(3, "distractor", pre_s=0.5, post_s=2.0, lost_s=3.0)
 
@@ -259,7 +259,7 @@ def test_resume_keeps_the_original_template(sgdvit_episode):
 
 @pytest.mark.parametrize("scenario,lo,hi", [("occluder", 2.8, 5.6), ("leave_frame", 2.0, 4.1)])
 def test_loss_episode_hides_the_target_for_the_planned_time(scenario, lo, hi):
-    from tracker.synthetic import VISIBLE_FRAC, LossEpisode
+    from tracker.loss_episodes import VISIBLE_FRAC, LossEpisode
 
     ep = LossEpisode(11, scenario)
     assert lo <= (ep.loss_end - ep.loss_start) / ep.fps <= hi
@@ -273,7 +273,7 @@ def test_loss_episode_hides_the_target_for_the_planned_time(scenario, lo, hi):
 
 
 def test_distractor_episode_keeps_a_same_kind_object_in_view():
-    from tracker.synthetic import LossEpisode
+    from tracker.loss_episodes import LossEpisode
 
     ep = LossEpisode(11, "distractor")
     assert ep.distractor_path is not None and ep.distractor_color != ep.color

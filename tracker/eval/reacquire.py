@@ -22,8 +22,8 @@ import numpy as np
 
 from tracker.config import TrackerConfigError
 from tracker.eval.metrics import iou
+from tracker.loss_episodes import LOSS_SCENARIOS, LossEpisode
 from tracker.reacquire import ReacquireConfig, Reacquirer
-from tracker.synthetic import LOSS_SCENARIOS, LossEpisode
 from tracker.types import BoxXYWH, TrackerError
 
 logger = logging.getLogger(__name__)
