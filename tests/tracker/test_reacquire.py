@@ -64,6 +64,8 @@ def test_proposes_only_after_confirm_frames_in_a_row():
     assert out[0] is None and out[1] is None
     assert out[2] is not None and out[2].frames_held == 3
     assert out[2].box == _box(330, 185) and out[2].verification == pytest.approx(0.8)
+    again = reacq.step(FRAME)  # still held: the proposal follows it (for a confirm prompt)
+    assert again is not None and again.frames_held == 4
 
 
 def test_a_missed_frame_restarts_the_count():
