@@ -2,7 +2,7 @@
 
 Derivative on measurement through a first-order low-pass, anti-windup by clamping and conditional integration.
 
-Why not simple-pid (which the project otherwise depends on): its `PID` object keeps mutable hidden state
+Why not the simple-pid package: its `PID` object keeps mutable hidden state
 (last input, last time) and reads `time.monotonic()` unless every call passes `dt`; it has no low-pass on the
 derivative term, and its state cannot be snapshotted as a value. The follow controller needs a state that is an
 immutable value (so a `ControllerState` can be copied, compared, logged and replayed) and a derivative that does

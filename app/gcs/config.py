@@ -6,7 +6,6 @@ the allowed range. Secrets (the MAVLink signing key, the web token) are only eve
 from __future__ import annotations
 
 import ipaddress
-import math
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -164,5 +163,3 @@ def read_secret_file(path: Path, what: str) -> bytes:
     return line
 
 
-def finite(*values: float) -> bool:
-    return all(isinstance(v, (int, float)) and math.isfinite(v) for v in values)
