@@ -198,7 +198,7 @@ def test_decoder_residual_choice():
 
 
 def test_geometric_attention_init_reads_the_covered_cells():
-    from tracker.train.trainer import init_geometric_attention
+    from tracker.train.init import init_geometric_attention
 
     torch.manual_seed(0)
     model = build_sgdvit("mobile")

@@ -65,7 +65,7 @@ def test_loc_head_init_gives_boxes_of_the_requested_size():
 
     from tracker.model import build_sgdvit
     from tracker.train.losses import decode_boxes
-    from tracker.train.trainer import init_loc_head
+    from tracker.train.init import init_loc_head
 
     torch.manual_seed(0)
     model = build_sgdvit("tiny").eval()
