@@ -217,6 +217,8 @@ class WorldSection(_Strict):
     leave_at_s: float | None = Field(None, ge=0.0, le=36000.0)  # the target drives away out of view for good
     px_per_m: float = Field(8.0, ge=1.0, le=40.0)
     extent_m: float = Field(400.0, ge=50.0, le=5000.0)
+    # render in a child process (frames through shared memory: app/world_process.py), off the tracker's core/GIL
+    render_process: bool = True
 
 
 class StationConfig(_Strict):

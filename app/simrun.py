@@ -22,6 +22,7 @@ from typing import Any
 from app.config import StationConfig
 from app.recording import annotate
 from app.world import SyntheticWorld, WorldSource
+from app.world_process import ProcessWorldSource
 from flight.sim.vehicle import VehicleTruth
 
 log = logging.getLogger(__name__)
@@ -30,16 +31,21 @@ WORLD_FPS = 30.0
 
 
 def calibrate_speedup(config: StationConfig, world: SyntheticWorld, tracker: Any, frames: int = 12,
-                      margin: float = 1.6) -> tuple[float, dict]:
-    """Time render + track + annotate on a few world frames; the speed-up at which 30 sim-fps keeps up."""
+                      margin: float = 1.6, render_in_loop: bool = True) -> tuple[float, dict]:
+    """Time render + track + annotate on a few world frames; the speed-up at which 30 sim-fps keeps up.
+    `render_in_loop=False` (the world renders in its own process): the render is timed but not counted."""
     sim_cfg = config.sim
     assert sim_cfg is not None
     truth = VehicleTruth(down_m=-config.mission.takeoff_alt_m, armed=True)
     costs = []
+    renders = []
     box = None
     for i in range(frames):
         started = time.perf_counter()
         image, info = world.render(truth, 0.0)
+        renders.append(time.perf_counter() - started)
+        if not render_in_loop:
+            started = time.perf_counter()
         if i == 0:
             box = info["box"] or [world.camera.width_px * 0.45, world.camera.height_px * 0.45, 20, 20]
             if hasattr(tracker, "observe_truth"):
@@ -56,7 +62,8 @@ def calibrate_speedup(config: StationConfig, world: SyntheticWorld, tracker: Any
     wanted = (1.0 / WORLD_FPS) / (cost_s * margin)
     speedup = min(sim_cfg.max_speedup, max(sim_cfg.min_speedup, wanted))
     speedup = float(f"{speedup:.2f}")
-    return speedup, {"frame_cost_ms_median": cost_s * 1000.0, "speedup_wanted": wanted, "speedup": speedup}
+    return speedup, {"frame_cost_ms_median": cost_s * 1000.0, "render_ms_median": statistics.median(renders) * 1000.0,
+                     "render_in_loop": render_in_loop, "speedup_wanted": wanted, "speedup": speedup}
 
 
 @dataclass
@@ -133,12 +140,13 @@ def run_world(config: StationConfig, out_dir: Path, tracker: Any, *, seconds: fl
     assert config.world is not None, "a world: section is required"
     camera = config.camera.model()
     world = SyntheticWorld(config.world, camera)
+    render_process = config.world.render_process
     cal = dict(calibration or {})
     if speedup is None:
         if config.sim is not None and config.sim.speedup != "auto":
             speedup = float(config.sim.speedup)
         else:
-            speedup, cal = calibrate_speedup(config, world, tracker)
+            speedup, cal = calibrate_speedup(config, world, tracker, render_in_loop=not render_process)
             budget = config.sim.wall_budget_s if config.sim is not None else None
             if budget is not None:
                 # boot + take-off (~12 sim s) + the follow + landing (~12 sim s) within the wall budget; a tracker
@@ -153,12 +161,15 @@ def run_world(config: StationConfig, out_dir: Path, tracker: Any, *, seconds: fl
         extras = {"calibration": cal, "tracker": getattr(tracker, "name", type(tracker).__name__)}
         pipe = Pipeline(config, link=session.link, source=None, tracker=tracker, out_dir=out_dir,  # type: ignore[arg-type]
                         time_scale=speedup, auto_box_from_truth=True, extra_summary=lambda: extras)
-        source = WorldSource(world, session.sim.truth, pipe.clock, speedup, fps=WORLD_FPS, stall=stall)
+        source = world_source(config, world, session, pipe.clock, speedup, stall)
         pipe.source = source
 
         def _release(tr: Any) -> None:
             if tr.to_state.value == "FOLLOWING":
-                world.release_target(session.sim.truth().time_s)
+                now_s = session.sim.truth().time_s
+                world.release_target(now_s)
+                if isinstance(source, ProcessWorldSource):
+                    source.release_target(now_s)
 
         pipe.sm.add_listener(_release)
         if on_pipeline is not None:
@@ -169,14 +180,27 @@ def run_world(config: StationConfig, out_dir: Path, tracker: Any, *, seconds: fl
         if action == "land":
             summary["landed"] = wait_landed(session)
         summary["render_ms_median"] = source.stats().get("render_ms_median")
+        summary["world_render_process"] = render_process
         summary["world_frames_dropped"] = source.stats().get("frames_dropped")
         summary["sim_setpoints"] = len(getattr(session.sim, "setpoints", []) or [])
         pipe.write_summary()
         return summary
 
 
+def world_source(config: StationConfig, world: SyntheticWorld, session: SimSession, clock: Callable[[], float],
+                 speedup: float, stall: Callable[[float], float] | None = None) -> Any:
+    """The world's frame source: rendered in a child process (world.render_process, frames through shared
+    memory) or on a thread of this one."""
+    assert config.world is not None
+    if config.world.render_process:
+        return ProcessWorldSource(config.world, world.camera, session.sim.truth, clock, speedup, fps=WORLD_FPS,
+                                  stall=stall)
+    return WorldSource(world, session.sim.truth, clock, speedup, fps=WORLD_FPS, stall=stall)
+
+
 def finite(value: Any) -> bool:
     return isinstance(value, (int, float)) and math.isfinite(value)
 
 
-__all__ = ["WORLD_FPS", "SimSession", "calibrate_speedup", "run_world", "sim_session", "takeoff_fn", "wait_landed"]
+__all__ = ["WORLD_FPS", "SimSession", "calibrate_speedup", "run_world", "sim_session", "takeoff_fn", "wait_landed",
+           "world_source"]

@@ -1,0 +1,340 @@
+"""The synthetic world rendered in a child process, its frames handed back through shared memory.
+
+`world.render_process: true` (the demo, `bench pipeline --world`, the soak): the renderer runs in its own
+process (multiprocessing, spawn), so its CPU time and its GIL never sit on the tracker's or the link's path.
+
+- `FrameRing`: a small ring of frame slots in one `multiprocessing.shared_memory` block. Each slot carries a
+  sequence word (a seqlock: odd while the writer copies, 2n+2 once frame n is complete), so a reader never
+  takes a torn frame: it copies the slot and checks the word did not change. One writer, any reader; a frame
+  the writer has lapped (more than `slots` newer frames) reads as None.
+- `ProcessWorldSource`: the frame source. A thread of this process keeps the lock-step clocking of
+  `app.world.WorldSource` (frame k at sim time t0 + k / fps, from the vehicle truth at that instant) and sends
+  the truth (a few floats, pickled) down a pipe; the child renders into the ring and answers with the frame's
+  number, ground truth and render time; the thread copies the slot out (one memcpy) into the mailbox.
+
+Shutdown: `stop()` asks the child to end, joins it, terminates / kills it if it does not, and unlinks the
+shared memory - also when the child failed or the caller is unwinding from an exception or a signal. A child
+whose parent died sees the pipe close and exits; multiprocessing's resource tracker unlinks the block then.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import multiprocessing as mp
+import os
+import signal
+import threading
+import time
+from collections.abc import Callable
+from multiprocessing import shared_memory
+from typing import Any
+
+import numpy as np
+
+from app.ingest import Frame
+from app.world import VehiclePose, _RenderedSource
+
+log = logging.getLogger(__name__)
+
+_HEADER_ALIGN = 64
+RENDER_NICE = 5  # the renderer yields to the tracker / link process (os.nice increment in the child)
+
+
+class FrameRingError(RuntimeError):
+    """The ring was used outside its contract (wrong frame shape, closed)."""
+
+
+class FrameRing:
+    """`slots` frames of `shape` (uint8) in one shared-memory block; see the module docstring.
+
+    Header (int64): [0] frames written, [1 + i] slot i's sequence word."""
+
+    def __init__(self, shape: tuple[int, ...], slots: int = 4, name: str | None = None) -> None:
+        if slots < 2:
+            raise FrameRingError(f"a frame ring needs at least 2 slots, got {slots}")
+        self.shape = tuple(int(v) for v in shape)
+        self.slots = int(slots)
+        self.frame_bytes = int(np.prod(self.shape))
+        header = (1 + self.slots) * 8
+        self._data_offset = (header + _HEADER_ALIGN - 1) // _HEADER_ALIGN * _HEADER_ALIGN
+        size = self._data_offset + self.slots * self.frame_bytes
+        self.owner = name is None
+        if self.owner:
+            self._shm = shared_memory.SharedMemory(create=True, size=size)
+        else:
+            # attached (the render process, a test's reader): never unlinks; under spawn it shares the creator's
+            # resource tracker, which unlinks the block should the creator die without doing so
+            self._shm = shared_memory.SharedMemory(name=name)
+        buf = self._shm.buf
+        self._header: np.ndarray | None = np.ndarray((1 + self.slots,), np.int64, buf, 0)
+        self._frames: np.ndarray | None = np.ndarray((self.slots, *self.shape), np.uint8, buf, self._data_offset)
+        if self.owner:
+            self._header[:] = 0
+        self._unlinked = False
+
+    @property
+    def name(self) -> str:
+        return self._shm.name
+
+    @property
+    def written(self) -> int:
+        """Frames written so far (frame numbers are 0 .. written - 1)."""
+        return int(self._live()[0][0])
+
+    def _live(self) -> tuple[np.ndarray, np.ndarray]:
+        if self._header is None or self._frames is None:
+            raise FrameRingError("the frame ring is closed")
+        return self._header, self._frames
+
+    def write(self, image: np.ndarray) -> int:
+        """Copy `image` into the next slot (the one writer only); returns its frame number."""
+        header, frames = self._live()
+        if image.shape != self.shape or image.dtype != np.uint8:
+            raise FrameRingError(f"frame {image.shape} {image.dtype} does not fit the ring's {self.shape} uint8")
+        n = int(header[0])
+        slot = n % self.slots
+        header[1 + slot] = 2 * n + 1  # odd: being written
+        frames[slot] = image
+        header[1 + slot] = 2 * n + 2  # complete
+        header[0] = n + 1
+        return n
+
+    def read(self, n: int, out: np.ndarray | None = None) -> np.ndarray | None:
+        """A copy of frame `n`, or None when it was overwritten (lapped) or is being written (torn)."""
+        header, frames = self._live()
+        slot = n % self.slots
+        want = 2 * n + 2
+        if int(header[1 + slot]) != want:
+            return None
+        copy = np.empty(self.shape, np.uint8) if out is None else out
+        np.copyto(copy, frames[slot])
+        if int(header[1 + slot]) != want:  # the writer came round while we copied
+            return None
+        return copy
+
+    def close(self) -> None:
+        """Drop this process's mapping (idempotent); the owner also unlinks the block."""
+        self._header = None
+        self._frames = None
+        try:
+            self._shm.close()
+        except BufferError:  # a view is still exported somewhere; the mapping goes with the process
+            log.debug("frame ring %s: a view is still alive at close", self._shm.name)
+        if self.owner and not self._unlinked:
+            self._unlinked = True
+            try:
+                self._shm.unlink()
+            except FileNotFoundError:
+                pass
+
+    def __enter__(self) -> FrameRing:  # noqa: PYI034 - py310 target: no typing.Self
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+
+def _child_main(conn: Any, ring_name: str, shape: tuple[int, ...], slots: int, world_config: Any,
+                camera: Any, nice: int) -> None:
+    """The render process: ('render', truth) -> ('frame', n, info, render_s); ('release', t); ('stop',)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent shuts us down
+    if nice:
+        try:
+            os.nice(nice)
+        except OSError:
+            pass
+    from app.world import SyntheticWorld
+
+    ring = FrameRing(shape, slots, name=ring_name)
+    try:
+        world = SyntheticWorld(world_config, camera)
+        conn.send(("ready",))
+        while True:
+            try:
+                msg = conn.recv()
+            except (EOFError, OSError):  # the parent is gone
+                return
+            kind = msg[0]
+            if kind == "stop":
+                return
+            if kind == "release":
+                world.release_target(msg[1])
+            elif kind == "render":
+                started = time.perf_counter()
+                image, info = world.render(msg[1])
+                n = ring.write(np.ascontiguousarray(image))
+                conn.send(("frame", n, info, time.perf_counter() - started))
+    except Exception as exc:  # noqa: BLE001 - reported to the parent, which ends the stream
+        try:
+            conn.send(("error", f"{type(exc).__name__}: {exc}"))
+        except (OSError, EOFError):
+            pass
+    finally:
+        ring.close()
+        conn.close()
+
+
+class ProcessWorldSource(_RenderedSource):
+    """`app.world.WorldSource` with the rendering in a child process (see the module docstring); same clocking,
+    same stats, plus `release_target(sim_time_s)` (forwarded to the child's world)."""
+
+    THREAD_NAME = "world-feed"
+    START_TIMEOUT_S = 60.0
+
+    def __init__(self, world_config: Any, camera: Any, truth_fn: Callable[[], VehiclePose],
+                 clock: Callable[[], float], speedup: float, fps: float = 30.0, duration_s: float | None = None,
+                 stall: Callable[[float], float] | None = None, slots: int = 4, nice: int = RENDER_NICE) -> None:
+        self.world_config = world_config
+        self.camera = camera
+        self.truth_fn = truth_fn
+        self.clock = clock
+        self.speedup = speedup
+        self.fps = fps
+        self.duration_s = duration_s
+        self.stall = stall
+        self.slots = slots
+        self.nice = nice
+        self._init_rendering()
+        self.start_sim_time_s: float | None = None
+        self.ring: FrameRing | None = None
+        self.process: Any = None
+        self._conn: Any = None
+        self._send_lock = threading.Lock()
+        self.frames_torn = 0  # slots found overwritten or mid-write (never expected: one frame in flight)
+
+    # --- life cycle -----------------------------------------------------------------------------------------
+    def start(self) -> None:
+        """Start the render process (waits until its world is built), then the feeding thread."""
+        shape = (int(self.camera.height_px), int(self.camera.width_px), 3)
+        ctx = mp.get_context("spawn")
+        self.ring = FrameRing(shape, self.slots)
+        try:
+            parent, child = ctx.Pipe(duplex=True)
+            self._conn = parent
+            self.process = ctx.Process(
+                target=_child_main, name="followme-world",
+                args=(child, self.ring.name, shape, self.slots, self.world_config, self.camera, self.nice),
+                daemon=True)
+            self.process.start()
+            child.close()
+            if not parent.poll(self.START_TIMEOUT_S):
+                raise RuntimeError(f"the world render process did not start within {self.START_TIMEOUT_S:g} s")
+            first = parent.recv()
+            if first[0] != "ready":
+                raise RuntimeError(f"the world render process failed: {first[1] if len(first) > 1 else first}")
+        except BaseException:
+            self._shutdown()
+            raise
+        self._start_thread()
+
+    def stop(self) -> None:
+        super().stop()
+        self._shutdown()
+
+    def _shutdown(self) -> None:
+        proc, conn = self.process, self._conn
+        if conn is not None:
+            try:
+                with self._send_lock:
+                    conn.send(("stop",))
+            except (OSError, EOFError, ValueError):
+                pass
+        if proc is not None:
+            proc.join(timeout=3.0)
+            if proc.is_alive():
+                proc.terminate()
+                proc.join(timeout=2.0)
+            if proc.is_alive():
+                proc.kill()
+                proc.join(timeout=2.0)
+        if conn is not None:
+            conn.close()
+            self._conn = None
+        if self.ring is not None:
+            self.ring.close()
+            self.ring = None
+
+    def release_target(self, sim_time_s: float) -> None:
+        self._send(("release", sim_time_s))
+
+    def _send(self, msg: tuple) -> None:
+        with self._send_lock:
+            if self._conn is None:
+                raise RuntimeError("the world render process is not running")
+            self._conn.send(msg)
+
+    # --- the feeding thread ---------------------------------------------------------------------------------
+    def _wait_sim_time(self, target_s: float) -> bool:
+        while not self._stop.is_set():
+            now = self.truth_fn().time_s
+            if now >= target_s:
+                return True
+            self._stop.wait(min(0.05, max(0.0005, (target_s - now) / self.speedup)))
+        return False
+
+    def _render(self, truth: VehiclePose) -> tuple[np.ndarray, dict, float] | None:
+        self._send(("render", truth))
+        while not self._conn.poll(0.1):
+            if self._stop.is_set():
+                return None
+            if not self.process.is_alive():
+                raise RuntimeError(f"the world render process died (exit code {self.process.exitcode})")
+        msg = self._conn.recv()
+        if msg[0] == "error":
+            raise RuntimeError(f"world render process: {msg[1]}")
+        _, n, info, render_s = msg
+        assert self.ring is not None
+        image = self.ring.read(n)
+        if image is None:
+            self.frames_torn += 1
+            return None
+        return image, info, render_s
+
+    def _run(self) -> None:
+        try:
+            t0 = self.truth_fn().time_s
+            self.start_sim_time_s = t0
+            k = 0
+            while not self._stop.is_set():
+                t_k = t0 + k / self.fps
+                if self.duration_s is not None and t_k - t0 > self.duration_s:
+                    break
+                if not self._wait_sim_time(t_k):
+                    break
+                if self.stall is not None:
+                    freeze_s = self.stall(t_k)
+                    if freeze_s > 0:
+                        if not self._wait_sim_time(t_k + freeze_s):
+                            break
+                        k += round(freeze_s * self.fps)
+                        continue
+                truth = self.truth_fn()
+                rendered = self._render(truth)
+                if rendered is None:
+                    if self._stop.is_set():
+                        break
+                    k += 1
+                    continue
+                image, info, render_s = rendered
+                self.render_s.append(render_s)
+                info["render_ms"] = render_s * 1000.0
+                frame = Frame(image, k, self.clock(), truth.time_s - t0, truth=info)
+                self.frames_rendered += 1
+                if not self.mailbox.put(frame):
+                    break
+                k = max(k + 1, math.floor((self.truth_fn().time_s - t0) * self.fps))
+        except Exception as exc:
+            log.exception("world render process source failed")
+            self.error = f"{type(exc).__name__}: {exc}"
+        finally:
+            self.ended = True
+            self.mailbox.close()
+
+    def stats(self) -> dict:
+        data = super().stats()
+        data["render_process"] = True
+        data["frames_torn"] = self.frames_torn
+        return data
+
+
+__all__ = ["RENDER_NICE", "FrameRing", "FrameRingError", "ProcessWorldSource"]
