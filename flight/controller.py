@@ -24,14 +24,16 @@ target is seen again but for fewer than `reacquire_frames` consecutive frames. A
 except IDLE and LOST_ACTION.
 
 Signs: target right of centre -> positive yawspeed (clockwise); target smaller than at lock-on, or farther than
-follow_distance_m -> positive forward. Every command passes through flight.safety.apply_safety.
+follow_distance_m -> positive forward. Mode orbit (flight.orbit): right_m_s = -w R plus yawspeed w, range held at
+orbit.radius_m. Every command passes through flight.safety.apply_safety.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
 
-from flight.follow_config import FollowConfig, FollowGains, LostTargetConfig
+from flight import orbit
+from flight.follow_config import FollowConfig, FollowGains, LostTargetConfig, orbit_problem
 from flight.frames import camera_to_body
 from flight.history import wrap_deg
 from flight.pid import PidState, pid_step
@@ -154,7 +156,7 @@ def engage(
     Raises EngageRefused when the box is unusable, or when the altitude to hold is unknown (no `altitude_m` in
     the config and no finite `vehicle.relative_alt_m`).
     """
-    problem = _box_problem(obs)
+    problem = _box_problem(obs) or orbit_problem(config)
     if problem:
         raise EngageRefused(f"cannot lock on: {problem}")
     ref_h = config.target_height_ratio if config.target_height_ratio is not None else float(obs.box_norm[3])
@@ -164,7 +166,7 @@ def engage(
     ref_alt = config.limits.clamp_altitude(float(alt))
     capture = obs.capture_time_s if _finite(obs.capture_time_s) else now_s
     reason = (
-        f"engaged ({config.distance_mode}): reference box height {ref_h:.3f}, hold altitude {ref_alt:.1f} m"
+        f"engaged ({config.mode}, {config.distance_mode}): reference box height {ref_h:.3f}, hold altitude {ref_alt:.1f} m"
     )
     return ControllerState(
         phase=FOLLOWING,
@@ -314,7 +316,7 @@ def _follow_command(
     yawspeed = 0.0
     if _finite(bearing):
         # Feed-forward: turn with the target's line of sight; the PID only removes the remaining error.
-        yaw_ff = gains.yaw_feedforward * state.los_rate_deg_s if _finite(state.los_rate_deg_s) else 0.0
+        yaw_ff = orbit.yaw_feedforward_deg_s(config, state.los_rate_deg_s)
         diag["yaw_ff_deg_s"] = yaw_ff
         # The PID's process variable is the camera axis' angle from the target (-bearing), set point 0.
         yaw_pid, yaw_fb, _ = pid_step(
@@ -325,9 +327,10 @@ def _follow_command(
     forward = 0.0
     range_m = state.last_range_m
     if config.distance_mode != "yaw_only" and _finite(range_m):
-        error_m = range_m - config.follow_distance_m
+        hold_m = config.hold_distance_m  # follow_distance_m, or orbit.radius_m
+        error_m = range_m - hold_m
         diag["range_err_m"] = error_m
-        band_m = config.range_dead_band_frac * config.follow_distance_m
+        band_m = config.range_dead_band_frac * hold_m
         # Feed-forward: the target's speed along the line of sight = range rate + our own speed along it.
         # Estimated from the target's filtered ground track, so our own motion does not feed back into it.
         fwd_ff = 0.0
@@ -340,7 +343,7 @@ def _follow_command(
         diag["forward_ff_m_s"] = fwd_ff
         # Process variable -range (closeness), set point -follow distance: farther -> positive forward.
         distance_pid, forward_fb, _ = pid_step(
-            distance_pid, gains.distance, -config.follow_distance_m, -range_m, dt_s,
+            distance_pid, gains.distance, -hold_m, -range_m, dt_s,
             -limits.max_backward_m_s - fwd_ff, limits.max_forward_m_s - fwd_ff, error=_dead_band(error_m, band_m),
         )
         forward = fwd_ff + forward_fb
@@ -349,7 +352,8 @@ def _follow_command(
             forward *= max(0.0, math.cos(math.radians(min(90.0, abs(bearing)))))
     altitude_pid, down, alt_err = _altitude_hold(state, vehicle, config, dt_s)
     diag["altitude_err_m"] = alt_err
-    cmd = VelocityBodyCmd(forward_m_s=forward, right_m_s=0.0, down_m_s=down, yawspeed_deg_s=yawspeed)
+    right = orbit.lateral_m_s(config, state.target_vel_ne_m_s, vehicle.yaw_deg)
+    cmd = VelocityBodyCmd(forward_m_s=forward, right_m_s=right, down_m_s=down, yawspeed_deg_s=yawspeed)
     return replace(state, yaw_pid=yaw_pid, distance_pid=distance_pid, altitude_pid=altitude_pid, held_cmd=cmd), cmd
 
 

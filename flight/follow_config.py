@@ -5,6 +5,7 @@ Every error is a `flight.types.ConfigError` naming the dotted key, the value and
 from __future__ import annotations
 
 import dataclasses
+import math
 import typing
 from dataclasses import dataclass, field
 from typing import Any
@@ -16,6 +17,7 @@ from flight.types import ConfigError
 
 DISTANCE_MODES = ("box_height", "ground_range", "yaw_only")
 LOST_ACTIONS = ("hold", "rtl", "land")
+FOLLOW_MODES = ("follow", "orbit")
 
 
 def _default_yaw_gains() -> PidGains:
@@ -88,9 +90,55 @@ class LostTargetConfig:
 
 
 @dataclass(frozen=True)
+class OrbitConfig:
+    """mode orbit: circle the target at `radius_m` (the range the distance loop holds) with `rate_deg_s` of
+    angular speed around it (signed: + clockwise seen from above), yawing with it to keep the target centred."""
+
+    radius_m: float = 15.0  # ground range to hold while circling (box_height: on the lock-on scale)
+    rate_deg_s: float = 10.0  # angular speed around the target; + clockwise seen from above, - anticlockwise
+    target_feedforward: float = 1.0  # fraction of the target's estimated speed across the line of sight added
+    #                                  to right_m_s (a moving target: the circle moves with it)
+
+    def __post_init__(self) -> None:
+        self.validate("orbit")
+
+    def validate(self, prefix: str) -> None:
+        check_range(f"{prefix}.radius_m", self.radius_m, 2.0, 500.0)
+        check_range(f"{prefix}.rate_deg_s", self.rate_deg_s, -90.0, 90.0)
+        check_range(f"{prefix}.target_feedforward", self.target_feedforward, 0.0, 1.5)
+
+    @property
+    def right_m_s(self) -> float:
+        """The tangential (body right) speed of the circle: v = w R, flown to the left for a clockwise orbit
+        (the vehicle faces the target, so its left is the clockwise direction around it)."""
+        return -math.radians(self.rate_deg_s) * self.radius_m
+
+
+def orbit_problem(config: FollowConfig) -> str:
+    """Why `config` cannot orbit (key, value, allowed), or "" when it can (or its mode is not orbit)."""
+    if config.mode != "orbit":
+        return ""
+    orbit, limits = config.orbit, config.limits
+    if config.distance_mode == "yaw_only":
+        return ("mode='orbit' needs a range to hold: distance_mode='yaw_only' is not allowed; allowed one of "
+                "['box_height', 'ground_range']")
+    speed = abs(orbit.right_m_s)
+    if speed > limits.max_lateral_m_s + 1e-9:
+        rate = abs(math.radians(orbit.rate_deg_s))
+        return (f"orbit.radius_m={orbit.radius_m!r} x orbit.rate_deg_s={orbit.rate_deg_s!r} needs {speed:.2f} m/s "
+                f"of lateral speed; allowed radius_m x |rate| <= limits.max_lateral_m_s={limits.max_lateral_m_s:g} "
+                f"m/s (at this rate orbit.radius_m <= {limits.max_lateral_m_s / rate:.1f})")
+    if abs(orbit.rate_deg_s) > limits.max_yaw_rate_deg_s:
+        return (f"orbit.rate_deg_s={orbit.rate_deg_s!r} is out of range; allowed a number in "
+                f"-{limits.max_yaw_rate_deg_s:g}..{limits.max_yaw_rate_deg_s:g} (limits.max_yaw_rate_deg_s)")
+    return ""
+
+
+@dataclass(frozen=True)
 class FollowConfig:
     """The follow controller's whole configuration (see docs/controller.md for each value and how to tune)."""
 
+    mode: str = "follow"  # follow (keep behind at follow_distance_m) | orbit (circle it: `orbit`)
     distance_mode: str = "box_height"  # box_height | ground_range | yaw_only
     follow_distance_m: float = 10.0  # ground range to keep (ground_range); assumed lock-on range (box_height)
     target_height_ratio: float | None = None  # box height / image height to hold; None = the lock-on height
@@ -106,8 +154,10 @@ class FollowConfig:
     gains: FollowGains = field(default_factory=FollowGains)  # PID gains
     limits: SafetyLimits = field(default_factory=SafetyLimits)  # the safety envelope
     lost: LostTargetConfig = field(default_factory=LostTargetConfig)  # lost-target timings and action
+    orbit: OrbitConfig = field(default_factory=OrbitConfig)  # mode orbit: radius and angular speed
 
     def __post_init__(self) -> None:
+        check_choice("mode", self.mode, FOLLOW_MODES)
         check_choice("distance_mode", self.distance_mode, DISTANCE_MODES)
         check_range("follow_distance_m", self.follow_distance_m, 1.0, 500.0)
         if self.target_height_ratio is not None:
@@ -122,13 +172,22 @@ class FollowConfig:
             raise ConfigError(f"latency_compensation={self.latency_compensation!r} is not allowed; allowed one of "
                               "[True, False]")
         check_range("max_dt_s", self.max_dt_s, 0.01, 5.0)
-        for name, cls in (("gains", FollowGains), ("limits", SafetyLimits), ("lost", LostTargetConfig)):
+        for name, cls in (("gains", FollowGains), ("limits", SafetyLimits), ("lost", LostTargetConfig),
+                          ("orbit", OrbitConfig)):
             value = getattr(self, name)
             if not isinstance(value, cls):
                 raise ConfigError(f"{name}={value!r} is not a {cls.__name__}; allowed a mapping of its keys")
             value.validate(name)
         if self.altitude_m is not None:
             check_range("altitude_m", self.altitude_m, self.limits.altitude_floor_m, self.limits.altitude_ceiling_m)
+        problem = orbit_problem(self)
+        if problem:
+            raise ConfigError(problem)
+
+    @property
+    def hold_distance_m(self) -> float:
+        """The range the distance loop holds: orbit.radius_m in orbit mode, else follow_distance_m."""
+        return self.orbit.radius_m if self.mode == "orbit" else self.follow_distance_m
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> FollowConfig:
@@ -181,4 +240,5 @@ def _from_dict(cls: type, data: Any, prefix: str) -> Any:
         raise ConfigError(f"{where}: {exc}") from exc
 
 
-__all__ = ["DISTANCE_MODES", "LOST_ACTIONS", "FollowConfig", "FollowGains", "LostTargetConfig"]
+__all__ = ["DISTANCE_MODES", "FOLLOW_MODES", "LOST_ACTIONS", "FollowConfig", "FollowGains", "LostTargetConfig",
+           "OrbitConfig", "orbit_problem"]
