@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import threading
 from collections.abc import Iterable
 from pathlib import Path
@@ -164,6 +165,7 @@ class VideoRecorder:
 
     CODEC = "mpeg4"
     BIT_RATE = 2_000_000
+    ENCODER_THREADS = 1
 
     def __init__(self, path: Path, fps: float) -> None:
         self.path = Path(path)
@@ -192,6 +194,7 @@ class VideoRecorder:
         stream.bit_rate = self.BIT_RATE
         stream.codec_context.gop_size = max(1, round(self.fps))
         stream.codec_context.max_b_frames = 0  # every frame leaves the encoder at once
+        stream.codec_context.thread_count = self.ENCODER_THREADS  # budgeted: the tracker has the other core
         self._container, self._stream, self._size = container, stream, (w, h)
 
     def write(self, image_bgr: np.ndarray) -> None:
@@ -221,6 +224,87 @@ class VideoRecorder:
                 container.mux(packet)
         finally:
             container.close()
+
+
+RECORDER_NICE = 10  # os.nice increment of the recorder thread: the tracker and the link go first
+
+
+class QueuedVideoRecorder:
+    """A VideoRecorder on its own (lower-priority) thread behind a bounded queue: `write()` never waits. When the
+    encoder falls `queue_frames` behind, the newest frame is dropped and counted (`frames_dropped`) rather than
+    the caller - the control loop - being delayed."""
+
+    def __init__(self, path: Path, fps: float, queue_frames: int = 8, nice: int = RECORDER_NICE) -> None:
+        import queue
+
+        self.recorder = VideoRecorder(path, fps)
+        self.path = self.recorder.path
+        self.frames_dropped = 0
+        self.error = ""
+        self._nice = nice
+        self._queue: queue.Queue[np.ndarray | None] = queue.Queue(maxsize=max(1, queue_frames))
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name="video-recorder", daemon=True)
+        self._thread.start()
+
+    @property
+    def frames(self) -> int:
+        """Frames written to the file so far."""
+        return self.recorder.frames
+
+    def write(self, image_bgr: np.ndarray) -> bool:
+        """Queue a frame (the caller must not modify it afterwards); False when it was dropped."""
+        import queue
+
+        if self._closed or self.error:
+            self.frames_dropped += 1
+            return False
+        try:
+            self._queue.put_nowait(image_bgr)
+        except queue.Full:
+            self.frames_dropped += 1
+            return False
+        return True
+
+    def _run(self) -> None:
+        lower_thread_priority(self._nice)
+        while True:
+            image = self._queue.get()
+            if image is None:
+                return
+            if self.error:
+                continue
+            try:
+                self.recorder.write(image)
+            except Exception as exc:  # noqa: BLE001 - the run goes on without its video; reported in stats
+                self.error = f"{type(exc).__name__}: {exc}"
+                log.error("video recording failed, the run continues without it: %s", self.error)
+
+    def close(self, timeout_s: float = 30.0) -> None:
+        """Write what is queued, then finish the file (idempotent)."""
+        if not self._closed:
+            self._closed = True
+            self._queue.put(None)
+        self._thread.join(timeout=timeout_s)
+        self.recorder.close()
+
+    def stats(self) -> dict[str, Any]:
+        return {"video_frames": self.frames, "video_frames_dropped": self.frames_dropped,
+                "video_error": self.error or None}
+
+
+def lower_thread_priority(increment: int) -> int | None:
+    """Raise the calling thread's nice value by `increment` (Linux: per thread); the new value, None if unsupported.
+    Lowering a priority needs no privilege; it is never raised back."""
+    if increment <= 0 or not hasattr(os, "setpriority"):
+        return None
+    try:
+        tid = threading.get_native_id()
+        value = min(19, os.getpriority(os.PRIO_PROCESS, tid) + increment)
+        os.setpriority(os.PRIO_PROCESS, tid, value)
+        return value
+    except OSError:
+        return None
 
 
 # --- plots --------------------------------------------------------------------------------------------------
@@ -331,4 +415,5 @@ def _save(fig: Any, path: Path, paths: list[Path]) -> None:
     paths.append(path)
 
 
-__all__ = ["FlightLog", "VideoRecorder", "annotate", "plot_log", "read_log"]
+__all__ = ["RECORDER_NICE", "FlightLog", "QueuedVideoRecorder", "VideoRecorder", "annotate", "lower_thread_priority",
+           "plot_log", "read_log"]

@@ -23,11 +23,14 @@ class PendingRecord:
     record: dict
     capture_wall_s: float
     handoff_wall_s: float | None = None
+    tracked_wall_s: float | None = None  # when track() returned (the control stage starts)
 
 
 class LatencyBook:
     """Capture-to-setpoint latency: a frame record is held until the link has sent the setpoint of the first
-    command computed from the frame's observation, then released with `latency_ms` (thread-safe)."""
+    command computed from the frame's observation, then released with `latency_ms` (thread-safe), and with the
+    last two stages of it: `control_ms` (track() returned -> the command handed to the link) and `send_ms`
+    (handed -> the setpoint sent)."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
@@ -54,10 +57,12 @@ class LatencyBook:
             elif pend is None:
                 self._early[capture_time_s] = wall_s
 
-    def add(self, record: dict, capture_time_s: float, capture_wall_s: float, tracked: bool) -> None:
-        """Hold a frame record; `tracked`: the frame produced an observation (a command may follow)."""
+    def add(self, record: dict, capture_time_s: float, capture_wall_s: float, tracked: bool,
+            tracked_wall_s: float | None = None) -> None:
+        """Hold a frame record; `tracked`: the frame produced an observation (a command may follow), at
+        `tracked_wall_s`."""
         with self._lock:
-            pend = PendingRecord(record, capture_wall_s, self._early.pop(capture_time_s, None))
+            pend = PendingRecord(record, capture_wall_s, self._early.pop(capture_time_s, None), tracked_wall_s)
             self._pending.append(pend)
             if tracked and pend.handoff_wall_s is None:
                 self._by_obs[capture_time_s] = pend
@@ -78,6 +83,9 @@ class LatencyBook:
                     i = bisect.bisect_left(send_times, pend.handoff_wall_s)
                     if i < len(send_times):
                         lat = (send_times[i] - pend.capture_wall_s) * 1000.0
+                        pend.record["send_ms"] = (send_times[i] - pend.handoff_wall_s) * 1000.0
+                        if pend.tracked_wall_s is not None:
+                            pend.record["control_ms"] = (pend.handoff_wall_s - pend.tracked_wall_s) * 1000.0
                     elif not final and now_wall_s - pend.handoff_wall_s < HANDOFF_WAIT_S:
                         keep.append(pend)
                         continue

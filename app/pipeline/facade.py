@@ -148,6 +148,15 @@ class Pipeline:
     def start_follow(self, reason: str = "operator start") -> None:
         self.engagement.start_follow(reason)
 
+    def set_follow_mode(self, mode: str) -> None:
+        with self._lock:
+            if self.sm.state in FOLLOW_STATES:
+                raise OperatorRefused(f"set_follow_mode: stop follow before switching to {mode!r} (state "
+                                      f"{self.sm.state.value}, mode {self.follow_config.mode})")
+            self.follow_config = self.records.follow_config = self.control.set_mode(mode)
+            self.records.desired_range_m = None
+        self._notify()
+
     def _auto_follow(self) -> None:
         try:
             self.start_follow("auto-follow after lock-on")
@@ -189,6 +198,7 @@ class Pipeline:
             latency_ms=self.book.last_latency_ms,
             frame_width_px=w,
             frame_height_px=h,
+            follow_mode=self.follow_config.mode,
         )
 
     def latest_annotated_frame(self) -> np.ndarray | None:

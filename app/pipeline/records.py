@@ -51,6 +51,7 @@ def frame_record(frame: Frame, *, state: str, box: list[float] | None, score: fl
         tb = frame.truth.get("box")
         record["truth_box"] = tb
         record["truth_range_m"] = frame.truth.get("range_m")
+        record["truth_target_ne_m"] = frame.truth.get("target_ned_m")
         if tb is not None:
             record["truth_offset_x_norm"] = (tb[0] + tb[2] / 2) / w - 0.5
     return record
@@ -82,11 +83,13 @@ class RunRecords:
         self.latest_annotated: np.ndarray | None = None
 
     def with_desired_range(self, record: dict[str, Any], frame: Frame) -> dict[str, Any]:
-        """Add the range the controller is asked to keep (synthetic world, while following)."""
+        """Add the follow mode and the range the controller is asked to keep (synthetic world, while following)."""
+        if record["state"] in ("FOLLOWING", "LOST"):
+            record["follow_mode"] = self.follow_config.mode
         if frame.truth is not None and record["state"] in ("FOLLOWING", "LOST"):
             if self.desired_range_m is None:
                 fc = self.follow_config
-                self.desired_range_m = (fc.follow_distance_m if fc.distance_mode == "ground_range"
+                self.desired_range_m = (fc.hold_distance_m if fc.distance_mode == "ground_range"
                                         else frame.truth.get("range_m"))
             record["desired_range_m"] = self.desired_range_m
         return record
