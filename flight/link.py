@@ -18,6 +18,8 @@ from typing import Any
 from flight.backend import ConnectProgress, LinkBackend
 from flight.checks import check_choice, check_range
 from flight.endpoint import Endpoint, parse_url
+from flight.gimbal import GimbalCmd, GimbalInfo
+from flight.gimbal_link import GimbalChannel
 from flight.history import StateHistory
 from flight.link_config import AUTOPILOTS, BACKENDS, DEFAULT_BACKEND, LinkConfig, clamp_command
 from flight.types import (
@@ -105,6 +107,7 @@ class FlightLink:
         self._wake = threading.Event()  # wakes the sender early (takeover: stop the library's re-send now)
         self._fresh_cmd = False  # send() stored a command the sender has not sent yet (send_on_new_command)
         self._sender: threading.Thread | None = None
+        self._gimbal = GimbalChannel(backend, clock, self.config.command_timeout_s)
         if start_threads:
             self._sender = threading.Thread(target=self._sender_loop, name="flightlink-sender", daemon=True)
 
@@ -265,6 +268,7 @@ class FlightLink:
             self._last_sent_cmd = cmd
             self._last_send_time_s = now_s
             self._send_times.append(now_s)
+            self._gimbal.send_due(now_s)
             return cmd
 
     def _check_link(self, now_s: float) -> None:
@@ -309,6 +313,15 @@ class FlightLink:
                 self._fresh_cmd = True
         if wake:
             self._wake.set()
+
+    @property
+    def gimbal(self) -> GimbalInfo | None:
+        """The gimbal manager found at connect, or None (none, or a backend without gimbal support)."""
+        return self._gimbal.info()
+
+    def send_gimbal(self, cmd: GimbalCmd) -> bool:
+        """A gimbal setpoint streamed while following (flight.gimbal_link); False: fixed mount (none, refused)."""
+        return self.following and self._gimbal.command(cmd)
 
     def state(self) -> VehicleState:
         """The latest telemetry snapshot (all-NaN before the first one arrives)."""
@@ -481,6 +494,7 @@ class FlightLink:
             with self._lock:
                 if self._phase == _Phase.STOPPING:
                     self._phase = _Phase.IDLE
+            self._gimbal.release()
             try:
                 self._backend.stop_setpoints()
             except Exception as exc:  # noqa: BLE001 - logged; the mode change above is what matters
@@ -532,6 +546,7 @@ class FlightLink:
                 "takeover_at_s": self._takeover_at_s,
                 "rate_hz": rate_hz,
                 "setpoint_rate_hz": self.config.setpoint_rate_hz,
+                **self._gimbal.stats(),
             }
 
     def send_times(self) -> list[float]:

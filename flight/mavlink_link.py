@@ -13,9 +13,22 @@ import time
 from typing import Any
 
 from pymavlink import mavutil
+from pymavlink.dialects.v20 import (
+    common as mavlink2,  # gimbal v2 ids (the link switches to MAVLink 2 on its own)
+)
 
 from flight.backend import TCP_REFUSED_RETRY_S, ConnectProgress, StateAssembler, TelemetrySink
 from flight.endpoint import Endpoint
+from flight.gimbal import (
+    FLAG_PITCH_LOCK,
+    FLAG_ROLL_LOCK,
+    FLAG_YAW_IN_EARTH_FRAME,
+    FLAG_YAW_IN_VEHICLE_FRAME,
+    GIMBAL_LOST_S,
+    GimbalCmd,
+    GimbalInfo,
+    pitch_yaw_from_quaternion,
+)
 from flight.link_config import LinkConfig
 from flight.modes import (
     MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
@@ -114,6 +127,9 @@ class PymavlinkBackend:
         self._wrong_autopilot: str | None = None
         self._params: dict[str, float] = {}
         self._params_changed = threading.Condition()
+        self._gimbal: GimbalInfo | None = None  # the gimbal manager found (GIMBAL_MANAGER_INFORMATION)
+        self._gimbal_primary: tuple[int, int] = (0, 0)  # GIMBAL_MANAGER_STATUS: who has primary control
+        self._last_gimbal_s = -math.inf
 
     # -- connection ----------------------------------------------------------------------------------------
     def open(self, sink: TelemetrySink, timeout_s: float) -> None:
@@ -220,6 +236,8 @@ class PymavlinkBackend:
             self._command_long_nowait(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_HEARTBEAT,
                                       int(1e6 / self._config.heartbeat_rate_hz))
         self._command_long_nowait(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+        if self._gimbal is None:  # gimbal manager discovery (gimbal protocol v2); no answer = no gimbal
+            self._command_long_nowait(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAVLINK_MSG_ID_GIMBAL_MANAGER_INFORMATION)
 
     # -- receive -------------------------------------------------------------------------------------------
     def _read_loop(self) -> None:
@@ -246,6 +264,7 @@ class PymavlinkBackend:
                 log.debug("pymavlink receive error: %s", exc)
                 time.sleep(0.05)
                 continue
+            self._check_gimbal(now)
             if msg is None:
                 continue
             try:
@@ -333,8 +352,81 @@ class PymavlinkBackend:
             log.info("autopilot says: %s", text)
         elif mtype == "COMMAND_ACK":
             self._on_ack(int(msg.command), int(msg.result))
+        elif mtype.startswith("GIMBAL_"):
+            st = self._on_gimbal(msg, now)
         if st is not None and self._sink is not None:
             self._sink.on_state(st)
+
+    # -- gimbal (protocol v2: the manager in the autopilot or a companion, the device reporting its attitude) ----
+    def _on_gimbal(self, msg: Any, now: float) -> Any:
+        mtype = msg.get_type()
+        if mtype == "GIMBAL_MANAGER_INFORMATION":
+            if self._gimbal is None:
+                self._gimbal = GimbalInfo(
+                    manager_compid=msg.get_srcComponent(), device_id=int(msg.gimbal_device_id),
+                    pitch_min_deg=math.degrees(msg.pitch_min), pitch_max_deg=math.degrees(msg.pitch_max),
+                    yaw_min_deg=math.degrees(msg.yaw_min), yaw_max_deg=math.degrees(msg.yaw_max),
+                    cap_flags=int(msg.cap_flags))
+                log.info("gimbal manager found: component %d, device %d, pitch %.0f..%.0f deg",
+                         self._gimbal.manager_compid, self._gimbal.device_id, self._gimbal.pitch_min_deg,
+                         self._gimbal.pitch_max_deg)
+        elif mtype == "GIMBAL_MANAGER_STATUS":
+            self._gimbal_primary = (int(msg.primary_control_sysid), int(msg.primary_control_compid))
+        elif mtype == "GIMBAL_DEVICE_ATTITUDE_STATUS":
+            if self._gimbal is not None and getattr(msg, "gimbal_device_id", 0) not in (0, self._gimbal.device_id) \
+                    and msg.get_srcComponent() != self._gimbal.device_id:
+                return None
+            pitch, yaw = pitch_yaw_from_quaternion(msg.q)
+            if msg.flags & FLAG_YAW_IN_EARTH_FRAME and not msg.flags & FLAG_YAW_IN_VEHICLE_FRAME:
+                heading = self._state.get().yaw_deg
+                yaw = (yaw - heading + 540.0) % 360.0 - 180.0 if math.isfinite(heading) else math.nan
+            if not all(math.isfinite(v) for v in (pitch,)):
+                return None
+            if not math.isfinite(self._last_gimbal_s) or now - self._last_gimbal_s > GIMBAL_LOST_S:
+                log.info("gimbal attitude reported: pitch %.1f deg", pitch)
+            self._last_gimbal_s = now
+            return self._state.update(gimbal_pitch_deg=pitch, gimbal_yaw_deg=yaw)
+        return None
+
+    def _check_gimbal(self, now: float) -> None:
+        """A gimbal silent for GIMBAL_LOST_S is gone: its attitude leaves the state (the fixed mount applies)."""
+        if math.isfinite(self._last_gimbal_s) and now - self._last_gimbal_s > GIMBAL_LOST_S:
+            self._last_gimbal_s = -math.inf
+            log.warning("gimbal lost: no GIMBAL_DEVICE_ATTITUDE_STATUS for %.1f s; fixed-mount camera from now on",
+                        GIMBAL_LOST_S)
+            st = self._state.update(gimbal_pitch_deg=math.nan, gimbal_yaw_deg=math.nan)
+            if self._sink is not None:
+                self._sink.on_state(st)
+
+    def gimbal_info(self) -> GimbalInfo | None:
+        return self._gimbal
+
+    def take_gimbal_control(self) -> None:
+        """MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE: us (sysid/compid) as primary control; CommandRejected on refusal."""
+        info = self._gimbal
+        if info is None:
+            raise FlightLinkError("take_gimbal_control: no gimbal manager found")
+        self.command_long("gimbal: take control", mavlink2.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE, self._config.sysid,
+                          self._config.compid, -1, -1, 0, 0, info.device_id, component=info.manager_compid)
+
+    def release_gimbal_control(self) -> None:
+        """CONFIGURE with -3 (remove control if in control): the gimbal stays at its last angle."""
+        info = self._gimbal
+        if info is not None:
+            self.command_long("gimbal: release control", mavlink2.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE, -3, -3, -1, -1,
+                              0, 0, info.device_id, component=info.manager_compid)
+
+    def send_gimbal_setpoint(self, cmd: GimbalCmd) -> None:
+        """GIMBAL_MANAGER_SET_PITCHYAW: pitch from the horizon (locked), yaw in the vehicle frame; rates unused."""
+        info = self._gimbal
+        if info is None:
+            raise FlightLinkError("send_gimbal_setpoint: no gimbal manager found")
+        flags = FLAG_ROLL_LOCK | FLAG_PITCH_LOCK | FLAG_YAW_IN_VEHICLE_FRAME
+        if not hasattr(self._conn.mav if self._conn is not None else None, "gimbal_manager_set_pitchyaw_send"):
+            raise FlightLinkError("send_gimbal_setpoint: the link speaks MAVLink 1 (no gimbal protocol v2)")
+        self._send(lambda mav: mav.gimbal_manager_set_pitchyaw_send(
+            self._target_system, info.manager_compid, flags, info.device_id, math.radians(cmd.pitch_deg),
+            math.radians(cmd.yaw_deg), math.nan, math.nan))
 
     def _needs_streams(self, now: float) -> bool:
         if not self._state.get().home_valid:
@@ -359,10 +451,11 @@ class PymavlinkBackend:
         waiter.result = result
         waiter.event.set()
 
-    def _command_long_send(self, command: int, params: tuple[float, ...], confirmation: int) -> None:
+    def _command_long_send(self, command: int, params: tuple[float, ...], confirmation: int,
+                           component: int | None = None) -> None:
         p = list(params) + [0.0] * (7 - len(params))
-        self._send(lambda mav: mav.command_long_send(self._target_system, self._target_component, command,
-                                                     confirmation, *p))
+        comp = self._target_component if component is None else component
+        self._send(lambda mav: mav.command_long_send(self._target_system, comp, command, confirmation, *p))
 
     def _command_long_nowait(self, command: int, *params: float) -> None:
         try:
@@ -370,7 +463,7 @@ class PymavlinkBackend:
         except (OSError, FlightLinkError) as exc:
             log.warning("%s not sent: %s", command_name(command), exc)
 
-    def command_long(self, what: str, command: int, *params: float) -> None:
+    def command_long(self, what: str, command: int, *params: float, component: int | None = None) -> None:
         """Send COMMAND_LONG and wait for its ACK (retrying); CommandRejected unless ACCEPTED."""
         with self._command_lock:
             waiter = _AckWaiter()
@@ -378,7 +471,7 @@ class PymavlinkBackend:
                 self._ack_waiters[command] = waiter
             try:
                 for attempt in range(self._config.command_retries + 1):
-                    self._command_long_send(command, tuple(float(x) for x in params), attempt)
+                    self._command_long_send(command, tuple(float(x) for x in params), attempt, component)
                     deadline = self._clock() + self._config.command_ack_timeout_s
                     while not waiter.event.wait(max(0.0, deadline - self._clock())):
                         if waiter.in_progress:  # the autopilot is working on it: keep waiting

@@ -110,6 +110,10 @@ class VehicleState:
     home_lon_deg: float = math.nan
     home_alt_m: float = math.nan
     position_valid: bool = False
+    # gimbal attitude (GIMBAL_DEVICE_ATTITUDE_STATUS), MAVLink gimbal v2 convention: pitch from the horizon, up
+    # positive; yaw from the heading, clockwise positive. NaN without a gimbal (or once it stopped reporting).
+    gimbal_pitch_deg: float = math.nan
+    gimbal_yaw_deg: float = math.nan
 
     @property
     def horizontal_distance_from_home_m(self) -> float:

@@ -26,6 +26,7 @@ from flight.sim.battery import Battery
 from flight.sim.commands import Commands
 from flight.sim.config import SimConfig
 from flight.sim.faults import NetworkFaults, ScheduledFault
+from flight.sim.gimbal import SimGimbal
 from flight.sim.modes import Modes
 from flight.sim.parameters import ParamProtocol
 from flight.sim.params import ParamStore
@@ -87,6 +88,8 @@ class SimAutopilot:
         self.commands = Commands(self.state, self.p, self.params, self.config, self.streams, self.modes,
                                  self.battery, self.param_protocol, self.snapshot)
         self.commands_received = self.commands.received  # (sim_time_s, MAV_CMD, MAV_RESULT)
+        self.gimbal = SimGimbal(self.state, self.p, self.params, self.streams, self.commands.ack,
+                                self.config.system_id)
 
     # --- lifecycle -------------------------------------------------------------------------------------
     def start(self) -> SimAutopilot:
@@ -393,6 +396,7 @@ class SimAutopilot:
         self.state.truth = step(before, target, cfg.vehicle, dt)
         self.battery.account(before, dt)
         self.modes.after_step(dt)
+        self.gimbal.step(dt)
         for cb in list(self._listeners):
             try:
                 cb(self.state.truth)
@@ -401,6 +405,7 @@ class SimAutopilot:
                 self._listeners.remove(cb)
         if self.state.booted:
             self.streams.send_due(t)
+            self.gimbal.send_due(t)
 
     # --- boot, estimator and report --------------------------------------------------------------------
     def _boot(self) -> None:
@@ -466,7 +471,10 @@ class SimAutopilot:
         mtype = msg.get_type()
         mine = for_me(msg, self.config.system_id)
         if mtype in ("COMMAND_LONG", "COMMAND_INT"):
-            self.commands.handle(link, msg, mtype == "COMMAND_INT")
+            if not self.gimbal.handle_command(link, msg):
+                self.commands.handle(link, msg, mtype == "COMMAND_INT")
+        elif mtype == "GIMBAL_MANAGER_SET_PITCHYAW":
+            self.gimbal.handle_set_pitchyaw(msg)
         elif mtype in ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT"):
             if mine:
                 self._setpoints.handle(msg)

@@ -140,6 +140,10 @@ _PX4_PARAMS = (
     _f("BAT_LOW_THR", 0.15),
     _f("BAT_CRIT_THR", 0.07),
     _f("BAT_EMERGEN_THR", 0.05),
+    # mount: -1 = no gimbal driver (PX4's default); 4 = MAVLink gimbal protocol v2 in, with MNT_MODE_OUT 2 =
+    # a MAVLink gimbal device (component 154) behind PX4's gimbal manager (flight.sim.gimbal)
+    _i32("MNT_MODE_IN", -1),
+    _i32("MNT_MODE_OUT", 0),
 )
 
 _AP_STREAM_GROUPS = (
@@ -185,6 +189,10 @@ _AP_PARAMS = (
     _i32("BATT_CAPACITY", 3300),
     _i8("EK3_ENABLE", 1),
     _i8("AHRS_EKF_TYPE", 3),
+    # mount 1: 0 = none (ArduPilot's default); any other type makes the autopilot its gimbal manager
+    _i8("MNT1_TYPE", 0),
+    _i16("MNT1_PITCH_MIN", -90),  # deg
+    _i16("MNT1_PITCH_MAX", 20),  # deg
 ) + tuple(_i16(f"SR{port}_{group}", 0) for port in range(4) for group in _AP_STREAM_GROUPS)
 
 

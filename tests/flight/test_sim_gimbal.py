@@ -1,0 +1,120 @@
+"""The simulated autopilot's gimbal (protocol v2) in both personalities, through raw pymavlink: discovery,
+primary control, pitch setpoints (command and message), the attitude stream; absent without the mount parameters."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from pymavlink.dialects.v20 import common as mav
+
+from flight.gimbal import FLAG_PITCH_LOCK, FLAG_YAW_IN_VEHICLE_FRAME, pitch_yaw_from_quaternion
+from flight.sim.gimbal import NEUTRAL_PITCH_DEG
+from tests.flight.test_sim_support import RawClient, make_sim, wait_sim
+
+MOUNT = {"px4": {"MNT_MODE_IN": 4, "MNT_MODE_OUT": 2}, "ardupilot": {"MNT1_TYPE": 1}}
+DEVICE = {"px4": mav.MAV_COMP_ID_GIMBAL, "ardupilot": 1}
+
+
+@pytest.fixture(params=["px4", "ardupilot"])
+def gimbal_sim(request):
+    sim = make_sim(request.param, params=MOUNT[request.param])
+    client = RawClient(sim)
+    yield request.param, sim, client
+    client.close()
+    sim.stop()
+
+
+def _attitude(client, timeout_s: float = 5.0):
+    return client.fresh("GIMBAL_DEVICE_ATTITUDE_STATUS", timeout_s)
+
+
+def test_discovery_answers_manager_information_from_the_autopilot(gimbal_sim) -> None:
+    name, sim, client = gimbal_sim
+    wait_sim(sim, 0.5)
+    client.drain()
+    result = client.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_GIMBAL_MANAGER_INFORMATION)
+    assert result == mav.MAV_RESULT_ACCEPTED
+    info = client.recv("GIMBAL_MANAGER_INFORMATION", 5.0)
+    assert info is not None
+    assert info.get_srcComponent() == mav.MAV_COMP_ID_AUTOPILOT1  # both run the manager in the autopilot
+    assert info.gimbal_device_id == DEVICE[name]
+    assert math.degrees(info.pitch_min) == pytest.approx(-90.0)
+    assert info.cap_flags & mav.GIMBAL_MANAGER_CAP_FLAGS_HAS_PITCH_AXIS
+
+
+def test_attitude_stream_and_manager_status(gimbal_sim) -> None:
+    name, sim, client = gimbal_sim
+    wait_sim(sim, 0.5)
+    msgs = client.collect(1.0, ["GIMBAL_DEVICE_ATTITUDE_STATUS", "GIMBAL_MANAGER_STATUS", "HEARTBEAT"])
+    att = [m for m in msgs if m.get_type() == "GIMBAL_DEVICE_ATTITUDE_STATUS"]
+    status = [m for m in msgs if m.get_type() == "GIMBAL_MANAGER_STATUS"]
+    assert len(att) >= 5 and len(status) >= 2  # 10 Hz and 5 Hz of simulated time (10x)
+    assert {m.get_srcComponent() for m in att} == {DEVICE[name] if name == "px4" else 1}
+    assert att[-1].flags & FLAG_PITCH_LOCK and att[-1].flags & FLAG_YAW_IN_VEHICLE_FRAME
+    assert pitch_yaw_from_quaternion(att[-1].q)[0] == pytest.approx(NEUTRAL_PITCH_DEG, abs=0.5)
+    gimbal_beats = [m for m in msgs if m.get_type() == "HEARTBEAT" and m.type == mav.MAV_TYPE_GIMBAL]
+    assert bool(gimbal_beats) == (name == "px4")  # PX4's device is a MAVLink component of its own
+
+
+def test_configure_takes_control_and_set_pitchyaw_moves_the_gimbal(gimbal_sim) -> None:
+    _name, sim, client = gimbal_sim
+    wait_sim(sim, 0.5)
+    assert client.command(mav.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE, 255, 190, -1, -1, 0, 0, 0) == \
+        mav.MAV_RESULT_ACCEPTED
+    status = client.fresh("GIMBAL_MANAGER_STATUS", 3.0)
+    assert (status.primary_control_sysid, status.primary_control_compid) == (255, 190)
+    client.conn.mav.gimbal_manager_set_pitchyaw_send(1, 1, FLAG_YAW_IN_VEHICLE_FRAME, 0, math.radians(-50.0), 0.0,
+                                                     math.nan, math.nan)
+    wait_sim(sim, 1.5)
+    pitch, yaw = pitch_yaw_from_quaternion(_attitude(client).q)
+    assert pitch == pytest.approx(-50.0, abs=1.0)
+    assert yaw == pytest.approx(0.0, abs=0.5)
+    # the command form, and a pitch beyond the device's range is held at its limit
+    assert client.command(mav.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, -120.0, 0.0, math.nan, math.nan, 0, 0, 0) == \
+        mav.MAV_RESULT_ACCEPTED
+    wait_sim(sim, 2.0)
+    assert pitch_yaw_from_quaternion(_attitude(client).q)[0] == pytest.approx(-90.0, abs=1.0)
+    # release (-3): nobody in control; the gimbal keeps its angle
+    assert client.command(mav.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE, -3, -3, -1, -1, 0, 0, 0) == mav.MAV_RESULT_ACCEPTED
+    status = client.fresh("GIMBAL_MANAGER_STATUS", 3.0)
+    assert status.primary_control_sysid == 0
+    assert pitch_yaw_from_quaternion(_attitude(client).q)[0] == pytest.approx(-90.0, abs=1.0)
+
+
+def test_slew_rate_and_first_order_response(gimbal_sim) -> None:
+    _name, sim, client = gimbal_sim
+    wait_sim(sim, 0.3)
+    with sim._lock:
+        sim.gimbal.target_pitch_deg = 20.0
+        start = sim.gimbal.pitch_deg
+    wait_sim(sim, 0.2)
+    with sim._lock:
+        moved = sim.gimbal.pitch_deg - start
+    assert 0.0 < moved <= 120.0 * 0.25 + 1.0  # never faster than the slew limit
+
+
+def test_a_setpoint_from_another_component_is_ignored_once_control_is_taken(gimbal_sim) -> None:
+    _name, sim, client = gimbal_sim
+    wait_sim(sim, 0.5)
+    assert client.command(mav.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE, 42, 1, -1, -1, 0, 0, 0) == mav.MAV_RESULT_ACCEPTED
+    client.conn.mav.gimbal_manager_set_pitchyaw_send(1, 1, 0, 0, math.radians(-60.0), 0.0, math.nan, math.nan)
+    assert client.command(mav.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, -60.0, 0.0, math.nan, math.nan, 0, 0, 0) == \
+        mav.MAV_RESULT_DENIED
+    wait_sim(sim, 1.0)
+    assert sim.gimbal.ignored == 2
+    assert pitch_yaw_from_quaternion(_attitude(client).q)[0] == pytest.approx(NEUTRAL_PITCH_DEG, abs=0.5)
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_no_gimbal_without_the_mount_parameters(autopilot: str) -> None:
+    sim = make_sim(autopilot)
+    client = RawClient(sim)
+    try:
+        wait_sim(sim, 0.5)
+        result = client.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_GIMBAL_MANAGER_INFORMATION)
+        assert result in (mav.MAV_RESULT_UNSUPPORTED, mav.MAV_RESULT_FAILED)
+        assert client.recv("GIMBAL_DEVICE_ATTITUDE_STATUS", 0.5) is None
+    finally:
+        client.close()
+        sim.stop()
