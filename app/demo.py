@@ -1,5 +1,6 @@
-"""`followme demo [--out DIR] [--seconds S]`: the synthetic world, the simulated PX4, the default SGDViT weights:
-take off, lock on to the known target, follow for about 60 simulated seconds, land; prints the summary.
+"""`followme demo [--out DIR] [--seconds S] [--mode orbit ...]`: the synthetic world, the simulated PX4, the
+default SGDViT weights: take off, lock on to the known target, follow (or orbit) for about 60 simulated seconds,
+land; prints the summary.
 """
 from __future__ import annotations
 
@@ -54,7 +55,7 @@ def demo_tracker(section: TrackerSection) -> tuple[Tracker, str, str]:
 
 
 def main(argv: list[str]) -> int:
-    from app.fly import load_station
+    from app.fly import add_mode_arguments, load_station, mode_overrides
     from app.preflight import Exit, PreflightError, run_guarded, run_preflight
     from app.summary import print_summary
 
@@ -70,11 +71,12 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--speedup", type=float, help="fixed sim speed-up instead of calibrating")
     parser.add_argument("--autopilot", choices=["px4", "ardupilot"], help="simulated autopilot personality")
     parser.add_argument("--json", action="store_true", help="print summary.json instead of the table")
+    add_mode_arguments(parser)
     args = parser.parse_args(argv)
     out_holder: list[Path] = []
 
     def body() -> int:
-        overrides: dict[str, Any] = {}
+        overrides: dict[str, Any] = mode_overrides(args)
         if args.tracker:
             overrides.setdefault("tracker", {})["name"] = args.tracker
         if args.checkpoint:

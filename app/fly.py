@@ -171,6 +171,32 @@ def cli_box(command: str, text: str | None) -> str | None:
     return text
 
 
+def add_mode_arguments(parser: argparse.ArgumentParser) -> None:
+    """The follow-mode options `fly` and `demo` share; mode_overrides() turns them into station overrides."""
+    from flight.follow_config import FOLLOW_MODES
+
+    parser.add_argument("--mode", choices=FOLLOW_MODES, help="follow mode (overrides control.follow.mode)")
+    parser.add_argument("--orbit-radius-m", type=float, help="orbit radius (control.follow.orbit.radius_m)")
+    parser.add_argument("--orbit-rate-deg-s", type=float, help="orbit angular speed, + clockwise seen from above "
+                                                               "(control.follow.orbit.rate_deg_s)")
+    parser.add_argument("--altitude-m", type=float, help="relative altitude to hold while following "
+                                                         "(control.follow.altitude_m; default the lock-on altitude)")
+
+
+def mode_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """The station overrides of add_mode_arguments' options ({} when none is given)."""
+    follow: dict[str, Any] = {}
+    if args.mode:
+        follow["mode"] = args.mode
+    if args.altitude_m is not None:
+        follow["altitude_m"] = args.altitude_m
+    orbit = {key: value for key, value in (("radius_m", args.orbit_radius_m), ("rate_deg_s", args.orbit_rate_deg_s))
+             if value is not None}
+    if orbit:
+        follow["orbit"] = orbit
+    return {"control": {"follow": follow}} if follow else {}
+
+
 def load_station(command: str, name: str, overrides: dict[str, Any]) -> tuple[StationConfig, Path]:
     """Resolve (and announce) the station file, merge the command line on top, validate."""
     from app.preflight import Exit, PreflightError
@@ -197,11 +223,12 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--out", help="output folder (default from recording.out_dir)")
     parser.add_argument("--seconds", type=float, help="follow for this long, then the end action "
                                                       "(overrides mission.duration_s)")
+    add_mode_arguments(parser)
     args = parser.parse_args(argv)
     out_holder: list[Path] = []
 
     def body() -> int:
-        overrides: dict[str, Any] = {}
+        overrides: dict[str, Any] = mode_overrides(args)
         if args.url:
             overrides.setdefault("link", {})["url"] = args.url
         if args.source:

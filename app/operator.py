@@ -27,6 +27,7 @@ class OperatorStatus:
     latency_ms: float | None = None
     frame_width_px: int = 0
     frame_height_px: int = 0
+    follow_mode: str = "follow"  # what the next (or the current) follow does: follow | orbit
     extra: dict = field(default_factory=dict)
 
 
@@ -42,6 +43,11 @@ class OperatorControl(Protocol):
 
     def start_follow(self) -> None:
         """Operator confirmation: TRACKING -> FOLLOWING (engages OFFBOARD / GUIDED). Raises on refusal."""
+
+    def set_follow_mode(self, mode: str) -> None:
+        """The follow mode (flight.follow_config.FOLLOW_MODES) for the next start_follow. Refused (OperatorRefused)
+        while following: stop first, so a mode change is a stop and a start, never a jump in the command;
+        ValueError naming the key, the value and what is allowed for an unknown or infeasible mode."""
 
     def stop_follow(self) -> None:
         """Stop commanding and hold; keeps tracking. Also used for MAV_CMD_CAMERA_STOP_TRACKING with

@@ -4,6 +4,11 @@ Centre and range figures count every frame from the first FOLLOWING on when the 
 known (so a vehicle that stopped following counts against them), else the frames while FOLLOWING/LOST from the
 tracked box; success AUC counts every frame after lock-on that has a ground-truth box (the OPE success curve,
 IoU thresholds 0..1).
+
+Orbit figures (`orbit_*`, only when the controller orbited): every frame with ground truth from the first orbit
+frame plus ORBIT_ENTRY_S (the entry transient: closing to the radius, the lateral speed building up) to the end or
+the next follow-mode frame; radius error = |true horizontal distance vehicle-target - orbit radius| / radius; the
+measured rate is the slope of the vehicle's azimuth around the target (+ clockwise seen from above).
 """
 from __future__ import annotations
 
@@ -11,6 +16,8 @@ import math
 from typing import Any
 
 import numpy as np
+
+ORBIT_ENTRY_S = 10.0  # orbit figures leave out this much of the orbit's start (the entry transient)
 
 
 def iou_xywh(a: list[float] | None, b: list[float] | None) -> float:
@@ -43,6 +50,68 @@ def _pct(values: list[float], q: float) -> float | None:
     return float(np.percentile(finite, q)) if finite else None
 
 
+def _truth_centred(r: dict) -> bool:
+    """The ground-truth box centre within 15 % of the frame centre on both axes (False: the target not in view)."""
+    tb = r.get("truth_box")
+    if tb is None:
+        return False
+    w, h = r.get("width_px") or 1, r.get("height_px") or 1
+    return abs((tb[0] + tb[2] / 2) / w - 0.5) <= 0.15 and abs((tb[1] + tb[3] / 2) / h - 0.5) <= 0.15
+
+
+def orbit_figures(frames: list[dict]) -> dict[str, Any]:
+    """The orbit's radius error, centring and measured angular rate (see the module docstring); {} without one."""
+    frames = sorted(frames, key=lambda x: x.get("t_s") or 0.0)
+    start = next((i for i, r in enumerate(frames) if r.get("follow_mode") == "orbit"), None)
+    if start is None:
+        return {}
+    t0 = frames[start]["t_s"]
+    steady: list[dict] = []
+    for r in frames[start:]:
+        if r.get("follow_mode") == "follow":
+            break
+        if "truth_box" in r and r["t_s"] - t0 >= ORBIT_ENTRY_S:
+            steady.append(r)
+    radius = next((r["desired_range_m"] for r in steady if r.get("desired_range_m")), None)
+    err = [abs(r["truth_range_m"] - radius) / radius for r in steady
+           if radius and r.get("truth_range_m") is not None]
+    times, azimuth = [], []
+    for r in steady:
+        target, vehicle = r.get("truth_target_ne_m"), (r.get("vehicle") or {}).get("ned_m")
+        if target and vehicle and all(math.isfinite(v) for v in (*target, *vehicle[:2])):
+            times.append(r["t_s"])
+            azimuth.append(math.atan2(vehicle[1] - target[1], vehicle[0] - target[0]))
+    rate = None
+    if len(times) >= 2 and times[-1] > times[0]:
+        rate = math.degrees(float(np.polyfit(times, np.unwrap(azimuth), 1)[0]))
+    return {
+        "orbit_entry_s": ORBIT_ENTRY_S,
+        "orbit_frames": len(steady),
+        "orbit_radius_m": radius,
+        "orbit_radius_err_frac": _median(err),
+        "orbit_radius_err_frac_p95": _pct(err, 95),
+        "orbit_radius_err_frac_max": max(err) if err else None,
+        "orbit_center_within_15pct_frac": float(np.mean([_truth_centred(r) for r in steady])) if steady else None,
+        "orbit_rate_deg_s": rate,
+        "orbit_turned_deg": math.degrees(float(np.unwrap(azimuth)[-1] - azimuth[0])) if azimuth else None,
+    }
+
+
+# where a frame's time went, in order: rendering/decoding, waiting in the mailbox, track(), track() returned ->
+# command handed to the link (the controller and its schedule), handed -> setpoint sent; latency_ms spans
+# capture to setpoint sent (so it is queue + track + control + send, plus the bookkeeping in between)
+TIMING_STAGES = ("capture_ms", "queue_ms", "track_ms", "control_ms", "send_ms", "latency_ms")
+
+
+def timing_block(frames: list[dict]) -> dict[str, Any]:
+    """Per stage of TIMING_STAGES: median, p95 and the number of frames that measured it."""
+    block: dict[str, Any] = {}
+    for key in TIMING_STAGES:
+        values = [float(r[key]) for r in frames if r.get(key) is not None]
+        block[key] = {"median": _median(values), "p95": _pct(values, 95), "n": len(values)}
+    return block
+
+
 def summarize(records: list[dict]) -> dict[str, Any]:
     """The run's summary figures (see the module docstring)."""
     frames = [r for r in records if r.get("type") == "frame"]
@@ -69,14 +138,7 @@ def summarize(records: list[dict]) -> dict[str, Any]:
         # with ground truth, every frame from the first FOLLOWING on counts (a HOLDING vehicle is not centred)
         if (truth_known and engaged) or (not truth_known and r.get("state") in follow_states):
             if truth_known:
-                tb = r.get("truth_box")
-                w, h = r.get("width_px") or 1, r.get("height_px") or 1
-                if tb is None:
-                    centre_ok.append(False)
-                else:
-                    cx = (tb[0] + tb[2] / 2) / w - 0.5
-                    cy = (tb[1] + tb[3] / 2) / h - 0.5
-                    centre_ok.append(abs(cx) <= 0.15 and abs(cy) <= 0.15)
+                centre_ok.append(_truth_centred(r))
             elif r.get("offset_x_norm") is not None:
                 centre_ok.append(abs(r["offset_x_norm"]) <= 0.15 and abs(r["offset_y_norm"]) <= 0.15)
             if r.get("truth_range_m") is not None and r.get("desired_range_m"):
@@ -108,14 +170,16 @@ def summarize(records: list[dict]) -> dict[str, Any]:
         "error": end.get("error"),
         "transitions": sum(1 for r in records if r.get("type") == "state"),
     }
+    summary.update(orbit_figures(frames))
     return summary
 
 
 # the table `demo`, `replay`, `fly` and `report` print (same keys, same rounding)
 SUMMARY_KEYS = ("frames", "success_auc", "center_within_15pct_frac", "range_err_frac", "setpoint_hz",
                 "latency_ms_median")
-TABLE_KEYS = SUMMARY_KEYS + ("latency_ms_p95", "frames_dropped", "tracker_ms_median", "sim_speedup",
-                             "wall_s", "final_state", "end_reason", "error", "landed", "tracker")
+TABLE_KEYS = SUMMARY_KEYS + ("orbit_radius_err_frac", "orbit_radius_err_frac_p95", "orbit_center_within_15pct_frac",
+                             "orbit_rate_deg_s", "latency_ms_p95", "frames_dropped", "tracker_ms_median",
+                             "sim_speedup", "wall_s", "final_state", "end_reason", "error", "landed", "tracker")
 
 
 def summary_table(summary: dict[str, Any]) -> list[str]:
@@ -142,4 +206,4 @@ def print_summary(summary: dict[str, Any], out: Any) -> None:
     print(f"  {'summary':<26} {out}/summary.json")
 
 
-__all__ = ["SUMMARY_KEYS", "TABLE_KEYS", "iou_xywh", "print_summary", "success_auc", "summarize", "summary_table"]
+__all__ = ["ORBIT_ENTRY_S", "SUMMARY_KEYS", "TABLE_KEYS", "iou_xywh", "orbit_figures", "print_summary", "success_auc", "summarize", "summary_table"]

@@ -52,7 +52,7 @@ log = logging.getLogger(__name__)
 STATIC_FILES = {"index.html": "text/html; charset=utf-8", "app.js": "text/javascript; charset=utf-8",
                 "style.css": "text/css; charset=utf-8"}
 PAGE_CSP = "default-src 'self'; img-src 'self' blob: data:; connect-src 'self'"
-CONTROL_PATHS = ("/api/select", "/api/follow", "/api/stop", "/api/clear", "/api/abort")
+CONTROL_PATHS = ("/api/select", "/api/follow", "/api/stop", "/api/clear", "/api/abort", "/api/mode")
 STATUS_SOCKET_PATH = "/ws/status"
 START_TIMEOUT_S = 10.0
 STOP_TIMEOUT_S = 5.0
@@ -322,6 +322,12 @@ class WebServer:
         if path == "/api/follow":
             self._control.start_follow()
             return "following"
+        if path == "/api/mode":
+            mode = body.get("mode")
+            if not isinstance(mode, str) or not 0 < len(mode) <= 32:
+                raise ValueError("mode must be a follow mode name, e.g. \"follow\" or \"orbit\"")
+            self._control.set_follow_mode(mode)
+            return f"follow mode {mode} (applies at the next follow start)"
         if path == "/api/stop":
             self._control.stop_follow()
             return "follow stopped"

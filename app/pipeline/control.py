@@ -111,6 +111,13 @@ class ControlLoop:
         if not dry_run:
             self.state = state
 
+    def set_mode(self, mode: str) -> FollowConfig:
+        """Follow with `mode` from the next engage on (the caller refuses it while following); raises the
+        controller's ConfigError (a ValueError: key, value, allowed) for an unknown or infeasible mode."""
+        self.follow_config = dataclasses.replace(self.follow_config, mode=mode)
+        self.flog.write({"type": "event", "t_s": self.clock.now(), "event": "follow_mode", "mode": mode})
+        return self.follow_config
+
     def engaged(self, obs: Observation, now_s: float) -> None:
         """Follow started on `obs`: the next step sees only newer observations; stalls and events start afresh."""
         self.obs_used = obs

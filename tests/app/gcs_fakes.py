@@ -8,6 +8,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from app.errors import OperatorRefused
 from app.operator import OperatorStatus
 
 
@@ -47,6 +48,14 @@ class FakeControl:
         if self._status.state != "TRACKING":
             raise RuntimeError(f"cannot follow in state {self._status.state}")
         self._set(state="FOLLOWING", flight_mode="OFFBOARD", reason="operator follow")
+
+    def set_follow_mode(self, mode: str) -> None:
+        self.calls.append(("set_follow_mode", mode))
+        if mode not in ("follow", "orbit"):
+            raise ValueError(f"mode={mode!r} is not allowed; allowed one of ['follow', 'orbit']")
+        if self._status.state in ("FOLLOWING", "LOST"):
+            raise OperatorRefused(f"set_follow_mode: stop follow before switching to {mode!r}")
+        self._set(follow_mode=mode)
 
     def stop_follow(self) -> None:
         self.calls.append(("stop_follow",))

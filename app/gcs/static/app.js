@@ -1,4 +1,6 @@
-// followme operator page: live MJPEG video, drag a box to select the target, Follow / Stop / Abort, status panel.
+// followme operator page: live MJPEG video, drag a box to select the target, follow mode (follow / orbit),
+// Follow / Stop / Abort, status panel. The mode applies at the next Follow; the server refuses a change while
+// following (stop first), and the selector then shows the mode in force again.
 // Vanilla JS, no build step. The access token (when the server needs one) comes from the URL fragment
 // (#token=...) or the token field, is kept in sessionStorage, and is sent as "Authorization: Bearer" (as
 // ?token= on the video and the status WebSocket, which cannot carry headers). The server pushes the status
@@ -75,6 +77,8 @@ function showStatus(s) {
   $("st-reason").textContent = s.reason || "–";
   $("st-score").textContent = fmt(s.score, 2);
   $("st-mode").textContent = s.flight_mode;
+  $("st-follow-mode").textContent = s.follow_mode || "–";
+  if (s.follow_mode && document.activeElement !== $("follow-mode")) $("follow-mode").value = s.follow_mode;
   $("st-armed").textContent = s.armed ? "yes" : "no";
   $("st-alt").textContent = fmt(s.relative_alt_m, 1, " m");
   $("st-battery").textContent = s.battery_remaining_frac === null ? "–" : Math.round(s.battery_remaining_frac * 100) + " %";
@@ -193,6 +197,10 @@ async function init() {
     $("token-form").hidden = true;
     startVideo();
     connectStatus();
+  });
+  $("follow-mode").addEventListener("change", async (ev) => {
+    await control("/api/mode", { mode: ev.target.value });
+    ev.target.blur();  // the next pushed status shows the mode in force (the old one when refused)
   });
   $("btn-follow").addEventListener("click", () => control("/api/follow"));
   $("btn-stop").addEventListener("click", () => control("/api/stop"));
