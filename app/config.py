@@ -82,6 +82,29 @@ class CameraSection(_Strict):
         )
 
 
+class GimbalSection(_Strict):
+    """A gimbal behind a MAVLink gimbal manager (protocol v2): it pitches the camera to keep the target vertically
+    centred while the vehicle keeps yaw and distance (flight.gimbal). Without one, the fixed mount (`camera:`)."""
+
+    enabled: Literal["auto", "on", "off"] = "auto"  # auto: use one when found; on: refuse to follow without
+    pitch_min_deg: float = Field(-90.0, ge=-180.0, le=180.0)  # within the device's own range as well
+    pitch_max_deg: float = Field(10.0, ge=-180.0, le=180.0)
+    max_rate_deg_s: float = Field(30.0, ge=0.1, le=360.0)  # the pitch setpoint moves at most this fast
+    gain: float = Field(0.6, ge=0.01, le=1.0)  # fraction of a frame's vertical error corrected per frame
+
+    @model_validator(mode="after")
+    def _pitch_order(self) -> GimbalSection:
+        if self.pitch_min_deg >= self.pitch_max_deg:
+            raise ValueError(f"pitch_min_deg={self.pitch_min_deg} must be below pitch_max_deg={self.pitch_max_deg}")
+        return self
+
+    def model(self) -> Any:
+        from flight.gimbal import GimbalConfig
+
+        return GimbalConfig(enabled=self.enabled, pitch_min_deg=self.pitch_min_deg, pitch_max_deg=self.pitch_max_deg,
+                            max_rate_deg_s=self.max_rate_deg_s, gain=self.gain)
+
+
 class TrackerSection(_Strict):
     """Which tracker, with which weights."""
 
@@ -195,6 +218,7 @@ class SimSection(_Strict):
     wall_budget_s: float | None = Field(140.0, gt=10.0, le=36000.0)  # auto: never slower than this run time
     boot_delay_s: float = Field(0.3, ge=0.0, le=30.0)
     ekf_gps_delay_s: float = Field(1.0, ge=0.0, le=120.0)
+    gimbal: bool = False  # the simulated autopilot has a gimbal (PX4 MNT_MODE_IN/OUT 4/2, ArduPilot MNT1_TYPE 1)
 
 
 class OccluderSection(_Strict):
@@ -228,6 +252,7 @@ class StationConfig(_Strict):
     link: LinkSection = Field(default_factory=LinkSection)
     source: SourceSection = Field(default_factory=SourceSection)
     camera: CameraSection = Field(default_factory=CameraSection)
+    gimbal: GimbalSection = Field(default_factory=GimbalSection)
     tracker: TrackerSection = Field(default_factory=TrackerSection)
     target: TargetSection = Field(default_factory=TargetSection)
     control: ControlSection = Field(default_factory=ControlSection)

@@ -21,7 +21,7 @@ from typing import Any
 
 from app.config import StationConfig
 from app.recording import annotate
-from app.world import SyntheticWorld, WorldSource
+from app.world import SyntheticWorld, VehiclePose, WorldSource, through_gimbal
 from app.world_process import ProcessWorldSource
 from flight.sim.vehicle import VehicleTruth
 
@@ -91,6 +91,9 @@ def sim_session(config: StationConfig, speedup: float, connect_timeout_s: float 
     ekf = sim_cfg.ekf_gps_delay_s if sim_cfg else 1.0
     kwargs: dict[str, Any] = {"autopilot": config.link.autopilot, "listen": ["udp:127.0.0.1:0"], "speedup": speedup,
                                   "boot_delay_s": boot, "ekf_gps_delay_s": ekf}
+    if sim_cfg is not None and sim_cfg.gimbal:
+        kwargs["params"] = ({"MNT_MODE_IN": 4, "MNT_MODE_OUT": 2} if config.link.autopilot == "px4"
+                            else {"MNT1_TYPE": 1})
     kwargs.update(sim_overrides or {})
     sim = SimAutopilot(SimConfig(**kwargs))
     sim.start()
@@ -192,10 +195,13 @@ def world_source(config: StationConfig, world: SyntheticWorld, session: SimSessi
     """The world's frame source: rendered in a child process (world.render_process, frames through shared
     memory) or on a thread of this one."""
     assert config.world is not None
+
+    def truth() -> VehiclePose:  # the vehicle's pose; the camera through the gimbal the link reports
+        return through_gimbal(session.sim.truth(), session.link.state().gimbal_pitch_deg)
+
     if config.world.render_process:
-        return ProcessWorldSource(config.world, world.camera, session.sim.truth, clock, speedup, fps=WORLD_FPS,
-                                  stall=stall)
-    return WorldSource(world, session.sim.truth, clock, speedup, fps=WORLD_FPS, stall=stall)
+        return ProcessWorldSource(config.world, world.camera, truth, clock, speedup, fps=WORLD_FPS, stall=stall)
+    return WorldSource(world, truth, clock, speedup, fps=WORLD_FPS, stall=stall)
 
 
 def finite(value: Any) -> bool:

@@ -59,6 +59,14 @@ def _truth_centred(r: dict) -> bool:
     return abs((tb[0] + tb[2] / 2) / w - 0.5) <= 0.15 and abs((tb[1] + tb[3] / 2) / h - 0.5) <= 0.15
 
 
+def _truth_vertical_offset(r: dict) -> float:
+    """|vertical offset| of the ground-truth box centre from the frame centre, in image heights (inf: not in view)."""
+    tb = r.get("truth_box")
+    if tb is None:
+        return math.inf
+    return abs((tb[1] + tb[3] / 2) / (r.get("height_px") or 1) - 0.5)
+
+
 def orbit_figures(frames: list[dict]) -> dict[str, Any]:
     """The orbit's radius error, centring and measured angular rate (see the module docstring); {} without one."""
     frames = sorted(frames, key=lambda x: x.get("t_s") or 0.0)
@@ -119,6 +127,7 @@ def summarize(records: list[dict]) -> dict[str, Any]:
     follow_states = ("FOLLOWING", "LOST")
     ious: list[float] = []
     centre_ok: list[bool] = []
+    vertical_ok: list[bool] = []  # the target's vertical offset within 10 % of the image height (gimbal figure)
     range_err: list[float] = []
     lat: list[float] = []
     engaged = False
@@ -139,8 +148,10 @@ def summarize(records: list[dict]) -> dict[str, Any]:
         if (truth_known and engaged) or (not truth_known and r.get("state") in follow_states):
             if truth_known:
                 centre_ok.append(_truth_centred(r))
+                vertical_ok.append(_truth_vertical_offset(r) <= 0.10)
             elif r.get("offset_x_norm") is not None:
                 centre_ok.append(abs(r["offset_x_norm"]) <= 0.15 and abs(r["offset_y_norm"]) <= 0.15)
+                vertical_ok.append(abs(r["offset_y_norm"]) <= 0.10)
             if r.get("truth_range_m") is not None and r.get("desired_range_m"):
                 range_err.append(abs(r["truth_range_m"] - r["desired_range_m"]) / r["desired_range_m"])
     link = end.get("link_stats") or {}
@@ -152,6 +163,9 @@ def summarize(records: list[dict]) -> dict[str, Any]:
         "following_frac": following / after_engage if after_engage else None,
         "success_auc": success_auc(ious),
         "center_within_15pct_frac": float(np.mean(centre_ok)) if centre_ok else None,
+        "vertical_within_10pct_frac": float(np.mean(vertical_ok)) if vertical_ok else None,
+        "gimbal": end.get("gimbal"),
+        "gimbal_setpoints_sent": link.get("gimbal_setpoints_sent"),
         "range_err_frac": _median(range_err),
         "range_err_frac_p95": _pct(range_err, 95),
         "range_within_20pct_frac": float(np.mean([e <= 0.2 for e in range_err])) if range_err else None,

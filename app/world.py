@@ -92,6 +92,16 @@ class Pose:
     yaw_deg: float
     roll_deg: float = 0.0
     pitch_deg: float = 0.0
+    camera_pitch_down_deg: float = math.nan  # the gimbal's reported pitch (down positive); NaN: the fixed mount
+
+
+def through_gimbal(truth: VehiclePose, gimbal_pitch_deg: float) -> VehiclePose:
+    """`truth` with the camera on a gimbal at this reported pitch (MAVLink: up positive); unchanged when NaN."""
+    if not math.isfinite(gimbal_pitch_deg):
+        return truth
+    return Pose(time_s=truth.time_s, north_m=truth.north_m, east_m=truth.east_m, down_m=truth.down_m,
+                yaw_deg=truth.yaw_deg, roll_deg=truth.roll_deg, pitch_deg=truth.pitch_deg,
+                camera_pitch_down_deg=-gimbal_pitch_deg)
 
 
 @dataclass(frozen=True)
@@ -217,7 +227,10 @@ class SyntheticWorld:
                                        self.target_color))
         pitch_down = self.camera.mount_pitch_down_deg
         roll = 0.0
-        if not self.gimbal:
+        gimbal_down = getattr(truth, "camera_pitch_down_deg", math.nan)
+        if math.isfinite(gimbal_down):  # a gimbal (pitch and roll stabilised) at its reported pitch
+            pitch_down = gimbal_down
+        elif not self.gimbal:
             pitch_down -= truth.pitch_deg
             roll = truth.roll_deg
         alt = max(-truth.down_m, 0.3)
@@ -358,8 +371,9 @@ def pose_from_state(state: Telemetry, time_s: float) -> Pose | None:
         return None
     roll = state.roll_deg if math.isfinite(state.roll_deg) else 0.0
     pitch = state.pitch_deg if math.isfinite(state.pitch_deg) else 0.0
+    gimbal_pitch = getattr(state, "gimbal_pitch_deg", math.nan)
     return Pose(time_s=time_s, north_m=n, east_m=e, down_m=d, yaw_deg=state.yaw_deg % 360.0, roll_deg=roll,
-                pitch_deg=pitch)
+                pitch_deg=pitch, camera_pitch_down_deg=-gimbal_pitch)
 
 
 class TelemetryWorldSource(_RenderedSource):
@@ -448,4 +462,4 @@ class TelemetryWorldSource(_RenderedSource):
 
 
 __all__ = ["CameraView", "Pose", "SyntheticWorld", "TargetPath", "TargetPose", "Telemetry", "TelemetryWorldSource",
-           "VehiclePose", "WorldSource", "pose_from_state"]
+           "VehiclePose", "WorldSource", "pose_from_state", "through_gimbal"]

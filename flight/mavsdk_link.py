@@ -159,6 +159,13 @@ class MavsdkBackend:
             self._telemetry.subscribe_status_text(self._on_status_text)
             self._request_ardupilot_rates()
 
+    def gimbal_info(self) -> None:
+        """No gimbal through this backend (the gimbal v2 flow is the pymavlink backend's): the fixed mount applies."""
+        if not getattr(self, "_gimbal_said", False):
+            self._gimbal_said = True
+            log.info("gimbal: the mavsdk backend does not drive a gimbal here (link.backend: pymavlink does); "
+                     "fixed-mount camera")
+
     def read_params(self, names: list[str], timeout_s: float) -> dict[str, float | None]:
         """MAVSDK's Param plugin: float first, then integer; None where the autopilot has no such parameter."""
         from mavsdk.plugins.param import Param, ParamError

@@ -12,6 +12,7 @@ from collections.abc import Callable
 
 from app.config import ControlSection
 from app.pipeline.bookkeeping import LatencyBook
+from app.pipeline.gimbal import GimbalLoop
 from app.pipeline.link_events import FOLLOW_STATES, LinkEventMonitor
 from app.pipeline.ports import MissionClock, PipelineLink
 from app.pipeline.tracking import TrackingLoop
@@ -78,8 +79,10 @@ class ControlLoop:
     def __init__(self, *, control: ControlSection, follow_config: FollowConfig, camera: CameraModel,
                  link: PipelineLink, clock: MissionClock, sm: StateMachine, lock: threading.RLock,
                  tracking: TrackingLoop, monitor: LinkEventMonitor, book: LatencyBook, flog: FlightLog,
-                 leave: Callable[..., None], source_idle_s: Callable[[], float | None]) -> None:
+                 leave: Callable[..., None], source_idle_s: Callable[[], float | None],
+                 gimbal: GimbalLoop | None = None) -> None:
         self.control = control
+        self.gimbal = gimbal  # None: the fixed mount, always
         self.follow_config = follow_config
         self.camera = camera
         self.link = link
@@ -107,6 +110,9 @@ class ControlLoop:
 
     def engage(self, obs: Observation, now_s: float, dry_run: bool = False) -> None:
         """Engage the controller on `obs` (ValueError when it refuses); `dry_run`: check only."""
+        if self.gimbal is not None:
+            self.gimbal.check_engage()
+            self.gimbal.reset()
         state = ctl.engage(self.state, obs, self.vehicle(), now_s, self.follow_config)
         if not dry_run:
             self.state = state
@@ -153,8 +159,8 @@ class ControlLoop:
             yaw_cap = math.nan
             if obs is not None:
                 yaw_cap = self.link.history.yaw_at(self.clock.to_wall(obs.capture_time_s))
-            self.state, cmd, status = ctl.step(self.state, obs, vehicle, yaw_cap, self.camera, self.follow_config,
-                                               now)
+            camera = self.camera if self.gimbal is None else self.gimbal.camera_for(vehicle)
+            self.state, cmd, status = ctl.step(self.state, obs, vehicle, yaw_cap, camera, self.follow_config, now)
             self.last_status = status
             for tr in status.transitions:
                 self.flog.write({"type": "controller", "t_s": now, "from": str(tr[0]), "to": str(tr[1]),
@@ -166,6 +172,8 @@ class ControlLoop:
                                              f"{status.requested_action}", action=status.requested_action)
                 return
             self.send(cmd, obs)
+            if self.gimbal is not None:
+                self.gimbal.step(obs, vehicle, now)
             if phase == "FOLLOWING" and state == AppState.LOST:
                 self.sm.to(AppState.FOLLOWING, status.reason or "target re-acquired")
             elif phase != "FOLLOWING" and state == AppState.FOLLOWING:

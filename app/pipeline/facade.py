@@ -25,6 +25,7 @@ from app.operator import OperatorStatus
 from app.pipeline.bookkeeping import FrameRate, FreshFramePicker, LatencyBook
 from app.pipeline.control import ControlLoop
 from app.pipeline.engagement import Engagement
+from app.pipeline.gimbal import GimbalLoop
 from app.pipeline.link_events import FOLLOW_STATES, LinkEventMonitor
 from app.pipeline.ports import MissionClock, PipelineLink
 from app.pipeline.records import RunRecords, frame_record, setpoint_rate_hz
@@ -91,7 +92,8 @@ class Pipeline:
         self.control = ControlLoop(
             control=config.control, follow_config=self.follow_config, camera=self.camera, link=link,
             clock=self.mission_clock, sm=self.sm, lock=self._lock, tracking=self.tracking, monitor=self.monitor,
-            book=self.book, flog=self.flog, leave=self._leave, source_idle_s=self._source_idle_s)
+            book=self.book, flog=self.flog, leave=self._leave, source_idle_s=self._source_idle_s,
+            gimbal=GimbalLoop(config.gimbal.model(), self.camera, link, self.flog, self.follow_config.score_threshold))
         self.engagement = Engagement(link=link, sm=self.sm, lock=self._lock, tracking=self.tracking,
                                      control=self.control, monitor=self.monitor, flog=self.flog,
                                      clock=self.mission_clock)
@@ -404,6 +406,7 @@ class Pipeline:
             "wall_s": now_wall - started_wall,
             "follow_wall_s": None if follow_wall_s is None else now_wall - follow_wall_s,
             "max_abs_command": self.control.max_abs_cmd,
+            "gimbal": None if self.control.gimbal is None else self.control.gimbal.summary(),
             "reason": self.end_reason or "stopped",
             "error": None if self._error is None else f"{type(self._error).__name__}: {self._error}",
         }

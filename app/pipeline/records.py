@@ -4,6 +4,7 @@ event, then the end record), the annotated video, the plots and summary.json.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +42,7 @@ def frame_record(frame: Frame, *, state: str, box: list[float] | None, score: fl
             "alt_m": vehicle.relative_alt_m,
             "mode": vehicle.flight_mode,
             "armed": vehicle.armed,
+            "gimbal_pitch_deg": vehicle.gimbal_pitch_deg if math.isfinite(vehicle.gimbal_pitch_deg) else None,
         },
     }
     if box is not None:

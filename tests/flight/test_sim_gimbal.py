@@ -83,7 +83,7 @@ def test_configure_takes_control_and_set_pitchyaw_moves_the_gimbal(gimbal_sim) -
 
 
 def test_slew_rate_and_first_order_response(gimbal_sim) -> None:
-    _name, sim, client = gimbal_sim
+    _name, sim, _client = gimbal_sim
     wait_sim(sim, 0.3)
     with sim._lock:
         sim.gimbal.target_pitch_deg = 20.0
