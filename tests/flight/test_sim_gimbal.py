@@ -4,12 +4,21 @@ primary control, pitch setpoints (command and message), the attitude stream; abs
 from __future__ import annotations
 
 import math
+import time
 
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
-from flight.gimbal import FLAG_PITCH_LOCK, FLAG_YAW_IN_VEHICLE_FRAME, pitch_yaw_from_quaternion
+from flight.gimbal import (
+    FLAG_PITCH_LOCK,
+    FLAG_YAW_IN_VEHICLE_FRAME,
+    GIMBAL_LOST_S,
+    GimbalCmd,
+    pitch_yaw_from_quaternion,
+)
+from flight.link import connect
 from flight.sim.gimbal import NEUTRAL_PITCH_DEG
+from flight.types import ZERO_CMD
 from tests.flight.test_sim_support import RawClient, make_sim, wait_sim
 
 MOUNT = {"px4": {"MNT_MODE_IN": 4, "MNT_MODE_OUT": 2}, "ardupilot": {"MNT1_TYPE": 1}}
@@ -117,4 +126,65 @@ def test_no_gimbal_without_the_mount_parameters(autopilot: str) -> None:
         assert client.recv("GIMBAL_DEVICE_ATTITUDE_STATUS", 0.5) is None
     finally:
         client.close()
+        sim.stop()
+
+
+def _wait(predicate, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.02)
+    return predicate()
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_flight_link_discovers_controls_and_releases_the_gimbal(autopilot: str) -> None:
+    """The pymavlink link end to end: discovery at connect, the attitude in the vehicle state, control taken on
+    the first setpoint while following, pitch setpoints flown, control released by the safe stop, and a gimbal
+    that goes silent leaves the state (the fixed mount applies)."""
+    sim = make_sim(autopilot, params=MOUNT[autopilot])
+    link = connect(sim.url("pymavlink"), autopilot=autopilot, backend="pymavlink", connect_timeout_s=5.0)
+    try:
+        assert _wait(lambda: link.gimbal is not None, 3.0)
+        assert link.gimbal.device_id == DEVICE[autopilot] and link.gimbal.manager_compid == 1
+        assert _wait(lambda: math.isfinite(link.state().gimbal_pitch_deg), 3.0)
+        assert link.state().gimbal_pitch_deg == pytest.approx(NEUTRAL_PITCH_DEG, abs=0.5)
+        assert not link.send_gimbal(GimbalCmd(-50.0))  # not following: nothing is commanded
+        link.wait_ready(10.0)
+        link.arm_and_takeoff(3.0, timeout_s=20.0)
+        link.start_follow()
+        assert link.send_gimbal(GimbalCmd(-50.0))
+        assert sim.gimbal.primary == (link.config.sysid, link.config.compid)
+
+        def flown() -> bool:
+            link.send(ZERO_CMD)
+            link.send_gimbal(GimbalCmd(-50.0))
+            return abs(link.state().gimbal_pitch_deg + 50.0) < 0.5
+
+        assert _wait(flown, 5.0)
+        assert link.stats()["gimbal_setpoints_sent"] > 0
+        link.stop_follow()
+        assert sim.gimbal.primary == (0, 0)  # released: the gimbal keeps its angle
+        sent = len(sim.gimbal.setpoints)
+        wait_sim(sim, 0.5)
+        assert len(sim.gimbal.setpoints) == sent
+        assert link.state().gimbal_pitch_deg == pytest.approx(-50.0, abs=0.5)
+        # the gimbal goes silent (its driver disabled): after GIMBAL_LOST_S its attitude leaves the state
+        sim.params.set("MNT_MODE_IN" if autopilot == "px4" else "MNT1_TYPE", -1 if autopilot == "px4" else 0)
+        assert _wait(lambda: not math.isfinite(link.state().gimbal_pitch_deg), GIMBAL_LOST_S + 2.0)
+    finally:
+        link.close()
+        sim.stop()
+
+
+def test_flight_link_without_a_gimbal_reports_none() -> None:
+    sim = make_sim("px4")
+    link = connect(sim.url("pymavlink"), autopilot="px4", backend="pymavlink", connect_timeout_s=5.0)
+    try:
+        wait_sim(sim, 1.0)
+        assert link.gimbal is None and not math.isfinite(link.state().gimbal_pitch_deg)
+        assert not link.send_gimbal(GimbalCmd(-50.0))
+    finally:
+        link.close()
         sim.stop()
