@@ -34,7 +34,7 @@ def test_a_frame_record_carries_box_offsets_truth_and_the_vehicle() -> None:
     assert rec["box_h_norm"] == pytest.approx(0.2)
     assert rec["truth_offset_x_norm"] == pytest.approx(60 / W - 0.5) and rec["truth_range_m"] == 18.0
     assert rec["vehicle"] == {"ned_m": [1.0, 2.0, -10.0], "yaw_deg": 90.0, "alt_m": 10.0, "mode": "OFFBOARD",
-                              "armed": True}
+                              "armed": True, "gimbal_pitch_deg": None}  # None: no gimbal reported
 
 
 def test_no_box_means_no_offsets() -> None:
