@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
-from flight.frames import ned_to_body
+from flight.frames import body_to_ned, ned_to_body
 from flight.history import wrap_deg
 
 Vec3 = tuple[float, float, float]
@@ -20,8 +20,10 @@ _ZERO3: Vec3 = (0.0, 0.0, 0.0)
 class VehicleParams:
     """Physical limits and loop shapes of the simulated multicopter.
 
-    Horizontal (and, with the vert_ gains, vertical) velocity loop, per axis in NED:
-      a_des = vel_p * (v_t - v) + vel_i * integral(v_t - v) - vel_d * dv/dt, clipped to the acceleration limit,
+    Horizontal (and, with the vert_ gains, vertical) velocity loop, per axis of the heading frame (forward, right;
+    the lat_ fields give the right axis its own gains and drag) with the integrator kept in NED:
+      a_des = vel_p * (v_t - v) + vel_i * integral(v_t - v) - vel_d * dv/dt, clipped to the acceleration limit
+      (the integrator then unwinds by PX4's tracking anti-windup, 2 / vel_p per m/s^2 clipped off),
       then rate-limited by the jerk limit and lagged by accel_tau_s (attitude response);
       dv/dt = a - drag * v.
     With vel_p = 1 / tau, vel_i = vel_d = drag = 0, no jerk limit and no lag this is a first-order response.
@@ -34,6 +36,9 @@ class VehicleParams:
     vel_d: float = 0.0  # D on the measured acceleration, s
     drag_1_s: float = 0.0  # linear drag: m/s^2 of deceleration per m/s (SIH_KDV / SIH_MASS)
     drag_quad_1_m: float = 0.0  # quadratic drag: m/s^2 per (m/s)^2 of horizontal speed
+    lat_vel_p_1_s: float = 0.0  # lateral (body right) axis: its own P (0 = as forward)
+    lat_vel_i_1_s2: float = 0.0  # ... its own I (0 = as forward)
+    lat_drag_1_s: float = 0.0  # ... its own linear drag (0 = as forward)
     max_jerk_m_s3: float = math.inf  # rate limit of the horizontal acceleration
     accel_tau_s: float = 0.0  # first-order lag of the achieved acceleration (attitude loop)
     horizontal_delay_s: float = 0.0
@@ -154,6 +159,34 @@ def _axis_accel(error: float, integral: float, prev_net_accel: float, p: float, 
     return p * error + i * integral - d * prev_net_accel
 
 
+def _horizontal_axes(params: VehicleParams, p_h: float) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """(P, I, linear drag) of the forward and the right axis."""
+    fwd = (p_h, params.vel_i_1_s2, params.drag_1_s)
+    right = (params.lat_vel_p_1_s or p_h, params.lat_vel_i_1_s2 or params.vel_i_1_s2, params.lat_drag_1_s or params.drag_1_s)
+    return fwd, right
+
+
+def _horizontal_accel(err_ned: tuple[float, float], integ_ned: tuple[float, float], prev_ned: tuple[float, float],
+                      axes: tuple[tuple[float, float, float], ...], params: VehicleParams, yaw_deg: float,
+                      dt_s: float) -> tuple[float, float, float, float]:
+    """The horizontal loop in the heading frame: (a_n, a_e, new integral n, e), the acceleration clipped to the
+    limit and the integrator advanced (clamped, and unwound by the clipped part as PX4's tracking anti-windup)."""
+    err = ned_to_body(*err_ned, yaw_deg)
+    integ = list(ned_to_body(*integ_ned, yaw_deg))
+    prev = ned_to_body(*prev_ned, yaw_deg)
+    for k, (_, i, _) in enumerate(axes):
+        if i > 0:
+            integ[k] += err[k] * dt_s
+    raw = [_axis_accel(err[k], integ[k], prev[k], p, i, params.vel_d) for k, (p, i, _) in enumerate(axes)]
+    lim = _limit2(raw[0], raw[1], params.max_accel_m_s2)
+    for k, (p, i, _) in enumerate(axes):
+        if i > 0:
+            integ[k] = _clamp(integ[k] - 2.0 / p * (raw[k] - lim[k]) * dt_s, params.max_accel_m_s2 / i)
+    an, ae = body_to_ned(lim[0], lim[1], yaw_deg)
+    int_n, int_e = body_to_ned(integ[0], integ[1], yaw_deg)
+    return an, ae, int_n, int_e
+
+
 def step(truth: VehicleTruth, target: VelocityTarget, params: VehicleParams, dt_s: float) -> VehicleTruth:
     """Advance the vehicle by dt_s. A disarmed vehicle on the ground does not move."""
     if dt_s <= 0:
@@ -180,17 +213,15 @@ def step(truth: VehicleTruth, target: VelocityTarget, params: VehicleParams, dt_
     err = (applied_h.vn_m_s - v[0], applied_h.ve_m_s - v[1], applied_v.vd_m_s - v_est_d)
     a_max = params.max_accel_m_s2
     integ = list(loop.vel_int_ned)
-    if params.vel_i_1_s2 > 0:
-        for k in (0, 1):
-            integ[k] = _clamp(integ[k] + err[k] * dt_s, a_max / params.vel_i_1_s2)
     if params.vert_i_1_s2 > 0:
         integ[2] = _clamp(integ[2] + err[2] * dt_s, params.max_vert_accel_m_s2 / params.vert_i_1_s2)
     prev = loop.net_accel_ned
-    an = _axis_accel(err[0], integ[0], prev[0], p_h, params.vel_i_1_s2, params.vel_d)
-    ae = _axis_accel(err[1], integ[1], prev[1], p_h, params.vel_i_1_s2, params.vel_d)
+    axes = _horizontal_axes(params, p_h)
+    an, ae, integ[0], integ[1] = _horizontal_accel((err[0], err[1]), (integ[0], integ[1]), (prev[0], prev[1]),
+                                                   axes, params, truth.yaw_deg, dt_s)
     ad = _axis_accel(err[2], integ[2], prev[2], p_v, params.vert_i_1_s2, 0.0)
     # without lag, jerk limit or drag this is the legacy first-order step (never past the target in one step)
-    simple = params.accel_tau_s <= 0 and params.drag_1_s <= 0 and params.drag_quad_1_m <= 0
+    simple = params.accel_tau_s <= 0 and axes[0][2] <= 0 and axes[1][2] <= 0 and params.drag_quad_1_m <= 0
     if simple and p_h * dt_s > 1.0:
         an, ae = err[0] / dt_s, err[1] / dt_s
     if simple and p_v * dt_s > 1.0:
@@ -206,8 +237,10 @@ def step(truth: VehicleTruth, target: VelocityTarget, params: VehicleParams, dt_
     if params.accel_tau_s > 0:
         g = min(1.0, dt_s / params.accel_tau_s)
         an, ae = a0[0] + (an - a0[0]) * g, a0[1] + (ae - a0[1]) * g
-    drag = params.drag_1_s + params.drag_quad_1_m * math.hypot(v[0], v[1])
-    net = (an - drag * v[0], ae - drag * v[1], ad)
+    quad = params.drag_quad_1_m * math.hypot(v[0], v[1])
+    v_f, v_r = ned_to_body(v[0], v[1], truth.yaw_deg)
+    drag_n, drag_e = body_to_ned((axes[0][2] + quad) * v_f, (axes[1][2] + quad) * v_r, truth.yaw_deg)
+    net = (an - drag_n, ae - drag_e, ad)
     vn = v[0] + net[0] * dt_s
     ve = v[1] + net[1] * dt_s
     vd = v[2] + net[2] * dt_s
@@ -284,26 +317,31 @@ def battery_voltage_v(truth: VehicleTruth, params: VehicleParams) -> float:
 
 
 # Fitted to the recorded step responses in ../shared/reference/autopilot_traces (docs/sim_autopilot.md, checked by
-# tests/flight/test_sim_traces.py). PX4 + SIH: a PI(D) velocity loop near PX4's own (MPC_XY_VEL_P/I/D_ACC
-# 1.8/0.4/0.2) against drag (SIH_KDV / SIH_MASS = 1 /s; fitted as 0.6 /s + 0.2 /m x speed, since the 5 m/s step
-# saturates more than the 2 m/s ones), which is why 4-5 s steps end at 78-86 % of the command.
+# tests/flight/test_sim_traces.py). PX4 + SIH: a PI(D) velocity loop with PX4's own P (MPC_XY_VEL_P_ACC 1.8) and an
+# integrator near its I (0.4) against linear drag (SIH_KDV / SIH_MASS = 1 /s; fitted 0.67 /s, nearly linear), which
+# is why 4-5 s steps end at 78-86 % of the command while the integrator still reaches it given time (5 m/s: 98 %
+# after 20 s; top speed 5.8 m/s). The acceleration limit (4.4 m/s^2) slows the 5 m/s onset; tracking anti-windup
+# unwinds the integrator while braking. The lateral (body right) axis is fitted its own, weaker integrator and more
+# drag: the real right step plateaus at 78-81 % where forward reaches 85-86 % (runs A and B).
 PX4_VEHICLE = VehicleParams(
-    vel_p_1_s=2.2,
-    vel_i_1_s2=0.5,
-    vel_d=0.2,
-    drag_1_s=0.6,
-    drag_quad_1_m=0.2,
-    accel_tau_s=0.05,
+    vel_p_1_s=1.8,
+    vel_i_1_s2=0.35,
+    vel_d=0.05,
+    drag_1_s=0.67,
+    drag_quad_1_m=0.014,
+    lat_vel_i_1_s2=0.15,
+    lat_drag_1_s=0.88,
+    accel_tau_s=0.08,
     horizontal_delay_s=0.17,
-    max_accel_m_s2=6.0,
-    vert_p_1_s=2.5,
-    vertical_delay_s=0.08,
+    max_accel_m_s2=4.4,
+    vert_p_1_s=3.2,
+    vertical_delay_s=0.21,
     max_vert_accel_m_s2=3.0,
-    yaw_tau_s=0.27,
-    yaw_rate_gain=0.94,
-    yaw_delay_s=0.1,
+    yaw_tau_s=0.31,
+    yaw_rate_gain=0.954,
+    yaw_delay_s=0.11,
     max_yaw_rate_deg_s=200.0,
-    max_yaw_accel_deg_s2=150.0,
+    max_yaw_accel_deg_s2=180.0,
     reported_vd_bias_m_s=0.13,
 )
 

@@ -121,22 +121,25 @@ def test_delay_margin_target_on_the_fitted_vehicles(fitted: dict, vehicle: str) 
 @pytest.mark.parametrize("vehicle", ["px4", "ardupilot"])
 def test_existing_targets_hold_on_the_fitted_vehicles(fitted: dict, vehicle: str) -> None:
     for name, metrics in fitted[vehicle]["scenarios"].items():
-        if metrics["target_beyond_vehicle"]:
+        assert not metrics["target_beyond_vehicle"], name
+        if vehicle == "px4" and name.startswith("drive"):
             continue  # below, separately
         failed = [k for k, ok in metrics["checks"].items() if not ok]
         assert metrics["pass"], f"{vehicle} {name} missed {failed}: {metrics}"
 
 
-def test_only_the_5m_s_drives_are_beyond_the_fitted_px4(fitted: dict) -> None:
-    # The fitted PX4 + SIH vehicle holds at most ~4.2 m/s (drag against its 6 m/s^2 limit): the 5 m/s drives
-    # are out of any controller's reach there, and nowhere else.
-    assert 4.0 < top_speed_m_s(PX4_VEHICLE) < 5.0
-    beyond = {n for n, m in fitted["px4"]["scenarios"].items() if m["target_beyond_vehicle"]}
-    assert beyond == {n for n in SCENARIOS if n.startswith("drive")}
-    assert not any(m["target_beyond_vehicle"] for m in fitted["ardupilot"]["scenarios"].values())
-    # the controller does ask for the speed (it is the vehicle that falls behind) ...
+def test_the_5m_s_drives_are_caught_up_late_on_the_fitted_px4(fitted: dict) -> None:
+    # The fitted PX4 + SIH reaches 5 m/s given time (its integrator removes the drag error; top speed ~5.8 m/s), so
+    # no target is beyond it. But its 4-5 s steps end at ~80 % of the command, as the real one's: a target speeding
+    # up to 5 m/s is caught up later than the 5 s the range check allows. Only that check misses, stably.
+    assert top_speed_m_s(PX4_VEHICLE) > 5.5
+    for name in (n for n in SCENARIOS if n.startswith("drive")):
+        m = fitted["px4"]["scenarios"][name]
+        assert {k for k, ok in m["checks"].items() if not ok} <= {"range_within_15pct_after_5s"}, (name, m)
+    assert fitted["px4"]["scenarios"]["drive_straight"]["settling_s"] <= 12.0
+    # the controller does ask for more than the speed (it is the vehicle that lags) ...
     assert fitted["px4"]["scenarios"]["drive_straight"]["peak_forward_m_s"] >= 5.0
-    # ... and a 3 m/s target (where its drag still leaves room to catch up) is followed within the targets
+    # ... and a 3 m/s target is followed within the targets
     for name in ("drive_straight", "drive_circle"):
         fast = replace(SCENARIOS[name], name=f"{name}_3ms", speed_m_s=3.0)
         assert run_scenario(fast, FollowConfig(), HarnessSetup(vehicle=PX4_VEHICLE)).metrics["pass"], name
