@@ -32,6 +32,8 @@ BENCHES: dict[str, tuple[str, str, str]] = {
     "sim": ("flight.sim.probe", "main", "simulated autopilot: CPU share, telemetry rate, round trip, curve test"),
     "pipeline": ("app.bench", "main", "end-to-end latency and throughput of the pipeline"),
     "gcs": ("app.gcs.bench", "main", "ground station: command round trip, tracking-status rate, MJPEG encode"),
+    "soak": ("app.bench_soak", "main", "closed loop for N minutes: RSS, fds, latency, drops, setpoint jitter"),
+    "load": ("app.bench_load", "main", "closed loop with and without operator traffic (MJPEG, status, MAVLink)"),
 }
 
 

@@ -183,6 +183,10 @@ def summarize(records: list[dict]) -> dict[str, Any]:
         "end_reason": end.get("reason"),
         "error": end.get("error"),
         "transitions": sum(1 for r in records if r.get("type") == "state"),
+        "timing": timing_block(frames),
+        "setpoint_timing": end.get("setpoint_timing") or {},
+        "setpoint_jitter_ms_p99": (end.get("setpoint_timing") or {}).get("jitter_ms_p99"),
+        "video_frames_dropped": (end.get("video_stats") or {}).get("video_frames_dropped"),
     }
     summary.update(orbit_figures(frames))
     return summary
@@ -192,12 +196,29 @@ def summarize(records: list[dict]) -> dict[str, Any]:
 SUMMARY_KEYS = ("frames", "success_auc", "center_within_15pct_frac", "range_err_frac", "setpoint_hz",
                 "latency_ms_median")
 TABLE_KEYS = SUMMARY_KEYS + ("orbit_radius_err_frac", "orbit_radius_err_frac_p95", "orbit_center_within_15pct_frac",
-                             "orbit_rate_deg_s", "latency_ms_p95", "frames_dropped", "tracker_ms_median",
+                             "orbit_rate_deg_s", "latency_ms_p95", "frames_dropped", "frames_skipped_stale",
+                             "video_frames_dropped", "tracker_ms_median",
                              "sim_speedup", "wall_s", "final_state", "end_reason", "error", "landed", "tracker")
 
 
+def timing_lines(summary: dict[str, Any]) -> list[str]:
+    """The timing block as `stage median / p95 ms` lines (empty without one)."""
+    block = summary.get("timing") or {}
+    lines = []
+    for key in TIMING_STAGES:
+        row = block.get(key) or {}
+        if row.get("n"):
+            lines.append(f"  {'time ' + key[:-3] + ' (ms) med/p95':<26} {row['median']:.1f} / {row['p95']:.1f}")
+    st = summary.get("setpoint_timing") or {}
+    if st:
+        lines.append(f"  {'setpoint rate (Hz)':<26} {st['achieved_hz']:.2f} of {st['configured_hz']:g} "
+                     f"(p99 jitter {st['jitter_ms_p99']:.1f} ms)")
+    return lines
+
+
 def summary_table(summary: dict[str, Any]) -> list[str]:
-    """The summary as aligned `key value` lines, floats to 3 decimals; absent keys are left out."""
+    """The summary as aligned `key value` lines, floats to 3 decimals; absent keys are left out; then the timing
+    block."""
     lines = []
     for key in TABLE_KEYS:
         if key in summary and (summary[key] is not None or key in SUMMARY_KEYS):
@@ -205,6 +226,7 @@ def summary_table(summary: dict[str, Any]) -> list[str]:
             if isinstance(value, float):
                 value = f"{value:.3f}"
             lines.append(f"  {key:<26} {value}")
+    lines.extend(timing_lines(summary))
     for key in ("log", "video"):
         if summary.get(key):
             lines.append(f"  {key:<26} {summary[key]}")
@@ -220,4 +242,5 @@ def print_summary(summary: dict[str, Any], out: Any) -> None:
     print(f"  {'summary':<26} {out}/summary.json")
 
 
-__all__ = ["ORBIT_ENTRY_S", "SUMMARY_KEYS", "TABLE_KEYS", "iou_xywh", "orbit_figures", "print_summary", "success_auc", "summarize", "summary_table"]
+__all__ = ["ORBIT_ENTRY_S", "SUMMARY_KEYS", "TABLE_KEYS", "TIMING_STAGES", "iou_xywh", "orbit_figures", "print_summary",
+           "success_auc", "summarize", "summary_table", "timing_block", "timing_lines"]

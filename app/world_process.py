@@ -219,7 +219,13 @@ class ProcessWorldSource(_RenderedSource):
             child.close()
             if not parent.poll(self.START_TIMEOUT_S):
                 raise RuntimeError(f"the world render process did not start within {self.START_TIMEOUT_S:g} s")
-            first = parent.recv()
+            try:
+                first = parent.recv()
+            except EOFError:
+                raise RuntimeError(
+                    f"the world render process ended before it was ready (exit code {self.process.exitcode}; a "
+                    "parent started from stdin cannot spawn one: run a file, or set world.render_process: false)"
+                ) from None
             if first[0] != "ready":
                 raise RuntimeError(f"the world render process failed: {first[1] if len(first) > 1 else first}")
         except BaseException:

@@ -28,7 +28,7 @@ from app.pipeline.engagement import Engagement
 from app.pipeline.gimbal import GimbalLoop
 from app.pipeline.link_events import FOLLOW_STATES, LinkEventMonitor
 from app.pipeline.ports import MissionClock, PipelineLink
-from app.pipeline.records import RunRecords, frame_record, setpoint_rate_hz
+from app.pipeline.records import RunRecords, add_stage_times, frame_record, setpoint_rate_hz, setpoint_timing
 from app.pipeline.tracking import BoxPx, TrackingLoop, checked_selection
 from app.state import AppState, StateMachine, Transition
 from app.stopping import StopSignal, deferred_signals, stop_under_way
@@ -240,6 +240,8 @@ class Pipeline:
 
     def process_frame(self, frame: Frame) -> None:
         """Track one frame, publish its observation, record it (and step the controller when per_frame)."""
+        taken_wall_s = time.monotonic()
+        tracked_wall_s: float | None = None
         self.tracking.see(frame)
         self.control.stall.frame_arrived(self.clock())  # stall detection: when frames arrive, not when captured
         self.rate.tick(time.monotonic())
@@ -261,13 +263,14 @@ class Pipeline:
                     threading.Thread(target=self._auto_follow, name="auto-follow", daemon=True).start()
         elif self.tracking.locked:
             result, track_ms = self.tracking.track(frame)
+            tracked_wall_s = time.monotonic()
             self._new_obs.set()
         self.frames_processed += 1
         if self.config.control.schedule == "per_frame":
             # one controller step per tracked frame, before recording, so the record carries its own command
             self.control_tick()
             self._after_tick()
-        self._record_frame(frame, result, track_ms)
+        self._record_frame(frame, result, track_ms, taken_wall_s, tracked_wall_s)
         self._flush_pending()
 
     def _after_tick(self) -> None:
@@ -278,7 +281,8 @@ class Pipeline:
         self._error = exc
         self._stop.set()
 
-    def _record_frame(self, frame: Frame, result: TrackResult | None, track_ms: float | None) -> None:
+    def _record_frame(self, frame: Frame, result: TrackResult | None, track_ms: float | None,
+                      taken_wall_s: float, tracked_wall_s: float | None) -> None:
         state = self.sm.state.value
         box, score = self.tracking.shown_box(result)
         record = frame_record(frame, state=state, box=box, score=score, track_ms=track_ms,
@@ -286,7 +290,9 @@ class Pipeline:
         self.records.with_desired_range(record, frame)
         self.records.overlay(frame, record, self.rate.fps(), self.book.last_latency_ms, wanted=bool(self._listeners))
         capture_wall_s = self.mission_clock.to_wall(frame.capture_time_s)
-        self.book.add(record, frame.capture_time_s, capture_wall_s, tracked=result is not None)
+        add_stage_times(record, frame, capture_wall_s, taken_wall_s)
+        self.book.add(record, frame.capture_time_s, capture_wall_s, tracked=result is not None,
+                      tracked_wall_s=tracked_wall_s)
         self._notify()
 
     def _flush_pending(self, final: bool = False) -> None:
@@ -402,6 +408,8 @@ class Pipeline:
             "ingest_stats": ingest,
             "frames_skipped_stale": self.frames_skipped_stale,
             "setpoint_hz": setpoint_rate_hz(self.link.send_times(), follow_wall_s),
+            "setpoint_timing": setpoint_timing(self.link.send_times(), follow_wall_s,
+                                               float(stats.get("setpoint_rate_hz") or self.config.link.setpoint_rate_hz)),
             "speedup": self.time_scale,
             "wall_s": now_wall - started_wall,
             "follow_wall_s": None if follow_wall_s is None else now_wall - follow_wall_s,

@@ -12,7 +12,7 @@ import numpy as np
 
 from app.config import StationConfig
 from app.ingest import Frame
-from app.recording import FlightLog, VideoRecorder, annotate, plot_log, read_log
+from app.recording import FlightLog, QueuedVideoRecorder, annotate, plot_log, read_log
 from app.summary import summarize
 from flight.follow_config import FollowConfig
 from flight.types import VehicleState
@@ -59,6 +59,37 @@ def frame_record(frame: Frame, *, state: str, box: list[float] | None, score: fl
     return record
 
 
+def add_stage_times(record: dict[str, Any], frame: Frame, capture_wall_s: float, taken_wall_s: float) -> None:
+    """The first stages of a frame's time (app.summary.TIMING_STAGES): `capture_ms` (rendering or decoding,
+    when the source measured it) and `queue_ms` (captured -> taken by the tracking loop), wall ms."""
+    if frame.truth is not None and frame.truth.get("render_ms") is not None:
+        record["capture_ms"] = float(frame.truth["render_ms"])
+    record["queue_ms"] = (taken_wall_s - capture_wall_s) * 1000.0
+
+
+def setpoint_timing(send_times: list[float], since_wall_s: float | None, rate_hz: float) -> dict[str, Any]:
+    """The link sender's timing since follow started: achieved rate against the configured one, and the jitter
+    of the intervals between setpoints (|interval - 1 / rate_hz|; p99 and max), in ms. {} before two were sent."""
+    if since_wall_s is None:
+        return {}
+    sent = np.asarray([t for t in send_times if t >= since_wall_s], float)
+    if len(sent) < 3 or sent[-1] <= sent[0]:
+        return {}
+    intervals = np.diff(sent)
+    jitter = np.abs(intervals - 1.0 / rate_hz) * 1000.0
+    achieved = (len(sent) - 1) / (sent[-1] - sent[0])
+    return {
+        "configured_hz": rate_hz,
+        "achieved_hz": float(achieved),
+        "rate_err_frac": float(achieved / rate_hz - 1.0),
+        "interval_ms_median": float(np.median(intervals) * 1000.0),
+        "jitter_ms_p50": float(np.percentile(jitter, 50)),
+        "jitter_ms_p99": float(np.percentile(jitter, 99)),
+        "jitter_ms_max": float(jitter.max()),
+        "intervals": len(intervals),
+    }
+
+
 def setpoint_rate_hz(send_times: list[float], since_wall_s: float | None) -> float | None:
     """The rate the link sent setpoints at since follow started (None before two were sent)."""
     if since_wall_s is None:
@@ -80,7 +111,9 @@ class RunRecords:
         (self.out_dir / "config.yaml").write_text(config.to_yaml(), encoding="utf-8")
         self.flog = FlightLog(self.out_dir / "log.jsonl")
         rec = config.recording
-        self.video = VideoRecorder(self.out_dir / "video.mp4", rec.video_fps) if rec.video else None
+        # the encoder runs behind a bounded queue on its own thread: a slow encode drops video frames (counted),
+        # it never delays the tracking loop
+        self.video = QueuedVideoRecorder(self.out_dir / "video.mp4", rec.video_fps) if rec.video else None
         self.desired_range_m: float | None = None  # fixed at the first following frame with ground truth
         self.latest_annotated: np.ndarray | None = None
 
@@ -111,11 +144,13 @@ class RunRecords:
             self.video.write(image)
 
     def finish(self, end: dict[str, Any], max_abs_cmd: dict[str, float]) -> dict:
-        """Write the end record, close the log and video, plot; returns the summary (also summary.json)."""
-        self.flog.write(end)
-        self.flog.close()
+        """Close the video, write the end record (with the video's counts), close the log, plot; returns the
+        summary (also summary.json)."""
         if self.video is not None:
             self.video.close()
+            end["video_stats"] = self.video.stats()
+        self.flog.write(end)
+        self.flog.close()
         records = read_log(self.flog.path)
         summary = summarize(records)
         summary["max_abs_command"] = max_abs_cmd

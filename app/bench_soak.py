@@ -1,0 +1,216 @@
+"""`followme bench soak --minutes N [--json]`: the closed loop (synthetic world + simulated autopilot + the default
+tracker, 1x) for N minutes, sampled every `--interval-s` (default 60 s): RSS and open file descriptors (this
+process from /proc/self, the world's render process beside it), capture-to-setpoint latency percentiles, frames
+dropped, setpoint rate and its p99 jitter, and the flight log's size extrapolated to an hour. At the end: RSS
+growth after the first sample (%) and fd growth - a leak shows as a steady climb, not as one number.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.pipeline.records import setpoint_timing
+
+log = logging.getLogger(__name__)
+
+
+def rss_kb(pid: int | str = "self") -> int | None:
+    """Resident set size (kB) of a process, from /proc (None where there is no /proc)."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    except (OSError, ValueError):
+        return None
+    return None
+
+
+def open_fds(pid: int | str = "self") -> int | None:
+    try:
+        return len(os.listdir(f"/proc/{pid}/fd"))
+    except OSError:
+        return None
+
+
+def _pct(values: list[float], q: float) -> float | None:
+    return float(np.percentile(values, q)) if values else None
+
+
+class Sampler:
+    """Samples a running pipeline every `interval_s` on its own thread; `samples` grows, `stop()` takes a last one."""
+
+    def __init__(self, pipe: Any, interval_s: float, echo: bool) -> None:
+        self.pipe = pipe
+        self.interval_s = interval_s
+        self.echo = echo
+        self.samples: list[dict[str, Any]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="soak-sampler", daemon=True)
+        self._t0 = time.monotonic()
+        self._prev_wall = self._t0
+        self._prev_lat = 0
+        self._prev_log = 0
+        self._prev_dropped = 0
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=10.0)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.interval_s):
+            self.sample()
+
+    def sample(self) -> dict[str, Any]:
+        pipe = self.pipe
+        now = time.monotonic()
+        window_s = now - self._prev_wall
+        lat_all = list(pipe.book.latencies_ms)
+        lat = lat_all[self._prev_lat:]
+        ingest = pipe.source.stats() if pipe.source is not None else {}
+        dropped = int(ingest.get("frames_dropped") or 0) + int(pipe.frames_skipped_stale)
+        try:
+            log_bytes = pipe.flog.path.stat().st_size
+        except OSError:
+            log_bytes = 0
+        rate = float(pipe.config.link.setpoint_rate_hz)
+        sends = [t for t in pipe.link.send_times() if t >= self._prev_wall]
+        st = setpoint_timing(sends, self._prev_wall, rate)
+        child = getattr(getattr(pipe.source, "process", None), "pid", None)
+        row = {
+            "t_s": now - self._t0,
+            "window_s": window_s,
+            "rss_kb": rss_kb(),
+            "fds": open_fds(),
+            "render_process_rss_kb": rss_kb(child) if child else None,
+            "state": pipe.sm.state.value,
+            "frames": pipe.frames_processed,
+            "latency_ms_p50": _pct(lat, 50),
+            "latency_ms_p95": _pct(lat, 95),
+            "latency_ms_p99": _pct(lat, 99),
+            "frames_dropped": dropped - self._prev_dropped,
+            "frames_dropped_total": dropped,
+            "setpoint_hz": st.get("achieved_hz"),
+            "setpoint_jitter_ms_p99": st.get("jitter_ms_p99"),
+            "log_bytes": log_bytes,
+            "log_mb_per_hour": (log_bytes - self._prev_log) / window_s * 3600.0 / 1e6 if window_s > 0 else None,
+        }
+        self._prev_wall, self._prev_lat, self._prev_log, self._prev_dropped = now, len(lat_all), log_bytes, dropped
+        self.samples.append(row)
+        if self.echo:
+            print(format_row(row), flush=True)
+        return row
+
+
+def _f(value: Any, fmt: str) -> str:
+    return "-" if value is None else format(value, fmt)
+
+
+def format_row(row: dict[str, Any]) -> str:
+    return (f"  t {row['t_s'] / 60.0:6.2f} min  rss {_f(row['rss_kb'] and row['rss_kb'] / 1024.0, '7.1f')} MB  "
+            f"fds {_f(row['fds'], '4d')}  latency p50/p95/p99 {_f(row['latency_ms_p50'], '.1f')}/"
+            f"{_f(row['latency_ms_p95'], '.1f')}/{_f(row['latency_ms_p99'], '.1f')} ms  "
+            f"dropped {row['frames_dropped']}  setpoints {_f(row['setpoint_hz'], '.2f')} Hz "
+            f"jitter p99 {_f(row['setpoint_jitter_ms_p99'], '.1f')} ms  log {_f(row['log_mb_per_hour'], '.1f')} MB/h"
+            f"  [{row['state']}]")
+
+
+def growth(samples: list[dict[str, Any]]) -> dict[str, Any]:
+    """RSS growth (%) and fd growth from the first sample (after the first interval) to the last."""
+    rows = [s for s in samples if s.get("rss_kb")]
+    if len(rows) < 2:
+        return {"rss_growth_pct": None, "fd_growth": None, "samples": len(samples)}
+    first, last = rows[0], rows[-1]
+    fd = None if first.get("fds") is None or last.get("fds") is None else last["fds"] - first["fds"]
+    return {"rss_growth_pct": (last["rss_kb"] - first["rss_kb"]) / first["rss_kb"] * 100.0, "fd_growth": fd,
+            "rss_first_kb": first["rss_kb"], "rss_last_kb": last["rss_kb"], "samples": len(samples)}
+
+
+def run_soak(minutes: float, interval_s: float, out: Path, overrides: dict[str, Any], echo: bool = True,
+             config_name: str = "demo") -> dict[str, Any]:
+    from app.demo import demo_tracker
+    from app.fly import load_station
+    from app.preflight import run_preflight
+    from app.simrun import run_world
+
+    config, _ = load_station("demo", config_name, overrides)
+    run_preflight(config, allow_sim=True)
+    tracker, name, why = demo_tracker(config.tracker)
+    if echo:
+        print(f"soak: {minutes:g} min closed loop at 1x, tracker {name} ({why}), sampled every {interval_s:g} s",
+              flush=True)
+    holder: dict[str, Sampler] = {}
+
+    def on_pipeline(pipe: Any, _session: Any, _world: Any) -> None:
+        holder["sampler"] = Sampler(pipe, interval_s, echo)
+        holder["sampler"].start()
+
+    summary: dict[str, Any] = {}
+    try:
+        summary = run_world(config, out, tracker, seconds=minutes * 60.0, speedup=1.0, land=False,
+                            on_pipeline=on_pipeline)
+    finally:
+        sampler = holder.get("sampler")
+        if sampler is not None:
+            sampler.stop()
+    samples = sampler.samples if sampler is not None else []
+    result = {
+        "minutes": minutes,
+        "interval_s": interval_s,
+        "tracker": name,
+        "samples": samples,
+        "end": growth(samples),
+        "summary": {k: summary.get(k) for k in ("frames", "frames_dropped", "frames_skipped_stale",
+                                                "video_frames_dropped", "latency_ms_median", "latency_ms_p95",
+                                                "setpoint_hz", "setpoint_jitter_ms_p99", "sim_speedup",
+                                                "final_state", "end_reason", "error")},
+        "timing": summary.get("timing"),
+        "log_bytes": samples[-1]["log_bytes"] if samples else None,
+    }
+    return result
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="followme bench soak", description=__doc__)
+    parser.add_argument("--minutes", type=float, default=30.0, help="how long to follow (default 30)")
+    parser.add_argument("--interval-s", type=float, default=None,
+                        help="sampling interval (default 60 s, or a fifth of the run when that is shorter)")
+    parser.add_argument("--tracker", choices=["sgdvit", "nano", "mil", "oracle"], help="default: the demo's")
+    parser.add_argument("--record", action="store_true", help="also write the annotated video (default: log only)")
+    parser.add_argument("--out", help="keep the run folder here (default: a temp folder)")
+    parser.add_argument("--json", action="store_true", help="print the result as JSON (no per-sample lines)")
+    args = parser.parse_args(argv)
+    if args.minutes <= 0:
+        parser.error("--minutes must be > 0")
+    interval = args.interval_s if args.interval_s is not None else min(60.0, args.minutes * 60.0 / 5.0)
+    overrides: dict[str, Any] = {"recording": {"video": bool(args.record), "plots": False}}
+    if args.tracker:
+        overrides["tracker"] = {"name": args.tracker}
+    with tempfile.TemporaryDirectory(prefix="followme-soak-") as tmp:
+        out = Path(args.out) if args.out else Path(tmp) / "run"
+        res = run_soak(args.minutes, interval, out, overrides, echo=not args.json)
+    if args.json:
+        print(json.dumps(res, indent=2, default=str))
+        return 0
+    end = res["end"]
+    s = res["summary"]
+    print(f"soak end: RSS growth after the first sample {_f(end['rss_growth_pct'], '+.1f')} %, "
+          f"fd growth {_f(end['fd_growth'], '+d')}, frames {s['frames']}, dropped {s['frames_dropped']}"
+          f"+{s['frames_skipped_stale']} stale, latency median/p95 {_f(s['latency_ms_median'], '.1f')}/"
+          f"{_f(s['latency_ms_p95'], '.1f')} ms, setpoints {_f(s['setpoint_hz'], '.2f')} Hz "
+          f"(p99 jitter {_f(s['setpoint_jitter_ms_p99'], '.1f')} ms), end: {s['end_reason']}")
+    return 0
+
+
+__all__ = ["Sampler", "growth", "main", "open_fds", "rss_kb", "run_soak"]

@@ -1,0 +1,44 @@
+"""`followme bench soak`: a few seconds of the closed loop give the documented structure (no timings asserted)."""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from app import cli
+from app.bench_soak import growth, open_fds, rss_kb
+
+SAMPLE_KEYS = {"t_s", "window_s", "rss_kb", "fds", "render_process_rss_kb", "state", "frames", "latency_ms_p50",
+               "latency_ms_p95", "latency_ms_p99", "frames_dropped", "frames_dropped_total", "setpoint_hz",
+               "setpoint_jitter_ms_p99", "log_bytes", "log_mb_per_hour"}
+
+
+def test_proc_readers() -> None:
+    assert rss_kb() is None or rss_kb() > 0
+    assert open_fds() is None or open_fds() > 0
+    assert growth([]) == {"rss_growth_pct": None, "fd_growth": None, "samples": 0}
+    g = growth([{"rss_kb": 100, "fds": 10}, {"rss_kb": 110, "fds": 12}])
+    assert g["rss_growth_pct"] == pytest.approx(10.0) and g["fd_growth"] == 2
+
+
+@pytest.mark.timeout(300)
+def test_soak_json_structure(capsys: pytest.CaptureFixture[str]) -> None:
+    code = cli.main(["bench", "soak", "--minutes", "0.1", "--interval-s", "2", "--tracker", "oracle", "--json"])
+    assert code == 0
+    out = capsys.readouterr().out
+    res = json.loads(out[out.index("{"):])
+    assert res["minutes"] == 0.1 and res["tracker"] == "oracle"
+    assert len(res["samples"]) >= 2
+    for row in res["samples"]:
+        assert SAMPLE_KEYS <= set(row)
+    assert {"rss_growth_pct", "fd_growth", "samples"} <= set(res["end"])
+    assert res["summary"]["error"] is None and res["summary"]["frames"] > 0
+    assert "latency_ms" in res["timing"]
+
+
+@pytest.mark.timeout(300)
+def test_soak_prints_a_line_per_sample_and_the_end(capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli.main(["bench", "soak", "--minutes", "0.05", "--interval-s", "1.5", "--tracker", "oracle"]) == 0
+    out = capsys.readouterr().out
+    assert out.count(" rss ") >= 1 and "fds" in out and "MB/h" in out
+    assert "soak end: RSS growth after the first sample" in out and "fd growth" in out
