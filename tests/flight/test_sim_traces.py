@@ -8,7 +8,14 @@ import pytest
 
 from conftest import shared_path
 from flight.sim import traces
-from flight.sim.vehicle import ARDUPILOT_VEHICLE, PX4_VEHICLE, VehicleTruth, VelocityTarget, step, top_speed_m_s
+from flight.sim.vehicle import (
+    ARDUPILOT_VEHICLE,
+    PX4_VEHICLE,
+    VehicleTruth,
+    VelocityTarget,
+    step,
+    top_speed_m_s,
+)
 
 # The one figure no physically consistent vehicle meets: PX4 run A's right step covers 4.24 m in 4 s, 30 % less
 # than its forward step's first 4 s (6.08 m), although the truth's normalised responses agree within 5-10 %. The
@@ -42,7 +49,7 @@ def test_replayed_schedule_matches_the_real_steps(pair) -> None:
 @pytest.mark.shared
 @pytest.mark.parametrize("pair", ["px4"], indirect=True)
 def test_px4_steady_state_and_offboard_loss(pair) -> None:
-    _, real, sim = pair
+    _, _, sim = pair
     fwd2 = traces.step_metrics(sim, traces.STEPS[0])
     assert 0.78 <= fwd2["steady"] / 2.0 <= 0.88  # drag against a slow integrator, as PX4 + SIH
     fwd5 = traces.step_metrics(sim, traces.STEPS[1])
