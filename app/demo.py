@@ -71,6 +71,8 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--speedup", type=float, help="fixed sim speed-up instead of calibrating")
     parser.add_argument("--autopilot", choices=["px4", "ardupilot"], help="simulated autopilot personality")
     parser.add_argument("--json", action="store_true", help="print summary.json instead of the table")
+    parser.add_argument("--target-speed-m-s", type=float, help="the world's target speed (0: a still target; "
+                                                               "overrides world.target_speed_m_s)")
     add_mode_arguments(parser)
     args = parser.parse_args(argv)
     out_holder: list[Path] = []
@@ -85,6 +87,8 @@ def main(argv: list[str]) -> int:
             overrides.setdefault("tracker", {})["nano_model_dir"] = args.nano_model
         if args.precision:
             overrides.setdefault("tracker", {})["precision"] = args.precision
+        if args.target_speed_m_s is not None:
+            overrides.setdefault("world", {})["target_speed_m_s"] = args.target_speed_m_s
         if args.autopilot:
             overrides.setdefault("link", {}).update(
                 {"autopilot": args.autopilot, "backend": "mavsdk" if args.autopilot == "px4" else "pymavlink"})

@@ -181,6 +181,8 @@ def add_mode_arguments(parser: argparse.ArgumentParser) -> None:
                                                                "(control.follow.orbit.rate_deg_s)")
     parser.add_argument("--altitude-m", type=float, help="relative altitude to hold while following "
                                                          "(control.follow.altitude_m; default the lock-on altitude)")
+    parser.add_argument("--target-depth-m", type=float, help="the target's extent along the line of sight, for "
+                                                             "ground_range (control.follow.target_depth_m)")
 
 
 def mode_overrides(args: argparse.Namespace) -> dict[str, Any]:
@@ -188,8 +190,9 @@ def mode_overrides(args: argparse.Namespace) -> dict[str, Any]:
     follow: dict[str, Any] = {}
     if args.mode:
         follow["mode"] = args.mode
-    if args.altitude_m is not None:
-        follow["altitude_m"] = args.altitude_m
+    for key in ("altitude_m", "target_depth_m"):
+        if getattr(args, key) is not None:
+            follow[key] = getattr(args, key)
     orbit = {key: value for key, value in (("radius_m", args.orbit_radius_m), ("rate_deg_s", args.orbit_rate_deg_s))
              if value is not None}
     if orbit:

@@ -72,6 +72,7 @@ class ControllerState:
     yaw_pid: PidState = field(default_factory=PidState)
     distance_pid: PidState = field(default_factory=PidState)
     altitude_pid: PidState = field(default_factory=PidState)
+    lateral_pid: PidState = field(default_factory=PidState)  # orbit: tangential speed correction (flight.orbit)
     last_time_s: float = math.nan  # now_s of the previous step (or engage)
     cmd: VelocityBodyCmd = ZERO_CMD  # the last command that left the safety envelope
     held_cmd: VelocityBodyCmd = ZERO_CMD  # the last command computed while FOLLOWING (coasting holds it)
@@ -269,7 +270,7 @@ def _range_estimate(
         depression_deg = math.degrees(math.atan2(down, horizontal))
         alt = vehicle.relative_alt_m
         if _finite(alt) and alt > 0.0 and depression_deg >= config.min_depression_deg:
-            range_m = alt * horizontal / down
+            range_m = alt * horizontal / down + config.target_depth_m / 2.0  # near edge -> the target's centre
         else:
             range_m = math.nan
     else:
@@ -343,7 +344,7 @@ def _follow_command(
         diag["forward_ff_m_s"] = fwd_ff
         # Process variable -range (closeness), set point -follow distance: farther -> positive forward.
         distance_pid, forward_fb, _ = pid_step(
-            distance_pid, gains.distance, -hold_m, -range_m, dt_s,
+            distance_pid, orbit.distance_gains(config), -hold_m, -range_m, dt_s,
             -limits.max_backward_m_s - fwd_ff, limits.max_forward_m_s - fwd_ff, error=_dead_band(error_m, band_m),
         )
         forward = fwd_ff + forward_fb
@@ -352,9 +353,10 @@ def _follow_command(
             forward *= max(0.0, math.cos(math.radians(min(90.0, abs(bearing)))))
     altitude_pid, down, alt_err = _altitude_hold(state, vehicle, config, dt_s)
     diag["altitude_err_m"] = alt_err
-    right = orbit.lateral_m_s(config, state.target_vel_ne_m_s, vehicle.yaw_deg)
+    lateral_pid, right = orbit.lateral_step(config, state.lateral_pid, state.target_vel_ne_m_s, vehicle, dt_s)
     cmd = VelocityBodyCmd(forward_m_s=forward, right_m_s=right, down_m_s=down, yawspeed_deg_s=yawspeed)
-    return replace(state, yaw_pid=yaw_pid, distance_pid=distance_pid, altitude_pid=altitude_pid, held_cmd=cmd), cmd
+    return replace(state, yaw_pid=yaw_pid, distance_pid=distance_pid, altitude_pid=altitude_pid,
+                   lateral_pid=lateral_pid, held_cmd=cmd), cmd
 
 
 def _lost_command(
@@ -462,7 +464,7 @@ def _track_target(
 def _reset_pids(state: ControllerState) -> ControllerState:
     """Fresh PIDs and rate estimators (re-acquisition: the old target motion is stale)."""
     return replace(
-        state, yaw_pid=PidState(), distance_pid=PidState(), altitude_pid=PidState(), los_deg=math.nan,
+        state, yaw_pid=PidState(), distance_pid=PidState(), altitude_pid=PidState(), lateral_pid=PidState(), los_deg=math.nan,
         los_rate_deg_s=math.nan, last_range_m=math.nan, target_ne_m=(math.nan, math.nan),
         target_vel_ne_m_s=(math.nan, math.nan), target_rejects=0,
     )

@@ -98,6 +98,12 @@ class OrbitConfig:
     rate_deg_s: float = 10.0  # angular speed around the target; + clockwise seen from above, - anticlockwise
     target_feedforward: float = 1.0  # fraction of the target's estimated speed across the line of sight added
     #                                  to right_m_s (a moving target: the circle moves with it)
+    radius_ki: float = 0.15  # integral gain of the distance loop while orbiting (m/s per m.s of radius error):
+    #                          a velocity loop that lags a turning setpoint (PX4: integrator in NED, drag) drifts
+    #                          outwards, which a proportional loop alone leaves as a standing radius error
+    speed_ki: float = 0.3  # integral gain on the tangential speed error from telemetry (1/s): drag keeps PX4's
+    #                        velocity loop ~20 % short of a lateral setpoint, which would orbit slower than rate_deg_s
+    speed_i_limit_m_s: float = 1.0  # cap of that correction (the sum always stays within max_lateral_m_s)
 
     def __post_init__(self) -> None:
         self.validate("orbit")
@@ -106,6 +112,9 @@ class OrbitConfig:
         check_range(f"{prefix}.radius_m", self.radius_m, 2.0, 500.0)
         check_range(f"{prefix}.rate_deg_s", self.rate_deg_s, -90.0, 90.0)
         check_range(f"{prefix}.target_feedforward", self.target_feedforward, 0.0, 1.5)
+        check_range(f"{prefix}.radius_ki", self.radius_ki, 0.0, 2.0)
+        check_range(f"{prefix}.speed_ki", self.speed_ki, 0.0, 10.0)
+        check_range(f"{prefix}.speed_i_limit_m_s", self.speed_i_limit_m_s, 0.0, 10.0)
 
     @property
     def right_m_s(self) -> float:
@@ -149,6 +158,8 @@ class FollowConfig:
     bearing_dead_band_deg: float = 1.0  # |bearing error| below this gives no proportional/integral yaw action
     range_dead_band_frac: float = 0.03  # |range error| below this fraction of follow_distance_m: no action
     min_depression_deg: float = 3.0  # ground_range: box bottom closer to the horizon than this gives no range
+    target_depth_m: float = 0.0  # ground_range: the target's extent along the line of sight (a car ~4, a person
+    #                              ~0.4); the box bottom is its near edge, so half of it is added to reach its centre
     latency_compensation: bool = True  # subtract the yaw turned since the frame's capture from the bearing
     max_dt_s: float = 0.25  # longest step the PIDs integrate over (a stalled pipeline must not wind them up)
     gains: FollowGains = field(default_factory=FollowGains)  # PID gains
@@ -168,6 +179,7 @@ class FollowConfig:
         check_range("bearing_dead_band_deg", self.bearing_dead_band_deg, 0.0, 20.0)
         check_range("range_dead_band_frac", self.range_dead_band_frac, 0.0, 0.5)
         check_range("min_depression_deg", self.min_depression_deg, 0.1, 45.0)
+        check_range("target_depth_m", self.target_depth_m, 0.0, 50.0)
         if not isinstance(self.latency_compensation, bool):  # not check_choice: 1 == True would pass it
             raise ConfigError(f"latency_compensation={self.latency_compensation!r} is not allowed; allowed one of "
                               "[True, False]")

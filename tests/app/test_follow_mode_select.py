@@ -112,8 +112,9 @@ def _args(*argv: str) -> argparse.Namespace:
     [
         ((), None),
         (("--mode", "orbit"), {"mode": "orbit"}),
-        (("--mode", "orbit", "--orbit-radius-m", "12", "--orbit-rate-deg-s", "-8", "--altitude-m", "10"),
-         {"mode": "orbit", "altitude_m": 10.0, "orbit": {"radius_m": 12.0, "rate_deg_s": -8.0}}),
+        (("--mode", "orbit", "--orbit-radius-m", "12", "--orbit-rate-deg-s", "-8", "--altitude-m", "10",
+          "--target-depth-m", "4"),
+         {"mode": "orbit", "altitude_m": 10.0, "target_depth_m": 4.0, "orbit": {"radius_m": 12.0, "rate_deg_s": -8.0}}),
     ],
 )
 def test_cli_flags_become_station_overrides(argv: tuple, follow: dict | None) -> None:

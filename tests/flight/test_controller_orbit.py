@@ -15,6 +15,7 @@ from flight.controller import engage, initial_state, step
 from flight.follow_config import FollowConfig, OrbitConfig
 from flight.safety import within_limits
 from flight.sim.harness import HarnessSetup, Scenario, run_scenario
+from flight.sim.vehicle import ARDUPILOT_VEHICLE, PX4_VEHICLE, VehicleParams
 from flight.types import CameraModel, ConfigError, Observation, VehicleState
 
 CAM = CameraModel()
@@ -34,8 +35,9 @@ def _orbit(radius_m: float = RANGE_M, rate_deg_s: float = 10.0, slew: bool = Fal
 
 
 def _vehicle(t: float = 0.0, yaw: float = 0.0) -> VehicleState:
-    return VehicleState(time_s=t, ned_position_m=(0.0, 0.0, -ALT), ned_velocity_m_s=(0.0, 0.0, 0.0), yaw_deg=yaw,
-                        relative_alt_m=ALT)
+    """Velocity unknown: the orbit's speed loop (tested on its own below) then leaves the feed-forward alone."""
+    return VehicleState(time_s=t, ned_position_m=(0.0, 0.0, -ALT), ned_velocity_m_s=(math.nan, math.nan, 0.0),
+                        yaw_deg=yaw, relative_alt_m=ALT)
 
 
 def _obs(box: tuple = AT_CENTRE_ROW, t: float = 0.0, score: float = 0.9) -> Observation:
@@ -171,6 +173,45 @@ def test_the_orbit_ramps_in_within_the_slew_limits() -> None:
     assert previous.right_m_s == pytest.approx(config.orbit.right_m_s)  # reached the circle's speed
 
 
+def _steps(config: FollowConfig, n: int, box: tuple = AT_CENTRE_ROW, right_m_s: float = math.nan):
+    """n steps of 0.05 s on the same box; the vehicle reports `right_m_s` of body-right velocity (heading 0)."""
+    state = engage(initial_state(config), _obs(), _vehicle(), 0.0, config)
+    cmds = []
+    for k in range(1, n + 1):
+        t = k * 0.05
+        vehicle = replace(_vehicle(t), ned_velocity_m_s=(0.0, right_m_s, 0.0))
+        state, cmd, _ = step(state, _obs(box, t=t), vehicle, 0.0, CAM, config, t)
+        cmds.append(cmd)
+    return cmds
+
+
+@pytest.mark.parametrize(
+    ("flown_frac", "grows"),
+    [(0.8, True), (1.0, False), (math.nan, False)],  # 80 %: drag; nan: no velocity telemetry (no correction)
+)
+def test_the_speed_loop_makes_up_what_the_vehicle_does_not_fly(flown_frac: float, grows: bool) -> None:
+    config = _orbit(radius_m=10.0, rate_deg_s=-10.0)  # anticlockwise: right_m_s = +1.75
+    want = config.orbit.right_m_s
+    cmds = _steps(config, 40, right_m_s=want * flown_frac)
+    assert (cmds[-1].right_m_s > want + 0.05) == grows
+    assert all(abs(c.right_m_s) <= config.limits.max_lateral_m_s for c in cmds)
+    assert cmds[-1].right_m_s <= want + config.orbit.speed_i_limit_m_s + 1e-9
+
+
+@pytest.mark.parametrize(("radius_ki", "grows"), [(0.15, True), (0.0, False)])
+def test_the_radius_integral_removes_a_standing_range_error(radius_ki: float, grows: bool) -> None:
+    config = _orbit(radius_m=RANGE_M / 1.2, rate_deg_s=5.0)
+    config = replace(config, orbit=replace(config.orbit, radius_ki=radius_ki))
+    cmds = _steps(config, 40)  # the range stays 20 % long
+    assert cmds[0].forward_m_s > 0 and (cmds[-1].forward_m_s > cmds[0].forward_m_s + 0.1) == grows
+
+
+@pytest.mark.parametrize(("depth_m", "range_m"), [(0.0, RANGE_M), (4.0, RANGE_M + 2.0)])
+def test_target_depth_moves_the_ground_range_to_the_targets_centre(depth_m: float, range_m: float) -> None:
+    _, _, status = _first_step(replace(_orbit(), target_depth_m=depth_m))
+    assert status.diagnostics["range_m"] == pytest.approx(range_m, rel=1e-6)
+
+
 @settings(max_examples=150, deadline=None)
 @given(st.lists(st.tuples(st.floats(-2, 3) | st.just(math.nan), st.floats(-2, 3), st.floats(0, 1),
                           st.floats(-1e6, 1e6) | st.sampled_from([math.nan, math.inf])), min_size=1, max_size=12),
@@ -186,21 +227,25 @@ def test_property_orbit_commands_are_finite_and_within_limits(inputs: list, rate
 
 
 @pytest.mark.parametrize(
-    ("path", "speed_m_s", "rate_deg_s", "start_m"),
+    ("path", "speed_m_s", "rate_deg_s", "start_m", "vehicle"),
     [
-        ("static", 0.0, 10.0, 22.0),  # the issue's orbit, entered from farther out
-        ("static", 0.0, -10.0, 15.0),  # anticlockwise, from on the circle
-        ("straight", 1.5, 10.0, 15.0),  # a walking target: the circle moves with it
-        ("circle", 1.5, 10.0, 15.0),
+        ("static", 0.0, 10.0, 22.0, VehicleParams()),  # the issue's orbit, entered from farther out
+        ("static", 0.0, -10.0, 15.0, VehicleParams()),  # anticlockwise, from on the circle
+        ("straight", 1.5, 10.0, 15.0, VehicleParams()),  # a walking target: the circle moves with it
+        ("circle", 1.5, 10.0, 15.0, VehicleParams()),
+        # the vehicles fitted to PX4 (drag, integrator in NED: drifts outwards) and ArduCopter
+        ("static", 0.0, 10.0, 22.0, PX4_VEHICLE),
+        ("static", 0.0, -10.0, 15.0, ARDUPILOT_VEHICLE),
     ],
+    ids=["still", "still-anticlockwise", "walking-straight", "walking-circle", "still-px4", "still-ardupilot"],
 )
 def test_closed_loop_orbit_keeps_the_radius_and_the_target_centred(path: str, speed_m_s: float, rate_deg_s: float,
-                                                                   start_m: float) -> None:
+                                                                   start_m: float, vehicle: VehicleParams) -> None:
     config = FollowConfig.from_dict({
         "mode": "orbit", "distance_mode": "ground_range", "follow_distance_m": start_m,  # the harness starts there
         "orbit": {"radius_m": 15.0, "rate_deg_s": rate_deg_s}, "limits": {"geofence_radius_m": None}})
     scenario = Scenario("orbit", "follow", duration_s=40.0, path=path, speed_m_s=speed_m_s, circle_radius_m=30.0)
-    result = run_scenario(scenario, config, HarnessSetup(altitude_m=9.0, control_rate_hz=20.0))
+    result = run_scenario(scenario, config, HarnessSetup(altitude_m=9.0, control_rate_hz=20.0, vehicle=vehicle))
     steady = [r for r in result.trace if r.time_s >= 10.0]
     assert {r.phase for r in result.trace} == {ctl.FOLLOWING}
     assert max(abs(r.range_m - 15.0) / 15.0 for r in steady) <= 0.10
