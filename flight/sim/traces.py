@@ -1,8 +1,8 @@
 """Recorded real-autopilot step responses (../shared/reference/autopilot_traces) against the simulated vehicle:
 the setpoint schedule, a lock-step replay of it through the simulated autopilot, step metrics and the comparison.
 
-`python -m flight.sim.traces TRACES_DIR [--plot OUT_DIR] [--json]` prints the comparison table (and draws the
-overlay plots of docs/sim_autopilot.md). No sockets, no clocks: the replay steps the simulator in simulated time.
+`python -m flight.sim.traces TRACES_DIR [--plot OUT_DIR] [--json | --markdown]` prints the comparison table (and
+draws the overlay plots of docs/sim_autopilot.md; --markdown adds the repeat run B where its metrics have the figure). No sockets, no clocks: the replay steps the simulator in simulated time.
 """
 from __future__ import annotations
 
@@ -248,6 +248,35 @@ def compare(real: Trace, sim: Trace) -> list[Check]:
     return out
 
 
+# the recorders' metrics_*.json names of the steps (run B is kept only as metrics)
+_METRICS_STEP = {"fwd2_yaw20": "fwd2+yaw20: fwd", "fwd2_yaw20:yaw": "fwd2+yaw20: yaw", "stale_fwd2": "stale fwd2 (onset)"}
+
+
+def run_b_figures(traces_dir: Path, trace_file: str) -> dict[tuple[str, str], float]:
+    """(step, figure) -> run B's value from repeat_run/metrics_<trace>.json, for the figures it has (t63, rise)."""
+    path = Path(traces_dir) / "repeat_run" / f"metrics_{Path(trace_file).stem}.json"
+    if not path.exists():
+        return {}
+    steps = {s["step"]: s for s in json.loads(path.read_text(encoding="utf-8"))["steps"]}
+    out: dict[tuple[str, str], float] = {}
+    for spec in STEPS:
+        m = steps.get(_METRICS_STEP.get(spec.label, spec.label), {})
+        for key in ("t63_s", "rise_10_90_s"):
+            if m.get(key) is not None:
+                out[(spec.label, key)] = float(m[key])
+    return out
+
+
+def markdown_table(checks: list[Check], run_b: dict[tuple[str, str], float]) -> str:
+    """The comparison as a Markdown table: real run A / run B / sim, the tolerance and whether it holds."""
+    lines = ["| step | figure | real run A | real run B | sim | tolerance | holds |", "|---|---|---|---|---|---|---|"]
+    for c in checks:
+        b = run_b.get((c.step, c.figure))
+        lines.append(f"| {c.step} | {c.figure} | {c.real:.2f} | {'-' if b is None else f'{b:.2f}'} | {c.sim:.2f} | "
+                     f"{c.tolerance} | {'yes' if c.ok else '**no**'} |")
+    return "\n".join(lines)
+
+
 def stale_compare(real: Trace, sim: Trace) -> dict[str, dict]:
     return {"real": stale_metrics(real), "sim": stale_metrics(sim)}
 
@@ -292,6 +321,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("traces", help="the autopilot_traces folder (../shared/reference/autopilot_traces)")
     parser.add_argument("--plot", help="write sim_vs_real_<autopilot>.png into this folder")
     parser.add_argument("--json", action="store_true")
+    parser.add_argument("--markdown", action="store_true", help="the tables of docs/sim_autopilot.md")
     args = parser.parse_args(argv)
     report: dict = {}
     failed = 0
@@ -304,7 +334,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.plot:
             plot(real, sim, f"{autopilot}: real (solid) vs simulated (dashed)",
                  Path(args.plot) / f"sim_vs_real_{autopilot}.png")
-        if not args.json:
+        if args.markdown:
+            print(f"\n{autopilot}: {sum(c.ok for c in checks)}/{len(checks)} checks hold\n")
+            print(markdown_table(checks, run_b_figures(Path(args.traces), name)))
+        elif not args.json:
             print(f"{autopilot}: {sum(c.ok for c in checks)}/{len(checks)} checks hold")
             for c in checks:
                 print(f"  {c.step:<15} {c.figure:<17} real {c.real:8.2f}  sim {c.sim:8.2f}  {c.tolerance:<8} "
