@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
 import threading
 from collections.abc import Iterable
 from pathlib import Path
@@ -17,6 +16,8 @@ from typing import Any
 
 import cv2
 import numpy as np
+
+from app.priority import RECORDER_NICE, lower_thread_priority
 
 log = logging.getLogger(__name__)
 
@@ -226,9 +227,6 @@ class VideoRecorder:
             container.close()
 
 
-RECORDER_NICE = 10  # os.nice increment of the recorder thread: the tracker and the link go first
-
-
 class QueuedVideoRecorder:
     """A VideoRecorder on its own (lower-priority) thread behind a bounded queue: `write()` never waits. When the
     encoder falls `queue_frames` behind, the newest frame is dropped and counted (`frames_dropped`) rather than
@@ -291,20 +289,6 @@ class QueuedVideoRecorder:
     def stats(self) -> dict[str, Any]:
         return {"video_frames": self.frames, "video_frames_dropped": self.frames_dropped,
                 "video_error": self.error or None}
-
-
-def lower_thread_priority(increment: int) -> int | None:
-    """Raise the calling thread's nice value by `increment` (Linux: per thread); the new value, None if unsupported.
-    Lowering a priority needs no privilege; it is never raised back."""
-    if increment <= 0 or not hasattr(os, "setpriority"):
-        return None
-    try:
-        tid = threading.get_native_id()
-        value = min(19, os.getpriority(os.PRIO_PROCESS, tid) + increment)
-        os.setpriority(os.PRIO_PROCESS, tid, value)
-        return value
-    except OSError:
-        return None
 
 
 # --- plots --------------------------------------------------------------------------------------------------
@@ -415,5 +399,4 @@ def _save(fig: Any, path: Path, paths: list[Path]) -> None:
     paths.append(path)
 
 
-__all__ = ["RECORDER_NICE", "FlightLog", "QueuedVideoRecorder", "VideoRecorder", "annotate", "lower_thread_priority",
-           "plot_log", "read_log"]
+__all__ = ["FlightLog", "QueuedVideoRecorder", "VideoRecorder", "annotate", "plot_log", "read_log"]

@@ -32,12 +32,12 @@ from typing import Any
 import numpy as np
 
 from app.ingest import Frame
+from app.priority import RENDER_NICE
 from app.world import VehiclePose, _RenderedSource
 
 log = logging.getLogger(__name__)
 
 _HEADER_ALIGN = 64
-RENDER_NICE = 5  # the renderer yields to the tracker / link process (os.nice increment in the child)
 
 
 class FrameRingError(RuntimeError):
@@ -343,4 +343,4 @@ class ProcessWorldSource(_RenderedSource):
         return data
 
 
-__all__ = ["RENDER_NICE", "FrameRing", "FrameRingError", "ProcessWorldSource"]
+__all__ = ["FrameRing", "FrameRingError", "ProcessWorldSource"]

@@ -15,6 +15,7 @@ import logging
 import math
 import socket
 import threading
+import time
 from collections.abc import Callable
 from importlib import resources
 from typing import Any
@@ -46,6 +47,7 @@ from app.gcs.web_push import (
     status_message,
 )
 from app.operator import OperatorControl, OperatorStatus
+from app.priority import WEB_NICE, lower_thread_priority
 
 log = logging.getLogger(__name__)
 
@@ -131,6 +133,8 @@ class WebServer:
                         for name in STATIC_FILES}
         self.video_clients = 0  # these two change on the event loop only
         self.status_clients = 0
+        self._status_cache: tuple[float, bytes] | None = None  # (built at, body) of GET /api/status
+        self.status_builds = 0
         self._loop: asyncio.AbstractEventLoop | None = None
         self._frames: Latest | None = None  # multipart parts, one per encoded frame
         self._statuses: Latest | None = None  # status messages, one per pushed status
@@ -170,6 +174,9 @@ class WebServer:
             self.stop()
             raise GcsError(f"the web server on {self._cfg.bind}:{self._cfg.port} did not start")
         self._control.add_status_listener(self._on_status)
+        encoder_thread = getattr(self._encoder, "_thread", None)
+        if encoder_thread is not None and encoder_thread.native_id is not None:
+            lower_thread_priority(WEB_NICE, encoder_thread.native_id)
         log.info("web operator page on %s (token %s, public video %s)", self.url,
                  "required" if self.token_required else "off", self._cfg.public_video)
 
@@ -188,6 +195,7 @@ class WebServer:
         return sock
 
     def _run(self) -> None:
+        lower_thread_priority(WEB_NICE)  # operator traffic waits for the control path, never the reverse
         try:
             asyncio.run(self._serve())
         except BaseException:  # uvicorn exits the process on a failed start: keep that inside this thread
@@ -379,7 +387,14 @@ class WebServer:
                              "status_hz": self._cfg.status_hz, "status_socket": STATUS_SOCKET_PATH})
 
     async def _status(self, _request: Request) -> Response:
-        return JSONResponse(self.status_json())
+        # polled status is built at most status_hz times a second, however many clients poll (the cap that keeps
+        # pollers off the pipeline's locks); every poller in between gets the same body
+        now = time.monotonic()
+        cached = self._status_cache
+        if cached is None or now - cached[0] >= 1.0 / self._cfg.status_hz:
+            cached = self._status_cache = (now, bytes(JSONResponse(self.status_json()).body))
+            self.status_builds += 1
+        return Response(cached[1], media_type="application/json")
 
     async def _snapshot(self, _request: Request) -> Response:
         _, jpeg = self._encoder.latest()
@@ -408,6 +423,7 @@ class WebServer:
                 raise ValueError("the body must be a JSON object")  # noqa: TRY004 - answered as 400
         except (ValueError, UnicodeDecodeError) as exc:
             return _error(400, f"bad JSON: {exc}")
+        self._status_cache = None  # the next poll shows what this action did
         try:
             message = self.control_action(path, body)
         except ValueError as exc:  # bad input, or the pipeline's OperatorRefused (a ValueError with .reason)

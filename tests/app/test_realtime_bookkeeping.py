@@ -10,7 +10,8 @@ import numpy as np
 
 from app.pipeline import Pipeline
 from app.pipeline.records import setpoint_timing
-from app.recording import QueuedVideoRecorder, lower_thread_priority
+from app.priority import lower_thread_priority
+from app.recording import QueuedVideoRecorder
 from app.summary import TIMING_STAGES, summary_table
 from tests.app.test_app_pipeline import BoxTracker, FakeLink, ListSource, _config, _frames
 

@@ -1,0 +1,33 @@
+"""CPU priorities of the threads and processes that share the cores with the tracker, the controller and the link.
+
+On a 2-core companion computer the control path (tracking loop, control thread, link sender) runs at the
+process's own priority; everything an operator or a recording can add runs nicer, so that under load it is
+they that wait: the world's render process, the video recorder thread, the web server's event-loop thread and
+the MJPEG encoder thread. Linux keeps a nice value per thread, so one thread can be lowered alone. A priority
+is only ever lowered (that needs no privilege), never raised back.
+"""
+from __future__ import annotations
+
+import os
+import threading
+
+RENDER_NICE = 5  # the synthetic world's render process (app/world_process.py)
+RECORDER_NICE = 10  # the video recorder thread (app/recording.py)
+WEB_NICE = 10  # the web server's event loop and the MJPEG encoder (app/gcs/web.py)
+
+
+def lower_thread_priority(increment: int, native_id: int | None = None) -> int | None:
+    """Raise a thread's nice value by `increment` (default: the calling thread; else the thread with this
+    `threading.get_native_id()` / `Thread.native_id`); the new value, None where unsupported."""
+    if increment <= 0 or not hasattr(os, "setpriority"):
+        return None
+    try:
+        tid = threading.get_native_id() if native_id is None else native_id
+        value = min(19, os.getpriority(os.PRIO_PROCESS, tid) + increment)
+        os.setpriority(os.PRIO_PROCESS, tid, value)
+        return value
+    except OSError:
+        return None
+
+
+__all__ = ["RECORDER_NICE", "RENDER_NICE", "WEB_NICE", "lower_thread_priority"]
