@@ -133,6 +133,7 @@ class SearchHit:
     box: BoxXYWH
     score: float
     verification: float
+    core_verification: float = math.nan  # the same on the central cells only (less of the template's context)
 
 
 class SGDViTTracker:
@@ -245,6 +246,8 @@ class SGDViTTracker:
         if template_map is not None and hasattr(backbone, "FEATURE_OFFSET_PX"):
             vec = template_map[0].float().cpu().numpy()
             self._template_vec = vec.ravel() / max(float(np.linalg.norm(vec)), 1e-12)
+            core = vec[:, 1:-1, 1:-1].ravel()  # the target without the outer ring of context cells
+            self._template_core = core / max(float(np.linalg.norm(core)), 1e-12)
             self._template_cells = vec.shape[-1]
             self._feature_offset_px = float(backbone.FEATURE_OFFSET_PX)
             self._feature_stride_px = float(backbone.FEATURE_STRIDE_PX)
@@ -356,14 +359,16 @@ class SGDViTTracker:
             confidence *= min(1.0, max(0.0, gate))
         return TrackResult(box, confidence, self._frame_index, timestamp_s, verification=verification)
 
-    def _verification(self, dx_px: float, dy_px: float, slack_cells: int = 0) -> float:
+    def _verification(self, dx_px: float, dy_px: float, slack_cells: int = 0, core: bool = False) -> float:
         """Cosine similarity of the search features under the new box centre (a template-sized window) to the
         first frame's template features: high on the selected target, low on a distractor or background.
-        With `slack_cells`, the best over the window shifted by up to that many feature cells (alignment)."""
+        With `slack_cells`, the best over the window shifted by up to that many feature cells (alignment); with
+        `core`, on the central cells only (the outer ring, mostly the template's context, left out)."""
         xf = self._search_map
         if xf is None or self._template_vec is None:
             return math.nan
         k = self._template_cells
+        template, inner = (self._template_core, 1) if core else (self._template_vec, 0)
         n = xf.shape[-1]
         half = self.search_px // 2
 
@@ -375,10 +380,10 @@ class SGDViTTracker:
         best = math.nan
         for r in sorted({int(np.clip(r0 + d, 0, n - k)) for d in range(-slack_cells, slack_cells + 1)}):
             for c in sorted({int(np.clip(c0 + d, 0, n - k)) for d in range(-slack_cells, slack_cells + 1)}):
-                window = xf[:, r:r + k, c:c + k].ravel()
+                window = xf[:, r + inner:r + k - inner, c + inner:c + k - inner].ravel()
                 norm = float(np.linalg.norm(window))
                 if math.isfinite(norm) and norm > 1e-12:
-                    value = float(np.dot(window, self._template_vec) / norm)
+                    value = float(np.dot(window, template) / norm)
                     if math.isnan(best) or value > best:
                         best = value
         return best
@@ -427,7 +432,8 @@ class SGDViTTracker:
             if not all(math.isfinite(v) for v in (cx, cy, bw, bh)):
                 continue
             hits.append(SearchHit(BoxXYWH(cx - bw / 2, cy - bh / 2, bw, bh), self._confidence(p_fg[best], logit2[best]),
-                                  self._verification(pred_cx[best], pred_cy[best], slack_cells)))
+                                  self._verification(pred_cx[best], pred_cy[best], slack_cells),
+                                  self._verification(pred_cx[best], pred_cy[best], slack_cells, core=True)))
         return hits
 
     def search_crop_px(self, target_wh: tuple[float, float], crop_scale: float = 1.0) -> float:

@@ -44,9 +44,11 @@ class ReacquireConfig:
     confirm_frames: int = 3  # N: frames in a row a candidate must hold, at consistent positions, to be proposed
     score_min: float = 0.6  # a candidate's confidence (TrackResult.score scale) at least this
     verify_min: float = 0.55  # a candidate's template check (TrackResult.verification) at least this every frame
-    verify_margin: float = 0.15  # to be proposed, its mean over the held frames at least the target's own value
+    verify_margin: float = 0.15  # to be proposed, its mean over the last N frames at least the target's own value
     # while it was tracked (start's reference_verification) minus this (and at least verify_min) ...
     far_verify_extra: float = 0.2  # ... plus this much more at half the frame's diagonal from the predicted position
+    core_min: float = 0.0  # and the mean core check (central cells, SearchHit.core_verification) at least this
+    # (plus the same distance extra): the full template window is 2/3 context, which a background can match
     rival_margin: float = 0.1  # a farther candidate must beat a nearer one by this; a new one a held one by this
     max_step_frac: float = 0.6  # a held candidate moves at most this times its size (max of w, h) per frame
     tile_step_frac: float = 0.5  # tile spacing, fraction of the search crop's side (its score map spans ~0.56)
@@ -58,7 +60,7 @@ class ReacquireConfig:
         ranges: dict[str, tuple[float, float]] = {
             "crops_per_frame": (1, 64), "budget_ms": (0.0, 1000.0), "confirm_frames": (1, 60),
             "score_min": (0.0, 1.0), "verify_min": (-1.0, 1.0), "verify_margin": (0.0, 2.0),
-            "far_verify_extra": (0.0, 2.0), "rival_margin": (0.0, 2.0), "max_step_frac": (0.01, 10.0), "tile_step_frac": (0.1, 1.0),
+            "far_verify_extra": (0.0, 2.0), "core_min": (-1.0, 1.0), "rival_margin": (0.0, 2.0), "max_step_frac": (0.01, 10.0), "tile_step_frac": (0.1, 1.0),
             "top_k": (1, 16), "predict_horizon_s": (0.0, 60.0),
         }
         for f in fields(self):
@@ -101,7 +103,7 @@ class Proposal:
 
     box: BoxXYWH
     score: float  # the tracker's confidence at the candidate, this frame
-    verification: float  # its template check against the ORIGINAL template, mean over the held frames
+    verification: float  # its template check against the ORIGINAL template, mean over the last confirm_frames
     frames_held: int
     distance_px: float  # from the predicted position
     steps: int  # frames since start()
@@ -159,11 +161,15 @@ class _Candidate:
     verification: float  # this frame's
     frames_held: int
     seen_step: int
-    verification_sum: float  # over the held frames
+    recent: tuple[tuple[float, float], ...]  # (verification, core verification) of the last confirm_frames frames
 
     @property
     def mean_verification(self) -> float:
-        return self.verification_sum / self.frames_held
+        return sum(v for v, _ in self.recent) / len(self.recent)
+
+    @property
+    def mean_core(self) -> float:
+        return sum(c for _, c in self.recent) / len(self.recent)
 
 
 def _centre_dist(a: BoxXYWH, b: BoxXYWH | tuple[float, float]) -> float:
@@ -223,8 +229,11 @@ class Reacquirer:
         own value less verify_margin, plus up to far_verify_extra with the distance from the predicted position."""
         cfg = self.config
         base = cfg.verify_min if self._ref is None else max(cfg.verify_min, self._ref - cfg.verify_margin)
+        return base + self._far_extra(box)
+
+    def _far_extra(self, box: BoxXYWH) -> float:
         half_diag = 0.5 * math.hypot(*self._frame_wh)
-        return base + cfg.far_verify_extra * min(_centre_dist(box, self._predicted) / half_diag, 1.0)
+        return self.config.far_verify_extra * min(_centre_dist(box, self._predicted) / half_diag, 1.0)
 
     def predicted_center(self, timestamp_s: float | None = None) -> tuple[float, float]:
         """Where the target is expected: the last centre moved by the last velocity (for predict_horizon_s)."""
@@ -257,8 +266,8 @@ class Reacquirer:
             near = [h for h in hits if self._passes(h) and _centre_dist(h.box, cand.box) <= limit]
             if near:
                 h = max(near, key=lambda h: h.verification)
-                held = _Candidate(h.box, h.score, h.verification, cand.frames_held + 1, self._steps,
-                                  cand.verification_sum + h.verification)
+                recent = (cand.recent + ((h.verification, h.core_verification),))[-cfg.confirm_frames:]
+                held = _Candidate(h.box, h.score, h.verification, cand.frames_held + 1, self._steps, recent)
             self._candidate = held
         found: list[SearchHit] = []
         while crops < cfg.crops_per_frame and self._within_budget(t_start, crops):
@@ -269,11 +278,11 @@ class Reacquirer:
             found = [h for h in found if _centre_dist(h.box, held.box) > max(held.box.w, held.box.h)]
         best = self._choose(found)
         if best is not None and (held is None or self._beats(best, held)):
-            self._candidate = _Candidate(best.box, best.score, best.verification, 1, self._steps, best.verification)
+            self._candidate = _Candidate(best.box, best.score, best.verification, 1, self._steps,
+                                         ((best.verification, best.core_verification),))
         self.last_stats = StepStats(crops, 1000.0 * (self._clock() - t_start), self._sweep, self._ring_max)
         cand = self._candidate
-        if cand is None or cand.frames_held < cfg.confirm_frames or \
-                cand.mean_verification < self.verify_threshold(cand.box):
+        if cand is None or cand.frames_held < cfg.confirm_frames or not self._acceptable(cand):
             return None
         return Proposal(cand.box, cand.score, cand.mean_verification, cand.frames_held,
                         _centre_dist(cand.box, self._predicted), self._steps)
@@ -298,6 +307,13 @@ class Reacquirer:
         spent_ms = 1000.0 * (self._clock() - t_start)
         return spent_ms + (self.crop_ms if math.isfinite(self.crop_ms) else 0.0) <= self.config.budget_ms
 
+    def _acceptable(self, cand: _Candidate) -> bool:
+        """Held long enough is not all: the mean checks over the last confirm_frames must clear the thresholds."""
+        if cand.mean_verification < self.verify_threshold(cand.box):
+            return False
+        # a tracker without a core check (NaN) is judged on the full one alone
+        return not math.isfinite(cand.mean_core) or cand.mean_core >= self.config.core_min + self._far_extra(cand.box)
+
     def _passes(self, hit: SearchHit) -> bool:
         return (hit.score >= self.config.score_min and math.isfinite(hit.verification)
                 and hit.verification >= self.config.verify_min)
@@ -315,7 +331,7 @@ class Reacquirer:
         while the held candidate's is too low to be proposed."""
         if new.verification >= held.mean_verification + self.config.rival_margin:
             return True
-        return held.mean_verification < self.verify_threshold(held.box) and new.verification > held.mean_verification
+        return not self._acceptable(held) and new.verification > held.mean_verification
 
     def _next_tile(self) -> tuple[float, float, float]:
         while not self._queue:

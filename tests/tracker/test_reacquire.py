@@ -27,7 +27,7 @@ class FakeSearch:
     """A tracker whose search() sees the objects set for the current frame when they fall inside the crop."""
 
     def __init__(self, clock: list[float] | None = None, crop_ms: float = 10.0) -> None:
-        self.objects: list[tuple[BoxXYWH, float, float]] = []  # box, score, verification
+        self.objects: list[tuple] = []  # box, score, verification[, core verification]
         self.calls: list[tuple[float, float]] = []
         self.resumed: BoxXYWH | None = None
         self.clock, self.crop_ms = clock, crop_ms
@@ -40,8 +40,8 @@ class FakeSearch:
         if self.clock is not None:
             self.clock[0] += self.crop_ms / 1000.0
         reach = 0.28 * CROP_PX * crop_scale
-        return [SearchHit(b, s, v) for b, s, v in self.objects
-                if abs(b.center[0] - center_xy[0]) <= reach and abs(b.center[1] - center_xy[1]) <= reach]
+        return [SearchHit(*o) for o in self.objects
+                if abs(o[0].center[0] - center_xy[0]) <= reach and abs(o[0].center[1] - center_xy[1]) <= reach]
 
     def resume(self, frame_bgr, box_xywh) -> None:
         self.resumed = box_xywh
@@ -160,6 +160,16 @@ def test_distractor_with_lower_verification_is_not_proposed():
     fake.objects = [distractor, (_box(335, 190), 0.9, 0.8)]  # the target is back near where it was lost
     out = [p for p in _run(reacq, 30) if p is not None]
     assert out and all(p.box == _box(335, 190) for p in out)
+
+
+def test_context_match_with_a_low_core_check_is_not_proposed():
+    fake = FakeSearch()
+    reacq = Reacquirer(fake, ReacquireConfig(confirm_frames=3, core_min=0.7))
+    reacq.start(_box(320, 180), (W, H), reference_verification=0.75)
+    fake.objects = [(_box(330, 180), 0.9, 0.72, 0.6)]  # the background the target stood on: context matches
+    assert all(p is None for p in _run(reacq, 10))
+    fake.objects = [(_box(330, 180), 0.9, 0.72, 0.8)]
+    assert _run(reacq, 3)[-1] is not None
 
 
 def test_nearer_of_two_equal_candidates_wins_and_far_needs_more():

@@ -30,10 +30,14 @@ logger = logging.getLogger(__name__)
 
 FPS = 30.0
 WITHIN_S = 2.0  # re-acquired this soon after the target is visible again (the target)
-LOST_SCORE = 0.5  # the eval's loss rule: score below this, or verification below the target's own (median
-LOST_VERIFY_DROP = 0.2  # so far) less this, at least LOST_VERIFY_MIN (a box left on the target's context still
-LOST_VERIFY_MIN = 0.5  # matches about 0.6 of the template), ...
-COAST_S = 0.5  # ... for this long (the controller's default coast_s) declares the target LOST
+# The eval's loss rule: over the last COAST_S of tracking (the controller's default coast_s), the median score
+# below LOST_SCORE, or the median verification below the target's own (its median before the first loss) less
+# LOST_VERIFY_DROP, and at least LOST_VERIFY_MIN. A box left on the target's context still matches the
+# template at about 0.55-0.6 with a confident score, so an absolute or score-only rule rarely lets go.
+LOST_SCORE = 0.5
+LOST_VERIFY_DROP = 0.12
+LOST_VERIFY_MIN = 0.5
+COAST_S = 0.5
 HOLD_S = 1.0  # after a re-acquisition, follow on this long to see whether the track holds
 ON_TARGET_IOU = 0.3  # a proposal on the target: IoU with its true box at least this, or its centre inside it
 
@@ -73,7 +77,8 @@ def run_episode(tracker, scenario: str, seed: int, config: ReacquireConfig) -> E
     search_ms: list[float] = []
     coast = round(COAST_S * FPS)
     end = min(ep.n_frames, ep.loss_end + round((WITHIN_S + 0.5) * FPS))
-    low, good_boxes, good_verif = 0, [(0, first.target_box)], []
+    window: list[tuple[float, float]] = []  # (score, verification) of the tracked frames, the last `coast`
+    good_boxes, good_verif = [(0, first.target_box)], []
     declared = reacquired = None
     wrong, early, crops, verification, hold_until, hold_on, hold_n = 0, 0, 0, None, -1, 0, 0
     i = 0
@@ -87,7 +92,7 @@ def run_episode(tracker, scenario: str, seed: int, config: ReacquireConfig) -> E
             if proposal is None:
                 continue
             reacq.accept(f.image, proposal)
-            low = 0
+            window.clear()
             if _on_target(proposal.box, f.target_box, f.target_visible_frac):
                 if i < ep.loss_start:
                     early += 1
@@ -106,18 +111,23 @@ def run_episode(tracker, scenario: str, seed: int, config: ReacquireConfig) -> E
             hold_on += r.box is not None and _on_target(r.box, f.target_box, f.target_visible_frac)
         if reacquired is not None and i >= hold_until:
             break
+        # the target's own level: from the frames before the first loss (later ones may be on a wrong object)
         ref = float(np.nanmedian(good_verif)) if good_verif else math.nan
         floor = LOST_VERIFY_MIN if not math.isfinite(ref) else max(LOST_VERIFY_MIN, ref - LOST_VERIFY_DROP)
         if r.box is not None and r.score >= LOST_SCORE and not (r.verification < floor):
-            low = 0
             good_boxes.append((i, r.box))
-            good_verif.append(r.verification)
+            if declared is None:
+                good_verif.append(r.verification)
+        window = (window + [(r.score if r.box is not None else 0.0, r.verification)])[-coast:]
+        if len(window) < coast:
             continue
-        low += 1
-        if low >= coast:
+        med_score, med_verif = np.nanmedian(np.array(window), axis=0)
+        if med_score < LOST_SCORE or med_verif < floor:
             declared = i if declared is None else declared
-            last_i, last_box = good_boxes[-1]
-            velocity = _velocity(good_boxes)
+            window.clear()
+            before = [gb for gb in good_boxes if gb[0] <= i - coast] or good_boxes
+            last_i, last_box = before[-1]
+            velocity = _velocity(before)
             reacq.start(last_box, (ep.width_px, ep.height_px), reference_verification=ref,
                         velocity_px_s=velocity, timestamp_s=last_i / FPS)
     delay = None if reacquired is None else (reacquired - ep.loss_end) / FPS
@@ -220,7 +230,7 @@ def main(argv: list[str]) -> int:
             "command": "python -m tracker.eval.reacquire " + " ".join(argv),
             "config": {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(config).items()},
             "loss_rule": {"score_below": LOST_SCORE, "verification_below_own_median_less": LOST_VERIFY_DROP,
-                          "verification_floor": LOST_VERIFY_MIN, "for_s": COAST_S},
+                          "verification_floor": LOST_VERIFY_MIN, "median_over_s": COAST_S},
             "fps": FPS, "wall_s": round(wall_s, 1), "summary": table,
             "search_ms_per_crop": crop_ms, "precision": tracker.precision, "torch_threads": torch.get_num_threads(),
             "episodes": [{**asdict(r), "search_ms": None} for r in results],
