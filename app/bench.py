@@ -151,8 +151,18 @@ def main(argv: list[str]) -> int:
                         help="also write the annotated video, as demo and fly do (default: log only)")
     parser.add_argument("--max-frame-age-ms", type=float, default=None,
                         help="source.max_frame_age_ms for the live run (default: the config's; 0 = off)")
+    parser.add_argument("--world", action="store_true",
+                        help="instead: the demo's closed loop at 1x, world rendered on a thread and in its own process "
+                             "(app/bench_world.py)")
+    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's own choice)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
+    if args.threads is not None:
+        import torch
+
+        torch.set_num_threads(max(1, args.threads))
+    if args.world:
+        return _world_main(args)
     if args.video and not args.box:
         print("followme bench pipeline: --video needs --box", file=sys.stderr)
         return 2
@@ -172,4 +182,20 @@ def main(argv: list[str]) -> int:
               f"latency median {r['latency_ms_median'] or float('nan'):.1f} ms  p95 {r['latency_ms_p95'] or float('nan'):.1f} ms  "
               f"track {r['tracker_ms_median'] or float('nan'):.1f} ms  throughput {r['throughput_fps']:.1f} fps")
     print(f"  backlog growing: {res['backlog_growing']}; target median <= 60 ms met: {res['meets_target']}")
+    return 0
+
+
+def _world_main(args: argparse.Namespace) -> int:
+    from app.bench_world import print_world_bench, run_world_bench
+
+    tracker: dict[str, Any] = {"name": args.tracker, "precision": args.precision}
+    if args.checkpoint:
+        tracker["checkpoint"] = args.checkpoint
+    overrides = {"tracker": tracker, "recording": {"video": bool(args.record), "plots": False}}
+    with tempfile.TemporaryDirectory(prefix="followme-bench-world-") as tmp:
+        res = run_world_bench(args.seconds, overrides, Path(args.out) if args.out else Path(tmp))
+    if args.json:
+        print(json.dumps(res, indent=2, default=str))
+    else:
+        print_world_bench(res)
     return 0

@@ -30,4 +30,24 @@ def lower_thread_priority(increment: int, native_id: int | None = None) -> int |
         return None
 
 
-__all__ = ["RECORDER_NICE", "RENDER_NICE", "WEB_NICE", "lower_thread_priority"]
+def cpu_budget(render_process: bool) -> dict[str, object]:
+    """What this run shares the cores with, for summary.json: torch threads (when torch is loaded), the OpenMP
+    wait policy, the nice increments, the video encoder's threads."""
+    import sys
+
+    from app.recording import VideoRecorder
+
+    torch = sys.modules.get("torch")
+    return {
+        "cores": os.cpu_count(),
+        "torch_threads": torch.get_num_threads() if torch is not None else None,
+        "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", "default"),
+        "world_render": "process" if render_process else "thread",
+        "render_nice": RENDER_NICE if render_process else None,
+        "recorder_nice": RECORDER_NICE,
+        "web_nice": WEB_NICE,
+        "video_encoder_threads": VideoRecorder.ENCODER_THREADS,
+    }
+
+
+__all__ = ["RECORDER_NICE", "RENDER_NICE", "WEB_NICE", "cpu_budget", "lower_thread_priority"]

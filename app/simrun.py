@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from app.config import StationConfig
+from app.priority import cpu_budget
 from app.recording import annotate
 from app.world import SyntheticWorld, VehiclePose, WorldSource, through_gimbal
 from app.world_process import ProcessWorldSource
@@ -161,7 +162,8 @@ def run_world(config: StationConfig, out_dir: Path, tracker: Any, *, seconds: fl
                     cal["speedup"] = speedup
     log.info("simulation speed-up %.2f (%s)", speedup, cal or "configured")
     with sim_session(config, speedup, sim_overrides=sim_overrides) as session:
-        extras = {"calibration": cal, "tracker": getattr(tracker, "name", type(tracker).__name__)}
+        extras = {"calibration": cal, "tracker": getattr(tracker, "name", type(tracker).__name__),
+                  "cpu_budget": cpu_budget(render_process)}
         pipe = Pipeline(config, link=session.link, source=None, tracker=tracker, out_dir=out_dir,  # type: ignore[arg-type]
                         time_scale=speedup, auto_box_from_truth=True, extra_summary=lambda: extras)
         source = world_source(config, world, session, pipe.clock, speedup, stall)

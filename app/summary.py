@@ -187,6 +187,7 @@ def summarize(records: list[dict]) -> dict[str, Any]:
         "setpoint_timing": end.get("setpoint_timing") or {},
         "setpoint_jitter_ms_p99": (end.get("setpoint_timing") or {}).get("jitter_ms_p99"),
         "video_frames_dropped": (end.get("video_stats") or {}).get("video_frames_dropped"),
+        "cpu_budget": end.get("cpu_budget"),
     }
     summary.update(orbit_figures(frames))
     return summary

@@ -48,7 +48,10 @@ recording:
   video: true
   plots: true
 sim:
-  speedup: auto
+  # 1x, as a camera on a vehicle: the world renders in its own process (world.render_process), so the tracker
+  # keeps the loop; a machine too slow for that drops frames (counted) rather than slowing the world down.
+  # auto = calibrate the largest speed-up at which this machine keeps up (bounded by the two below)
+  speedup: 1.0
   max_speedup: 2.0
   min_speedup: 0.2
 world:
