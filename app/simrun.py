@@ -202,7 +202,7 @@ def world_source(config: StationConfig, world: SyntheticWorld, session: SimSessi
         return through_gimbal(session.sim.truth(), session.link.state().gimbal_pitch_deg)
 
     if config.world.render_process:
-        return ProcessWorldSource(config.world, world.camera, truth, clock, speedup, fps=WORLD_FPS, stall=stall)
+        return ProcessWorldSource(world, truth, clock, speedup, fps=WORLD_FPS, stall=stall)
     return WorldSource(world, truth, clock, speedup, fps=WORLD_FPS, stall=stall)
 
 

@@ -327,6 +327,15 @@ class WorldSource(_RenderedSource):
             self._stop.wait(min(0.05, max(0.0005, (target_s - now) / self.speedup)))
         return False
 
+    def _render(self, truth: VehiclePose) -> tuple[np.ndarray, dict] | None:
+        """One frame from `truth`, timed (render_s, and `render_ms` in its ground truth); app.world_process
+        renders it in another process instead."""
+        started = time.perf_counter()
+        image, info = self.world.render(truth)
+        self.render_s.append(time.perf_counter() - started)
+        info["render_ms"] = self.render_s[-1] * 1000.0
+        return image, info
+
     def _run(self) -> None:
         try:
             t0 = self.truth_fn().time_s
@@ -346,9 +355,11 @@ class WorldSource(_RenderedSource):
                         k += round(freeze_s * self.fps)
                         continue
                 truth = self.truth_fn()
-                started = time.perf_counter()
-                image, info = self.world.render(truth)
-                self.render_s.append(time.perf_counter() - started)
+                rendered = self._render(truth)
+                if rendered is None:  # nothing for this slot (app.world_process: the frame was lost)
+                    k += 1
+                    continue
+                image, info = rendered
                 capture = self.clock()
                 frame = Frame(image, k, capture, truth.time_s - t0, truth=info)
                 self.frames_rendered += 1

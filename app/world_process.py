@@ -19,7 +19,6 @@ whose parent died sees the pipe close and exits; multiprocessing's resource trac
 from __future__ import annotations
 
 import logging
-import math
 import multiprocessing as mp
 import os
 import signal
@@ -31,9 +30,8 @@ from typing import Any
 
 import numpy as np
 
-from app.ingest import Frame
 from app.priority import RENDER_NICE
-from app.world import VehiclePose, _RenderedSource
+from app.world import SyntheticWorld, VehiclePose, WorldSource
 
 log = logging.getLogger(__name__)
 
@@ -174,28 +172,20 @@ def _child_main(conn: Any, ring_name: str, shape: tuple[int, ...], slots: int, w
         conn.close()
 
 
-class ProcessWorldSource(_RenderedSource):
-    """`app.world.WorldSource` with the rendering in a child process (see the module docstring); same clocking,
-    same stats, plus `release_target(sim_time_s)` (forwarded to the child's world)."""
+class ProcessWorldSource(WorldSource):
+    """`app.world.WorldSource` (same clocking, same stats) with the rendering in a child process (see the module
+    docstring); `world` is this process's copy (its config and camera go to the child), `release_target`
+    forwards to the child's world."""
 
     THREAD_NAME = "world-feed"
     START_TIMEOUT_S = 60.0
 
-    def __init__(self, world_config: Any, camera: Any, truth_fn: Callable[[], VehiclePose],
-                 clock: Callable[[], float], speedup: float, fps: float = 30.0, duration_s: float | None = None,
+    def __init__(self, world: SyntheticWorld, truth_fn: Callable[[], VehiclePose], clock: Callable[[], float],
+                 speedup: float, fps: float = 30.0, duration_s: float | None = None,
                  stall: Callable[[float], float] | None = None, slots: int = 4, nice: int = RENDER_NICE) -> None:
-        self.world_config = world_config
-        self.camera = camera
-        self.truth_fn = truth_fn
-        self.clock = clock
-        self.speedup = speedup
-        self.fps = fps
-        self.duration_s = duration_s
-        self.stall = stall
+        super().__init__(world, truth_fn, clock, speedup, fps=fps, duration_s=duration_s, stall=stall)
         self.slots = slots
         self.nice = nice
-        self._init_rendering()
-        self.start_sim_time_s: float | None = None
         self.ring: FrameRing | None = None
         self.process: Any = None
         self._conn: Any = None
@@ -205,7 +195,8 @@ class ProcessWorldSource(_RenderedSource):
     # --- life cycle -----------------------------------------------------------------------------------------
     def start(self) -> None:
         """Start the render process (waits until its world is built), then the feeding thread."""
-        shape = (int(self.camera.height_px), int(self.camera.width_px), 3)
+        camera = self.world.camera
+        shape = (int(camera.height_px), int(camera.width_px), 3)
         ctx = mp.get_context("spawn")
         self.ring = FrameRing(shape, self.slots)
         try:
@@ -213,7 +204,7 @@ class ProcessWorldSource(_RenderedSource):
             self._conn = parent
             self.process = ctx.Process(
                 target=_child_main, name="followme-world",
-                args=(child, self.ring.name, shape, self.slots, self.world_config, self.camera, self.nice),
+                args=(child, self.ring.name, shape, self.slots, self.world.config, camera, self.nice),
                 daemon=True)
             self.process.start()
             child.close()
@@ -269,16 +260,8 @@ class ProcessWorldSource(_RenderedSource):
                 raise RuntimeError("the world render process is not running")
             self._conn.send(msg)
 
-    # --- the feeding thread ---------------------------------------------------------------------------------
-    def _wait_sim_time(self, target_s: float) -> bool:
-        while not self._stop.is_set():
-            now = self.truth_fn().time_s
-            if now >= target_s:
-                return True
-            self._stop.wait(min(0.05, max(0.0005, (target_s - now) / self.speedup)))
-        return False
-
-    def _render(self, truth: VehiclePose) -> tuple[np.ndarray, dict, float] | None:
+    # --- one frame, rendered by the child -------------------------------------------------------------------
+    def _render(self, truth: VehiclePose) -> tuple[np.ndarray, dict] | None:
         self._send(("render", truth))
         while not self._conn.poll(0.1):
             if self._stop.is_set():
@@ -294,47 +277,9 @@ class ProcessWorldSource(_RenderedSource):
         if image is None:
             self.frames_torn += 1
             return None
-        return image, info, render_s
-
-    def _run(self) -> None:
-        try:
-            t0 = self.truth_fn().time_s
-            self.start_sim_time_s = t0
-            k = 0
-            while not self._stop.is_set():
-                t_k = t0 + k / self.fps
-                if self.duration_s is not None and t_k - t0 > self.duration_s:
-                    break
-                if not self._wait_sim_time(t_k):
-                    break
-                if self.stall is not None:
-                    freeze_s = self.stall(t_k)
-                    if freeze_s > 0:
-                        if not self._wait_sim_time(t_k + freeze_s):
-                            break
-                        k += round(freeze_s * self.fps)
-                        continue
-                truth = self.truth_fn()
-                rendered = self._render(truth)
-                if rendered is None:
-                    if self._stop.is_set():
-                        break
-                    k += 1
-                    continue
-                image, info, render_s = rendered
-                self.render_s.append(render_s)
-                info["render_ms"] = render_s * 1000.0
-                frame = Frame(image, k, self.clock(), truth.time_s - t0, truth=info)
-                self.frames_rendered += 1
-                if not self.mailbox.put(frame):
-                    break
-                k = max(k + 1, math.floor((self.truth_fn().time_s - t0) * self.fps))
-        except Exception as exc:
-            log.exception("world render process source failed")
-            self.error = f"{type(exc).__name__}: {exc}"
-        finally:
-            self.ended = True
-            self.mailbox.close()
+        self.render_s.append(render_s)
+        info["render_ms"] = render_s * 1000.0
+        return image, info
 
     def stats(self) -> dict:
         data = super().stats()

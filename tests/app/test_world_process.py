@@ -3,12 +3,14 @@ from __future__ import annotations
 
 import os
 import threading
+import time
 from multiprocessing import shared_memory
 
 import numpy as np
 import pytest
 
 from app.config import WorldSection
+from app.world import SyntheticWorld
 from app.world_process import FrameRing, FrameRingError, ProcessWorldSource
 from flight.sim.vehicle import VehicleTruth
 from flight.types import CameraModel
@@ -85,13 +87,17 @@ def test_ring_never_gives_a_torn_frame() -> None:
             while not stop.is_set():
                 ring.write(_frame(i, shape))
                 i += 1
+                if i % 4 == 0:
+                    time.sleep(0.0002)  # let the reader in now and then (the GIL)
 
         t = threading.Thread(target=writer)
         t.start()
         try:
-            for _ in range(3000):
+            deadline = time.monotonic() + 0.5
+            while time.monotonic() < deadline or seen["ok"] == 0:
                 n = ring.written - 1
                 if n < 0:
+                    time.sleep(0.001)
                     continue
                 img = ring.read(n)
                 if img is None:
@@ -105,6 +111,18 @@ def test_ring_never_gives_a_torn_frame() -> None:
             t.join()
         assert seen["torn"] == 0
         assert seen["ok"] > 0
+
+
+def test_a_slot_being_written_or_rewritten_reads_as_none() -> None:
+    with FrameRing((6, 8, 3), slots=2) as ring:
+        ring.write(_frame(1))
+        header = ring._header
+        header[1] = 2 * 0 + 1  # the writer is inside frame 0's slot
+        assert ring.read(0) is None
+        header[1] = 2 * 2 + 2  # frame 2 has replaced it
+        assert ring.read(0) is None
+        header[1] = 2 * 0 + 2
+        assert int(ring.read(0).max()) == 1
 
 
 class _Truth:
@@ -126,7 +144,7 @@ def _children() -> set[int]:
 
 def test_process_source_delivers_frames_and_cleans_up() -> None:
     camera = CameraModel(hfov_deg=80, vfov_deg=50, width_px=160, height_px=90, mount_pitch_down_deg=30)
-    src = ProcessWorldSource(WorldSection(distractors=1), camera, _Truth(), lambda: 0.0, 1.0, fps=30.0,
+    src = ProcessWorldSource(SyntheticWorld(WorldSection(distractors=1), camera), _Truth(), lambda: 0.0, 1.0, fps=30.0,
                              duration_s=0.5)
     src.start()
     try:
@@ -151,7 +169,7 @@ def test_process_source_delivers_frames_and_cleans_up() -> None:
 
 def test_process_source_cleans_up_when_the_child_dies() -> None:
     camera = CameraModel(hfov_deg=80, vfov_deg=50, width_px=160, height_px=90, mount_pitch_down_deg=30)
-    src = ProcessWorldSource(WorldSection(distractors=0), camera, _Truth(), lambda: 0.0, 1.0, fps=30.0)
+    src = ProcessWorldSource(SyntheticWorld(WorldSection(distractors=0), camera), _Truth(), lambda: 0.0, 1.0, fps=30.0)
     src.start()
     name = src.ring.name
     try:
