@@ -14,7 +14,12 @@ import pytest
 
 from sim_tests.app_scenarios import command_violations, run_scenario, setpoint_violations, station
 
-GIMBAL = {"sim": {"gimbal": True}, "link": {"backend": "pymavlink"}, "gimbal": {"enabled": "on"}}
+# Following at 35 m from 12 m up the target lies 19 deg below the horizon, 11 deg above the fixed mount's 30 deg
+# axis (a fifth of the image height off centre): only a gimbal centres it there, while the vehicle keeps its
+# distance (the station's demo geometry, 22 m, matches the mount and says nothing about the gimbal).
+FAR = {"link": {"backend": "pymavlink"}, "control": {"follow": {"follow_distance_m": 35.0}},
+       "world": {"start_range_m": 35.0}}
+GIMBAL = {**FAR, "sim": {"gimbal": True}, "gimbal": {"enabled": "on"}}
 SECONDS = 40.0
 
 
@@ -76,13 +81,18 @@ def test_gimbal_keeps_the_target_vertically_centred(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_without_a_gimbal_the_fixed_mount_is_used(tmp_path: Path) -> None:
-    """The same station with gimbal.enabled auto against a vehicle without one: nothing gimbal-related is sent."""
-    overrides = {"link": {"backend": "pymavlink"}}
-    res = run_scenario(tmp_path, seconds=15.0, overrides=overrides)
+    """The same geometry, gimbal.enabled auto, a vehicle without one: nothing gimbal-related is sent, the vehicle
+    still follows (yaw and distance) and the target sits off centre vertically, as a fixed mount must."""
+    res = run_scenario(tmp_path, seconds=20.0, overrides=FAR)
     assert res.error is None, res.error
     s = res.summary
+    print({k: s.get(k) for k in ("frames", "vertical_within_10pct_frac", "range_within_20pct_frac", "gimbal")})
     assert s["gimbal"]["gimbal_found"] is False and s["gimbal"]["gimbal_steps"] == 0
     assert s["gimbal_setpoints_sent"] == 0
     assert res.sim.gimbal.setpoints == []
     assert all(f["vehicle"].get("gimbal_pitch_deg") is None for f in res.frames())
-    assert s["center_within_15pct_frac"] >= 0.85, s
+    following = _following(res)
+    assert all(f.get("truth_box") is not None and abs(f["truth_offset_x_norm"]) <= 0.15 for f in following)
+    assert s["vertical_within_10pct_frac"] < 0.5, s
+    assert s["range_within_20pct_frac"] >= 0.90, s
+    assert not setpoint_violations(res.sim, station(FAR))
