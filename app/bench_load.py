@@ -232,10 +232,6 @@ def run_bench(seconds: float, overrides: dict[str, Any], load: dict[str, Any], o
     }
 
 
-def _f(value: Any, fmt: str) -> str:
-    return "-" if value is None else format(value, fmt)
-
-
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="followme bench load", description=__doc__)
     parser.add_argument("--seconds", type=float, default=30.0, help="seconds of following per run (default 30)")
@@ -246,6 +242,9 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--mavlink-hz", type=float, default=200.0, help="GCS commands per second (default 200)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
+    from app.bench_world import fmt as _f
+    from app.bench_world import loop_line
+
     if args.seconds <= 0:
         parser.error("--seconds must be > 0")
     overrides: dict[str, Any] = {"recording": {"video": False, "plots": False}}
@@ -261,11 +260,7 @@ def main(argv: list[str]) -> int:
           f"{args.viewers} MJPEG viewers, {args.pollers} x /api/status at {args.poll_hz:g} Hz, "
           f"{args.mavlink_hz:g} MAVLink commands/s")
     for name in ("quiet", "loaded"):
-        r = res[name]
-        print(f"  {name:<7} setpoints {_f(r['setpoint_hz'], '.2f')} Hz (p99 jitter "
-              f"{_f(r['setpoint_jitter_ms_p99'], '.1f')} ms)  latency median {_f(r['latency_ms_median'], '.1f')} ms "
-              f"p95 {_f(r['latency_ms_p95'], '.1f')} ms  track {_f(r['track_ms_median'], '.1f')} ms  "
-              f"dropped {r['frames_dropped']}+{r['frames_skipped_stale']} stale")
+        print(f"  {name:<7} {loop_line(res[name])}")
     got = res["loaded"].get("load") or {}
     print(f"  load delivered: {_f(got.get('polls_per_s'), '.0f')} polls/s, {_f(got.get('commands_per_s'), '.0f')} "
           f"commands/s, {got.get('video_bytes', 0) / 1e6:.1f} MB of MJPEG, {got.get('video_refused', 0)} viewer "

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from app.bench_world import fmt as _f
 from app.pipeline.records import setpoint_timing
 
 log = logging.getLogger(__name__)
@@ -111,10 +112,6 @@ class Sampler:
         if self.echo:
             print(format_row(row), flush=True)
         return row
-
-
-def _f(value: Any, fmt: str) -> str:
-    return "-" if value is None else format(value, fmt)
 
 
 def format_row(row: dict[str, Any]) -> str:

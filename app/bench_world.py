@@ -82,24 +82,30 @@ def run_world_bench(seconds: float, overrides: dict[str, Any], out_root: Path) -
     return results
 
 
-def _f(value: Any, fmt: str) -> str:
-    return "-" if value is None else format(value, fmt)
+def fmt(value: Any, spec: str) -> str:
+    """`value` formatted by `spec`, or '-' when not measured (the closed-loop benches' tables)."""
+    return "-" if value is None else format(value, spec)
+
+
+
+
+def loop_line(r: dict[str, Any]) -> str:
+    """One closed-loop run's control figures: setpoint rate and jitter, latency, track(), frames lost."""
+    return (f"setpoints {fmt(r['setpoint_hz'], '.2f')} Hz (p99 jitter {fmt(r['setpoint_jitter_ms_p99'], '.1f')} ms)  "
+            f"latency median {fmt(r['latency_ms_median'], '.1f')} p95 {fmt(r['latency_ms_p95'], '.1f')} ms  "
+            f"track {fmt(r['track_ms_median'], '.1f')} ms  dropped {r['frames_dropped']}+{r['frames_skipped_stale']} stale")
 
 
 def print_world_bench(res: dict[str, Any]) -> None:
     print(f"closed-loop bench at 1x: tracker {res['tracker']}, {res['seconds']:g} s of following; track() alone "
-          f"{_f(res['track_alone_ms'], '.1f')} ms (median)")
-    for key in ("render_thread", "render_process"):
-        r = res[key]
-        print(f"  {key:<15} dropped+passed over {r['frames_dropped']}+{r['frames_skipped_stale']} of "
-              f"{r['frames_offered']} ({_f(r['dropped_or_passed_over_frac'] and 100 * r['dropped_or_passed_over_frac'], '.1f')} %)  "
-              f"latency median {_f(r['latency_ms_median'], '.1f')} p95 {_f(r['latency_ms_p95'], '.1f')} ms  "
-              f"track {_f(r['track_ms_median'], '.1f')} ms ({_f(r['track_inside_vs_alone'], '.2f')}x alone)  "
-              f"setpoints {_f(r['setpoint_hz'], '.2f')}/{_f(r['setpoint_configured_hz'], 'g')} Hz "
-              f"p99 jitter {_f(r['setpoint_jitter_ms_p99'], '.1f')} ms")
-        stages = "  ".join(f"{k[:-3]} {_f(v[0], '.1f')}/{_f(v[1], '.1f')}" for k, v in r["timing"].items())
-        print(f"  {'':<15} stages median/p95 ms: {stages}")
+          f"{fmt(res['track_alone_ms'], '.1f')} ms (median)")
+    for key, r in ((k, res[k]) for k in ("render_thread", "render_process")):
+        lost = r["dropped_or_passed_over_frac"]
+        stages = "  ".join(f"{k[:-3]} {fmt(v[0], '.1f')}/{fmt(v[1], '.1f')}" for k, v in r["timing"].items())
+        print(f"  {key:<15} {loop_line(r)} of {r['frames_offered']} ({fmt(lost and 100 * lost, '.1f')} %), track "
+              f"{fmt(r['track_inside_vs_alone'], '.2f')}x alone, configured {fmt(r['setpoint_configured_hz'], 'g')} Hz\n"
+              f"  {'':<15} stages median/p95 ms: {stages}")
     print(f"  lower p95 latency: {res['choice']}")
 
 
-__all__ = ["print_world_bench", "run_world_bench", "track_alone_ms"]
+__all__ = ["fmt", "loop_line", "print_world_bench", "run_world_bench", "track_alone_ms"]
