@@ -181,3 +181,73 @@ def test_process_source_cleans_up_when_the_child_dies() -> None:
         src.stop()
     assert not _exists(name)
     assert not src.process.is_alive()
+
+
+_SCRIPT = """
+import signal, sys, time
+from app.config import WorldSection
+from app.world import SyntheticWorld
+from app.world_process import ProcessWorldSource
+from flight.sim.vehicle import VehicleTruth
+from flight.types import CameraModel
+
+def _term(*_):
+    raise SystemExit(3)
+
+if __name__ == "__main__":
+    signal.signal(signal.SIGTERM, _term)
+    clock = {"t": 0.0}
+    def truth():
+        clock["t"] += 0.01
+        return VehicleTruth(time_s=clock["t"], down_m=-12.0, armed=True)
+    camera = CameraModel(width_px=160, height_px=90)
+    src = ProcessWorldSource(SyntheticWorld(WorldSection(distractors=0), camera), truth, lambda: 0.0, 1.0)
+    src.start()
+    try:
+        print(src.ring.name, src.process.pid, flush=True)
+        while True:
+            src.mailbox.get(timeout_s=0.5)
+    finally:
+        src.stop()
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie (exited, not yet reaped by its parent) counts as gone
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGKILL"])
+def test_no_orphan_and_no_leaked_shared_memory_after_a_signal(tmp_path, sig: str) -> None:
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = tmp_path / "source.py"
+    script.write_text(_SCRIPT)
+    root = Path(__file__).resolve().parents[2]
+    proc = subprocess.Popen([sys.executable, str(script)], cwd=root, stdout=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONPATH": str(root)})
+    try:
+        name, child = proc.stdout.readline().split()
+        child_pid = int(child)
+        assert _exists(name) and _alive(child_pid)
+        proc.send_signal(getattr(signal, sig))
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    deadline = time.monotonic() + 20.0
+    while time.monotonic() < deadline and (_alive(child_pid) or _exists(name)):
+        time.sleep(0.1)
+    assert not _alive(child_pid), "the render process outlived its parent"
+    assert not _exists(name), "the shared-memory ring was left behind"
