@@ -155,6 +155,7 @@ def main(argv: list[str]) -> int:
                         help="instead: the demo's closed loop at 1x, world rendered on a thread and in its own process "
                              "(app/bench_world.py)")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's own choice)")
+    parser.add_argument("--override", help='--world: station overrides as JSON, e.g. \'{"link": {"setpoint_rate_hz": 30}}\'')
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     if args.threads is not None:
@@ -186,12 +187,13 @@ def main(argv: list[str]) -> int:
 
 
 def _world_main(args: argparse.Namespace) -> int:
-    from app.bench_world import print_world_bench, run_world_bench
+    from app.bench_world import merge_overrides, print_world_bench, run_world_bench
 
     tracker: dict[str, Any] = {"name": args.tracker, "precision": args.precision}
     if args.checkpoint:
         tracker["checkpoint"] = args.checkpoint
-    overrides = {"tracker": tracker, "recording": {"video": bool(args.record), "plots": False}}
+    overrides = merge_overrides({"tracker": tracker, "recording": {"video": bool(args.record), "plots": False}},
+                                args.override)
     with tempfile.TemporaryDirectory(prefix="followme-bench-world-") as tmp:
         res = run_world_bench(args.seconds, overrides, Path(args.out) if args.out else Path(tmp))
     if args.json:

@@ -240,16 +240,18 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--pollers", type=int, default=20, help="clients polling /api/status (default 20)")
     parser.add_argument("--poll-hz", type=float, default=10.0, help="each poller's rate (default 10)")
     parser.add_argument("--mavlink-hz", type=float, default=200.0, help="GCS commands per second (default 200)")
+    parser.add_argument("--override", help='station overrides as JSON, e.g. \'{"link": {"send_on_new_command": false}}\'')
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     from app.bench_world import fmt as _f
-    from app.bench_world import loop_line
+    from app.bench_world import loop_line, merge_overrides
 
     if args.seconds <= 0:
         parser.error("--seconds must be > 0")
     overrides: dict[str, Any] = {"recording": {"video": False, "plots": False}}
     if args.tracker:
         overrides["tracker"] = {"name": args.tracker}
+    overrides = merge_overrides(overrides, args.override)
     load = {"viewers": args.viewers, "pollers": args.pollers, "poll_hz": args.poll_hz, "mavlink_hz": args.mavlink_hz}
     with tempfile.TemporaryDirectory(prefix="followme-load-") as tmp:
         res = run_bench(args.seconds, overrides, load, Path(tmp))

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from app.bench_world import fmt as _f
+from app.bench_world import merge_overrides
 from app.pipeline.records import setpoint_timing
 
 log = logging.getLogger(__name__)
@@ -186,6 +187,7 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--tracker", choices=["sgdvit", "nano", "mil", "oracle"], help="default: the demo's")
     parser.add_argument("--record", action="store_true", help="also write the annotated video (default: log only)")
     parser.add_argument("--out", help="keep the run folder here (default: a temp folder)")
+    parser.add_argument("--override", help='station overrides as JSON, e.g. \'{"link": {"send_on_new_command": false}}\'')
     parser.add_argument("--json", action="store_true", help="print the result as JSON (no per-sample lines)")
     args = parser.parse_args(argv)
     if args.minutes <= 0:
@@ -194,6 +196,7 @@ def main(argv: list[str]) -> int:
     overrides: dict[str, Any] = {"recording": {"video": bool(args.record), "plots": False}}
     if args.tracker:
         overrides["tracker"] = {"name": args.tracker}
+    overrides = merge_overrides(overrides, args.override)
     with tempfile.TemporaryDirectory(prefix="followme-soak-") as tmp:
         out = Path(args.out) if args.out else Path(tmp) / "run"
         res = run_soak(args.minutes, interval, out, overrides, echo=not args.json)

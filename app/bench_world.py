@@ -82,6 +82,19 @@ def run_world_bench(seconds: float, overrides: dict[str, Any], out_root: Path) -
     return results
 
 
+def merge_overrides(base: dict[str, Any], extra: str | None) -> dict[str, Any]:
+    """`base` with the station overrides of a benchmark's `--override JSON` merged in (section by section)."""
+    import json
+
+    out = {k: dict(v) if isinstance(v, dict) else v for k, v in base.items()}
+    for key, value in (json.loads(extra) if extra else {}).items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key].update(value)
+        else:
+            out[key] = value
+    return out
+
+
 def fmt(value: Any, spec: str) -> str:
     """`value` formatted by `spec`, or '-' when not measured (the closed-loop benches' tables)."""
     return "-" if value is None else format(value, spec)
@@ -108,4 +121,4 @@ def print_world_bench(res: dict[str, Any]) -> None:
     print(f"  lower p95 latency: {res['choice']}")
 
 
-__all__ = ["fmt", "loop_line", "print_world_bench", "run_world_bench", "track_alone_ms"]
+__all__ = ["fmt", "loop_line", "merge_overrides", "print_world_bench", "run_world_bench", "track_alone_ms"]

@@ -42,3 +42,13 @@ def test_soak_prints_a_line_per_sample_and_the_end(capsys: pytest.CaptureFixture
     out = capsys.readouterr().out
     assert out.count(" rss ") >= 1 and "fds" in out and "MB/h" in out
     assert "soak end: RSS growth after the first sample" in out and "fd growth" in out
+
+
+def test_override_json_merges_section_by_section() -> None:
+    from app.bench_world import merge_overrides
+
+    base = {"recording": {"video": False}, "tracker": {"name": "oracle"}}
+    out = merge_overrides(base, '{"tracker": {"precision": "fp32"}, "link": {"setpoint_rate_hz": 30}}')
+    assert out == {"recording": {"video": False}, "tracker": {"name": "oracle", "precision": "fp32"},
+                   "link": {"setpoint_rate_hz": 30}}
+    assert base["tracker"] == {"name": "oracle"} and merge_overrides(base, None) == base
