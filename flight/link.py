@@ -58,10 +58,6 @@ _STREAMING = (_Phase.PRIMING, _Phase.FOLLOWING, _Phase.STOPPING)  # phases in wh
 
 
 # --- the link -------------------------------------------------------------------------------------------------
-# after a command-driven send the floor timer waits this fraction of a period longer before it re-sends
-FLOOR_GRACE = 0.25
-
-
 class FlightLink:
     """Backend-independent link: owns the setpoint sender thread, the policy and the safe stop.
 
@@ -196,12 +192,10 @@ class FlightLink:
                                 fresh, self._fresh_cmd = self._fresh_cmd, False
                                 last = self._last_send_time_s
                             if fresh and (math.isnan(last) or now - last >= min_gap_s):
-                                # a new command goes out now; the floor timer restarts from this send, with a
-                                # grace: commands arriving at about the floor's own rate (one per frame) then
-                                # are never doubled by a floor tick a moment before each (rate, jitter)
+                                # sent now; the floor restarts 1.25 periods on (no floor tick doubling a per-frame stream)
                                 self.tick(now)
                                 failures = 0
-                                next_s = now + period_s * (1.0 + FLOOR_GRACE)
+                                next_s = now + 1.25 * period_s
                             else:
                                 if fresh:  # too soon after the last send: it goes out at the cap's time
                                     next_s = min(next_s, last + min_gap_s)
