@@ -17,15 +17,13 @@ from typing import Any
 
 from flight.backend import ConnectProgress, LinkBackend
 from flight.checks import check_choice, check_range
-from flight.endpoint import Endpoint, parse_url
 from flight.gimbal import GimbalCmd, GimbalInfo
 from flight.gimbal_link import GimbalChannel
 from flight.history import StateHistory
-from flight.link_config import AUTOPILOTS, BACKENDS, DEFAULT_BACKEND, LinkConfig, clamp_command
+from flight.link_config import LinkConfig, clamp_command
 from flight.types import (
     ZERO_CMD,
     CommandRejected,
-    ConfigError,
     FlightMode,
     LinkLost,
     LinkTimeout,
@@ -553,47 +551,3 @@ class FlightLink:
         """Clock times of the most recent setpoint transmissions (for benchmarks)."""
         with self._lock:
             return list(self._send_times)
-
-
-# --- connect --------------------------------------------------------------------------------------------------
-def make_backend(endpoint: Endpoint, autopilot: str, backend: str, config: LinkConfig) -> LinkBackend:
-    """Construct (not open) the backend for `autopilot` through `backend`."""
-    if backend == "mavsdk":
-        from flight.mavsdk_link import MavsdkBackend
-
-        return MavsdkBackend(endpoint, autopilot, config)
-    from flight.mavlink_link import PymavlinkBackend
-
-    return PymavlinkBackend(endpoint, autopilot, config)
-
-
-def connect(
-    url: str,
-    autopilot: str = "px4",
-    backend: str | None = None,
-    config: LinkConfig | None = None,
-    **limits: Any,
-) -> FlightLink:
-    """Open a link to the autopilot at `url` and wait for its first HEARTBEAT.
-
-    backend defaults to "mavsdk" for PX4 and "pymavlink" for ArduPilot; pymavlink also drives PX4. `limits`
-    override LinkConfig fields (e.g. `max_forward_m_s=3.0`). Raises BadUrl, ConfigError or LinkTimeout.
-    """
-    check_choice("link.autopilot", autopilot, AUTOPILOTS)
-    backend = backend or DEFAULT_BACKEND[autopilot]
-    check_choice("link.backend", backend, BACKENDS)
-    cfg = (config or LinkConfig()).with_overrides(**limits) if limits else (config or LinkConfig())
-    endpoint = parse_url(url)
-    if backend == "mavsdk" and autopilot == "ardupilot" and cfg.ardupilot_hold_mode == "LOITER":
-        raise ConfigError(
-            "link.ardupilot_hold_mode='LOITER' is not available through mavsdk (its hold is BRAKE); "
-            "allowed with backend 'mavsdk': 'BRAKE'; or use backend 'pymavlink'"
-        )
-    link = FlightLink(make_backend(endpoint, autopilot, backend, cfg), cfg)
-    try:
-        link.open()
-    except BaseException:
-        link.close()
-        raise
-    log.info("connected to %s through %s at %s", autopilot, backend, url)
-    return link

@@ -11,8 +11,9 @@ from pathlib import Path
 import pytest
 import yaml
 
+from flight.connect import connect
 from flight.endpoint import parse_url
-from flight.link import FlightLink, connect
+from flight.link import FlightLink
 from flight.sim.autopilot import SimAutopilot, SimConfig
 from flight.types import FlightLinkError, FlightMode, VelocityBodyCmd
 

@@ -11,8 +11,9 @@ import time
 
 import pytest
 
+from flight.connect import connect
 from flight.history import wrap_deg
-from flight.link import FlightLink, connect
+from flight.link import FlightLink
 from flight.link_config import LinkConfig
 from flight.sim.autopilot import SimAutopilot, SimConfig
 from flight.types import BadUrl, CommandRejected, ConfigError, FlightMode, LinkTimeout, VelocityBodyCmd

@@ -9,6 +9,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
+from flight.connect import connect
 from flight.gimbal import (
     FLAG_PITCH_LOCK,
     FLAG_YAW_IN_VEHICLE_FRAME,
@@ -16,7 +17,6 @@ from flight.gimbal import (
     GimbalCmd,
     pitch_yaw_from_quaternion,
 )
-from flight.link import connect
 from flight.sim.gimbal import NEUTRAL_PITCH_DEG
 from flight.types import ZERO_CMD
 from tests.flight.test_sim_support import RawClient, make_sim, wait_sim
