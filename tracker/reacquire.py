@@ -44,7 +44,7 @@ class ReacquireConfig:
     confirm_frames: int = 3  # N: frames in a row a candidate must hold, at consistent positions, to be proposed
     score_min: float = 0.6  # a candidate's confidence (TrackResult.score scale) at least this
     verify_min: float = 0.6  # a candidate's template check (TrackResult.verification) at least this every frame
-    verify_margin: float = 0.15  # to be proposed, its mean over the last N frames at least the target's own value
+    verify_margin: float = 0.2  # to be proposed, its mean over the last N frames at least the target's own value
     # while it was tracked (start's reference_verification) minus this (and at least verify_min) ...
     far_verify_extra: float = 0.2  # ... plus this much more at half the frame's diagonal from the predicted position
     core_min: float = 0.7  # and the mean core check (central cells, SearchHit.core_verification) at least this
