@@ -213,7 +213,8 @@ def timing_lines(summary: dict[str, Any]) -> list[str]:
     st = summary.get("setpoint_timing") or {}
     if st:
         lines.append(f"  {'setpoint rate (Hz)':<26} {st['achieved_hz']:.2f} of {st['configured_hz']:g} "
-                     f"(p99 jitter {st['jitter_ms_p99']:.1f} ms)")
+                     f"(p99 jitter {st['jitter_ms_p99']:.1f} ms; {st.get('jitter_vs_median_ms_p99', math.nan):.1f} ms "
+                     f"around its median interval {st['interval_ms_median']:.1f} ms)")
     return lines
 
 

@@ -86,6 +86,8 @@ def setpoint_timing(send_times: list[float], since_wall_s: float | None, rate_hz
         "jitter_ms_p50": float(np.percentile(jitter, 50)),
         "jitter_ms_p99": float(np.percentile(jitter, 99)),
         "jitter_ms_max": float(jitter.max()),
+        # against the stream's own cadence (a per-frame stream with send_on_new_command runs at the frame rate)
+        "jitter_vs_median_ms_p99": float(np.percentile(np.abs(intervals - np.median(intervals)), 99) * 1000.0),
         "intervals": len(intervals),
     }
 
