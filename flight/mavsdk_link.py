@@ -21,7 +21,9 @@ from mavsdk.plugins.telemetry import Telemetry, TelemetryError
 
 from flight.backend import PROGRESS_EVERY_S, ConnectProgress, StateAssembler, TelemetrySink
 from flight.endpoint import Endpoint
+from flight.gimbal import GimbalCmd, GimbalInfo
 from flight.link_config import LinkConfig
+from flight.mavsdk_gimbal import MavsdkGimbal
 from flight.modes import decode_mode
 from flight.types import (
     CommandRejected,
@@ -100,6 +102,7 @@ class MavsdkBackend:
         self._telemetry: Any = None
         self._action: Any = None
         self._direct: Any = None
+        self._gimbal: MavsdkGimbal | None = None
         self._offboard: Any = None
         self._offboard_lock = threading.Lock()
         self._heartbeat_seen = False
@@ -150,6 +153,7 @@ class MavsdkBackend:
         self._action = Action(system)
         self._direct = MavlinkDirect(system)
         self._direct.subscribe_message("HEARTBEAT", self._on_heartbeat)
+        self._gimbal = MavsdkGimbal(system, self._direct, self._target_system, self._update, self._clock)
         self._subscribe_telemetry()
         if self._config.heartbeat_rate_hz > 0:  # the mode (pilot takeover) is only in HEARTBEAT, 1 Hz by default
             self._set_message_interval(_HEARTBEAT_ID, self._config.heartbeat_rate_hz)
@@ -159,12 +163,27 @@ class MavsdkBackend:
             self._telemetry.subscribe_status_text(self._on_status_text)
             self._request_ardupilot_rates()
 
-    def gimbal_info(self) -> None:
-        """No gimbal through this backend (the gimbal v2 flow is the pymavlink backend's): the fixed mount applies."""
-        if not getattr(self, "_gimbal_said", False):
-            self._gimbal_said = True
-            log.info("gimbal: the mavsdk backend does not drive a gimbal here (link.backend: pymavlink does); "
-                     "fixed-mount camera")
+    # -- gimbal (flight.mavsdk_gimbal; the seam flight.gimbal_link.GimbalChannel uses) ----------------------
+    def gimbal_info(self) -> GimbalInfo | None:
+        return self._gimbal.info() if self._gimbal is not None else None
+
+    def take_gimbal_control(self) -> None:
+        """MAVSDK take_control(PRIMARY); CommandRejected on refusal, LinkTimeout without an answer."""
+        self._gimbal_or_raise("take_gimbal_control").take_control()
+
+    def release_gimbal_control(self) -> None:
+        """MAVSDK release_control (CONFIGURE -3): the gimbal stays at its last angle."""
+        if self._gimbal is not None:
+            self._gimbal.release_control()
+
+    def send_gimbal_setpoint(self, cmd: GimbalCmd) -> None:
+        """GIMBAL_MANAGER_SET_ATTITUDE through MAVSDK: pitch from the horizon, yaw in the vehicle frame."""
+        self._gimbal_or_raise("send_gimbal_setpoint").send_setpoint(cmd)
+
+    def _gimbal_or_raise(self, what: str) -> MavsdkGimbal:
+        if self._gimbal is None:
+            raise FlightLinkError(f"{what}: MAVSDK link is not open")
+        return self._gimbal
 
     def read_params(self, names: list[str], timeout_s: float) -> dict[str, float | None]:
         """MAVSDK's Param plugin: float first, then integer; None where the autopilot has no such parameter."""
@@ -235,6 +254,8 @@ class MavsdkBackend:
 
     # -- callbacks (MAVSDK's callback thread: never call a blocking MAVSDK function from here) ---------------
     def _update(self, **fields: Any) -> None:
+        if self._gimbal is not None:
+            self._gimbal.check()  # every telemetry update: has the gimbal gone silent?
         st = self._state.update(**fields)
         if self._sink is not None:
             self._sink.on_state(st)

@@ -475,6 +475,8 @@ class SimAutopilot:
                 self.commands.handle(link, msg, mtype == "COMMAND_INT")
         elif mtype == "GIMBAL_MANAGER_SET_PITCHYAW":
             self.gimbal.handle_set_pitchyaw(msg)
+        elif mtype == "GIMBAL_MANAGER_SET_ATTITUDE":
+            self.gimbal.handle_set_attitude(msg)
         elif mtype in ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT"):
             if mine:
                 self._setpoints.handle(msg)

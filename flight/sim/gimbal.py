@@ -2,15 +2,18 @@
 
 Present as on the real autopilots, by parameter: PX4 with MNT_MODE_IN=4 (MAVLink gimbal v2 in) and
 MNT_MODE_OUT=2 (a MAVLink gimbal device): PX4's gimbal manager runs in the autopilot (component 1) and the
-device is its own component, MAV_COMP_ID_GIMBAL (154), with a HEARTBEAT (MAV_TYPE_GIMBAL) and its
-GIMBAL_DEVICE_ATTITUDE_STATUS; gimbal_device_id 154. ArduPilot with MNT1_TYPE != 0: AP_Mount is the gimbal manager
+device is its own component, MAV_COMP_ID_GIMBAL (154), with a HEARTBEAT (MAV_TYPE_GIMBAL), its
+GIMBAL_DEVICE_ATTITUDE_STATUS (gimbal_device_id 0: a device with a component of its own, as the protocol wants) and
+GIMBAL_DEVICE_INFORMATION on request to component 154; the manager names it gimbal_device_id 154. ArduPilot with MNT1_TYPE != 0: AP_Mount is the gimbal manager
 in the autopilot and reports the device's attitude itself (component 1, gimbal_device_id 1), pitch range
 MNT1_PITCH_MIN..MAX.
 
-Both answer MAV_CMD_REQUEST_MESSAGE for GIMBAL_MANAGER_INFORMATION / GIMBAL_MANAGER_STATUS,
+Both answer MAV_CMD_REQUEST_MESSAGE for GIMBAL_MANAGER_INFORMATION / GIMBAL_MANAGER_STATUS (the manager) and
+GIMBAL_DEVICE_INFORMATION (the device; MAVSDK lists a gimbal only after asking for it),
 MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE (primary control: -1 unchanged, -2 the sender, -3 release if the sender has
-it, 0 nobody), MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW and GIMBAL_MANAGER_SET_PITCHYAW (angles, or rates where an
-angle is NaN; only from the component in primary control once one is set). They broadcast
+it, 0 nobody), MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, GIMBAL_MANAGER_SET_PITCHYAW and GIMBAL_MANAGER_SET_ATTITUDE (MAVSDK's
+streamed form; angles, or rates where an angle is NaN; only from the component in primary control once one is
+set). They broadcast
 GIMBAL_DEVICE_ATTITUDE_STATUS at 10 Hz (pitch locked to the horizon, yaw in the vehicle frame) and
 GIMBAL_MANAGER_STATUS at 5 Hz. The device follows its setpoint with a first-order lag and a slew-rate limit.
 """
@@ -28,6 +31,7 @@ from flight.gimbal import (
     FLAG_PITCH_LOCK,
     FLAG_ROLL_LOCK,
     FLAG_YAW_IN_VEHICLE_FRAME,
+    pitch_yaw_from_quaternion,
     quaternion_from_pitch_yaw,
 )
 from flight.sim.personality import PX4
@@ -46,6 +50,9 @@ PX4_DEVICE_PITCH_DEG = (-90.0, 30.0)  # the simulated MAVLink device's range (PX
 _YAW_RANGE_DEG = (-180.0, 180.0)
 _CAPS = (mav.GIMBAL_MANAGER_CAP_FLAGS_HAS_PITCH_AXIS | mav.GIMBAL_MANAGER_CAP_FLAGS_HAS_PITCH_LOCK
          | mav.GIMBAL_MANAGER_CAP_FLAGS_HAS_YAW_AXIS | mav.GIMBAL_MANAGER_CAP_FLAGS_HAS_YAW_FOLLOW)
+
+_DEVICE_CAPS = (mav.GIMBAL_DEVICE_CAP_FLAGS_HAS_PITCH_AXIS | mav.GIMBAL_DEVICE_CAP_FLAGS_HAS_PITCH_LOCK
+                | mav.GIMBAL_DEVICE_CAP_FLAGS_HAS_YAW_AXIS | mav.GIMBAL_DEVICE_CAP_FLAGS_HAS_YAW_FOLLOW)
 
 
 @dataclass(frozen=True)
@@ -96,13 +103,30 @@ class SimGimbal(Handler):
         return self.params.get("MNT1_PITCH_MIN"), self.params.get("MNT1_PITCH_MAX")
 
     # --- messages -------------------------------------------------------------------------------------
+    def _to_device(self, msg) -> bool:
+        """PX4's device answers as its own component (154); ArduPilot's is the autopilot."""
+        return (self.p.name == PX4 and getattr(msg, "target_system", 0) in (0, self.system_id)
+                and getattr(msg, "target_component", 0) in (0, mav.MAV_COMP_ID_GIMBAL))
+
     def handle_command(self, link: Link, msg) -> bool:
         """Answer a gimbal manager command; False when it is not one (or there is no gimbal): not handled."""
-        if not self.present or not for_me(msg, self.system_id):
+        if not self.present:
             return False
         cmd = msg.command
         p1 = msg.param1
         src = (msg.get_srcSystem(), msg.get_srcComponent())
+        device_info = cmd == mav.MAV_CMD_REQUEST_MESSAGE and int(p1) == mav.MAVLINK_MSG_ID_GIMBAL_DEVICE_INFORMATION
+        if device_info and self._to_device(msg):
+            ack = mav.MAVLink_command_ack_message(cmd, mav.MAV_RESULT_ACCEPTED, 0, 0, src[0], src[1])
+            self._from_device(ack, link)
+            self._from_device(self.device_information(), link)
+            return True
+        if not for_me(msg, self.system_id):
+            return False
+        if device_info and self.p.name != PX4:
+            self.ack(link, msg, cmd, mav.MAV_RESULT_ACCEPTED)
+            link.encoder.send(self.device_information())
+            return True
         if cmd == mav.MAV_CMD_REQUEST_MESSAGE and int(p1) in (mav.MAVLINK_MSG_ID_GIMBAL_MANAGER_INFORMATION,
                                                                mav.MAVLINK_MSG_ID_GIMBAL_MANAGER_STATUS):
             self.ack(link, msg, cmd, mav.MAV_RESULT_ACCEPTED)
@@ -133,6 +157,21 @@ class SimGimbal(Handler):
             return
         self._set(math.degrees(msg.pitch), math.degrees(msg.yaw), math.degrees(msg.pitch_rate),
                   math.degrees(msg.yaw_rate), src)
+
+    def handle_set_attitude(self, msg) -> None:
+        """GIMBAL_MANAGER_SET_ATTITUDE (quaternion, or NaN and rates in rad/s); no answer, as on the real managers."""
+        if not self.present or not for_me(msg, self.system_id) or msg.gimbal_device_id not in (0, self.device_id):
+            return
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if not self._may_command(src):
+            self.ignored += 1
+            return
+        if all(math.isfinite(v) for v in msg.q):
+            pitch, yaw = pitch_yaw_from_quaternion(msg.q)
+            self._set(pitch, yaw, math.nan, math.nan, src)
+        else:
+            self._set(math.nan, math.nan, math.degrees(msg.angular_velocity_y), math.degrees(msg.angular_velocity_z),
+                      src)
 
     def configure(self, sysid: int, compid: int, src: tuple[int, int]) -> int:
         if sysid == -1:
@@ -198,12 +237,14 @@ class SimGimbal(Handler):
             self._from_device(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GIMBAL, mav.MAV_AUTOPILOT_INVALID, 0, 0,
                                                              mav.MAV_STATE_ACTIVE, 3))
 
-    def _from_device(self, msg) -> None:
+    def _from_device(self, msg, only: Link | None = None) -> None:
         """PX4: the device is its own component (154), with its own sequence numbers; ArduPilot: the autopilot."""
         if self.p.name != PX4:
             self.streams.broadcast(msg)
             return
         for key, link in list(self.streams.links.items()):
+            if only is not None and link is not only:
+                continue
             enc = self._device_encoders.get(key)
             if enc is None or enc.file is not link:
                 enc = mav.MAVLink(link, srcSystem=link.encoder.srcSystem, srcComponent=mav.MAV_COMP_ID_GIMBAL)
@@ -219,6 +260,13 @@ class SimGimbal(Handler):
             self._boot_ms(), _CAPS, self.device_id, 0.0, 0.0, math.radians(lo), math.radians(hi),
             math.radians(_YAW_RANGE_DEG[0]), math.radians(_YAW_RANGE_DEG[1]))
 
+    def device_information(self):
+        lo, hi = self.pitch_range_deg()
+        device_id = 0 if self.p.name == PX4 else self.device_id  # 0: the sender is the device
+        return mav.MAVLink_gimbal_device_information_message(
+            self._boot_ms(), b"followme", b"sim gimbal", b"", 0, 0, 0, _DEVICE_CAPS, 0, 0.0, 0.0, math.radians(lo),
+            math.radians(hi), math.radians(_YAW_RANGE_DEG[0]), math.radians(_YAW_RANGE_DEG[1]), device_id)
+
     def status(self):
         flags = FLAG_ROLL_LOCK | FLAG_PITCH_LOCK | FLAG_YAW_IN_VEHICLE_FRAME
         return mav.MAVLink_gimbal_manager_status_message(self._boot_ms(), flags, self.device_id, self.primary[0],
@@ -227,9 +275,10 @@ class SimGimbal(Handler):
     def attitude_status(self):
         flags = FLAG_ROLL_LOCK | FLAG_PITCH_LOCK | FLAG_YAW_IN_VEHICLE_FRAME
         q = quaternion_from_pitch_yaw(self.pitch_deg, self.yaw_deg)
+        device_id = 0 if self.p.name == PX4 else self.device_id  # 0: the sender (154) is the device
         return mav.MAVLink_gimbal_device_attitude_status_message(
             0, 0, self._boot_ms(), flags, q, math.nan, math.nan, math.nan, 0, math.radians(self.yaw_deg), math.nan,
-            self.device_id)
+            device_id)
 
 
 __all__ = ["GimbalSetpoint", "SimGimbal"]
