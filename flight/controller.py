@@ -32,8 +32,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
-from flight import orbit
-from flight.follow_config import FollowConfig, FollowGains, LostTargetConfig, orbit_problem
+from flight import lead, orbit
+from flight.follow_config import FollowConfig, LostTargetConfig, orbit_problem
 from flight.frames import camera_to_body
 from flight.history import wrap_deg
 from flight.pid import PidState, pid_step
@@ -332,22 +332,18 @@ def _follow_command(
         error_m = range_m - hold_m
         diag["range_err_m"] = error_m
         band_m = config.range_dead_band_frac * hold_m
-        # Feed-forward: the target's speed along the line of sight = range rate + our own speed along it.
-        # Estimated from the target's filtered ground track, so our own motion does not feed back into it.
-        fwd_ff = 0.0
-        tvn, tve = state.target_vel_ne_m_s
+        # Feed-forward: the target's speed along the line of sight, from its filtered ground track (flight.lead).
         los_now = vehicle.yaw_deg + bearing if _finite(bearing) else vehicle.yaw_deg
-        if all(_finite(v) for v in (tvn, tve, los_now)):
-            target_los_m_s = tvn * math.cos(math.radians(los_now)) + tve * math.sin(math.radians(los_now))
-            fwd_ff = gains.distance_feedforward * target_los_m_s
-            fwd_ff = min(limits.max_forward_m_s, max(-limits.max_backward_m_s, fwd_ff))
+        fwd_ff = lead.forward_feedforward_m_s(config, state.target_vel_ne_m_s, los_now)
         diag["forward_ff_m_s"] = fwd_ff
         # Process variable -range (closeness), set point -follow distance: farther -> positive forward.
         distance_pid, forward_fb, _ = pid_step(
             distance_pid, orbit.distance_gains(config), -hold_m, -range_m, dt_s,
             -limits.max_backward_m_s - fwd_ff, limits.max_forward_m_s - fwd_ff, error=_dead_band(error_m, band_m),
         )
-        forward = fwd_ff + forward_fb
+        catch_up = lead.catch_up_m_s(config, fwd_ff + forward_fb, vehicle)  # the vehicle lags: ask for more
+        diag["forward_catch_up_m_s"] = catch_up
+        forward = fwd_ff + forward_fb + catch_up
         if _finite(bearing):
             # Flying forward while the target is far to the side mostly moves across its line of sight.
             forward *= max(0.0, math.cos(math.radians(min(90.0, abs(bearing)))))
@@ -433,32 +429,10 @@ def _take_frame(
     if all(_finite(v) for v in (on, oe, los, range_m)):
         fix = (on + range_m * math.cos(math.radians(los)), oe + range_m * math.sin(math.radians(los)))
         if all(math.isfinite(v) for v in fix):
-            state = _track_target(state, fix, dt_frames, prev_range_m if _finite(prev_range_m) else range_m, g)
+            track = lead.track_target((state.target_ne_m, state.target_vel_ne_m_s, state.target_rejects), fix,
+                                      dt_frames, prev_range_m if _finite(prev_range_m) else range_m, g)
+            state = replace(state, target_ne_m=track[0], target_vel_ne_m_s=track[1], target_rejects=track[2])
     return state
-
-
-def _track_target(
-    state: ControllerState, fix: tuple[float, float], dt_s: float, range_m: float, gains: FollowGains
-) -> ControllerState:
-    """Alpha-beta filter (Benedict-Bordner gains) of the target's ground position from one fix."""
-    (pn, pe), (vn, ve) = state.target_ne_m, state.target_vel_ne_m_s
-    if not (_finite(pn) and _finite(pe)) or not dt_s > 0.0:
-        return replace(state, target_ne_m=fix, target_vel_ne_m_s=(0.0, 0.0), target_rejects=0)
-    vn, ve = (vn, ve) if _finite(vn) and _finite(ve) else (0.0, 0.0)
-    pred_n, pred_e = pn + vn * dt_s, pe + ve * dt_s
-    res_n, res_e = fix[0] - pred_n, fix[1] - pred_e
-    if math.hypot(res_n, res_e) > max(gains.target_jump_m, 0.2 * range_m):
-        if state.target_rejects + 1 >= 3:  # it really is there now: restart the track
-            return replace(state, target_ne_m=fix, target_vel_ne_m_s=(0.0, 0.0), target_rejects=0)
-        return replace(state, target_ne_m=(pred_n, pred_e), target_rejects=state.target_rejects + 1)
-    alpha = 1.0 - math.exp(-dt_s / gains.target_filter_tau_s)
-    beta = alpha * alpha / (2.0 - alpha)
-    return replace(
-        state,
-        target_ne_m=(pred_n + alpha * res_n, pred_e + alpha * res_e),
-        target_vel_ne_m_s=(vn + beta / dt_s * res_n, ve + beta / dt_s * res_e),
-        target_rejects=0,
-    )
 
 
 def _reset_pids(state: ControllerState) -> ControllerState:

@@ -41,7 +41,7 @@ def test_package_does_not_import_forbidden(package: str, forbidden: set[str]) ->
 def test_controller_core_is_pure() -> None:
     impure = {"time", "socket", "asyncio", "threading", "mavsdk", "pymavlink", "torch", "cv2"}
     core = [ROOT / "flight" / name
-            for name in ("pid.py", "controller.py", "orbit.py", "safety.py", "types.py", "history.py", "frames.py",
+            for name in ("pid.py", "controller.py", "orbit.py", "lead.py", "safety.py", "types.py", "history.py", "frames.py",
                          "gimbal.py")]
     core.append(ROOT / "flight" / "sim" / "vehicle.py")
     found = {str(p.relative_to(ROOT)): sorted(_imports(p) & impure) for p in core if p.exists()}
