@@ -84,7 +84,7 @@ def sim_session(config: StationConfig, speedup: float, connect_timeout_s: float 
 
     On exit: the link's safe stop (close), then the sim stops - also on exceptions.
     """
-    import flight
+    from flight.connect import connect
     from flight.sim.autopilot import SimAutopilot, SimConfig
 
     sim_cfg = config.sim
@@ -107,7 +107,7 @@ def sim_session(config: StationConfig, speedup: float, connect_timeout_s: float 
         # in wall time, so the link's wall-clock loss detection is stretched by the same factor.
         link_cfg = link_cfg.with_overrides(link_loss_s=min(60.0, link_cfg.link_loss_s / min(1.0, speedup)),
                                            mode_change_timeout_s=min(60.0, 3.0 / min(1.0, speedup)))
-        link = flight.connect(url, autopilot=config.link.autopilot, backend=backend, config=link_cfg)
+        link = connect(url, autopilot=config.link.autopilot, backend=backend, config=link_cfg)
         link.wait_ready(timeout_s=connect_timeout_s)
         yield SimSession(sim=sim, link=link, speedup=speedup)
     finally:
