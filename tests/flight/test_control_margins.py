@@ -22,7 +22,8 @@ from flight.sim.margins import (
     oscillates,
     scale_gains,
 )
-from flight.sim.vehicle import ARDUPILOT_VEHICLE, PX4_VEHICLE, top_speed_m_s
+from flight.sim.vehicle import ARDUPILOT_VEHICLE, PX4_VEHICLE, VehicleTruth, VelocityTarget, top_speed_m_s
+from flight.sim.vehicle import step as vehicle_step
 
 
 def _damped(zeta: float, wn: float = 6.0, seconds: float = 10.0, dt: float = 0.01) -> tuple[list[float], list[float]]:
@@ -128,21 +129,53 @@ def test_existing_targets_hold_on_the_fitted_vehicles(fitted: dict, vehicle: str
         assert metrics["pass"], f"{vehicle} {name} missed {failed}: {metrics}"
 
 
-def test_the_5m_s_drives_are_caught_up_late_on_the_fitted_px4(fitted: dict) -> None:
-    # The fitted PX4 + SIH reaches 5 m/s given time (its integrator removes the drag error; top speed ~5.8 m/s), so
-    # no target is beyond it. But its 4-5 s steps end at ~80 % of the command, as the real one's: a target speeding
-    # up to 5 m/s is caught up later than the 5 s the range check allows. Only that check misses, stably.
-    assert top_speed_m_s(PX4_VEHICLE) > 5.5
-    for name in (n for n in SCENARIOS if n.startswith("drive")):
+def _bang_range_err_at_5s(slew_m_s2: float) -> float:
+    """The best any follower can do on the fitted PX4 in drive_straight: the setpoint ramps at `slew_m_s2` from
+    t = 0 (the target's start, known in advance) to max_forward_m_s; range error fraction at t = 5 s."""
+    sc, top = SCENARIOS["drive_straight"], FollowConfig().limits.max_forward_m_s
+    truth, cmd, dt = VehicleTruth(armed=True, down_m=-6.0), 0.0, 0.01
+    for _ in range(500):
+        cmd = min(top, cmd + slew_m_s2 * dt)
+        truth = vehicle_step(truth, VelocityTarget(vn_m_s=cmd), PX4_VEHICLE, dt)
+    t_ramp = sc.speed_m_s / sc.accel_m_s2
+    target_n = 10.0 + 0.5 * sc.speed_m_s * t_ramp + sc.speed_m_s * (5.0 - t_ramp)
+    return (target_n - truth.north_m) / 10.0 - 1.0
+
+
+def test_the_default_setpoint_slew_puts_the_5m_s_drives_out_of_reach_on_the_fitted_px4() -> None:
+    # The fitted PX4 + SIH (like the real one) flies ~75 % of a velocity step for seconds (drag against a slow
+    # integrator): to keep up with a car accelerating at 2 m/s^2 the setpoint must lead by more than the default
+    # 3 m/s^2 slew limit lets it. Even a prescient full-slew ramp from t = 0 is 16 % behind at 5 s; 6 m/s^2 is not.
+    assert top_speed_m_s(PX4_VEHICLE) > 5.5  # 5 m/s itself is within its reach
+    assert FollowConfig().limits.max_forward_accel_m_s2 == 3.0
+    assert _bang_range_err_at_5s(3.0) > 0.15
+    assert _bang_range_err_at_5s(6.0) < 0.0
+
+
+def test_the_5m_s_drives_on_the_fitted_px4_miss_only_the_range_check_and_less_than_before(fitted: dict) -> None:
+    # before flight/lead.py's catch-up (and the faster target track): 43 / 40 % (30 Hz), 55 / 51 % (150 ms, 10 Hz)
+    worst = {"drive_straight": 0.27, "drive_circle": 0.25, "drive_straight_lat150_10hz": 0.39,
+             "drive_circle_lat150_10hz": 0.37}
+    for name, bound in worst.items():
         m = fitted["px4"]["scenarios"][name]
         assert {k for k, ok in m["checks"].items() if not ok} <= {"range_within_15pct_after_5s"}, (name, m)
-    assert fitted["px4"]["scenarios"]["drive_straight"]["settling_s"] <= 12.0
-    # the controller does ask for more than the speed (it is the vehicle that lags) ...
-    assert fitted["px4"]["scenarios"]["drive_straight"]["peak_forward_m_s"] >= 5.0
+        assert m["range_err_frac"] <= bound, (name, m)
+        assert m["sign_changes"] == 0 and m["within_limits"], (name, m)
     # ... and a 3 m/s target is followed within the targets
     for name in ("drive_straight", "drive_circle"):
         fast = replace(SCENARIOS[name], name=f"{name}_3ms", speed_m_s=3.0)
         assert run_scenario(fast, FollowConfig(), HarnessSetup(vehicle=PX4_VEHICLE)).metrics["pass"], name
+
+
+SLEW_6 = FollowConfig.from_dict({"limits": {"max_forward_accel_m_s2": 6.0}})
+
+
+@pytest.mark.parametrize("vehicle", ["px4", "ardupilot"])
+@pytest.mark.parametrize("name", ["drive_straight", "drive_circle"])
+def test_the_5m_s_drives_meet_the_targets_on_both_vehicles_with_a_6m_s2_setpoint_slew(vehicle: str, name: str) -> None:
+    m = run_scenario(SCENARIOS[name], SLEW_6, HarnessSetup(vehicle=VEHICLES[vehicle])).metrics
+    failed = [k for k, ok in m["checks"].items() if not ok]
+    assert m["pass"] and m["sign_changes"] == 0, f"{vehicle} {name} missed {failed}: {m}"
 
 
 def test_the_old_yaw_gains_missed_the_margin_on_ardupilot() -> None:
