@@ -84,7 +84,7 @@ def sim_session(config: StationConfig, speedup: float, connect_timeout_s: float 
 
     On exit: the link's safe stop (close), then the sim stops - also on exceptions.
     """
-    from flight.connect import connect
+    from flight.connection import connect
     from flight.sim.autopilot import SimAutopilot, SimConfig
 
     sim_cfg = config.sim

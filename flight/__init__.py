@@ -34,7 +34,7 @@ __all__ = [
 
 def __getattr__(name: str):
     if name == "connect":
-        from flight.connect import connect
+        from flight.connection import connect
 
         return connect
     raise AttributeError(f"module 'flight' has no attribute {name!r}")

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from flight.connect import connect
+from flight.connection import connect
 from flight.endpoint import parse_url
 from flight.link import FlightLink
 from flight.sim.autopilot import SimAutopilot, SimConfig

@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from flight.connect import connect
+from flight.connection import connect
 from flight.history import wrap_deg
 from flight.link import FlightLink
 from flight.link_config import LinkConfig

@@ -20,7 +20,7 @@ import time
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from flight.connect import connect
+from flight.connection import connect
 from flight.link_config import LinkConfig
 from flight.types import FlightLinkError, VelocityBodyCmd
 

@@ -5,7 +5,7 @@ import math
 
 import pytest
 
-from flight.connect import connect
+from flight.connection import connect
 from flight.endpoint import parse_url
 from flight.link_config import LinkConfig, clamp_command
 from flight.modes import copter_mode_number, decode_mode, px4_mode_numbers

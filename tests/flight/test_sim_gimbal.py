@@ -9,7 +9,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
-from flight.connect import connect
+from flight.connection import connect
 from flight.gimbal import (
     FLAG_PITCH_LOCK,
     FLAG_YAW_IN_VEHICLE_FRAME,
