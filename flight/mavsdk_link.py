@@ -1,7 +1,7 @@
 """MAVSDK backend of the flight link (mavsdk 4.x, the native ctypes binding): PX4 offboard velocity control.
 
-The only module that imports mavsdk. Uses the synchronous API (blocking calls, callbacks on MAVSDK's thread);
-the FlightLink's sender calls `set_velocity_body` at its own rate, so MAVSDK's 20 Hz re-send only ever repeats
+With flight/mavsdk_gimbal.py (its gimbal half), the only module that imports mavsdk. Uses the synchronous API
+(blocking calls, callbacks on MAVSDK's thread); the FlightLink's sender calls `set_velocity_body` at its own rate, so MAVSDK's 20 Hz re-send only ever repeats
 what our sender last set (zero after the command timeout), and it is switched off when we stop streaming.
 """
 from __future__ import annotations

@@ -50,7 +50,7 @@ def test_controller_core_is_pure() -> None:
 
 
 def test_only_link_adapters_import_autopilot_libraries() -> None:
-    allowed_mavsdk = {"flight/mavsdk_link.py"}
+    allowed_mavsdk = {"flight/mavsdk_link.py", "flight/mavsdk_gimbal.py"}  # the MAVSDK adapter and its gimbal half
     users = {}
     for package in ("flight", "app", "tracker"):
         for path in _modules(package):
