@@ -17,6 +17,7 @@ from flight.types import ConfigError
 
 DISTANCE_MODES = ("box_height", "ground_range", "yaw_only")
 LOST_ACTIONS = ("hold", "rtl", "land")
+REACQUIRE_POLICIES = ("auto", "confirm", "off")  # lost.reacquire: what the app does with a re-acquisition proposal
 FOLLOW_MODES = ("follow", "orbit")
 
 
@@ -81,6 +82,8 @@ class LostTargetConfig:
     lost_hover_s: float = 1.5  # from coast_s to this, the command decays linearly to zero; then hover, LOST
     lost_action_s: float = 10.0  # beyond this, `action` is requested from the link once
     action: str = "hold"  # hold | rtl | land
+    # a re-acquisition proposal (app/pipeline/reacquire.py): auto = take it, confirm = ask the operator, off = log only
+    reacquire: str = "confirm"
 
     def __post_init__(self) -> None:
         self.validate("lost")
@@ -90,6 +93,7 @@ class LostTargetConfig:
         check_range(f"{prefix}.lost_hover_s", self.lost_hover_s, self.coast_s, 600.0)
         check_range(f"{prefix}.lost_action_s", self.lost_action_s, self.lost_hover_s, 3600.0)
         check_choice(f"{prefix}.action", self.action, LOST_ACTIONS)
+        check_choice(f"{prefix}.reacquire", self.reacquire, REACQUIRE_POLICIES)
 
 
 @dataclass(frozen=True)
@@ -255,5 +259,5 @@ def _from_dict(cls: type, data: Any, prefix: str) -> Any:
         raise ConfigError(f"{where}: {exc}") from exc
 
 
-__all__ = ["DISTANCE_MODES", "FOLLOW_MODES", "LOST_ACTIONS", "FollowConfig", "FollowGains", "LostTargetConfig",
+__all__ = ["DISTANCE_MODES", "FOLLOW_MODES", "LOST_ACTIONS", "REACQUIRE_POLICIES", "FollowConfig", "FollowGains", "LostTargetConfig",
            "OrbitConfig", "orbit_problem"]
