@@ -147,24 +147,28 @@ class SimGimbal(Handler):
             return True
         return False
 
-    def handle_set_pitchyaw(self, msg) -> None:
-        """GIMBAL_MANAGER_SET_PITCHYAW (radians); no answer, as on the real managers."""
+    def _setpoint_source(self, msg) -> tuple[int, int] | None:
+        """The sender of a manager setpoint message it may act on (None: not for us, or not in control)."""
         if not self.present or not for_me(msg, self.system_id) or msg.gimbal_device_id not in (0, self.device_id):
-            return
+            return None
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         if not self._may_command(src):
             self.ignored += 1
+            return None
+        return src
+
+    def handle_set_pitchyaw(self, msg) -> None:
+        """GIMBAL_MANAGER_SET_PITCHYAW (radians); no answer, as on the real managers."""
+        src = self._setpoint_source(msg)
+        if src is None:
             return
         self._set(math.degrees(msg.pitch), math.degrees(msg.yaw), math.degrees(msg.pitch_rate),
                   math.degrees(msg.yaw_rate), src)
 
     def handle_set_attitude(self, msg) -> None:
         """GIMBAL_MANAGER_SET_ATTITUDE (quaternion, or NaN and rates in rad/s); no answer, as on the real managers."""
-        if not self.present or not for_me(msg, self.system_id) or msg.gimbal_device_id not in (0, self.device_id):
-            return
-        src = (msg.get_srcSystem(), msg.get_srcComponent())
-        if not self._may_command(src):
-            self.ignored += 1
+        src = self._setpoint_source(msg)
+        if src is None:
             return
         if all(math.isfinite(v) for v in msg.q):
             pitch, yaw = pitch_yaw_from_quaternion(msg.q)

@@ -1,8 +1,10 @@
 """The simulated autopilot's gimbal (protocol v2) in both personalities, through raw pymavlink: discovery,
-primary control, pitch setpoints (command and message), the attitude stream; absent without the mount parameters."""
+primary control, pitch setpoints (command and message), the attitude stream; absent without the mount parameters.
+Then the flight link end to end through both backends: pymavlink, and MAVSDK's Gimbal plugin (PX4's default)."""
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 
@@ -16,6 +18,7 @@ from flight.gimbal import (
     GIMBAL_LOST_S,
     GimbalCmd,
     pitch_yaw_from_quaternion,
+    quaternion_from_pitch_yaw,
 )
 from flight.sim.gimbal import NEUTRAL_PITCH_DEG
 from flight.types import ZERO_CMD
@@ -23,6 +26,13 @@ from tests.flight.test_sim_support import RawClient, make_sim, wait_sim
 
 MOUNT = {"px4": {"MNT_MODE_IN": 4, "MNT_MODE_OUT": 2}, "ardupilot": {"MNT1_TYPE": 1}}
 DEVICE = {"px4": mav.MAV_COMP_ID_GIMBAL, "ardupilot": 1}
+TRANSPORT = {"px4": "udp", "ardupilot": "tcp"}
+BACKEND_AUTOPILOT = [("pymavlink", "px4"), ("pymavlink", "ardupilot"), ("mavsdk", "px4"), ("mavsdk", "ardupilot")]
+
+
+def _connect(sim, backend: str, autopilot: str):
+    return connect(sim.url(backend, TRANSPORT[autopilot]), autopilot=autopilot, backend=backend,
+                   connect_timeout_s=10.0)
 
 
 @pytest.fixture(params=["px4", "ardupilot"])
@@ -50,6 +60,32 @@ def test_discovery_answers_manager_information_from_the_autopilot(gimbal_sim) ->
     assert info.gimbal_device_id == DEVICE[name]
     assert math.degrees(info.pitch_min) == pytest.approx(-90.0)
     assert info.cap_flags & mav.GIMBAL_MANAGER_CAP_FLAGS_HAS_PITCH_AXIS
+
+
+def test_device_information_from_the_device(gimbal_sim) -> None:
+    """GIMBAL_DEVICE_INFORMATION on request (MAVSDK lists a gimbal only after it): PX4's device (154) answers
+    itself, with gimbal_device_id 0 as in its attitude (it is its own component); ArduPilot's autopilot for device 1."""
+    name, sim, client = gimbal_sim
+    wait_sim(sim, 0.5)
+    client.drain()
+    client.conn.mav.command_long_send(1, DEVICE[name], mav.MAV_CMD_REQUEST_MESSAGE, 0,
+                                      mav.MAVLINK_MSG_ID_GIMBAL_DEVICE_INFORMATION, 0, 0, 0, 0, 0, 0)
+    info = client.recv("GIMBAL_DEVICE_INFORMATION", 5.0)
+    assert info is not None and info.get_srcComponent() == DEVICE[name]
+    assert info.gimbal_device_id == (0 if name == "px4" else 1)
+    assert math.degrees(info.pitch_min) == pytest.approx(sim.gimbal.pitch_range_deg()[0])
+    assert _attitude(client).gimbal_device_id == (0 if name == "px4" else 1)
+
+
+def test_set_attitude_message_moves_the_gimbal(gimbal_sim) -> None:
+    """GIMBAL_MANAGER_SET_ATTITUDE, the form MAVSDK streams: pitch and yaw from the quaternion."""
+    _name, sim, client = gimbal_sim
+    wait_sim(sim, 0.5)
+    q = quaternion_from_pitch_yaw(-40.0, 0.0)
+    client.conn.mav.gimbal_manager_set_attitude_send(1, 1, FLAG_PITCH_LOCK, 0, q, math.nan, math.nan, math.nan)
+    wait_sim(sim, 1.5)
+    assert pitch_yaw_from_quaternion(_attitude(client).q)[0] == pytest.approx(-40.0, abs=1.0)
+    assert sim.gimbal.setpoints[-1].yaw_deg == pytest.approx(0.0, abs=1e-9)
 
 
 def test_attitude_stream_and_manager_status(gimbal_sim) -> None:
@@ -138,21 +174,25 @@ def _wait(predicate, timeout_s: float) -> bool:
     return predicate()
 
 
-@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
-def test_flight_link_discovers_controls_and_releases_the_gimbal(autopilot: str) -> None:
-    """The pymavlink link end to end: discovery at connect, the attitude in the vehicle state, control taken on
-    the first setpoint while following, pitch setpoints flown, control released by the safe stop, and a gimbal
-    that goes silent leaves the state (the fixed mount applies)."""
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize(("backend", "autopilot"), BACKEND_AUTOPILOT)
+def test_flight_link_discovers_controls_and_releases_the_gimbal(backend: str, autopilot: str, caplog) -> None:
+    """The link end to end: discovery at connect, the attitude in the vehicle state, control taken on the first
+    setpoint while following, pitch setpoints flown (yaw 0 in the vehicle frame), control released by the safe
+    stop, and a gimbal that goes silent leaves the state (the fixed mount applies), logged."""
     sim = make_sim(autopilot, params=MOUNT[autopilot])
-    link = connect(sim.url("pymavlink"), autopilot=autopilot, backend="pymavlink", connect_timeout_s=5.0)
+    link = _connect(sim, backend, autopilot)
     try:
-        assert _wait(lambda: link.gimbal is not None, 3.0)
+        assert _wait(lambda: link.gimbal is not None, 10.0)
         assert link.gimbal.device_id == DEVICE[autopilot] and link.gimbal.manager_compid == 1
-        assert _wait(lambda: math.isfinite(link.state().gimbal_pitch_deg), 3.0)
+        assert (link.gimbal.pitch_min_deg, link.gimbal.pitch_max_deg) == \
+            pytest.approx(sim.gimbal.pitch_range_deg(), abs=1e-3)
+        assert _wait(lambda: math.isfinite(link.state().gimbal_pitch_deg), 5.0)
         assert link.state().gimbal_pitch_deg == pytest.approx(NEUTRAL_PITCH_DEG, abs=0.5)
+        assert link.state().gimbal_yaw_deg == pytest.approx(0.0, abs=0.5)
         assert not link.send_gimbal(GimbalCmd(-50.0))  # not following: nothing is commanded
-        link.wait_ready(10.0)
-        link.arm_and_takeoff(3.0, timeout_s=20.0)
+        link.wait_ready(30.0)
+        link.arm_and_takeoff(3.0, timeout_s=30.0)
         link.start_follow()
         assert link.send_gimbal(GimbalCmd(-50.0))
         assert sim.gimbal.primary == (link.config.sysid, link.config.compid)
@@ -164,6 +204,8 @@ def test_flight_link_discovers_controls_and_releases_the_gimbal(autopilot: str) 
 
         assert _wait(flown, 5.0)
         assert link.stats()["gimbal_setpoints_sent"] > 0
+        assert sim.gimbal.setpoints[-1].source == (link.config.sysid, link.config.compid)
+        assert sim.gimbal.setpoints[-1].yaw_deg == pytest.approx(0.0, abs=1e-6)
         link.stop_follow()
         assert sim.gimbal.primary == (0, 0)  # released: the gimbal keeps its angle
         sent = len(sim.gimbal.setpoints)
@@ -171,18 +213,21 @@ def test_flight_link_discovers_controls_and_releases_the_gimbal(autopilot: str) 
         assert len(sim.gimbal.setpoints) == sent
         assert link.state().gimbal_pitch_deg == pytest.approx(-50.0, abs=0.5)
         # the gimbal goes silent (its driver disabled): after GIMBAL_LOST_S its attitude leaves the state
-        sim.params.set("MNT_MODE_IN" if autopilot == "px4" else "MNT1_TYPE", -1 if autopilot == "px4" else 0)
-        assert _wait(lambda: not math.isfinite(link.state().gimbal_pitch_deg), GIMBAL_LOST_S + 2.0)
+        with caplog.at_level(logging.WARNING, logger="flight.link"):
+            sim.params.set("MNT_MODE_IN" if autopilot == "px4" else "MNT1_TYPE", -1 if autopilot == "px4" else 0)
+            assert _wait(lambda: not math.isfinite(link.state().gimbal_pitch_deg), GIMBAL_LOST_S + 3.0)
+        assert any("gimbal lost" in r.getMessage() for r in caplog.records)
     finally:
         link.close()
         sim.stop()
 
 
-def test_flight_link_without_a_gimbal_reports_none() -> None:
+@pytest.mark.parametrize("backend", ["pymavlink", "mavsdk"])
+def test_flight_link_without_a_gimbal_reports_none(backend: str) -> None:
     sim = make_sim("px4")
-    link = connect(sim.url("pymavlink"), autopilot="px4", backend="pymavlink", connect_timeout_s=5.0)
+    link = _connect(sim, backend, "px4")
     try:
-        wait_sim(sim, 1.0)
+        wait_sim(sim, 2.0)
         assert link.gimbal is None and not math.isfinite(link.state().gimbal_pitch_deg)
         assert not link.send_gimbal(GimbalCmd(-50.0))
     finally:
