@@ -118,6 +118,21 @@ class TrackerSection(_Strict):
     # values, else the reference's): window_influence, penalty_k, lr, context_amount, cls1_weight, cls2_weight,
     # min_size_px, large_target_frac, verify_low, verify_high
     postprocess: dict[str, float] = Field(default_factory=dict)
+    # the lost-target search (tracker.reacquire.ReacquireConfig keys: crops_per_frame, budget_ms, confirm_frames,
+    # verify_min, ...; absent: its defaults); whether a proposal is taken is control.follow.lost.reacquire
+    reacquire: dict[str, Any] = Field(default_factory=dict)
+
+    @field_validator("reacquire")
+    @classmethod
+    def _known_reacquire_keys(cls, value: dict[str, Any]) -> dict[str, Any]:
+        from tracker.config import TrackerConfigError
+        from tracker.reacquire import ReacquireConfig
+
+        try:
+            ReacquireConfig.from_dict(value)
+        except (TrackerConfigError, TypeError) as exc:
+            raise ValueError(str(exc)) from None
+        return value
 
     @field_validator("postprocess")
     @classmethod

@@ -165,6 +165,10 @@ def summarize(records: list[dict]) -> dict[str, Any]:
         "center_within_15pct_frac": float(np.mean(centre_ok)) if centre_ok else None,
         "vertical_within_10pct_frac": float(np.mean(vertical_ok)) if vertical_ok else None,
         "gimbal": end.get("gimbal"),
+        # re-acquisition: the end record's counts, with each proposal's decision from the log (app/pipeline/reacquire.py)
+        "reacquire": None if end.get("reacquire") is None else {
+            **end["reacquire"], "decisions": [{k: r.get(k) for k in ("t_s", "decision", "by", "box", "verification")}
+                                              for r in records if r.get("event") == "reacquire_decision"]},
         "gimbal_setpoints_sent": link.get("gimbal_setpoints_sent"),
         "range_err_frac": _median(range_err),
         "range_err_frac_p95": _pct(range_err, 95),

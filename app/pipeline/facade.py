@@ -28,12 +28,14 @@ from app.pipeline.engagement import Engagement
 from app.pipeline.gimbal import GimbalLoop
 from app.pipeline.link_events import FOLLOW_STATES, LinkEventMonitor
 from app.pipeline.ports import MissionClock, PipelineLink
+from app.pipeline.reacquire import ReacquireUnit
 from app.pipeline.records import RunRecords, add_stage_times, frame_record, setpoint_rate_hz, setpoint_timing
 from app.pipeline.tracking import BoxPx, TrackingLoop, checked_selection
 from app.state import AppState, StateMachine, Transition
 from app.stopping import StopSignal, deferred_signals, stop_under_way
 from flight.follow_config import FollowConfig
 from flight.types import FlightLinkError
+from tracker.reacquire import ReacquireConfig
 from tracker.types import Tracker, TrackResult
 
 log = logging.getLogger(__name__)
@@ -97,6 +99,7 @@ class Pipeline:
         self.engagement = Engagement(link=link, sm=self.sm, lock=self._lock, tracking=self.tracking,
                                      control=self.control, monitor=self.monitor, flog=self.flog,
                                      clock=self.mission_clock)
+        self.reacquire = self._reacquire_unit(tracker)
         self.sm.add_listener(self._on_transition)
 
     # --- wiring ---------------------------------------------------------------------------------------------
@@ -107,6 +110,12 @@ class Pipeline:
     @tracker.setter
     def tracker(self, tracker: Tracker) -> None:
         self.tracking.tracker = tracker
+        self.reacquire = self._reacquire_unit(tracker)
+
+    def _reacquire_unit(self, tracker: Tracker) -> ReacquireUnit:
+        return ReacquireUnit(tracker, self.follow_config.lost.reacquire,
+                             ReacquireConfig.from_dict(dict(self.config.tracker.reacquire)), self.flog, self.clock,
+                             self.follow_config.score_threshold)
 
     @property
     def follow_started_mission_s(self) -> float | None:
@@ -126,6 +135,7 @@ class Pipeline:
         return self.source.mailbox.source_idle_s() if self.source is not None else None
 
     def _on_transition(self, tr: Transition) -> None:
+        self.reacquire.on_transition(tr)
         self.flog.write({"type": "state", "t_s": tr.time_s, "from": tr.from_state.value, "to": tr.to_state.value,
                          "reason": tr.reason})
         self._notify()
@@ -167,9 +177,17 @@ class Pipeline:
             self._stop.set()
 
     def stop_follow(self) -> None:
+        self.reacquire.cancel()
         self._leave(S.HOLDING, "operator stop")
 
+    def decide_reacquire(self, accept: bool, by: str = "operator") -> None:
+        try:
+            self.reacquire.decide(accept, by)
+        except ValueError as exc:
+            raise OperatorRefused(f"reacquire: {exc}") from None
+
     def clear_target(self) -> None:
+        self.reacquire.cancel()
         with self._lock:
             self._leave(S.HOLDING, "target cleared")
             self.tracking.clear()  # the panel shows no box and no score of the old target
@@ -177,6 +195,7 @@ class Pipeline:
                 self.sm.to(S.AWAITING_TARGET, "target cleared")
 
     def abort(self) -> None:
+        self.reacquire.cancel()
         self.engagement.abort()
 
     def status(self) -> OperatorStatus:
@@ -201,7 +220,13 @@ class Pipeline:
             frame_width_px=w,
             frame_height_px=h,
             follow_mode=self.follow_config.mode,
+            extra=self._reacquire_status(w, h),
         )
+
+    def _reacquire_status(self, w: int, h: int) -> dict:
+        unit = self.reacquire
+        return {"reacquire": {"policy": unit.policy, "searching": unit.searching,
+                              "candidate": unit.candidate((w, h), self.clock())}}
 
     def latest_annotated_frame(self) -> np.ndarray | None:
         return self.records.latest_annotated
@@ -265,6 +290,7 @@ class Pipeline:
             result, track_ms = self.tracking.track(frame)
             tracked_wall_s = time.monotonic()
             self._new_obs.set()
+            self._reacquire_step(frame, result)
         self.frames_processed += 1
         if self.config.control.schedule == "per_frame":
             # one controller step per tracked frame, before recording, so the record carries its own command
@@ -272,6 +298,25 @@ class Pipeline:
             self._after_tick()
         self._record_frame(frame, result, track_ms, taken_wall_s, tracked_wall_s)
         self._flush_pending()
+
+    def _reacquire_step(self, frame: Frame, result: TrackResult) -> None:
+        """While the target is lost: one frame of the search (after tracking, on this thread); a proposal taken
+        from a lost-target hold re-engages through start_follow once the resumed tracker has a trusted box."""
+        unit = self.reacquire
+        unit.note(result, self.sm.state)
+        unit.step(frame.image_bgr, self.clock())
+        if unit.engage_wanted and result.ok and result.box is not None and result.score >= unit.score_threshold:
+            unit.engage_wanted = False
+            if self.sm.state == S.HOLDING:
+                threading.Thread(target=self._reengage, name="reacquire-engage", daemon=True).start()
+
+    def _reengage(self) -> None:
+        try:
+            self.start_follow("target re-acquired")
+        except Exception as exc:  # noqa: BLE001 - a refused re-engage leaves the vehicle holding, the run goes on
+            log.error("re-acquired target: follow not resumed: %s", exc)
+            self.flog.write({"type": "event", "t_s": self.clock(), "event": "reacquire_engage_refused",
+                             "error": f"{type(exc).__name__}: {exc}"})
 
     def _after_tick(self) -> None:
         if self.on_tick is not None:
@@ -415,6 +460,7 @@ class Pipeline:
             "follow_wall_s": None if follow_wall_s is None else now_wall - follow_wall_s,
             "max_abs_command": self.control.max_abs_cmd,
             "gimbal": None if self.control.gimbal is None else self.control.gimbal.summary(),
+            "reacquire": self.reacquire.summary(),
             "reason": self.end_reason or "stopped",
             "error": None if self._error is None else f"{type(self._error).__name__}: {self._error}",
         }

@@ -1,0 +1,226 @@
+"""Re-acquisition in the application: while the target is lost (LOST, and HOLDING after a lost-target hold; never
+after a pilot takeover, an operator stop or abort, a video stall or a cleared target) the tracking thread runs
+`tracker.reacquire.Reacquirer` on each new frame, and the station's `control.follow.lost.reacquire` decides what
+a proposal does:
+
+- off: logged only;
+- auto: taken at once (the tracker resumes at the proposed box with its ORIGINAL template); LOST goes on to
+  FOLLOWING through the controller's own `reacquire_frames` rule, HOLDING re-engages through start_follow (the
+  same path, with its dry run, as the operator's start);
+- confirm: the proposal waits for the operator (`decide(accept, by)`: web page, MAVLink) for `timeout_s`, then
+  expires and the search goes on; a rejection ends the search for this loss (the operator may select by hand).
+
+Every proposal (box, score, verification, frames held, decision, by whom) is an event in log.jsonl
+(`reacquire_proposal`, then `reacquire_decision`) and counted in summary.json (`reacquire`).
+"""
+from __future__ import annotations
+
+import logging
+import math
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.recording import FlightLog
+from app.state import AppState, Transition
+from tracker.reacquire import Proposal, ReacquireConfig, Reacquirer
+from tracker.types import BoxXYWH, TrackResult
+
+log = logging.getLogger(__name__)
+
+S = AppState
+CONFIRM_TIMEOUT_S = 10.0  # mission s a confirm proposal waits for the operator
+LOST_HOLD_PREFIX = "target lost for"  # the control loop's reason for the lost-target hold (control.py)
+DECISIONS = ("accepted", "rejected", "expired", "logged")
+
+
+@dataclass(frozen=True)
+class Pending:
+    """A proposal shown to the operator (box in frame pixels, updated while the candidate holds)."""
+
+    proposal: Proposal
+    proposed_s: float
+    expires_s: float
+
+
+class ReacquireUnit:
+    """The application's side of re-acquisition (see the module docstring). `step()` runs on the tracking thread;
+    `decide()` may be called from any thread and is applied on the next frame."""
+
+    def __init__(self, tracker: object, policy: str, config: ReacquireConfig, flog: FlightLog,
+                 clock: Callable[[], float], score_threshold: float, timeout_s: float = CONFIRM_TIMEOUT_S) -> None:
+        self.policy = policy
+        self.flog = flog
+        self.clock = clock
+        self.score_threshold = score_threshold
+        self.timeout_s = timeout_s
+        self.supported = all(hasattr(tracker, m) for m in ("search", "search_crop_px", "resume"))
+        self.search = Reacquirer(tracker, config) if self.supported else None  # type: ignore[arg-type]
+        self._lock = threading.Lock()
+        self._armed = False  # the target is lost and a search is allowed
+        self._from_hold = False  # lost-target hold: a taken proposal re-engages through start_follow
+        self._ended = False  # rejected: no more proposals for this loss
+        self._last_good: TrackResult | None = None
+        self._frame_wh = (0, 0)
+        self.pending: Pending | None = None
+        self._decision: tuple[bool, str] | None = None
+        self._logged: BoxXYWH | None = None  # the box last logged (off): a candidate that holds is logged once
+        self.engage_wanted = False  # a proposal was taken from HOLDING: the pipeline re-engages on a valid obs
+        self.counts = {"proposals": 0, "accepted": 0, "rejected": 0, "expired": 0, "logged": 0, "searches": 0,
+                       "search_frames": 0}
+        self.take_times_s: list[float] = []  # mission s of each taken proposal
+
+    # --- what the pipeline tells it -------------------------------------------------------------------------
+    def note(self, result: TrackResult | None, state: AppState) -> None:
+        """Each tracked frame: the last trusted result while following (the search starts from it)."""
+        if (state == S.FOLLOWING and result is not None and result.ok and result.box is not None
+                and result.score >= self.score_threshold):
+            self._last_good = result
+
+    def on_transition(self, tr: Transition) -> None:
+        """State listener: arm on LOST, keep armed through the lost-target hold, disarm on anything else."""
+        with self._lock:
+            if tr.to_state == S.LOST:
+                self._arm(from_hold=False)
+            elif (tr.to_state == S.HOLDING and tr.from_state == S.LOST and self._armed
+                  and tr.reason.startswith(LOST_HOLD_PREFIX)):
+                self._from_hold = True
+            else:
+                self._disarm()
+
+    def cancel(self) -> None:
+        """An operator stop, abort or cleared target: no re-acquisition until the target is lost again."""
+        with self._lock:
+            self._disarm()
+
+    def _arm(self, from_hold: bool) -> None:
+        if not self._armed:
+            self._armed, self._from_hold, self._ended = True, from_hold, False
+
+    def _disarm(self) -> None:
+        self._armed = False
+        self._from_hold = False
+        self._decision = None
+        self.engage_wanted = False
+        self.pending = None
+        if self.search is not None and self.search.active:
+            self.search.stop()
+
+    def decide(self, accept: bool, by: str) -> None:
+        """The operator's answer to the pending proposal (applied on the next frame); ValueError without one."""
+        with self._lock:
+            if self.pending is None:
+                raise ValueError("no re-acquisition candidate is waiting for a decision")
+            self._decision = (bool(accept), by)
+
+    # --- per frame ------------------------------------------------------------------------------------------
+    def step(self, frame_bgr: np.ndarray, now_s: float) -> bool:
+        """One frame of the search while armed; True when a proposal was taken this frame (the tracker resumed)."""
+        with self._lock:
+            if not self._armed or self._ended or self.search is None:
+                return False
+            h, w = frame_bgr.shape[:2]
+            if not self.search.active:
+                if self._last_good is None or self._last_good.box is None:
+                    return False
+                self.search.start(self._last_good.box, (w, h), self._last_good.verification)
+                self.counts["searches"] += 1
+                self._logged = None
+            if self.pending is not None:
+                taken = self._pending_step(frame_bgr, now_s)
+                if taken is not None:
+                    return taken
+            proposal = self.search.step(frame_bgr, now_s)
+            self.counts["search_frames"] += 1
+            if proposal is None:
+                return False
+            if self.pending is not None:  # the shown candidate follows the target
+                self.pending = Pending(proposal, self.pending.proposed_s, self.pending.expires_s)
+                return False
+            return self._propose(frame_bgr, proposal, now_s)
+
+    def _pending_step(self, frame_bgr: np.ndarray, now_s: float) -> bool | None:
+        pending = self.pending
+        assert pending is not None and self.search is not None
+        decision, self._decision = self._decision, None
+        if decision is not None:
+            accept, by = decision
+            self.pending = None
+            if accept:
+                self._take(frame_bgr, pending.proposal, now_s, by)
+                return True
+            self._record("rejected", pending.proposal, now_s, by)
+            self._ended = True
+            self.search.stop()
+            return False
+        if now_s >= pending.expires_s:
+            self.pending = None
+            self._record("expired", pending.proposal, now_s, "timeout")
+            self.search.stop()  # searched afresh from the last trusted box on the next frame
+            return False
+        return None
+
+    def _propose(self, frame_bgr: np.ndarray, proposal: Proposal, now_s: float) -> bool:
+        logged = self._logged
+        if logged is not None and _near(proposal.box, logged):
+            self._logged = proposal.box  # the same candidate, still holding: logged once
+            return False
+        self.counts["proposals"] += 1
+        self.flog.write({"type": "event", "t_s": now_s, "event": "reacquire_proposal", "policy": self.policy,
+                         **_proposal_fields(proposal)})
+        log.info("re-acquisition candidate %s (verification %.2f, %d frames; %s)",
+                 [round(v, 1) for v in proposal.box.as_tuple()], proposal.verification, proposal.frames_held,
+                 self.policy)
+        if self.policy == "auto":
+            self._take(frame_bgr, proposal, now_s, "auto")
+            return True
+        if self.policy == "confirm":
+            self.pending = Pending(proposal, now_s, now_s + self.timeout_s)
+            return False
+        self._logged = proposal.box
+        self._record("logged", proposal, now_s, "policy off")
+        return False
+
+    def _take(self, frame_bgr: np.ndarray, proposal: Proposal, now_s: float, by: str) -> None:
+        assert self.search is not None
+        self.search.accept(frame_bgr, proposal)
+        self._record("accepted", proposal, now_s, by)
+        self.take_times_s.append(now_s)
+        self.engage_wanted = self._from_hold
+
+    def _record(self, decision: str, proposal: Proposal, now_s: float, by: str) -> None:
+        self.counts[decision] += 1
+        self.flog.write({"type": "event", "t_s": now_s, "event": "reacquire_decision", "decision": decision,
+                         "by": by, **_proposal_fields(proposal)})
+
+    # --- read back ------------------------------------------------------------------------------------------
+    @property
+    def searching(self) -> bool:
+        return self._armed and not self._ended and self.search is not None and self.search.active
+
+    def candidate(self, frame_wh: tuple[int, int], now_s: float) -> dict | None:
+        """The candidate waiting for the operator (normalized box), for status panels and MAVLink; None."""
+        pending = self.pending
+        if pending is None or frame_wh[0] <= 0 or frame_wh[1] <= 0:
+            return None
+        b = pending.proposal.box
+        w, h = frame_wh
+        return {"box_norm": [b.x / w, b.y / h, b.w / w, b.h / h], "score": pending.proposal.score,
+                "verification": pending.proposal.verification, "frames_held": pending.proposal.frames_held,
+                "expires_in_s": max(0.0, pending.expires_s - now_s)}
+
+    def summary(self) -> dict:
+        return {"policy": self.policy, "supported": self.supported, **self.counts}
+
+
+def _near(a: BoxXYWH, b: BoxXYWH) -> bool:
+    (ax, ay), (bx, by) = a.center, b.center
+    return math.hypot(ax - bx, ay - by) <= max(b.w, b.h)
+
+
+def _proposal_fields(p: Proposal) -> dict:
+    return {"box": [round(v, 2) for v in p.box.as_tuple()], "score": round(p.score, 4),
+            "verification": round(p.verification, 4), "frames_held": p.frames_held,
+            "distance_px": round(p.distance_px, 1), "search_frames": p.steps}
