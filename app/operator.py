@@ -3,8 +3,9 @@ pipeline, and what it can read back. The pipeline implements it; `app/gcs/` only
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable, Protocol, runtime_checkable
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -48,6 +49,12 @@ class OperatorControl(Protocol):
         """The follow mode (flight.follow_config.FOLLOW_MODES) for the next start_follow. Refused (OperatorRefused)
         while following: stop first, so a mode change is a stop and a start, never a jump in the command;
         ValueError naming the key, the value and what is allowed for an unknown or infeasible mode."""
+
+    def decide_reacquire(self, accept: bool, by: str = "operator") -> None:
+        """The operator's answer to the re-acquisition candidate waiting for confirmation
+        (`control.follow.lost.reacquire: confirm`; shown in `status().extra["reacquire"]["candidate"]`):
+        accept resumes tracking there (and follow, through the start_follow path, after a lost-target hold);
+        reject ends the search for this loss. OperatorRefused when no candidate is waiting."""
 
     def stop_follow(self) -> None:
         """Stop commanding and hold; keeps tracking. Also used for MAV_CMD_CAMERA_STOP_TRACKING with

@@ -36,13 +36,16 @@ from app.gcs.camera_messages import (
     CAMERA_INFORMATION_ID,
     CAMERA_MESSAGE_IDS,
     CAMERA_SETTINGS_ID,
+    CANDIDATE_TEXT,
     HEARTBEAT_ID,
     NAN,
     TRACKING_STATUS_ID,
     VIDEO_STREAM_INFORMATION_ID,
     VideoStreamInfo,
+    candidate_box,
     frame_size,
     has_box,
+    on_candidate,
     send_camera_information,
     send_camera_settings,
     send_capture_status,
@@ -162,6 +165,7 @@ class CameraComponent:
         self._mode = mav2.CAMERA_TRACKING_MODE_NONE
         self._point_radius_norm = NAN
         self._follow_pending = False
+        self._candidate_announced = False  # STATUSTEXT said for the waiting re-acquisition candidate
 
     # --- links ------------------------------------------------------------------------------------------------
     def _encoder(self, send: Callable[[bytes], None]) -> mav2.MAVLink:
@@ -275,10 +279,19 @@ class CameraComponent:
                 next_status_s += interval
                 if next_status_s < now:  # fell behind (loaded machine): no burst to catch up
                     next_status_s = now + interval
+            self._announce_candidate()
             self._wake.wait(timeout=max(0.0, min(min(next_heartbeat_s, next_status_s) - self._clock(), 0.5)))
             if self._wake.is_set():  # the rate changed: start the new cadence now
                 self._wake.clear()
                 next_status_s = self._clock()
+
+    def _announce_candidate(self) -> None:
+        """STATUSTEXT once for each re-acquisition candidate that starts waiting for the operator."""
+        waiting = candidate_box(self._control.status()) is not None
+        if waiting and not self._candidate_announced:
+            self._broadcast(lambda link: link.encoder.statustext_send(mav2.MAV_SEVERITY_NOTICE,
+                                                                      CANDIDATE_TEXT.encode("ascii")))
+        self._candidate_announced = waiting
 
     def _broadcast(self, send: Callable[[_Link], None]) -> None:
         with self._lock:
@@ -440,6 +453,12 @@ class CameraComponent:
         return self._select(checked, mav2.CAMERA_TRACKING_MODE_POINT, radius)
 
     def _select(self, box_norm: tuple[float, float, float, float], mode: int, radius: float) -> Reply:
+        if on_candidate(self._control.status(), box_norm):  # the operator takes the re-acquisition candidate
+            try:
+                self._control.decide_reacquire(True, "mavlink")
+            except Exception as exc:  # noqa: BLE001 - it expired meanwhile: say why
+                return Reply(mav2.MAV_RESULT_FAILED, 0, f"reacquire: {exc}")
+            return Reply(mav2.MAV_RESULT_ACCEPTED, 0, "followme: candidate accepted")
         try:
             self._control.select_target(box_norm)
         except ValueError as exc:

@@ -1,10 +1,14 @@
 """What the camera component sends, pure of its state: the message ids it provides, HEARTBEAT (MAV_TYPE_CAMERA),
 CAMERA_INFORMATION with the tracking flags, the settings / capture-status answers QGroundControl asks for at
 discovery, VIDEO_STREAM_INFORMATION, and the CAMERA_TRACKING_IMAGE_STATUS fields for a pipeline status.
+
+Re-acquisition (`control.follow.lost.reacquire: confirm`): while a candidate waits, the tracking status reports the
+candidate's box, the component says CANDIDATE_TEXT once (STATUSTEXT), and a TRACK_RECTANGLE / TRACK_POINT whose
+centre lies inside the candidate accepts it; any other selection is a new target, STOP_TRACKING drops the target.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from pymavlink.dialects.v20 import common as mav2
 
@@ -76,9 +80,34 @@ def has_box(status: OperatorStatus) -> bool:
     return box is not None and len(box) == 4 and finite(*box)
 
 
+CANDIDATE_TEXT = "followme: target candidate, confirm"
+
+
+def candidate_box(status: OperatorStatus) -> tuple[float, float, float, float] | None:
+    """The re-acquisition candidate waiting for the operator (normalized x, y, w, h), or None."""
+    cand = ((status.extra or {}).get("reacquire") or {}).get("candidate") or {}
+    box = cand.get("box_norm")
+    if box is None or len(box) != 4 or not finite(*box):
+        return None
+    return (float(box[0]), float(box[1]), float(box[2]), float(box[3]))
+
+
+def on_candidate(status: OperatorStatus, box_norm: tuple[float, float, float, float]) -> bool:
+    """Whether a selection (normalized box) is the operator accepting the waiting candidate: its centre inside."""
+    cand = candidate_box(status)
+    if cand is None:
+        return False
+    cx, cy = box_norm[0] + box_norm[2] / 2, box_norm[1] + box_norm[3] / 2
+    return cand[0] <= cx <= cand[0] + cand[2] and cand[1] <= cy <= cand[1] + cand[3]
+
+
 def tracking_status_fields(status: OperatorStatus, mode: int, radius_norm: float) -> dict[str, float | int]:
     """CAMERA_TRACKING_IMAGE_STATUS fields: ACTIVE with the box while the pipeline has a tracked box (also while
-    holding), ACTIVE|COASTING while LOST, IDLE with NaN fields otherwise. `mode` is the selection's mode."""
+    holding; a waiting re-acquisition candidate's box instead), ACTIVE|COASTING while LOST, IDLE with NaN fields
+    otherwise. `mode` is the selection's mode."""
+    cand = candidate_box(status)
+    if cand is not None:
+        status = replace(status, box_norm=cand)
     boxed = has_box(status)
     flags = mav2.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE if (boxed or status.state == "LOST") \
         else mav2.CAMERA_TRACKING_STATUS_FLAGS_IDLE

@@ -54,7 +54,8 @@ log = logging.getLogger(__name__)
 STATIC_FILES = {"index.html": "text/html; charset=utf-8", "app.js": "text/javascript; charset=utf-8",
                 "style.css": "text/css; charset=utf-8"}
 PAGE_CSP = "default-src 'self'; img-src 'self' blob: data:; connect-src 'self'"
-CONTROL_PATHS = ("/api/select", "/api/follow", "/api/stop", "/api/clear", "/api/abort", "/api/mode")
+CONTROL_PATHS = ("/api/select", "/api/follow", "/api/stop", "/api/clear", "/api/abort", "/api/mode",
+                 "/api/reacquire")
 STATUS_SOCKET_PATH = "/ws/status"
 START_TIMEOUT_S = 10.0
 STOP_TIMEOUT_S = 5.0
@@ -336,6 +337,12 @@ class WebServer:
                 raise ValueError("mode must be a follow mode name, e.g. \"follow\" or \"orbit\"")
             self._control.set_follow_mode(mode)
             return f"follow mode {mode} (applies at the next follow start)"
+        if path == "/api/reacquire":
+            accept = body.get("accept")
+            if not isinstance(accept, bool):
+                raise ValueError("accept must be true or false")
+            self._control.decide_reacquire(accept, "web")
+            return "re-acquisition accepted" if accept else "re-acquisition rejected"
         if path == "/api/stop":
             self._control.stop_follow()
             return "follow stopped"

@@ -49,6 +49,13 @@ class FakeControl:
             raise RuntimeError(f"cannot follow in state {self._status.state}")
         self._set(state="FOLLOWING", flight_mode="OFFBOARD", reason="operator follow")
 
+    def decide_reacquire(self, accept: bool, by: str = "operator") -> None:
+        self.calls.append(("decide_reacquire", accept, by))
+        if not (self._status.extra.get("reacquire") or {}).get("candidate"):
+            raise OperatorRefused("reacquire: no re-acquisition candidate is waiting for a decision")
+        self._set(extra={**self._status.extra, "reacquire": {"policy": "confirm", "candidate": None}},
+                  state="FOLLOWING" if accept else self._status.state)
+
     def set_follow_mode(self, mode: str) -> None:
         self.calls.append(("set_follow_mode", mode))
         if mode not in ("follow", "orbit"):

@@ -86,6 +86,18 @@ function showStatus(s) {
   $("st-setpoint").textContent = fmt(s.setpoint_hz, 1, " Hz");
   $("st-fps").textContent = fmt(s.fps, 1);
   $("st-latency").textContent = fmt(s.latency_ms, 0, " ms");
+  showCandidate(s);
+}
+
+function showCandidate(s) {
+  // control.follow.lost.reacquire: confirm: a re-acquisition candidate waits for Accept / Reject
+  const r = (s.extra || {}).reacquire || {};
+  const c = r.candidate;
+  $("reacquire-banner").hidden = !c;
+  if (c) {
+    $("reacquire-text").textContent = "Target candidate found (check " + fmt(c.verification, 2) +
+      ", expires in " + fmt(c.expires_in_s, 0, " s") + "): follow it again?";
+  }
 }
 
 function connState(text, ok) {
@@ -206,6 +218,8 @@ async function init() {
   $("btn-stop").addEventListener("click", () => control("/api/stop"));
   $("btn-clear").addEventListener("click", () => control("/api/clear"));
   $("btn-abort").addEventListener("click", () => control("/api/abort"));
+  $("btn-reacquire-accept").addEventListener("click", () => control("/api/reacquire", { accept: true }));
+  $("btn-reacquire-reject").addEventListener("click", () => control("/api/reacquire", { accept: false }));
   setupDrag();
   setupVideoReconnect();
   window.addEventListener("resize", drawDrag);
