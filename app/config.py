@@ -243,6 +243,26 @@ class OccluderSection(_Strict):
     duration_s: float = Field(gt=0.0, le=36000.0)
 
 
+class LookAwaySection(_Strict):
+    """A stretch of sim time during which the camera looks `yaw_deg` away from where the vehicle points (a gust,
+    a yaw hold): the target leaves the frame and comes back (re-acquisition scenes)."""
+
+    start_s: float = Field(ge=0.0, le=36000.0)
+    duration_s: float = Field(gt=0.0, le=36000.0)
+    yaw_deg: float = Field(60.0, ge=-180.0, le=180.0)
+
+
+class TwinSection(_Strict):
+    """A second object of the target's kind that appears at `start_s` for `duration_s`, `right_m` / `ahead_m`
+    from where the target is then (ahead = along its heading): the distractor a re-acquisition must not take."""
+
+    start_s: float = Field(ge=0.0, le=36000.0)
+    duration_s: float = Field(gt=0.0, le=36000.0)
+    right_m: float = Field(6.0, ge=-100.0, le=100.0)
+    ahead_m: float = Field(0.0, ge=-100.0, le=100.0)
+    same_color: bool = False  # the target's own colour (hardest); else another plausible colour
+
+
 class WorldSection(_Strict):
     """The synthetic world (demo, closed-loop tests)."""
 
@@ -254,6 +274,8 @@ class WorldSection(_Strict):
     distractors: int = Field(4, ge=0, le=50)
     occlusions: list[OccluderSection] = Field(default_factory=list)
     leave_at_s: float | None = Field(None, ge=0.0, le=36000.0)  # the target drives away out of view for good
+    look_away: list[LookAwaySection] = Field(default_factory=list)  # the target out of frame for a while
+    twins: list[TwinSection] = Field(default_factory=list)  # same-kind distractors shown for a while
     px_per_m: float = Field(8.0, ge=1.0, le=40.0)
     extent_m: float = Field(400.0, ge=50.0, le=5000.0)
     # render in a child process (frames through shared memory: app/world_process.py), off the tracker's core/GIL

@@ -192,6 +192,36 @@ class SyntheticWorld:
             self.distractors.append(
                 make_object(kind, n0 + dn, e0 + de, float(rng.uniform(0, 360)), random_color_bgr(rng))
             )
+        self.twins = self._place_twins()
+
+    def _place_twins(self) -> list[tuple[float, float, SceneObject]]:
+        """(start, end path s, object) of each `world.twins` entry, placed from the target's scripted path."""
+        rng = np.random.default_rng(self.config.seed + 1)  # type: ignore[attr-defined]
+        out: list[tuple[float, float, SceneObject]] = []
+        for tw in getattr(self.config, "twins", []):
+            n, e, h = self.path.at(tw.start_s)
+            psi = math.radians(h)
+            n += tw.ahead_m * math.cos(psi) - tw.right_m * math.sin(psi)
+            e += tw.ahead_m * math.sin(psi) + tw.right_m * math.cos(psi)
+            color = self.target_color
+            while not tw.same_color and color == self.target_color:
+                color = random_color_bgr(rng)
+            out.append((tw.start_s, tw.start_s + tw.duration_s, make_object(self.target_kind, n, e, h, color)))
+        return out
+
+    def _path_time(self, sim_time_s: float) -> float | None:
+        """Time along the target's path (None before it is released)."""
+        with self._lock:
+            release = self._release_time_s
+        return None if release is None else max(0.0, sim_time_s - release)
+
+    def look_away_deg(self, sim_time_s: float) -> float:
+        """The camera's yaw away from the vehicle's at this time (`world.look_away`), 0 outside those stretches."""
+        path_t = self._path_time(sim_time_s)
+        if path_t is None:
+            return 0.0
+        return sum(la.yaw_deg for la in getattr(self.config, "look_away", [])
+                   if la.start_s <= path_t < la.start_s + la.duration_s)
 
     def release_target(self, sim_time_s: float) -> None:
         """The target starts moving along its path at this simulated time (it waits until then)."""
@@ -219,7 +249,9 @@ class SyntheticWorld:
         """The camera image from `truth` and the ground truth of the frame (target box, range, bearing)."""
         t = truth.time_s if sim_time_s is None else sim_time_s
         pose = self.target_pose(t)
-        objects = list(self.distractors)
+        path_t = self._path_time(t)
+        twins = [obj for start, end, obj in self.twins if path_t is not None and start <= path_t < end]
+        objects = list(self.distractors) + twins
         target_index = None
         if pose.visible:
             target_index = len(objects)
@@ -235,7 +267,7 @@ class SyntheticWorld:
             roll = truth.roll_deg
         alt = max(-truth.down_m, 0.3)
         image, boxes = self.scene.render(
-            objects, truth.north_m, truth.east_m, alt, truth.yaw_deg, pitch_down, self.camera.hfov_deg,
+            objects, truth.north_m, truth.east_m, alt, truth.yaw_deg + self.look_away_deg(t), pitch_down, self.camera.hfov_deg,
             self.camera.width_px, self.camera.height_px, cam_roll_deg=roll,
         )
         box: BoxXYWH | None = boxes[target_index] if target_index is not None else None
@@ -243,6 +275,8 @@ class SyntheticWorld:
         info = {
             "sim_time_s": t,
             "box": None if box is None else list(box.as_tuple()),
+            "twin_boxes": [list(b.as_tuple()) for b in boxes[len(self.distractors):len(self.distractors) + len(twins)]
+                           if b is not None],
             "target_visible": pose.visible,
             "target_ned_m": [pose.north_m, pose.east_m],
             "vehicle_ned_m": [truth.north_m, truth.east_m, truth.down_m],

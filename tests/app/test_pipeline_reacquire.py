@@ -1,0 +1,209 @@
+"""Re-acquisition in the application (app/pipeline/reacquire.py) with a fake search tracker: when the search runs
+(LOST, the lost-target hold; never after an operator stop, a takeover or another hold), what auto / confirm / off
+do with a proposal, the operator's decision and its timeout, the log events and counts; and the world's
+re-acquisition scenes (look-away, same-kind twins)."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from app.config import WorldSection
+from app.pipeline.reacquire import ReacquireUnit
+from app.recording import FlightLog
+from app.state import AppState, Transition
+from app.world import SyntheticWorld
+from flight.follow_config import FollowConfig
+from flight.sim.vehicle import VehicleTruth
+from flight.types import CameraModel
+from tracker.inference import SearchHit
+from tracker.reacquire import ReacquireConfig
+from tracker.types import BoxXYWH, TrackResult
+
+S = AppState
+FRAME = np.zeros((90, 160, 3), np.uint8)
+TARGET = BoxXYWH(100.0, 40.0, 12.0, 10.0)
+
+
+class FakeSearchTracker:
+    """Finds the target at TARGET while `visible`, with the template check `verification`."""
+
+    def __init__(self) -> None:
+        self.visible = False
+        self.verification = 0.95
+        self.resumed: list[BoxXYWH] = []
+
+    def search(self, frame_bgr, center_xy, target_wh, crop_scale=1.0, top_k=3) -> list[SearchHit]:
+        if not self.visible:
+            return []
+        return [SearchHit(TARGET, 0.9, self.verification, self.verification)]
+
+    def search_crop_px(self, target_wh, crop_scale=1.0) -> float:
+        return 60.0 * crop_scale
+
+    def resume(self, frame_bgr, box_xywh) -> None:
+        self.resumed.append(BoxXYWH.from_any(box_xywh))
+
+
+def _unit(tmp_path, policy: str, timeout_s: float = 10.0) -> tuple[ReacquireUnit, FakeSearchTracker, FlightLog]:
+    tracker = FakeSearchTracker()
+    flog = FlightLog(tmp_path / "log.jsonl")
+    unit = ReacquireUnit(tracker, policy, ReacquireConfig(confirm_frames=3), flog, lambda: 0.0, 0.5,
+                         timeout_s=timeout_s)
+    unit.note(TrackResult(BoxXYWH(60.0, 40.0, 12.0, 10.0), 0.9, 1, verification=0.95), S.FOLLOWING)
+    return unit, tracker, flog
+
+
+def _lose(unit: ReacquireUnit, hold: bool = False) -> None:
+    unit.on_transition(Transition(1.0, S.FOLLOWING, S.LOST, "COASTING: target not seen"))
+    if hold:
+        unit.on_transition(Transition(11.0, S.LOST, S.HOLDING, "target lost for 10.0 s: hold"))
+
+
+def _events(flog: FlightLog) -> list[dict]:
+    flog.close()
+    return [r for r in (json.loads(line) for line in flog.path.read_text().splitlines()) if r.get("type") == "event"]
+
+
+def _run(unit: ReacquireUnit, frames: int, t0: float = 2.0) -> list[bool]:
+    return [unit.step(FRAME, t0 + i / 30.0) for i in range(frames)]
+
+
+def test_lost_target_config_has_the_policy_with_confirm_by_default() -> None:
+    assert FollowConfig().lost.reacquire == "confirm"
+    assert FollowConfig.from_dict({"lost": {"reacquire": "auto"}}).lost.reacquire == "auto"
+    with pytest.raises(ValueError, match="lost.reacquire"):
+        FollowConfig.from_dict({"lost": {"reacquire": "sometimes"}})
+
+
+def test_auto_takes_the_candidate_after_n_frames_and_logs_it(tmp_path) -> None:
+    unit, tracker, flog = _unit(tmp_path, "auto")
+    assert _run(unit, 5) == [False] * 5  # not lost: no search
+    _lose(unit)
+    assert _run(unit, 3) == [False] * 3 and unit.searching  # searching, nothing in view
+    tracker.visible = True
+    taken = _run(unit, 3, t0=3.0)
+    assert taken == [False, False, True] and tracker.resumed == [TARGET]
+    assert not unit.engage_wanted  # from LOST the controller's own rule resumes following
+    events = _events(flog)
+    assert [e["event"] for e in events] == ["reacquire_proposal", "reacquire_decision"]
+    assert events[1]["decision"] == "accepted" and events[1]["by"] == "auto" and events[1]["frames_held"] == 3
+    assert unit.summary()["accepted"] == 1 and unit.summary()["proposals"] == 1
+
+
+def test_auto_from_the_lost_target_hold_asks_the_pipeline_to_re_engage(tmp_path) -> None:
+    unit, tracker, _ = _unit(tmp_path, "auto")
+    _lose(unit, hold=True)
+    tracker.visible = True
+    assert _run(unit, 3)[-1] and unit.engage_wanted
+
+
+@pytest.mark.parametrize("after", [
+    Transition(11.0, S.LOST, S.HOLDING, "operator stop"),
+    Transition(11.0, S.LOST, S.HOLDING, "video stalled for 3.0 s: holding"),
+    Transition(11.0, S.LOST, S.DISENGAGED, "pilot took over"),
+    Transition(11.0, S.LOST, S.FOLLOWING, "target re-acquired"),
+])
+def test_no_search_after_a_stop_a_takeover_another_hold_or_recovery(tmp_path, after) -> None:
+    unit, tracker, _ = _unit(tmp_path, "auto")
+    _lose(unit)
+    unit.on_transition(after)
+    tracker.visible = True
+    assert _run(unit, 6) == [False] * 6 and tracker.resumed == [] and not unit.searching
+
+
+def test_an_operator_stop_while_holding_ends_the_search(tmp_path) -> None:
+    unit, tracker, _ = _unit(tmp_path, "auto")
+    _lose(unit, hold=True)
+    unit.cancel()  # Pipeline.stop_follow / abort / clear_target
+    tracker.visible = True
+    assert not any(_run(unit, 6)) and tracker.resumed == []
+
+
+def test_off_logs_each_candidate_once_and_never_takes_it(tmp_path) -> None:
+    unit, tracker, flog = _unit(tmp_path, "off")
+    _lose(unit, hold=True)
+    tracker.visible = True
+    assert not any(_run(unit, 20)) and tracker.resumed == []
+    events = _events(flog)
+    assert [e["event"] for e in events] == ["reacquire_proposal", "reacquire_decision"]
+    assert events[1]["decision"] == "logged"
+
+
+def test_confirm_waits_for_the_operator_then_accept_takes_it(tmp_path) -> None:
+    unit, tracker, flog = _unit(tmp_path, "confirm")
+    _lose(unit, hold=True)
+    with pytest.raises(ValueError, match="no re-acquisition candidate"):
+        unit.decide(True, "web")
+    tracker.visible = True
+    assert not any(_run(unit, 10)) and tracker.resumed == []
+    cand = unit.candidate((160, 90), 3.0)
+    assert cand is not None and cand["box_norm"] == pytest.approx([100 / 160, 40 / 90, 12 / 160, 10 / 90])
+    unit.decide(True, "web")
+    assert unit.step(FRAME, 3.1) and tracker.resumed == [TARGET] and unit.engage_wanted
+    assert unit.candidate((160, 90), 3.1) is None
+    decision = _events(flog)[-1]
+    assert decision["decision"] == "accepted" and decision["by"] == "web"
+
+
+def test_confirm_rejected_ends_the_search_for_this_loss(tmp_path) -> None:
+    unit, tracker, flog = _unit(tmp_path, "confirm")
+    _lose(unit, hold=True)
+    tracker.visible = True
+    _run(unit, 4)
+    unit.decide(False, "web")
+    assert not any(_run(unit, 10, t0=3.0)) and tracker.resumed == [] and unit.pending is None
+    assert _events(flog)[-1]["decision"] == "rejected" and unit.summary()["rejected"] == 1
+
+
+def test_confirm_expires_then_the_search_goes_on(tmp_path) -> None:
+    unit, tracker, _ = _unit(tmp_path, "confirm", timeout_s=1.0)
+    _lose(unit, hold=True)
+    tracker.visible = True
+    _run(unit, 4)
+    assert unit.pending is not None
+    unit.step(FRAME, 10.0)  # past the timeout
+    assert unit.pending is None and unit.summary()["expired"] == 1
+    _run(unit, 4, t0=10.1)
+    assert unit.pending is not None and unit.summary()["proposals"] == 2  # proposed afresh
+
+
+def test_a_weak_template_check_is_not_proposed(tmp_path) -> None:
+    unit, tracker, _ = _unit(tmp_path, "auto")
+    _lose(unit)
+    tracker.visible, tracker.verification = True, 0.5  # below verify_min
+    assert not any(_run(unit, 10)) and unit.summary()["proposals"] == 0
+
+
+def test_a_tracker_without_search_is_never_searched_with(tmp_path) -> None:
+    unit = ReacquireUnit(object(), "auto", ReacquireConfig(), FlightLog(tmp_path / "log.jsonl"), lambda: 0.0, 0.5)
+    unit.on_transition(Transition(1.0, S.FOLLOWING, S.LOST, "lost"))
+    assert not unit.step(FRAME, 1.0) and unit.summary()["supported"] is False
+
+
+CAM = CameraModel(width_px=160, height_px=90)
+
+
+def test_world_look_away_takes_the_target_out_of_frame_for_its_stretch() -> None:
+    cfg = WorldSection(seed=3, distractors=0, extent_m=120, px_per_m=4,
+                       look_away=[{"start_s": 1.0, "duration_s": 2.0, "yaw_deg": 70.0}])
+    world = SyntheticWorld(cfg, CAM)
+    world.release_target(0.0)
+    truth = VehicleTruth(time_s=0.0, down_m=-12.0, armed=True)
+    assert world.render(truth, 0.5)[1]["box"] is not None
+    assert world.look_away_deg(2.0) == 70.0 and world.render(truth, 2.0)[1]["box"] is None
+    assert world.look_away_deg(3.5) == 0.0 and world.render(truth, 3.5)[1]["box"] is not None
+
+
+def test_world_twin_of_the_same_kind_appears_beside_the_target_for_its_stretch() -> None:
+    cfg = WorldSection(seed=3, distractors=0, extent_m=120, px_per_m=4,
+                       twins=[{"start_s": 1.0, "duration_s": 2.0, "right_m": 5.0}])
+    world = SyntheticWorld(cfg, CAM)
+    world.release_target(0.0)
+    truth = VehicleTruth(time_s=0.0, down_m=-12.0, armed=True)
+    assert world.render(truth, 0.5)[1]["twin_boxes"] == []
+    _, info = world.render(truth, 2.0)
+    assert len(info["twin_boxes"]) == 1 and world.twins[0][2].kind == world.target_kind
+    assert world.twins[0][2].color_bgr != world.target_color
+    assert world.render(truth, 3.5)[1]["twin_boxes"] == []
