@@ -74,8 +74,8 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--target-speed-m-s", type=float, help="the world's target speed (0: a still target; "
                                                                "overrides world.target_speed_m_s)")
     parser.add_argument("--gimbal", action="store_true",
-                        help="the simulated vehicle carries a gimbal and the station uses it (gimbal.enabled on, "
-                             "link.backend pymavlink: the mavsdk backend drives no gimbal)")
+                        help="the simulated vehicle carries a gimbal and the station uses it (gimbal.enabled on; "
+                             "either backend drives it)")
     add_mode_arguments(parser)
     args = parser.parse_args(argv)
     out_holder: list[Path] = []
@@ -98,7 +98,6 @@ def main(argv: list[str]) -> int:
         if args.gimbal:
             overrides.setdefault("gimbal", {})["enabled"] = "on"
             overrides.setdefault("sim", {})["gimbal"] = True
-            overrides.setdefault("link", {})["backend"] = "pymavlink"
         config, path = load_station("demo", args.config, overrides)
         if config.world is None:
             raise PreflightError(Exit.CONFIG, f"{path}: the demo needs a world: section")
