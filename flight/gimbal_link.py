@@ -1,6 +1,6 @@
 """The link's gimbal channel: primary control of a gimbal manager, the pitch setpoint streamed with the velocity
 setpoints, and its release on the safe stop. Backend-independent; a backend with gimbal support implements
-`flight.backend.GimbalBackend` (pymavlink today). Owned by FlightLink, used under its lock.
+`flight.backend.GimbalBackend` (pymavlink: flight/mavlink_link.py; MAVSDK: flight/mavsdk_gimbal.py). Owned by FlightLink, used under its lock.
 
 Safe stop: no more gimbal setpoints, then MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE with -3 ("remove control if in
 control"): the gimbal keeps its last angle and the pilot or a GCS can take it.
