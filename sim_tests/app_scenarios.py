@@ -57,7 +57,7 @@ Script = Callable[[Any, Any, float, dict], None]  # (pipeline, session, seconds 
 
 def run_scenario(out: Path, seconds: float, overrides: dict | None = None, script: Script | None = None,
                  stall: Callable[[float], float] | None = None, land: bool = False,
-                 faults: tuple[str, ...] = ()) -> ScenarioResult:
+                 faults: tuple[str, ...] = (), speedup: float = SPEEDUP) -> ScenarioResult:
     """Run the closed loop; `script` is called ~every 20 ms of wall time once following has started; `faults`
     are the simulated autopilot's scheduled faults ('AT_S:KIND[:ARG]', flight.sim.faults.parse_fault)."""
     config = station(overrides)
@@ -87,7 +87,7 @@ def run_scenario(out: Path, seconds: float, overrides: dict | None = None, scrip
     summary: dict = {}
     try:
         sim_overrides = {"faults": tuple(parse_fault(text) for text in faults)} if faults else None
-        summary = run_world(config, out, tracker, seconds=seconds, speedup=SPEEDUP, on_pipeline=on_pipeline,
+        summary = run_world(config, out, tracker, seconds=seconds, speedup=speedup, on_pipeline=on_pipeline,
                             stall=stall, land=land, sim_overrides=sim_overrides)
     except Exception as exc:  # noqa: BLE001 - some scenarios expect the run to fail; the test checks which
         error = exc

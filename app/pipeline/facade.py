@@ -100,6 +100,7 @@ class Pipeline:
                                      control=self.control, monitor=self.monitor, flog=self.flog,
                                      clock=self.mission_clock)
         self.reacquire = self._reacquire_unit(tracker)
+        self.tracking.gate = lambda result: self.reacquire.trusts(result)
         self.sm.add_listener(self._on_transition)
 
     # --- wiring ---------------------------------------------------------------------------------------------
@@ -303,8 +304,8 @@ class Pipeline:
         """While the target is lost: one frame of the search (after tracking, on this thread); a proposal taken
         from a lost-target hold re-engages through start_follow once the resumed tracker has a trusted box."""
         unit = self.reacquire
-        unit.note(result, self.sm.state)
-        unit.step(frame.image_bgr, self.clock())
+        unit.note(result, self.sm.state, frame.capture_time_s)
+        unit.step(frame.image_bgr, self.clock(), frame.capture_time_s)
         if unit.engage_wanted and result.ok and result.box is not None and result.score >= unit.score_threshold:
             unit.engage_wanted = False
             if self.sm.state == S.HOLDING:

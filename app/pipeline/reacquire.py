@@ -10,6 +10,19 @@ a proposal does:
 - confirm: the proposal waits for the operator (`decide(accept, by)`: web page, MAVLink) for `timeout_s`, then
   expires and the search goes on; a rejection ends the search for this loss (the operator may select by hand).
 
+The target-loss signal is the tracker's score (the controller's score_threshold) or its template check: while
+following, a result whose template check's median over the last LOSS_WINDOW_S has fallen more than
+LOSS_VERIFY_DROP below the follow's own median (or under LOSS_VERIFY_MIN) does not reach the controller either (the
+tracker has hopped onto something else, e.g. a same-kind car beside the target); the values are the tracker-level
+eval's (tracker/eval/reacquire.py). While the search runs, the tracker's own result reaches the controller only when it passes the same template check
+a proposal needs (`trusts()`, TrackingLoop's gate): the controller's score-only `reacquire_frames` rule would take
+any object the tracker drifted onto (a same-kind distractor scores as high as the target). After a taken proposal
+the resumed tracker's results pass.
+
+The search starts from the last trusted box while following (0.3 s before the last one above the score threshold:
+an occluder's edge drags the box), with the target's image velocity over the last second, and the median template
+check of the follow so far as the target's own level (`reference_verification`).
+
 Every proposal (box, score, verification, frames held, decision, by whom) is an event in log.jsonl
 (`reacquire_proposal`, then `reacquire_decision`) and counted in summary.json (`reacquire`).
 """
@@ -18,6 +31,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -33,6 +47,11 @@ log = logging.getLogger(__name__)
 S = AppState
 CONFIRM_TIMEOUT_S = 10.0  # mission s a confirm proposal waits for the operator
 LOST_HOLD_PREFIX = "target lost for"  # the control loop's reason for the lost-target hold (control.py)
+BOX_LAG_S = 0.3  # the search starts from the trusted box this long before the last one
+VELOCITY_WINDOW_S = 1.0  # the image velocity over the last trusted boxes of this span
+LOSS_WINDOW_S = 0.5  # the template check's median over this span is the verification loss signal
+LOSS_VERIFY_DROP = 0.12  # lost below the follow's median check minus this ...
+LOSS_VERIFY_MIN = 0.5  # ... or below this
 DECISIONS = ("accepted", "rejected", "expired", "logged")
 
 
@@ -62,7 +81,11 @@ class ReacquireUnit:
         self._armed = False  # the target is lost and a search is allowed
         self._from_hold = False  # lost-target hold: a taken proposal re-engages through start_follow
         self._ended = False  # rejected: no more proposals for this loss
-        self._last_good: TrackResult | None = None
+        self._good: deque[tuple[float, BoxXYWH]] = deque(maxlen=90)  # (capture s, box) of trusted results
+        self._verifications: deque[float] = deque(maxlen=600)  # template checks of trusted results (reference)
+        self._resumed = False  # a proposal was taken since the loss: the resumed tracker's results are trusted
+        self._window: deque[tuple[float, float]] = deque()  # (capture s, template check) while following
+        self._trusted = True  # the last result passed trusts()
         self._frame_wh = (0, 0)
         self.pending: Pending | None = None
         self._decision: tuple[bool, str] | None = None
@@ -73,11 +96,53 @@ class ReacquireUnit:
         self.take_times_s: list[float] = []  # mission s of each taken proposal
 
     # --- what the pipeline tells it -------------------------------------------------------------------------
-    def note(self, result: TrackResult | None, state: AppState) -> None:
-        """Each tracked frame: the last trusted result while following (the search starts from it)."""
-        if (state == S.FOLLOWING and result is not None and result.ok and result.box is not None
+    def note(self, result: TrackResult | None, state: AppState, capture_s: float) -> None:
+        """Each tracked frame: trusted results while following (the search starts from them)."""
+        if (state == S.FOLLOWING and self._trusted and result is not None and result.ok and result.box is not None
                 and result.score >= self.score_threshold):
-            self._last_good = result
+            self._good.append((capture_s, result.box))
+            if math.isfinite(result.verification):
+                self._verifications.append(float(result.verification))
+
+    def reference_verification(self) -> float | None:
+        values = sorted(self._verifications)
+        return values[len(values) // 2] if values else None
+
+    def trusts(self, result: TrackResult) -> bool:
+        """Whether the tracker's own result may reach the controller (see the module docstring)."""
+        self._trusted = self._judge(result)
+        return self._trusted
+
+    def _judge(self, result: TrackResult) -> bool:
+        if self.search is None or self._resumed:
+            return True
+        ref = self.reference_verification()
+        if not self._armed:
+            if not math.isfinite(result.verification) or ref is None:
+                return True
+            t = result.timestamp_s if result.timestamp_s is not None else 0.0
+            self._window.append((t, float(result.verification)))
+            while self._window and self._window[0][0] < t - LOSS_WINDOW_S:
+                self._window.popleft()
+            values = sorted(v for _, v in self._window)
+            return len(values) < 3 or values[len(values) // 2] >= max(LOSS_VERIFY_MIN, ref - LOSS_VERIFY_DROP)
+        if not math.isfinite(result.verification):
+            return False
+        cfg = self.search.config
+        floor = cfg.verify_min if ref is None else max(cfg.verify_min, ref - cfg.verify_margin)
+        return result.verification >= floor
+
+    def _start_point(self) -> tuple[BoxXYWH, tuple[float, float], float] | None:
+        """(box, image velocity px/s, its capture s) to search from, or None before any trusted box."""
+        if not self._good:
+            return None
+        t_last = self._good[-1][0]
+        t_box, box = next(((t, b) for t, b in reversed(self._good) if t <= t_last - BOX_LAG_S), self._good[0])
+        span = [(t, b) for t, b in self._good if t >= t_box - VELOCITY_WINDOW_S and t <= t_box]
+        (t0, b0), (t1, b1) = span[0], span[-1]
+        if t1 - t0 < 0.2:
+            return box, (0.0, 0.0), t_box
+        return box, ((b1.center[0] - b0.center[0]) / (t1 - t0), (b1.center[1] - b0.center[1]) / (t1 - t0)), t_box
 
     def on_transition(self, tr: Transition) -> None:
         """State listener: arm on LOST, keep armed through the lost-target hold, disarm on anything else."""
@@ -97,11 +162,14 @@ class ReacquireUnit:
 
     def _arm(self, from_hold: bool) -> None:
         if not self._armed:
-            self._armed, self._from_hold, self._ended = True, from_hold, False
+            self._armed, self._from_hold, self._ended, self._resumed = True, from_hold, False, False
+            self._window.clear()
 
     def _disarm(self) -> None:
         self._armed = False
         self._from_hold = False
+        self._resumed = False
+        self._window.clear()
         self._decision = None
         self.engage_wanted = False
         self.pending = None
@@ -116,23 +184,28 @@ class ReacquireUnit:
             self._decision = (bool(accept), by)
 
     # --- per frame ------------------------------------------------------------------------------------------
-    def step(self, frame_bgr: np.ndarray, now_s: float) -> bool:
-        """One frame of the search while armed; True when a proposal was taken this frame (the tracker resumed)."""
+    def step(self, frame_bgr: np.ndarray, now_s: float, capture_s: float | None = None) -> bool:
+        """One frame of the search while armed (`now_s`: mission s for the confirm timeout, `capture_s`: the
+        frame's capture time, for the predicted position); True when a proposal was taken this frame."""
+        capture_s = now_s if capture_s is None else capture_s
         with self._lock:
-            if not self._armed or self._ended or self.search is None:
+            if not self._armed or self._ended or self._resumed or self.search is None:
                 return False
             h, w = frame_bgr.shape[:2]
             if not self.search.active:
-                if self._last_good is None or self._last_good.box is None:
+                start = self._start_point()
+                if start is None:
                     return False
-                self.search.start(self._last_good.box, (w, h), self._last_good.verification)
+                box, velocity, t_box = start
+                self.search.start(box, (w, h), self.reference_verification(), velocity_px_s=velocity,
+                                  timestamp_s=t_box)
                 self.counts["searches"] += 1
                 self._logged = None
             if self.pending is not None:
                 taken = self._pending_step(frame_bgr, now_s)
                 if taken is not None:
                     return taken
-            proposal = self.search.step(frame_bgr, now_s)
+            proposal = self.search.step(frame_bgr, capture_s)
             self.counts["search_frames"] += 1
             if proposal is None:
                 return False
@@ -188,6 +261,7 @@ class ReacquireUnit:
         self.search.accept(frame_bgr, proposal)
         self._record("accepted", proposal, now_s, by)
         self.take_times_s.append(now_s)
+        self._resumed = True
         self.engage_wanted = self._from_hold
 
     def _record(self, decision: str, proposal: Proposal, now_s: float, by: str) -> None:

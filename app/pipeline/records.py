@@ -54,6 +54,8 @@ def frame_record(frame: Frame, *, state: str, box: list[float] | None, score: fl
         record["truth_box"] = tb
         record["truth_range_m"] = frame.truth.get("range_m")
         record["truth_target_ne_m"] = frame.truth.get("target_ned_m")
+        if frame.truth.get("twin_boxes"):  # same-kind distractors in view (world.twins)
+            record["truth_twin_boxes"] = frame.truth["twin_boxes"]
         if tb is not None:
             record["truth_offset_x_norm"] = (tb[0] + tb[2] / 2) / w - 0.5
     return record

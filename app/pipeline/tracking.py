@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable
 
 from app.config import TargetSection, parse_box
 from app.errors import OperatorRefused
@@ -60,6 +61,8 @@ class TrackingLoop:
         self.latest_result: TrackResult | None = None  # what the panel shows
         self.select_error = ""
         self._requested: BoxNorm | None = None
+        # while the target is lost: whether a result may reach the controller (app/pipeline/reacquire.py)
+        self.gate: Callable[[TrackResult], bool] | None = None
 
     # --- selection ----------------------------------------------------------------------------------------------
     def request(self, box_norm: BoxNorm) -> None:
@@ -133,6 +136,8 @@ class TrackingLoop:
         track_ms = (time.perf_counter() - started) * 1000.0
         self.latest_result = result
         obs = observation_of(result, frame.capture_time_s, w, h)
+        if obs.valid and self.gate is not None and not self.gate(result):
+            obs = Observation((0.0, 0.0, 0.0, 0.0), float(result.score), frame.capture_time_s, valid=False)
         with self.lock:
             self.obs = obs
         return result, track_ms

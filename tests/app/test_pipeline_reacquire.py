@@ -51,7 +51,7 @@ def _unit(tmp_path, policy: str, timeout_s: float = 10.0) -> tuple[ReacquireUnit
     flog = FlightLog(tmp_path / "log.jsonl")
     unit = ReacquireUnit(tracker, policy, ReacquireConfig(confirm_frames=3), flog, lambda: 0.0, 0.5,
                          timeout_s=timeout_s)
-    unit.note(TrackResult(BoxXYWH(60.0, 40.0, 12.0, 10.0), 0.9, 1, verification=0.95), S.FOLLOWING)
+    unit.note(TrackResult(BoxXYWH(60.0, 40.0, 12.0, 10.0), 0.9, 1, verification=0.95), S.FOLLOWING, 0.0)
     return unit, tracker, flog
 
 
@@ -207,3 +207,29 @@ def test_world_twin_of_the_same_kind_appears_beside_the_target_for_its_stretch()
     assert len(info["twin_boxes"]) == 1 and world.twins[0][2].kind == world.target_kind
     assert world.twins[0][2].color_bgr != world.target_color
     assert world.render(truth, 3.5)[1]["twin_boxes"] == []
+
+
+def _result(verification: float, t: float, score: float = 0.9) -> TrackResult:
+    return TrackResult(BoxXYWH(60.0, 40.0, 12.0, 10.0), score, 1, timestamp_s=t, verification=verification)
+
+
+def test_a_template_check_that_falls_while_following_is_a_loss(tmp_path) -> None:
+    unit, _, _ = _unit(tmp_path, "auto")
+    for i in range(30):  # the follow's own level 0.95
+        assert unit.trusts(_result(0.95, i / 30.0))
+        unit.note(_result(0.95, i / 30.0), S.FOLLOWING, i / 30.0)
+    # the tracker hops onto a look-alike: score still high, check 0.7 (more than LOSS_VERIFY_DROP below)
+    verdicts = [unit.trusts(_result(0.7, 1.0 + i / 30.0)) for i in range(20)]
+    assert verdicts[0] and not verdicts[-1]
+
+
+def test_while_lost_only_results_passing_the_template_check_reach_the_controller(tmp_path) -> None:
+    unit, tracker, _ = _unit(tmp_path, "auto")
+    _lose(unit)
+    assert not unit.trusts(_result(0.6, 2.0))  # the reference 0.95 less verify_margin 0.2 = 0.75
+    assert unit.trusts(_result(0.9, 2.1))
+    tracker.visible, tracker.verification = True, 0.9
+    assert _run(unit, 3)[-1]
+    assert unit.trusts(_result(0.3, 3.0))  # after a taken proposal the resumed tracker is trusted
+    unit.on_transition(Transition(4.0, S.LOST, S.FOLLOWING, "re-acquired"))
+    assert unit.trusts(_result(0.95, 4.0))
