@@ -135,8 +135,60 @@ def growth(samples: list[dict[str, Any]]) -> dict[str, Any]:
             "rss_first_kb": first["rss_kb"], "rss_last_kb": last["rss_kb"], "samples": len(samples)}
 
 
+class Reselector:
+    """The operator of a long run: when the target was lost for good (HOLDING after a lost-target hold), select the
+    world's true box again and start follow, as a pilot watching the page would; counted. Link loss, a pilot
+    takeover or an operator stop are never undone."""
+
+    def __init__(self, pipe: Any, period_s: float = 1.0) -> None:
+        self.pipe = pipe
+        self.period_s = period_s
+        self.count = 0
+        self.failed = 0
+        self._truth: dict[str, Any] | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="soak-operator", daemon=True)
+        original = pipe.process_frame
+
+        def remember(frame: Any) -> None:  # the newest frame's truth, for the operator's eyes
+            self._truth = frame.truth
+            original(frame)
+
+        pipe.process_frame = remember
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+
+    def _run(self) -> None:
+        from app.state import AppState
+
+        while not self._stop.wait(self.period_s):
+            pipe = self.pipe
+            if pipe.sm.state != AppState.HOLDING or "target lost" not in pipe.sm.reason:
+                continue
+            truth = self._truth or {}
+            box = truth.get("box")
+            w, h = pipe.camera.width_px, pipe.camera.height_px
+            if box is None or box[0] < 0 or box[1] < 0 or box[0] + box[2] > w or box[1] + box[3] > h:
+                continue  # the target is not (wholly) in view: wait, as an operator would
+            try:
+                pipe.select_target((box[0] / w, box[1] / h, box[2] / w, box[3] / h))
+                deadline = time.monotonic() + 2.0
+                while pipe.sm.state != AppState.TRACKING and time.monotonic() < deadline:
+                    time.sleep(0.05)
+                pipe.start_follow("soak operator re-selects the target")
+                self.count += 1
+            except Exception as exc:  # noqa: BLE001 - counted and logged; the run goes on
+                self.failed += 1
+                log.warning("soak operator could not re-select: %s", exc)
+
+
 def run_soak(minutes: float, interval_s: float, out: Path, overrides: dict[str, Any], echo: bool = True,
-             config_name: str = "demo") -> dict[str, Any]:
+             config_name: str = "demo", reselect: bool = True) -> dict[str, Any]:
     from app.demo import demo_tracker
     from app.fly import load_station
     from app.preflight import run_preflight
@@ -148,11 +200,14 @@ def run_soak(minutes: float, interval_s: float, out: Path, overrides: dict[str, 
     if echo:
         print(f"soak: {minutes:g} min closed loop at 1x, tracker {name} ({why}), sampled every {interval_s:g} s",
               flush=True)
-    holder: dict[str, Sampler] = {}
+    holder: dict[str, Any] = {}
 
     def on_pipeline(pipe: Any, _session: Any, _world: Any) -> None:
         holder["sampler"] = Sampler(pipe, interval_s, echo)
         holder["sampler"].start()
+        if reselect:
+            holder["operator"] = Reselector(pipe)
+            holder["operator"].start()
 
     summary: dict[str, Any] = {}
     try:
@@ -162,6 +217,9 @@ def run_soak(minutes: float, interval_s: float, out: Path, overrides: dict[str, 
         sampler = holder.get("sampler")
         if sampler is not None:
             sampler.stop()
+        operator = holder.get("operator")
+        if operator is not None:
+            operator.stop()
     samples = sampler.samples if sampler is not None else []
     result = {
         "minutes": minutes,
@@ -169,6 +227,8 @@ def run_soak(minutes: float, interval_s: float, out: Path, overrides: dict[str, 
         "tracker": name,
         "samples": samples,
         "end": growth(samples),
+        "operator_reselects": operator.count if operator is not None else None,
+        "operator_reselect_failures": operator.failed if operator is not None else None,
         "summary": {k: summary.get(k) for k in ("frames", "frames_dropped", "frames_skipped_stale",
                                                 "video_frames_dropped", "latency_ms_median", "latency_ms_p95",
                                                 "setpoint_hz", "setpoint_jitter_ms_p99", "sim_speedup",
@@ -189,6 +249,8 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--out", help="keep the run folder here (default: a temp folder)")
     parser.add_argument("--override", help='station overrides as JSON, e.g. \'{"link": {"send_on_new_command": false}}\'')
     parser.add_argument("--json", action="store_true", help="print the result as JSON (no per-sample lines)")
+    parser.add_argument("--no-reselect", action="store_true",
+                        help="leave a target lost for good lost (default: select it again, as an operator would)")
     args = parser.parse_args(argv)
     if args.minutes <= 0:
         parser.error("--minutes must be > 0")
@@ -199,7 +261,7 @@ def main(argv: list[str]) -> int:
     overrides = merge_overrides(overrides, args.override)
     with tempfile.TemporaryDirectory(prefix="followme-soak-") as tmp:
         out = Path(args.out) if args.out else Path(tmp) / "run"
-        res = run_soak(args.minutes, interval, out, overrides, echo=not args.json)
+        res = run_soak(args.minutes, interval, out, overrides, echo=not args.json, reselect=not args.no_reselect)
     if args.json:
         print(json.dumps(res, indent=2, default=str))
         return 0
@@ -209,8 +271,9 @@ def main(argv: list[str]) -> int:
           f"fd growth {_f(end['fd_growth'], '+d')}, frames {s['frames']}, dropped {s['frames_dropped']}"
           f"+{s['frames_skipped_stale']} stale, latency median/p95 {_f(s['latency_ms_median'], '.1f')}/"
           f"{_f(s['latency_ms_p95'], '.1f')} ms, setpoints {_f(s['setpoint_hz'], '.2f')} Hz "
-          f"(p99 jitter {_f(s['setpoint_jitter_ms_p99'], '.1f')} ms), end: {s['end_reason']}")
+          f"(p99 jitter {_f(s['setpoint_jitter_ms_p99'], '.1f')} ms), operator re-selections "
+          f"{res['operator_reselects']}, end: {s['end_reason']}")
     return 0
 
 
-__all__ = ["Sampler", "growth", "main", "open_fds", "rss_kb", "run_soak"]
+__all__ = ["Reselector", "Sampler", "growth", "main", "open_fds", "rss_kb", "run_soak"]

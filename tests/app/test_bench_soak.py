@@ -52,3 +52,59 @@ def test_override_json_merges_section_by_section() -> None:
     assert out == {"recording": {"video": False}, "tracker": {"name": "oracle", "precision": "fp32"},
                    "link": {"setpoint_rate_hz": 30}}
     assert base["tracker"] == {"name": "oracle"} and merge_overrides(base, None) == base
+
+
+class _FakeSm:
+    def __init__(self, state, reason: str) -> None:
+        self.state, self.reason = state, reason
+
+
+class _FakePipe:
+    """What the soak's operator reads and calls; select_target moves to TRACKING as the tracking thread would."""
+
+    def __init__(self, state, reason: str) -> None:
+        from flight.types import CameraModel
+
+        self.sm = _FakeSm(state, reason)
+        self.camera = CameraModel(width_px=640, height_px=360)
+        self.selected: list[tuple] = []
+        self.started: list[str] = []
+
+    def process_frame(self, frame) -> None:
+        pass
+
+    def select_target(self, box_norm) -> None:
+        from app.state import AppState
+
+        self.selected.append(box_norm)
+        self.sm.state = AppState.TRACKING
+
+    def start_follow(self, reason: str) -> None:
+        from app.state import AppState
+
+        self.started.append(reason)
+        self.sm.state = AppState.FOLLOWING
+
+
+@pytest.mark.parametrize(("reason", "box", "reselects"), [
+    ("target lost for 10.0 s: hold", [64.0, 36.0, 32.0, 18.0], 1),  # lost for good, target in view: select again
+    ("target lost for 10.0 s: hold", [-5.0, 36.0, 32.0, 18.0], 0),  # not wholly in view: wait
+    ("link lost: no HEARTBEAT for 1.5 s", [64.0, 36.0, 32.0, 18.0], 0),  # never undo a link-loss hold
+    ("video stalled 3.0 s: hold", [64.0, 36.0, 32.0, 18.0], 0),
+])
+def test_soak_operator_reselects_only_a_target_lost_for_good(reason: str, box: list, reselects: int) -> None:
+    import time
+    from types import SimpleNamespace
+
+    from app.bench_soak import Reselector
+    from app.state import AppState
+
+    pipe = _FakePipe(AppState.HOLDING, reason)
+    op = Reselector(pipe, period_s=0.01)
+    pipe.process_frame(SimpleNamespace(truth={"box": box}))  # the wrapped method remembers the truth
+    op.start()
+    time.sleep(0.3)
+    op.stop()
+    assert op.count == reselects and len(pipe.started) == reselects
+    if reselects:
+        assert pipe.selected[0] == pytest.approx((0.1, 0.1, 0.05, 0.05))
