@@ -34,6 +34,7 @@ BENCHES: dict[str, tuple[str, str, str]] = {
     "gcs": ("app.gcs.bench", "main", "ground station: command round trip, tracking-status rate, MJPEG encode"),
     "soak": ("app.bench_soak", "main", "closed loop for N minutes: RSS, fds, latency, drops, setpoint jitter"),
     "load": ("app.bench_load", "main", "closed loop with and without operator traffic (MJPEG, status, MAVLink)"),
+    "reacquire": ("app.bench_reacquire", "main", "re-acquisition of a lost target in the closed loop (N episodes)"),
 }
 
 
