@@ -110,8 +110,9 @@ class ReacquireUnit:
 
     def trusts(self, result: TrackResult) -> bool:
         """Whether the tracker's own result may reach the controller (see the module docstring)."""
-        self._trusted = self._judge(result)
-        return self._trusted
+        with self._lock:  # the state listener (control thread) clears the window
+            self._trusted = self._judge(result)
+            return self._trusted
 
     def _judge(self, result: TrackResult) -> bool:
         if self.search is None or self._resumed:
