@@ -185,23 +185,26 @@ def test_a_tracker_without_search_is_never_searched_with(tmp_path) -> None:
 CAM = CameraModel(width_px=160, height_px=90)
 
 
-def test_world_look_away_takes_the_target_out_of_frame_for_its_stretch() -> None:
-    cfg = WorldSection(seed=3, distractors=0, extent_m=120, px_per_m=4,
-                       look_away=[{"start_s": 1.0, "duration_s": 2.0, "yaw_deg": 70.0}])
-    world = SyntheticWorld(cfg, CAM)
+TRUTH = VehicleTruth(time_s=0.0, down_m=-12.0, armed=True)
+
+
+def _world(**scenes: object) -> SyntheticWorld:
+    world = SyntheticWorld(WorldSection(seed=3, distractors=0, extent_m=120, px_per_m=4, **scenes), CAM)
     world.release_target(0.0)
-    truth = VehicleTruth(time_s=0.0, down_m=-12.0, armed=True)
+    return world
+
+
+def test_world_look_away_takes_the_target_out_of_frame_for_its_stretch() -> None:
+    world = _world(look_away=[{"start_s": 1.0, "duration_s": 2.0, "yaw_deg": 70.0}])
+    truth = TRUTH
     assert world.render(truth, 0.5)[1]["box"] is not None
     assert world.look_away_deg(2.0) == 70.0 and world.render(truth, 2.0)[1]["box"] is None
     assert world.look_away_deg(3.5) == 0.0 and world.render(truth, 3.5)[1]["box"] is not None
 
 
 def test_world_twin_of_the_same_kind_appears_beside_the_target_for_its_stretch() -> None:
-    cfg = WorldSection(seed=3, distractors=0, extent_m=120, px_per_m=4,
-                       twins=[{"start_s": 1.0, "duration_s": 2.0, "right_m": 5.0}])
-    world = SyntheticWorld(cfg, CAM)
-    world.release_target(0.0)
-    truth = VehicleTruth(time_s=0.0, down_m=-12.0, armed=True)
+    world = _world(twins=[{"start_s": 1.0, "duration_s": 2.0, "right_m": 5.0}])
+    truth = TRUTH
     assert world.render(truth, 0.5)[1]["twin_boxes"] == []
     _, info = world.render(truth, 2.0)
     assert len(info["twin_boxes"]) == 1 and world.twins[0][2].kind == world.target_kind
