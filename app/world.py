@@ -13,6 +13,7 @@ import logging
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
@@ -26,6 +27,7 @@ from tracker.types import BoxXYWH
 log = logging.getLogger(__name__)
 
 _PATH_DT_S = 0.02
+_PATH_KEEP_STEPS = 6000  # 120 s of path behind the newest point: a long flight's path stays bounded
 
 
 # The world renders with the tracker package's scene; what it reads of the vehicle side is stated here as
@@ -124,6 +126,7 @@ class TargetPath:
         self._n = [start_north_m]
         self._e = [start_east_m]
         self._h = [start_heading_deg]
+        self._base = 0  # grid index of the oldest point still kept (older ones are dropped as time goes on)
 
     def _heading_rate_deg_s(self, t_s: float) -> float:
         v = max(self.speed_m_s, 1e-6)
@@ -150,12 +153,16 @@ class TargetPath:
             self._e.append(self._e[-1] + self.speed_m_s * math.sin(psi) * _PATH_DT_S)
             self._h.append(h % 360.0)
             self._t.append(t + _PATH_DT_S)
+        if len(self._t) > 2 * _PATH_KEEP_STEPS:
+            for seq in (self._t, self._n, self._e, self._h):
+                del seq[:_PATH_KEEP_STEPS]
+            self._base += _PATH_KEEP_STEPS
 
     def at(self, t_s: float) -> tuple[float, float, float]:
         """(north_m, east_m, heading_deg) at path time t_s (0 before the start)."""
         t_s = max(0.0, t_s)
         self._extend(t_s + _PATH_DT_S)
-        i = min(int(t_s / _PATH_DT_S), len(self._t) - 2)
+        i = min(max(int(t_s / _PATH_DT_S) - self._base, 0), len(self._t) - 2)
         f = (t_s - self._t[i]) / _PATH_DT_S
         n = self._n[i] + f * (self._n[i + 1] - self._n[i])
         e = self._e[i] + f * (self._e[i + 1] - self._e[i])
@@ -298,7 +305,7 @@ class _RenderedSource(abc.ABC):
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.frames_rendered = 0
-        self.render_s: list[float] = []
+        self.render_s: deque[float] = deque(maxlen=10_000)  # the newest renders' times (median, stats)
         self.error = ""
         self.ended = False
 

@@ -37,7 +37,7 @@ class Setpoints:
     state: SimState
     p: Personality  # the autopilot being simulated (identity, modes, parameters, streams)
     config: SimConfig
-    records: deque[SetpointRecord] = field(default_factory=lambda: deque(maxlen=200_000))
+    records: deque[SetpointRecord] = field(default_factory=lambda: deque(maxlen=20_000))  # the newest ~11 min at 30 Hz
     _warned_frames: set[int] = field(default_factory=set, init=False)  # frames already logged as ignored
 
     def handle(self, msg) -> None:
