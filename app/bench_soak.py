@@ -47,21 +47,13 @@ def _pct(values: list[float], q: float) -> float | None:
     return float(np.percentile(values, q)) if values else None
 
 
-class Sampler:
-    """Samples a running pipeline every `interval_s` on its own thread; `samples` grows, `stop()` takes a last one."""
+class _Every:
+    """`step()` every `period_s` on a daemon thread of its own, from `start()` until `stop()`."""
 
-    def __init__(self, pipe: Any, interval_s: float, echo: bool) -> None:
-        self.pipe = pipe
-        self.interval_s = interval_s
-        self.echo = echo
-        self.samples: list[dict[str, Any]] = []
+    def __init__(self, period_s: float, name: str) -> None:
+        self.period_s = period_s
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="soak-sampler", daemon=True)
-        self._t0 = time.monotonic()
-        self._prev_wall = self._t0
-        self._prev_lat = 0
-        self._prev_log = 0
-        self._prev_dropped = 0
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
 
     def start(self) -> None:
         self._thread.start()
@@ -71,8 +63,30 @@ class Sampler:
         self._thread.join(timeout=10.0)
 
     def _run(self) -> None:
-        while not self._stop.wait(self.interval_s):
-            self.sample()
+        while not self._stop.wait(self.period_s):
+            self.step()
+
+    def step(self) -> None:
+        raise NotImplementedError
+
+
+class Sampler(_Every):
+    """Samples a running pipeline every `interval_s` on its own thread; `samples` grows, `stop()` takes a last one."""
+
+    def __init__(self, pipe: Any, interval_s: float, echo: bool) -> None:
+        super().__init__(interval_s, "soak-sampler")
+        self.pipe = pipe
+        self.interval_s = interval_s
+        self.echo = echo
+        self.samples: list[dict[str, Any]] = []
+        self._t0 = time.monotonic()
+        self._prev_wall = self._t0
+        self._prev_lat = 0
+        self._prev_log = 0
+        self._prev_dropped = 0
+
+    def step(self) -> None:
+        self.sample()
 
     def sample(self) -> dict[str, Any]:
         pipe = self.pipe
@@ -135,19 +149,17 @@ def growth(samples: list[dict[str, Any]]) -> dict[str, Any]:
             "rss_first_kb": first["rss_kb"], "rss_last_kb": last["rss_kb"], "samples": len(samples)}
 
 
-class Reselector:
+class Reselector(_Every):
     """The operator of a long run: when the target was lost for good (HOLDING after a lost-target hold), select the
     world's true box again and start follow, as a pilot watching the page would; counted. Link loss, a pilot
     takeover or an operator stop are never undone."""
 
     def __init__(self, pipe: Any, period_s: float = 1.0) -> None:
+        super().__init__(period_s, "soak-operator")
         self.pipe = pipe
-        self.period_s = period_s
         self.count = 0
         self.failed = 0
         self._truth: dict[str, Any] | None = None
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="soak-operator", daemon=True)
         original = pipe.process_frame
 
         def remember(frame: Any) -> None:  # the newest frame's truth, for the operator's eyes
@@ -156,35 +168,26 @@ class Reselector:
 
         pipe.process_frame = remember
 
-    def start(self) -> None:
-        self._thread.start()
-
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=5.0)
-
-    def _run(self) -> None:
+    def step(self) -> None:
         from app.state import AppState
 
-        while not self._stop.wait(self.period_s):
-            pipe = self.pipe
-            if pipe.sm.state != AppState.HOLDING or "target lost" not in pipe.sm.reason:
-                continue
-            truth = self._truth or {}
-            box = truth.get("box")
-            w, h = pipe.camera.width_px, pipe.camera.height_px
-            if box is None or box[0] < 0 or box[1] < 0 or box[0] + box[2] > w or box[1] + box[3] > h:
-                continue  # the target is not (wholly) in view: wait, as an operator would
-            try:
-                pipe.select_target((box[0] / w, box[1] / h, box[2] / w, box[3] / h))
-                deadline = time.monotonic() + 2.0
-                while pipe.sm.state != AppState.TRACKING and time.monotonic() < deadline:
-                    time.sleep(0.05)
-                pipe.start_follow("soak operator re-selects the target")
-                self.count += 1
-            except Exception as exc:  # noqa: BLE001 - counted and logged; the run goes on
-                self.failed += 1
-                log.warning("soak operator could not re-select: %s", exc)
+        pipe = self.pipe
+        if pipe.sm.state != AppState.HOLDING or "target lost" not in pipe.sm.reason:
+            return
+        box = (self._truth or {}).get("box")
+        w, h = pipe.camera.width_px, pipe.camera.height_px
+        if box is None or box[0] < 0 or box[1] < 0 or box[0] + box[2] > w or box[1] + box[3] > h:
+            return  # the target is not (wholly) in view: wait, as an operator would
+        try:
+            pipe.select_target((box[0] / w, box[1] / h, box[2] / w, box[3] / h))
+            deadline = time.monotonic() + 2.0
+            while pipe.sm.state != AppState.TRACKING and time.monotonic() < deadline:
+                time.sleep(0.05)
+            pipe.start_follow("soak operator re-selects the target")
+            self.count += 1
+        except Exception as exc:  # noqa: BLE001 - counted and logged; the run goes on
+            self.failed += 1
+            log.warning("soak operator could not re-select: %s", exc)
 
 
 def run_soak(minutes: float, interval_s: float, out: Path, overrides: dict[str, Any], echo: bool = True,
