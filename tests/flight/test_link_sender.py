@@ -316,6 +316,10 @@ def test_a_fresh_command_goes_out_at_once_or_at_the_next_tick(on_new):
     link.open()
     try:
         link.start_follow()
+        ticks = len(backend.sent_at)
+        deadline = time.monotonic() + 1.0
+        while len(backend.sent_at) == ticks and time.monotonic() < deadline:  # a floor tick just went out:
+            time.sleep(0.001)  # from here the next one is a whole 400 ms period away
         delays = []
         for k in range(3):
             time.sleep(0.13)  # somewhere inside the 400 ms period
