@@ -24,7 +24,7 @@ def test_bench_sim_json_reports_cost_rate_and_round_trip(capsys: pytest.CaptureF
 
 
 def test_curve_turns_right_while_flying_forward() -> None:
-    r = probe.curve("px4", speedup=10.0)
+    r = probe.curve("px4", speedup=3.0)  # faster starves the 20 Hz stream on a loaded 2-core machine
     # 5 s of 2 m/s and 20 deg/s commanded: at most 10 m and 100 deg, less the vehicle's lag
     assert 3.0 < r["path_m"] <= 10.5
     assert r["displacement_m"] <= r["path_m"] + 1e-9
