@@ -230,9 +230,11 @@ class VideoRecorder:
 class QueuedVideoRecorder:
     """A VideoRecorder on its own (lower-priority) thread behind a bounded queue: `write()` never waits. When the
     encoder falls `queue_frames` behind, the newest frame is dropped and counted (`frames_dropped`) rather than
-    the caller - the control loop - being delayed."""
+    the caller - the control loop - being delayed. `lossless=True` (offline runs: a source read as fast as it is
+    processed, where no clock waits) makes `write()` wait for room instead, so every frame is recorded."""
 
-    def __init__(self, path: Path, fps: float, queue_frames: int = 8, nice: int = RECORDER_NICE) -> None:
+    def __init__(self, path: Path, fps: float, queue_frames: int = 8, nice: int = RECORDER_NICE,
+                 lossless: bool = False) -> None:
         import queue
 
         self.recorder = VideoRecorder(path, fps)
@@ -240,6 +242,7 @@ class QueuedVideoRecorder:
         self.frames_dropped = 0
         self.error = ""
         self._nice = nice
+        self._lossless = lossless
         self._queue: queue.Queue[np.ndarray | None] = queue.Queue(maxsize=max(1, queue_frames))
         self._closed = False
         self._thread = threading.Thread(target=self._run, name="video-recorder", daemon=True)
@@ -258,7 +261,10 @@ class QueuedVideoRecorder:
             self.frames_dropped += 1
             return False
         try:
-            self._queue.put_nowait(image_bgr)
+            if self._lossless:
+                self._queue.put(image_bgr, timeout=30.0)
+            else:
+                self._queue.put_nowait(image_bgr)
         except queue.Full:
             self.frames_dropped += 1
             return False

@@ -116,8 +116,11 @@ class RunRecords:
         self.flog = FlightLog(self.out_dir / "log.jsonl")
         rec = config.recording
         # the encoder runs behind a bounded queue on its own thread: a slow encode drops video frames (counted),
-        # it never delays the tracking loop
-        self.video = QueuedVideoRecorder(self.out_dir / "video.mp4", rec.video_fps) if rec.video else None
+        # it never delays the tracking loop - except offline (a source read as fast as processed), where nothing
+        # runs against a clock and the video must hold every frame
+        lossless = config.source.pace == "asap"
+        self.video = (QueuedVideoRecorder(self.out_dir / "video.mp4", rec.video_fps, lossless=lossless)
+                      if rec.video else None)
         self.desired_range_m: float | None = None  # fixed at the first following frame with ground truth
         self.latest_annotated: np.ndarray | None = None
 

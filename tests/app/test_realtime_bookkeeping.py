@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +40,21 @@ def test_recorder_drops_and_counts_instead_of_blocking(tmp_path: Path) -> None:
     assert rec.frames == 3 and rec.frames + rec.frames_dropped == 7
     assert rec.stats() == {"video_frames": 3, "video_frames_dropped": 4, "video_error": None}
     assert not rec.write(img) and rec.frames_dropped == 5  # after close: dropped, never raises
+
+
+def test_offline_recorder_waits_instead_of_dropping(tmp_path: Path) -> None:
+    rec = QueuedVideoRecorder(tmp_path / "v.mp4", 30.0, queue_frames=1, lossless=True)
+    real_write = rec.recorder.write
+
+    def slow_write(image: np.ndarray) -> None:
+        time.sleep(0.02)
+        real_write(image)
+
+    rec.recorder.write = slow_write  # type: ignore[method-assign]
+    img = np.zeros((48, 64, 3), np.uint8)
+    assert all(rec.write(img) for _ in range(8))
+    rec.close()
+    assert rec.frames == 8 and rec.frames_dropped == 0
 
 
 def test_recorder_failure_does_not_raise_into_the_loop(tmp_path: Path) -> None:
