@@ -1,7 +1,7 @@
 """A long flight keeps bounded memory: the target path drops points older than 120 s, with the same poses."""
 from __future__ import annotations
 
-import app.world as world
+from app import world
 from app.world import TargetPath
 
 

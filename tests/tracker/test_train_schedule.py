@@ -64,8 +64,8 @@ def test_loc_head_init_gives_boxes_of_the_requested_size():
     import torch
 
     from tracker.model import build_sgdvit
-    from tracker.train.losses import decode_boxes
     from tracker.train.init import init_loc_head
+    from tracker.train.losses import decode_boxes
 
     torch.manual_seed(0)
     model = build_sgdvit("tiny").eval()
