@@ -6,6 +6,7 @@ growth after the first sample (%) and fd growth - a leak shows as a steady climb
 """
 from __future__ import annotations
 
+import abc
 import argparse
 import json
 import logging
@@ -47,7 +48,7 @@ def _pct(values: list[float], q: float) -> float | None:
     return float(np.percentile(values, q)) if values else None
 
 
-class _Every:
+class _Every(abc.ABC):
     """`step()` every `period_s` on a daemon thread of its own, from `start()` until `stop()`."""
 
     def __init__(self, period_s: float, name: str) -> None:
@@ -66,8 +67,9 @@ class _Every:
         while not self._stop.wait(self.period_s):
             self.step()
 
+    @abc.abstractmethod
     def step(self) -> None:
-        raise NotImplementedError
+        """One period's work."""
 
 
 class Sampler(_Every):
