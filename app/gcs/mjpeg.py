@@ -13,6 +13,8 @@ from collections.abc import Callable
 import cv2
 import numpy as np
 
+from app.priority import WEB_NICE, lower_thread_priority
+
 log = logging.getLogger(__name__)
 
 BOUNDARY = "frame"
@@ -57,6 +59,7 @@ class MjpegEncoder:
         if self._thread is None:
             self._thread = threading.Thread(target=self._run, name="gcs-mjpeg", daemon=True)
             self._thread.start()
+            lower_thread_priority(WEB_NICE, self._thread.native_id)  # viewers wait for the control path
 
     def stop(self) -> None:
         self._stop.set()

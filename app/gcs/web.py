@@ -175,9 +175,6 @@ class WebServer:
             self.stop()
             raise GcsError(f"the web server on {self._cfg.bind}:{self._cfg.port} did not start")
         self._control.add_status_listener(self._on_status)
-        encoder_thread = getattr(self._encoder, "_thread", None)
-        if encoder_thread is not None and encoder_thread.native_id is not None:
-            lower_thread_priority(WEB_NICE, encoder_thread.native_id)
         log.info("web operator page on %s (token %s, public video %s)", self.url,
                  "required" if self.token_required else "off", self._cfg.public_video)
 
