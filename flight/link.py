@@ -98,6 +98,7 @@ class FlightLink:
         self._link_lost_at_s = math.nan  # when link_lost was last set
         self._takeover_at_s = math.nan  # when the last pilot takeover was seen
         self._commands_rejected = 0
+        self._dropped_while_stopping = 0  # send() calls refused during a safe stop
         self._last_send_time_s = math.nan
         self._last_sent_cmd: VelocityBodyCmd | None = None
         self._send_times: deque[float] = deque(maxlen=8192)
@@ -297,9 +298,16 @@ class FlightLink:
 
     def send(self, cmd: VelocityBodyCmd) -> None:
         """Store `cmd` as the latest command (clamped to the limits); the sender thread streams it, at once
-        when `send_on_new_command` (never faster than max_setpoint_rate_hz), else at its next tick."""
+        when `send_on_new_command` (never faster than max_setpoint_rate_hz), else at its next tick.
+        Dropped (counted) while a safe stop or an operator action is leaving follow: its zeros stand."""
         clamped, changed = clamp_command(cmd, self.config)
         with self._lock:
+            if self._phase == _Phase.STOPPING:
+                # The safe stop owns the stream until the hold mode is in: a command from a control loop that
+                # has not stopped yet must never replace its zero velocity.
+                self._dropped_while_stopping += 1
+                log.debug("command while stopping dropped: %s", clamped)
+                return
             if changed:
                 self._clamped += 1
                 log.debug("command clamped: %s -> %s", cmd, clamped)
@@ -534,6 +542,7 @@ class FlightLink:
                 "send_errors": self._send_errors,
                 "link_losses": self._link_losses,
                 "commands_rejected": self._commands_rejected,
+                "dropped_while_stopping": self._dropped_while_stopping,
                 "last_send_time_s": self._last_send_time_s,
                 # the setpoint last handed to the backend, as a plain dict (None: none yet)
                 "last_sent_cmd": None if self._last_sent_cmd is None else dataclasses.asdict(self._last_sent_cmd),

@@ -406,6 +406,8 @@ class Pipeline:
         except BaseException as exc:
             # one safe stop for every way of ending: signals, Ctrl-C, exceptions (a second signal is deferred)
             with deferred_signals():
+                self._stop.set()  # the control thread ends its loop; the link drops what it sends meanwhile
+                self._new_obs.set()
                 if isinstance(exc, (StopSignal, KeyboardInterrupt)):
                     name = exc.name if isinstance(exc, StopSignal) else "SIGINT"
                     self.end_reason = f"signal {name}"

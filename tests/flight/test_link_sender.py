@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import threading
 import time
 
 import pytest
@@ -187,6 +188,75 @@ def test_stop_follow_sends_zero_then_holds():
         assert backend.calls[i_hold - 1] == ("setpoint", VelocityBodyCmd())
         assert not link.following
         assert link.tick(clock.advance(0.05)) is None
+
+
+class _SlowHoldBackend(FakeBackend):
+    """The hold mode takes a while: meanwhile a control loop that has not stopped yet sends a new command and
+    the sender ticks (the race SIGTERM to `fly` once lost)."""
+
+    def set_mode(self, mode: str) -> None:
+        if mode != self.follow_mode:
+            self.sink.send(VelocityBodyCmd(forward_m_s=1.0, down_m_s=0.1))
+            self.sink.tick(self.clock.advance(0.05))
+            self.sink.tick(self.clock.advance(0.05))
+        super().set_mode(mode)
+
+
+@pytest.mark.parametrize("leave", ["stop_follow", "hold", "land"])
+def test_a_command_during_the_safe_stop_never_replaces_its_zeros(leave: str):
+    clock = FakeClock()
+    backend = _SlowHoldBackend(clock, "ardupilot")
+    link = FlightLink(backend, LinkConfig(), clock=clock, start_threads=False)
+    link.open()
+    link.start_follow()
+    link.send(VelocityBodyCmd(forward_m_s=2.0))
+    link.tick(clock.advance(0.05))
+    n_before = len(backend.setpoints())
+    link.stop_follow() if leave == "stop_follow" else link.request_action(leave)
+    during = backend.setpoints()[n_before:]
+    assert len(during) == 4 and all(c == VelocityBodyCmd() for c in during), during
+    assert link.stats()["dropped_while_stopping"] == 1
+    # after the stop a command is stored but never streamed (not following)
+    link.send(VelocityBodyCmd(forward_m_s=1.0))
+    assert link.tick(clock.advance(0.05)) is None
+
+
+class _RealSlowHoldBackend(FakeBackend):
+    def set_mode(self, mode: str) -> None:
+        if mode != self.follow_mode:
+            time.sleep(0.15)  # the hold mode takes a few sender periods to be acknowledged
+        super().set_mode(mode)
+
+
+def test_a_control_thread_racing_the_safe_stop_with_the_real_sender():
+    backend = _RealSlowHoldBackend(FakeClock(), "ardupilot")
+    backend.clock = time.monotonic
+    link = FlightLink(backend, LinkConfig(setpoint_rate_hz=50.0), start_threads=True)
+    link.open()
+    stop = threading.Event()
+
+    def control() -> None:
+        while not stop.is_set():
+            link.send(VelocityBodyCmd(forward_m_s=1.0))
+            time.sleep(0.001)
+
+    worker = threading.Thread(target=control, daemon=True)
+    try:
+        link.start_follow()
+        worker.start()
+        time.sleep(0.3)
+        link.stop_follow()
+        calls = list(backend.calls)
+        i_hold = calls.index(("set_mode", "BRAKE"))
+        # from the stop's first zero on, nothing but zeros: the hold was being set while the loop still sent
+        first_zero = max(i for i, c in enumerate(calls[:i_hold]) if c != ("setpoint", VelocityBodyCmd()))
+        after = [c[1] for c in calls[first_zero + 1:] if c[0] == "setpoint"]
+        assert len(after) >= 4 and all(c == VelocityBodyCmd() for c in after), after
+        assert link.stats()["dropped_while_stopping"] > 0
+    finally:
+        stop.set()
+        worker.join(timeout=2.0)
+        link.close()
 
 
 def test_link_loss_is_flagged_after_the_configured_time_and_cleared_on_return():
