@@ -21,6 +21,7 @@ from flight.gimbal import GimbalCmd, GimbalInfo
 from flight.gimbal_link import GimbalChannel
 from flight.history import StateHistory
 from flight.link_config import LinkConfig, clamp_command
+from flight.phase_lock import PhaseLock
 from flight.types import (
     ZERO_CMD,
     CommandRejected,
@@ -105,6 +106,9 @@ class FlightLink:
         self._stop_threads = threading.Event()
         self._wake = threading.Event()  # wakes the sender early (takeover: stop the library's re-send now)
         self._fresh_cmd = False  # send() stored a command the sender has not sent yet (send_on_new_command)
+        period_s = 1.0 / self.config.setpoint_rate_hz
+        self._phase_lock = (PhaseLock(period_s, margin_s=self.config.phase_margin_ms / 1000.0)
+                            if self.config.phase_lock else None)
         self._sender: threading.Thread | None = None
         self._gimbal = GimbalChannel(backend, clock, self.config.command_timeout_s)
         if start_threads:
@@ -200,7 +204,9 @@ class FlightLink:
                                     next_s = min(next_s, last + min_gap_s)
                                 self.tick(now, send=False)
                         continue
-                    self.tick(now)
+                    if self.tick(now) is not None and self._phase_lock is not None:
+                        with self._lock:
+                            next_s += self._phase_lock.correction_s(now)
                     failures = 0
                 except Exception:  # a bug here must not leave MAVSDK re-sending the last command for ever
                     failures += 1
@@ -313,6 +319,8 @@ class FlightLink:
                 log.debug("command clamped: %s -> %s", cmd, clamped)
             self._latest_cmd = clamped
             self._latest_cmd_time_s = self._clock()
+            if self._phase_lock is not None and self._phase in _STREAMING:
+                self._phase_lock.arrived(self._latest_cmd_time_s)
             self._decaying = False
             wake = self.config.send_on_new_command and self._phase in _STREAMING
             if wake:
@@ -429,6 +437,8 @@ class FlightLink:
             # A command stored before engaging is not flown: start from hover.
             self._latest_cmd, self._latest_cmd_time_s, self._decaying = ZERO_CMD, -math.inf, False
             sent_before = self._setpoints_sent
+            if self._phase_lock is not None:
+                self._phase_lock.reset()
         follow_mode = self._backend.follow_mode
         try:
             # PX4 refuses OFFBOARD without a setpoint stream, MAVSDK refuses to start without one; ArduPilot
@@ -553,6 +563,7 @@ class FlightLink:
                 "takeover_at_s": self._takeover_at_s,
                 "rate_hz": rate_hz,
                 "setpoint_rate_hz": self.config.setpoint_rate_hz,
+                "phase_locked": None if self._phase_lock is None else self._phase_lock.locked,
                 **self._gimbal.stats(),
             }
 

@@ -54,6 +54,11 @@ class LinkConfig(BaseModel):
     # saves up to one period of latency; the stream then runs at the command rate, capped below
     send_on_new_command: bool = True
     max_setpoint_rate_hz: float = Field(50.0, ge=2.5, le=200.0)  # cap on the stream with send_on_new_command
+    # with send_on_new_command false: the fixed-rate ticks slide (1 ms a tick at most) to fall just after the
+    # commands arrive, when they come at the stream's rate (flight.phase_lock): a steady stream, and a command
+    # waits about phase_margin_ms for its tick instead of up to a period
+    phase_lock: bool = False
+    phase_margin_ms: float = Field(3.0, ge=0.0, le=50.0)
     command_timeout_s: float = Field(0.5, ge=0.02, le=2.5)  # a command older than this is replaced by hover
     # no HEARTBEAT for this long sets `events.link_lost` (60: the simulator scales it by 1/speedup)
     link_loss_s: float = Field(1.5, ge=0.1, le=60.0)
@@ -102,6 +107,12 @@ class LinkConfig(BaseModel):
                 f"link.max_setpoint_rate_hz={self.max_setpoint_rate_hz!r} is below link.setpoint_rate_hz="
                 f"{self.setpoint_rate_hz!r}; allowed: at least setpoint_rate_hz"
             )
+        if self.phase_lock and self.send_on_new_command:
+            raise ConfigError("link.phase_lock=True needs link.send_on_new_command=False (a phase-locked stream "
+                              "sends at its fixed rate only); allowed: one of the two")
+        if self.phase_margin_ms >= 500.0 / self.setpoint_rate_hz:
+            raise ConfigError(f"link.phase_margin_ms={self.phase_margin_ms!r} is out of range; allowed: below half "
+                              f"the setpoint period ({500.0 / self.setpoint_rate_hz:.1f} ms)")
         return self
 
     @classmethod

@@ -131,3 +131,12 @@ def test_clamp_reports_changes_only_when_something_changed():
     assert clamp_command(same, cfg) == (same, False)
     out, changed = clamp_command(VelocityBodyCmd(forward_m_s=math.nan), cfg)
     assert changed and out == VelocityBodyCmd()
+
+
+def test_phase_lock_needs_the_fixed_rate_stream_and_a_margin_below_half_a_period():
+    with pytest.raises(ConfigError, match="phase_lock=True needs link.send_on_new_command=False"):
+        LinkConfig(phase_lock=True)
+    with pytest.raises(ConfigError, match=r"phase_margin_ms=20.0 is out of range; allowed: below half"):
+        LinkConfig(setpoint_rate_hz=30.0, send_on_new_command=False, phase_lock=True, phase_margin_ms=20.0)
+    cfg = LinkConfig(setpoint_rate_hz=30.0, send_on_new_command=False, phase_lock=True)
+    assert cfg.phase_margin_ms == 3.0

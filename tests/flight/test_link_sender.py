@@ -435,3 +435,42 @@ def test_send_on_new_command_must_be_a_bool_and_the_cap_above_the_floor():
         LinkConfig(send_on_new_command="yes")  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match="max_setpoint_rate_hz.*at least setpoint_rate_hz"):
         LinkConfig(setpoint_rate_hz=40.0, max_setpoint_rate_hz=30.0)
+
+
+class _TimedBackend(FakeBackend):
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.sent_at: list[tuple[float, VelocityBodyCmd]] = []
+
+    def send_setpoint(self, cmd: VelocityBodyCmd) -> None:
+        self.sent_at.append((time.monotonic(), cmd))
+        super().send_setpoint(cmd)
+
+
+def test_a_phase_locked_stream_keeps_its_rate_and_sends_each_command_soon_after_it_arrives():
+    backend = _TimedBackend(FakeClock(), "px4")
+    backend.clock = time.monotonic
+    cfg = LinkConfig(setpoint_rate_hz=30.0, send_on_new_command=False, phase_lock=True, phase_margin_ms=3.0)
+    link = FlightLink(backend, cfg, start_threads=True)
+    link.open()
+    stored: dict[float, float] = {}
+    try:
+        link.start_follow()
+        t_next = time.monotonic() + 0.0157  # half a period off the ticks, at the command rate
+        for k in range(1, 120):  # 4 s of commands at 30 Hz
+            time.sleep(max(0.0, t_next - time.monotonic()))
+            stored[k * 0.01] = time.monotonic()
+            link.send(VelocityBodyCmd(forward_m_s=k * 0.01))
+            t_next += 1.0 / 30.0
+        stats = link.stats()
+    finally:
+        link.close()
+    first = {}  # each command of the last ~1 s: how long it waited for its first send
+    for t, c in backend.sent_at:
+        if c.forward_m_s in stored and stored[c.forward_m_s] > stored[0.9]:
+            first.setdefault(c.forward_m_s, t - stored[c.forward_m_s])
+    waits = sorted(first.values())
+    assert stats["phase_locked"] is True
+    assert len(waits) >= 20
+    assert waits[len(waits) // 2] < 0.012  # unlocked, the median wait would be ~16 ms
+    assert 28.5 < stats["rate_hz"] < 31.5
