@@ -214,6 +214,14 @@ _PARTS = {
 }
 
 
+# a part's footprint corners (front/back, right/left) and its faces, as indices into its 8 corners
+_FOOT_FWD = np.array([1.0, 1.0, -1.0, -1.0])[:, None]
+_FOOT_SIDE = np.array([1.0, -1.0, -1.0, 1.0])[:, None]
+_SIDE_FACES = np.array([[i, (i + 1) % 4, (i + 1) % 4 + 4, i + 4] for i in range(4)])
+_TOP_FACE = np.array([4, 5, 6, 7])
+_SUN_GROUND = -_SUN_DIR_NED[:3] * [1, 1, 0]  # the sunlight's ground-plane direction (face shading)
+
+
 def _part_color(role: str, color: np.ndarray) -> np.ndarray:
     if role == "cabin":
         return color * 0.45 + np.array([40.0, 30.0, 20.0])
@@ -222,6 +230,31 @@ def _part_color(role: str, color: np.ndarray) -> np.ndarray:
     if role == "cab":
         return np.clip(color[::-1] * 0.8 + 40.0, 0, 255)
     return color
+
+
+def _unit_rays(k: np.ndarray, width_px: int, height_px: int) -> np.ndarray:
+    """Unit viewing rays (camera frame) on a coarse grid, every 4 px: the haze is smooth, so it is computed there
+    and upsampled."""
+    step = 4
+    gw, gh = width_px // step + 1, height_px // step + 1
+    gx, gy = np.meshgrid(np.linspace(0, width_px, gw), np.linspace(0, height_px, gh))
+    rays_cam = np.stack([gx, gy, np.ones_like(gx)], axis=-1) @ np.linalg.inv(k).T
+    return rays_cam / np.linalg.norm(rays_cam, axis=-1, keepdims=True)
+
+
+def _ray_down_and_sky(unit_rays: np.ndarray, rot: np.ndarray, plain: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per pixel: the down component of the unit viewing ray (float32; > 0 below the horizon) and the colour the
+    haze blends towards (uint8 BGR: `plain`, the haze, where all is ground; the sky's gradient above the horizon)."""
+    height_px, width_px = plain.shape[:2]
+    down_coarse = (unit_rays @ rot[:, 2]).astype(np.float32)  # a ray's NED down component: camera -> NED
+    down = cv2.resize(down_coarse, (width_px, height_px), interpolation=cv2.INTER_LINEAR)
+    if down_coarse.min() > 1e-3:  # all ground (a bilinear upsampling stays within its samples' range)
+        return down, plain
+    sky = down <= 1e-3
+    colour = plain.copy()
+    up = np.clip(-down[sky] * 3.0, 0.0, 1.0)[:, None]
+    colour[sky] = np.clip(_HAZE_BGR * (1 - up) + _SKY_TOP_BGR * up, 0, 255).astype(np.uint8)
+    return down, colour
 
 
 class AerialScene:
@@ -239,6 +272,12 @@ class AerialScene:
         half = self.extent_m / 2.0
         inv = 1.0 / self.px_per_m
         self._tex_to_ground = np.array([[0.0, -inv, half], [inv, 0.0, -half], [0.0, 0.0, 1.0]])
+        # the haze's per-pixel weights of the last view (see _haze_weights): one renderer per scene
+        self._haze_lens_key: tuple | None = None
+        self._haze_view_key: bytes | None = None
+        self._haze_alt_m: float | None = None
+        self._haze_rays = self._haze_plain = self._haze_down = np.zeros(0, np.float32)
+        self._haze_fog = self._haze_clear = self._haze_colour = self._haze_down
 
     def _level(self, k: int) -> np.ndarray:
         while len(self._pyramid) <= k:
@@ -284,30 +323,32 @@ class AerialScene:
 
     def _sky_and_haze(self, image: np.ndarray, rot: np.ndarray, k: np.ndarray, alt_m: float,
                       width_px: int, height_px: int) -> np.ndarray:
-        # ray directions on a coarse grid (every 4 px), then upsampled: the haze is smooth anyway
-        step = 4
-        gw, gh = width_px // step + 1, height_px // step + 1
-        xs = np.linspace(0, width_px, gw)
-        ys = np.linspace(0, height_px, gh)
-        gx, gy = np.meshgrid(xs, ys)
-        kinv = np.linalg.inv(k)
-        rays_cam = np.stack([gx, gy, np.ones_like(gx)], axis=-1) @ kinv.T
-        rays_ned = rays_cam @ rot  # camera -> NED
-        rays_ned /= np.linalg.norm(rays_ned, axis=-1, keepdims=True)
-        down = rays_ned[..., 2].astype(np.float32)
-        down = cv2.resize(down, (width_px, height_px), interpolation=cv2.INTER_LINEAR)
-        if down.min() > 0.08:  # the whole view is ground well below the horizon: only a light haze
-            dist = alt_m / down
-            fog = (1.0 - np.exp(-dist / 900.0)).astype(np.float32)[..., None]
-            return (image * (1 - fog) + _HAZE_BGR * fog).astype(np.uint8)
-        ground = down > 1e-3
-        dist = np.where(ground, alt_m / np.maximum(down, 1e-3), 1e9)
-        fog = (1.0 - np.exp(-dist / 900.0)).astype(np.float32)
-        out = image.astype(np.float32) * (1 - fog[..., None]) + _HAZE_BGR * fog[..., None]
-        up = np.clip(-down * 3.0, 0.0, 1.0)[..., None]
-        sky = _HAZE_BGR * (1 - up) + _SKY_TOP_BGR * up
-        out = np.where(ground[..., None], out, sky)
-        return np.clip(out, 0, 255).astype(np.uint8)
+        """`image` seen through the haze, the sky above the horizon: one uint8 blend with per-pixel weights."""
+        haze_w, image_w, colour = self._haze_weights(rot, k, alt_m, width_px, height_px)
+        return cv2.blendLinear(image, colour, image_w, haze_w)
+
+    def _haze_weights(self, rot: np.ndarray, k: np.ndarray, alt_m: float, width_px: int,
+                      height_px: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(fog weight, 1 - fog weight, haze or sky colour) per pixel, cached: they depend on the ray's angle
+        below the horizon (yaw leaves it alone, so a gimbal-stabilised camera reuses them) and the altitude."""
+        # a ray's down component is rays_cam . rot[:, 2]: rot's third column and K decide the whole map
+        lens_key = (width_px, height_px, k.tobytes())
+        if self._haze_lens_key != lens_key:
+            self._haze_lens_key, self._haze_view_key = lens_key, None
+            self._haze_rays = _unit_rays(k, width_px, height_px)
+            self._haze_plain = np.empty((height_px, width_px, 3), np.uint8)
+            self._haze_plain[:] = _HAZE_BGR.astype(np.uint8)
+        view_key = np.round(rot[:, 2], 9).tobytes()
+        if self._haze_view_key != view_key:
+            self._haze_view_key, self._haze_alt_m = view_key, None
+            self._haze_down, self._haze_colour = _ray_down_and_sky(self._haze_rays, rot, self._haze_plain)
+        if self._haze_alt_m != alt_m:
+            down = self._haze_down
+            fog = (1.0 - np.exp(-(alt_m / np.maximum(down, 1e-3)) / 900.0)).astype(np.float32)
+            if self._haze_colour is not self._haze_plain:  # the sky: its own colour, nothing of the ground
+                fog[down <= 1e-3] = 1.0
+            self._haze_alt_m, self._haze_fog, self._haze_clear = alt_m, fog, 1.0 - fog
+        return self._haze_fog, self._haze_clear, self._haze_colour
 
     def _draw_objects(self, image: np.ndarray, objects, cam: np.ndarray, rot: np.ndarray,
                       k: np.ndarray) -> list[BoxXYWH | None]:
@@ -330,10 +371,9 @@ class AerialScene:
             for off, lf, wf, z0, z1, role in _PARTS[obj.kind]:
                 c = centre + fwd * off * obj.length_m
                 hl, hw = lf * obj.length_m / 2, wf * obj.width_m / 2
-                foot = [c + fwd * a * hl + side * b * hw for a, b in ((1, 1), (1, -1), (-1, -1), (-1, 1))]
-                bottom = [p + np.array([0, 0, -z0 * obj.height_m]) for p in foot]
-                top = [p + np.array([0, 0, -z1 * obj.height_m]) for p in foot]
-                pts = np.array(bottom + top)
+                foot = c + fwd * _FOOT_FWD * hl + side * _FOOT_SIDE * hw  # the 4 footprint corners
+                pts = np.concatenate([foot + np.array([0, 0, -z0 * obj.height_m]),
+                                      foot + np.array([0, 0, -z1 * obj.height_m])])  # bottom 4, top 4
                 uv, depth = self.ground_to_pixel(pts, cam, rot, k)
                 if np.any(depth < 0.3):
                     visible = False
@@ -379,24 +419,19 @@ class AerialScene:
     def _draw_box(image: np.ndarray, pts: np.ndarray, uv: np.ndarray, cam: np.ndarray, color: np.ndarray) -> None:
         # faces: 4 sides (bottom i, i+1, top i+1, i) and the top; back-face culled against the camera
         centre = pts.mean(axis=0)
-        faces = []
-        for i in range(4):
-            j = (i + 1) % 4
-            idx = [i, j, j + 4, i + 4]
-            fc = pts[idx].mean(axis=0)
-            normal = fc - centre
-            normal[2] = 0.0
-            if np.dot(normal, cam - fc) > 0:
-                shade = 0.55 + 0.35 * max(0.0, float(np.dot(normal / (np.linalg.norm(normal) + 1e-9),
-                                                            -_SUN_DIR_NED[:3] * [1, 1, 0])))
-                faces.append((idx, shade))
-        top_c = pts[4:].mean(axis=0)
-        if cam[2] < top_c[2]:  # camera above the top face
-            faces.append(([4, 5, 6, 7], 1.0))
+        face_c = pts[_SIDE_FACES].mean(axis=1)
+        normals = face_c - centre
+        normals[:, 2] = 0.0
+        facing = np.sum(normals * (cam - face_c), axis=1) > 0
+        unit = normals / (np.sqrt(np.sum(normals * normals, axis=1)) + 1e-9)[:, None]
+        shades = 0.55 + 0.35 * np.maximum(np.sum(unit * _SUN_GROUND, axis=1), 0.0)
+        faces = [(_SIDE_FACES[i], float(shades[i])) for i in np.flatnonzero(facing)]
+        if cam[2] < pts[4:].mean(axis=0)[2]:  # camera above the top face
+            faces.append((_TOP_FACE, 1.0))
+        polys = np.round(uv).astype(np.int32)
         for idx, shade in faces:
-            poly = np.round(uv[idx]).astype(np.int32)
             col = tuple(int(v) for v in np.clip(color * shade, 0, 255))
-            cv2.fillConvexPoly(image, poly, col, cv2.LINE_AA)
+            cv2.fillConvexPoly(image, polys[idx], col, cv2.LINE_AA)
 
 
 # ---------------------------------------------------------------------------------------------- sequences

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import time
 
+import cv2
 import numpy as np
 import pytest
 
@@ -113,3 +114,43 @@ def test_pair_generator_is_seeded_and_targets_are_visible():
         x, y, w, h = box
         assert img.shape == (180, 320, 3)
         assert min(w, h) >= 5.0 and x > 0 and y > 0 and x + w < 320 and y + h < 180
+
+
+def _reference_sky_and_haze(image, rot, k, alt_m, width_px, height_px):
+    """The haze computed the straightforward way, in float per pixel: the fast path's reference."""
+    xs, ys = np.meshgrid(np.linspace(0, width_px, width_px // 4 + 1), np.linspace(0, height_px, height_px // 4 + 1))
+    rays = np.stack([xs, ys, np.ones_like(xs)], axis=-1) @ np.linalg.inv(k).T @ rot
+    rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
+    down = cv2.resize(rays[..., 2].astype(np.float32), (width_px, height_px), interpolation=cv2.INTER_LINEAR)
+    ground = down > 1e-3
+    fog = np.where(ground, 1.0 - np.exp(-alt_m / np.maximum(down, 1e-3) / 900.0), 1.0)[..., None]
+    hazed = image.astype(np.float64) * (1.0 - fog) + np.array([225.0, 215.0, 205.0]) * fog
+    up = np.clip(-down * 3.0, 0.0, 1.0)[..., None]
+    sky = np.array([225.0, 215.0, 205.0]) * (1.0 - up) + np.array([215.0, 160.0, 110.0]) * up
+    return np.clip(np.where(ground[..., None], hazed, sky), 0, 255).astype(np.uint8)
+
+
+# (north, east, alt, yaw, pitch down, roll): the demo's view, a yaw-only turn (the haze cache is reused), a new
+# altitude, the horizon in view, the sky (camera above the horizon), a rolled camera, and back to the first
+_VIEWS = [(-25.0, 0.0, 12.0, 0.0, 30.0, 0.0), (-25.0, 2.0, 12.0, 15.0, 30.0, 0.0), (-25.0, 2.0, 14.5, 15.0, 30.0, 0.0),
+          (-40.0, 0.0, 12.0, 5.0, 8.0, 0.0), (-40.0, 0.0, 12.0, 5.0, -4.0, 0.0), (-20.0, -5.0, 20.0, 350.0, 45.0, 7.0),
+          (-25.0, 0.0, 12.0, 0.0, 30.0, 0.0)]
+
+
+def test_fast_render_matches_the_straightforward_reference(monkeypatch):
+    objs = [make_object("car", 0.0, 0.0, 30.0, (40, 40, 200)), make_object("truck", 8.0, -6.0, 100.0, (200, 200, 60)),
+            make_object("person", 3.0, 4.0, 0.0, (30, 160, 230))]
+    fast = AerialScene(seed=5, extent_m=150.0, px_per_m=6.0)
+    fast_views = [fast.render(objs, n, e, alt, yaw, pitch, 80.0, 320, 180, cam_roll_deg=roll)
+                  for n, e, alt, yaw, pitch, roll in _VIEWS]
+    # one scene for all views (its cached haze weights reused or replaced) renders exactly as a fresh scene each
+    for (n, e, alt, yaw, pitch, roll), (img, _) in zip(_VIEWS[1:], fast_views[1:]):
+        fresh = AerialScene(seed=5, extent_m=150.0, px_per_m=6.0)
+        assert np.array_equal(img, fresh.render(objs, n, e, alt, yaw, pitch, 80.0, 320, 180, cam_roll_deg=roll)[0])
+    monkeypatch.setattr(AerialScene, "_sky_and_haze", lambda self, *args: _reference_sky_and_haze(*args))
+    ref = AerialScene(seed=5, extent_m=150.0, px_per_m=6.0)
+    for (n, e, alt, yaw, pitch, roll), (img, boxes) in zip(_VIEWS, fast_views):
+        ref_img, ref_boxes = ref.render(objs, n, e, alt, yaw, pitch, 80.0, 320, 180, cam_roll_deg=roll)
+        assert boxes == ref_boxes  # the ground truth is exactly the same
+        diff = np.abs(img.astype(np.int16) - ref_img.astype(np.int16))
+        assert diff.max() <= 1 and diff.mean() < 0.75  # the uint8 blend rounds where the float one truncated
