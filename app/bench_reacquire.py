@@ -9,7 +9,8 @@ pipeline with `control.follow.lost.reacquire: auto`) in which, 4 s into the foll
 
 Figures, from the log's ground truth: re-acquired = FOLLOWING again on the target (box IoU >= 0.3 with the true
 box) within 2 s of it being visible again; wrong = any frame FOLLOWING on a same-kind twin (IoU with the twin
->= 0.3 and above that with the target). The issue's targets: re-acquired >= 90 % of the occluder and leave_frame
+>= 0.3 and above that with the target). A frame whose box the application held back from the controller (the
+record's `untrusted`: the hop detector, the loss signal) is not following on it. The issue's targets: re-acquired >= 90 % of the occluder and leave_frame
 episodes, wrong <= 5 % of the distractor episodes. Episodes alternate occluder / leave_frame for the first
 figure; `--episodes N` runs N of those and N distractor episodes.
 """
@@ -64,7 +65,7 @@ def analyse(records: list[dict], within_s: float = WITHIN_S) -> dict[str, Any]:
     out["lost_s"] = frames[lost]["t_s"]
     back = next((i for i in range(lost, len(frames)) if frames[i].get("truth_box") is not None), None)
     for f in frames[lost:]:
-        if f.get("state") != "FOLLOWING" or not f.get("box"):
+        if not _followed(f):
             continue
         on_target = iou_xywh(f["box"], f.get("truth_box"))
         if any(iou_xywh(f["box"], tb) >= MIN_IOU and iou_xywh(f["box"], tb) > on_target
@@ -73,13 +74,18 @@ def analyse(records: list[dict], within_s: float = WITHIN_S) -> dict[str, Any]:
     if back is None:
         return out
     t_back = out["visible_again_s"] = frames[back]["t_s"]
-    hit = next((f["t_s"] for f in frames[back:] if f.get("state") == "FOLLOWING" and f.get("box")
-                and iou_xywh(f["box"], f.get("truth_box")) >= MIN_IOU), None)
+    hit = next((f["t_s"] for f in frames[back:] if _followed(f) and iou_xywh(f["box"], f.get("truth_box")) >= MIN_IOU),
+               None)
     out["reacquired_s"] = None if hit is None else hit - t_back
     out["reacquired"] = hit is not None and hit - t_back <= within_s
     decisions = [r for r in records if r.get("event") == "reacquire_decision"]
     out["proposals_taken"] = sum(1 for r in decisions if r.get("decision") == "accepted")
     return out
+
+
+def _followed(frame: dict) -> bool:
+    """The frame's box reached the controller while following."""
+    return frame.get("state") == "FOLLOWING" and bool(frame.get("box")) and not frame.get("untrusted")
 
 
 def run_episode(seed: int, kind: str, out_dir: Path, tracker_name: str | None = None,

@@ -5,6 +5,16 @@ Used while the application is LOST: `Reacquirer(tracker, config).start(last_box,
 `.step(frame) -> Proposal | None` once per frame, and `.accept(frame, proposal)` to go on tracking with the
 ORIGINAL template (`SGDViTTracker.resume`). Whether a proposal is taken (auto / operator confirm / off) is the
 application's decision, not this module's.
+
+A same-kind distractor can match the template as well as the target does, so the template check alone cannot
+tell them apart; three motion rules do (tracker/motion_gate.py):
+- reach: with step timestamps, a hit farther from the predicted position than the target can have moved
+  (reach_base_sizes plus reach_speed_sizes_s per second lost, in target sizes) is no candidate;
+- known others: `step(..., avoid=[box])` names objects known NOT to be the target (the application passes the
+  object its tracker hopped onto); a hit on one is no candidate and no rival;
+- ambiguity: a candidate is not proposed while another hit, at a separate place and seen within the last
+  rival_memory_frames, matches within ambiguity_margin of it; the search waits until one of them is clearly
+  better (or gone).
 """
 
 from __future__ import annotations
@@ -19,9 +29,10 @@ import numpy as np
 
 from tracker.config import TrackerConfigError
 from tracker.inference import SearchHit
+from tracker.motion_gate import box_size_px, overlaps, reach_px
 from tracker.types import BoxXYWH, TrackerError
 
-_INT_KEYS = {"crops_per_frame", "confirm_frames", "top_k"}
+_INT_KEYS = {"crops_per_frame", "confirm_frames", "top_k", "rival_memory_frames"}
 
 
 class SearchTracker(Protocol):
@@ -44,7 +55,7 @@ class ReacquireConfig:
     confirm_frames: int = 3  # N: frames in a row a candidate must hold, at consistent positions, to be proposed
     score_min: float = 0.6  # a candidate's confidence (TrackResult.score scale) at least this
     verify_min: float = 0.6  # a candidate's template check (TrackResult.verification) at least this every frame
-    verify_margin: float = 0.2  # to be proposed, its mean over the last N frames at least the target's own value
+    verify_margin: float = 0.12  # to be proposed, its mean over the last N frames at least the target's own value
     # while it was tracked (start's reference_verification) minus this (and at least verify_min) ...
     far_verify_extra: float = 0.2  # ... plus this much more at half the frame's diagonal from the predicted position
     core_min: float = 0.7  # and the mean core check (central cells, SearchHit.core_verification) at least this
@@ -55,13 +66,19 @@ class ReacquireConfig:
     scales: tuple[float, ...] = (1.0,)  # crop sizes searched, relative to the last known target size
     top_k: int = 3  # candidates read from each crop's score map (best first, at least two cells apart)
     predict_horizon_s: float = 3.0  # the predicted position follows the last velocity for at most this long
+    reach_base_sizes: float = 2.0  # reach: a candidate within this many target sizes of the predicted position ...
+    reach_speed_sizes_s: float = 1.5  # ... plus this many per second lost (the target's largest plausible image
+    # speed); needs step timestamps
+    ambiguity_margin: float = 0.05  # a rival elsewhere within this of a candidate's template check: not proposed
+    rival_memory_frames: int = 15  # rivals seen within this many frames count (the sweep sees a tile now and then)
 
     def __post_init__(self) -> None:
         ranges: dict[str, tuple[float, float]] = {
             "crops_per_frame": (1, 64), "budget_ms": (0.0, 1000.0), "confirm_frames": (1, 60),
             "score_min": (0.0, 1.0), "verify_min": (-1.0, 1.0), "verify_margin": (0.0, 2.0),
             "far_verify_extra": (0.0, 2.0), "core_min": (-1.0, 1.0), "rival_margin": (0.0, 2.0), "max_step_frac": (0.01, 10.0), "tile_step_frac": (0.1, 1.0),
-            "top_k": (1, 16), "predict_horizon_s": (0.0, 60.0),
+            "top_k": (1, 16), "predict_horizon_s": (0.0, 60.0), "reach_base_sizes": (0.5, 100.0),
+            "reach_speed_sizes_s": (0.0, 100.0), "ambiguity_margin": (0.0, 1.0), "rival_memory_frames": (1, 600),
         }
         for f in fields(self):
             value = getattr(self, f.name)
@@ -117,6 +134,7 @@ class StepStats:
     elapsed_ms: float
     sweep: int  # index of the current widening sweep (0 = the last position alone)
     ring_max: int  # its radius in tiles (-1 = the whole frame)
+    ambiguous: bool = False  # a held candidate was not proposed: a rival matches about as well
 
 
 def sweep_rings(full_ring: int) -> Iterator[int]:
@@ -219,6 +237,9 @@ class Reacquirer:
         self._rings = None
         self._ring_max = 0
         self._predicted = box.center
+        self._reach = math.inf
+        self._rivals: list[tuple[int, BoxXYWH, float]] = []  # (step, box, verification) of hits seen lately
+        self._avoid: tuple[BoxXYWH, ...] = ()
         self._active = True
 
     def stop(self) -> None:
@@ -245,44 +266,64 @@ class Reacquirer:
         return (min(max(cx + self._velocity[0] * dt, 0.0), float(width)),
                 min(max(cy + self._velocity[1] * dt, 0.0), float(height)))
 
+    def reach_at(self, timestamp_s: float | None) -> float:
+        """How far (px) from the predicted position a candidate may be at `timestamp_s` (inf without times)."""
+        if timestamp_s is None or self._t0 is None:
+            return math.inf
+        cfg = self.config
+        return reach_px(box_size_px(self._box), timestamp_s - self._t0, cfg.reach_base_sizes, cfg.reach_speed_sizes_s)
+
+    def within_reach(self, box: BoxXYWH, timestamp_s: float | None) -> bool:
+        """Whether a target lost at start() could be at `box` by `timestamp_s` (see the module docstring)."""
+        return _centre_dist(box, self.predicted_center(timestamp_s)) <= self.reach_at(timestamp_s)
+
     # -- one frame -------------------------------------------------------------------------------------------
-    def step(self, frame_bgr: np.ndarray, timestamp_s: float | None = None) -> Proposal | None:
+    def step(self, frame_bgr: np.ndarray, timestamp_s: float | None = None,
+             avoid: tuple[BoxXYWH, ...] | list[BoxXYWH] = ()) -> Proposal | None:
         """Spend this frame's search budget; a Proposal when a candidate has held for confirm_frames frames
-        (and on every later frame it still holds, so a confirm prompt can follow it)."""
+        (and on every later frame it still holds, so a confirm prompt can follow it). `avoid`: boxes of objects
+        known not to be the target, this frame."""
         if not self._active:
             raise TrackerError("reacquire: step() called before start() (or after stop() / accept())")
         cfg = self.config
         t_start = self._clock()
         self._steps += 1
         self._predicted = self.predicted_center(timestamp_s)
+        self._reach = self.reach_at(timestamp_s)
+        self._avoid = tuple(avoid)
         wh = (self._box.w, self._box.h)
         crops = 0
         held: _Candidate | None = None
+        found: list[SearchHit] = []
         if self._candidate is not None:  # follow the candidate first: one crop centred on it
             cand = self._candidate
             hits = self._search(frame_bgr, cand.box.center, wh, 1.0)
             crops += 1
             limit = cfg.max_step_frac * max(cand.box.w, cand.box.h) * (self._steps - cand.seen_step)
             near = [h for h in hits if self._passes(h) and _centre_dist(h.box, cand.box) <= limit]
+            found = [h for h in hits if self._passes(h) and not any(h is n for n in near)]  # others: rivals
             if near:
                 h = max(near, key=lambda h: h.verification)
                 recent = (cand.recent + ((h.verification, h.core_verification),))[-cfg.confirm_frames:]
                 held = _Candidate(h.box, h.score, h.verification, cand.frames_held + 1, self._steps, recent)
             self._candidate = held
-        found: list[SearchHit] = []
         while crops < cfg.crops_per_frame and self._within_budget(t_start, crops):
             x, y, scale = self._next_tile()
             found += [h for h in self._search(frame_bgr, (x, y), wh, scale) if self._passes(h)]
             crops += 1
         if held is not None:
             found = [h for h in found if _centre_dist(h.box, held.box) > max(held.box.w, held.box.h)]
+        self._rivals = [r for r in self._rivals if self._steps - r[0] < cfg.rival_memory_frames]
+        self._rivals += [(self._steps, h.box, h.verification) for h in found]
         best = self._choose(found)
         if best is not None and (held is None or self._beats(best, held)):
             self._candidate = _Candidate(best.box, best.score, best.verification, 1, self._steps,
                                          ((best.verification, best.core_verification),))
-        self.last_stats = StepStats(crops, 1000.0 * (self._clock() - t_start), self._sweep, self._ring_max)
         cand = self._candidate
-        if cand is None or cand.frames_held < cfg.confirm_frames or not self._acceptable(cand):
+        ambiguous = cand is not None and self._ambiguous(cand)
+        self.last_stats = StepStats(crops, 1000.0 * (self._clock() - t_start), self._sweep, self._ring_max,
+                                    ambiguous)
+        if cand is None or cand.frames_held < cfg.confirm_frames or not self._acceptable(cand) or ambiguous:
             return None
         return Proposal(cand.box, cand.score, cand.mean_verification, cand.frames_held,
                         _centre_dist(cand.box, self._predicted), self._steps)
@@ -315,8 +356,22 @@ class Reacquirer:
         return not math.isfinite(cand.mean_core) or cand.mean_core >= self.config.core_min + self._far_extra(cand.box)
 
     def _passes(self, hit: SearchHit) -> bool:
+        """A hit that may be the target: confident, matching the template, within reach, on no known other."""
         return (hit.score >= self.config.score_min and math.isfinite(hit.verification)
-                and hit.verification >= self.config.verify_min)
+                and hit.verification >= self.config.verify_min
+                and _centre_dist(hit.box, self._predicted) <= self._reach
+                and not any(overlaps(hit.box, other) for other in self._avoid))
+
+    def _ambiguous(self, cand: _Candidate) -> bool:
+        """A rival seen lately, more than a target size from the candidate, matches within ambiguity_margin of the
+        candidate's mean check: which one is the target is not known."""
+        cfg = self.config
+        apart = box_size_px(cand.box)
+        for _, box, verification in self._rivals:
+            if (_centre_dist(box, cand.box) > apart and not any(overlaps(box, o) for o in self._avoid)
+                    and verification >= cand.mean_verification - cfg.ambiguity_margin):
+                return True
+        return False
 
     def _choose(self, hits: list[SearchHit]) -> SearchHit | None:
         """The best verification, unless a nearer hit (to the predicted position) is within rival_margin of it."""

@@ -333,6 +333,8 @@ class Pipeline:
         box, score = self.tracking.shown_box(result)
         record = frame_record(frame, state=state, box=box, score=score, track_ms=track_ms,
                               command=self.command_in_force(), phase=self.control.phase, vehicle=self.link.state())
+        if result is not None and self.tracking.gated:
+            record["untrusted"] = True  # the box did not reach the controller (app/pipeline/reacquire.py)
         self.records.with_desired_range(record, frame)
         self.records.overlay(frame, record, self.rate.fps(), self.book.last_latency_ms, wanted=bool(self._listeners))
         capture_wall_s = self.mission_clock.to_wall(frame.capture_time_s)

@@ -14,7 +14,22 @@ The target-loss signal is the tracker's score (the controller's score_threshold)
 following, a result whose template check's median over the last LOSS_WINDOW_S has fallen more than
 LOSS_VERIFY_DROP below the follow's own median (or under LOSS_VERIFY_MIN) does not reach the controller either (the
 tracker has hopped onto something else, e.g. a same-kind car beside the target); the values are the tracker-level
-eval's (tracker/eval/reacquire.py). While the search runs, the tracker's own result reaches the controller only when it passes the same template check
+eval's (tracker/eval/reacquire.py).
+
+The median window lets a hop through for its first frames, so a hop detector acts at once: a box whose centre lies
+more than HOP_JUMP_SIZES target sizes from the constant-velocity prediction of the tracker's last HOP_WINDOW_S of
+boxes (tracker/motion_gate.py; widened over gaps in the frames by HOP_ACCEL_SIZES_S2) is not trusted from that frame on: the controller coasts, nothing follows
+it. A hop while following whose destination is a confident match (score over the threshold, template check over
+verify_min) is a look-alike: the object the tracker went on tracking is passed to the search as known NOT to be
+the target (`avoid`) while the tracker stays on it (no jump, score over the threshold; and for DECOY_KEEP_S after it
+leaves it). The hop is a false
+alarm when, within HOP_RECOVER_S, the box is back on the prediction of the track before it with the follow's
+template check for HOP_RECOVER_FRAMES frames; otherwise only a taken proposal trusts the tracker again. A hop while
+the target is already lost has no known destination: the tracker's own results wait for a proposal. One frame whose
+template check is more than HOP_VERIFY_DROP below the follow's own is not trusted either (no hop: the median
+window decides the loss).
+
+While the search runs, the tracker's own result reaches the controller only when it passes the same template check
 a proposal needs (`trusts()`, TrackingLoop's gate): the controller's score-only `reacquire_frames` rule would take
 any object the tracker drifted onto (a same-kind distractor scores as high as the target). After a taken proposal
 the resumed tracker's results pass.
@@ -33,12 +48,13 @@ import math
 import threading
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from app.recording import FlightLog
 from app.state import AppState, Transition
+from tracker.motion_gate import is_jump
 from tracker.reacquire import Proposal, ReacquireConfig, Reacquirer
 from tracker.types import BoxXYWH, TrackResult
 
@@ -52,7 +68,33 @@ VELOCITY_WINDOW_S = 1.0  # the image velocity over the last trusted boxes of thi
 LOSS_WINDOW_S = 0.5  # the template check's median over this span is the verification loss signal
 LOSS_VERIFY_DROP = 0.12  # lost below the follow's median check minus this ...
 LOSS_VERIFY_MIN = 0.5  # ... or below this
+HOP_WINDOW_S = 0.5  # the hop detector's prediction: a constant-velocity fit of the tracker's boxes of this span
+HOP_JUMP_SIZES = 0.25  # a hop: farther than this many target sizes from it (normal tracking: under 0.13, 99.9 % under
+# 0.1 on the bench's episodes; a same-kind twin 5-8 m beside the target: 0.4-0.9)
+HOP_ACCEL_SIZES_S2 = 4.0  # the gate widens by 0.5 a dt^2 over the time since the last box (frames dropped)
+HOP_MIN_BOXES = 3  # the detector needs this many boxes within the window
+HOP_VERIFY_DROP = 0.35  # one frame's template check this far below the follow's own is not trusted (normal: > -0.22)
+HOP_RECOVER_S = 1.0  # a hop is a false alarm when, this soon, the box is back on the track it left ...
+HOP_RECOVER_FRAMES = 2  # ... for this many frames in a row
+DECOY_KEEP_S = 2.0  # the look-alike the tracker hopped onto stays avoided this long after the tracker leaves it
 DECISIONS = ("accepted", "rejected", "expired", "logged")
+
+
+@dataclass
+class Hop:
+    """The tracker hopped off the target at `t_s` (see the module docstring)."""
+
+    t_s: float
+    before: tuple[tuple[float, BoxXYWH], ...]  # the track it left (empty: hopped while lost, no false alarm)
+    decoy: BoxXYWH | None = None  # the look-alike it is on (or was on, until left_s)
+    left_s: float | None = None  # when the tracker left the look-alike
+    back: list[tuple[float, BoxXYWH]] = field(default_factory=list)  # results in a row back on the track it left
+
+    def avoid(self, t_s: float) -> tuple[BoxXYWH, ...]:
+        """The look-alike's box, while it is known."""
+        if self.decoy is None or (self.left_s is not None and t_s - self.left_s > DECOY_KEEP_S):
+            return ()
+        return (self.decoy,)
 
 
 @dataclass(frozen=True)
@@ -86,13 +128,15 @@ class ReacquireUnit:
         self._resumed = False  # a proposal was taken since the loss: the resumed tracker's results are trusted
         self._window: deque[tuple[float, float]] = deque()  # (capture s, template check) while following
         self._trusted = True  # the last result passed trusts()
+        self._track: deque[tuple[float, BoxXYWH]] = deque(maxlen=90)  # (capture s, box): the tracker's last results
+        self.hop: Hop | None = None  # the tracker hopped off the target (None: no hop since the last trusted box)
         self._frame_wh = (0, 0)
         self.pending: Pending | None = None
         self._decision: tuple[bool, str] | None = None
         self._logged: BoxXYWH | None = None  # the box last logged (off): a candidate that holds is logged once
         self.engage_wanted = False  # a proposal was taken from HOLDING: the pipeline re-engages on a valid obs
         self.counts = {"proposals": 0, "accepted": 0, "rejected": 0, "expired": 0, "logged": 0, "searches": 0,
-                       "search_frames": 0}
+                       "search_frames": 0, "hops": 0}
         self.take_times_s: list[float] = []  # mission s of each taken proposal
 
     # --- what the pipeline tells it -------------------------------------------------------------------------
@@ -115,23 +159,91 @@ class ReacquireUnit:
             return self._trusted
 
     def _judge(self, result: TrackResult) -> bool:
-        if self.search is None or self._resumed:
+        if self.search is None or self._resumed or result.box is None:
             return True
         ref = self.reference_verification()
+        t = result.timestamp_s if result.timestamp_s is not None else 0.0
+        jumped = self._jumped(t, result.box)
+        hop = self.hop
+        if hop is None and jumped:
+            self.hop = self._new_hop(t, result)
+        if jumped:  # the tracker is on something else now: its track starts afresh
+            self._track.clear()
+        self._track.append((t, result.box))
+        if hop is None and jumped:
+            return False
+        if hop is not None:
+            if self._armed or not self._back_on_track(hop, t, result, ref):
+                self._follow_decoy(hop, t, result, jumped, ref)
+                return False
+            self.hop = None  # a false alarm: trusted again, on the track it left
+            self._track = deque([*hop.before, *hop.back], maxlen=self._track.maxlen)
+        v = float(result.verification)
         if not self._armed:
-            if not math.isfinite(result.verification) or ref is None:
+            if not math.isfinite(v) or ref is None:
                 return True
-            t = result.timestamp_s if result.timestamp_s is not None else 0.0
-            self._window.append((t, float(result.verification)))
+            if v < ref - HOP_VERIFY_DROP:
+                return False
+            self._window.append((t, v))
             while self._window and self._window[0][0] < t - LOSS_WINDOW_S:
                 self._window.popleft()
             values = sorted(v for _, v in self._window)
             return len(values) < 3 or values[len(values) // 2] >= max(LOSS_VERIFY_MIN, ref - LOSS_VERIFY_DROP)
-        if not math.isfinite(result.verification):
+        if not math.isfinite(v):
             return False
-        cfg = self.search.config
-        floor = cfg.verify_min if ref is None else max(cfg.verify_min, ref - cfg.verify_margin)
-        return result.verification >= floor
+        if self.search.active and not self.search.within_reach(result.box, t):
+            return False
+        return v >= self._floor(ref)
+
+    def _floor(self, ref: float | None) -> float:
+        cfg = self.search.config  # type: ignore[union-attr]
+        return cfg.verify_min if ref is None else max(cfg.verify_min, ref - cfg.verify_margin)
+
+    # --- the hop detector (see the module docstring) --------------------------------------------------------
+    def _jumped(self, t: float, box: BoxXYWH) -> bool:
+        while self._track and self._track[0][0] < t - HOP_WINDOW_S:
+            self._track.popleft()
+        if len(self._track) < HOP_MIN_BOXES:
+            return False
+        return is_jump(self._track, t, box, HOP_JUMP_SIZES, HOP_ACCEL_SIZES_S2)
+
+    def _confident(self, result: TrackResult) -> bool:
+        cfg = self.search.config  # type: ignore[union-attr]
+        return (result.score >= self.score_threshold and math.isfinite(result.verification)
+                and result.verification >= cfg.verify_min)
+
+    def _new_hop(self, t: float, result: TrackResult) -> Hop:
+        before = tuple(self._track)
+        if self._armed:  # lost already: the track it left was not the target's
+            return Hop(t, ())
+        hop = Hop(t, before, decoy=result.box if self._confident(result) else None)
+        self.flog.write({"type": "event", "t_s": self.clock(), "event": "tracker_hop", "capture_s": round(t, 3),
+                         "box": [round(v, 1) for v in result.box.as_tuple()],  # type: ignore[union-attr]
+                         "look_alike": hop.decoy is not None, "verification": round(float(result.verification), 4)})
+        self.counts["hops"] += 1
+        return hop
+
+    def _back_on_track(self, hop: Hop, t: float, result: TrackResult, ref: float | None) -> bool:
+        """Whether the box is back on the track the hop left (a false alarm), for HOP_RECOVER_FRAMES frames."""
+        ok = (len(hop.before) >= HOP_MIN_BOXES and t - hop.t_s <= HOP_RECOVER_S and ref is not None
+              and math.isfinite(result.verification) and result.verification >= ref - LOSS_VERIFY_DROP
+              and not is_jump(hop.before, t, result.box, HOP_JUMP_SIZES, 0.0))  # type: ignore[arg-type]
+        hop.back = [*hop.back, (t, result.box)] if ok else []  # type: ignore[list-item]
+        return len(hop.back) >= HOP_RECOVER_FRAMES
+
+    def _follow_decoy(self, hop: Hop, t: float, result: TrackResult, jumped: bool, ref: float | None) -> None:
+        """The look-alike moves with the tracker's box until the tracker jumps off it or loses it (its score under
+        the threshold; a template check that wavers on it does not matter: it is not the target either way)."""
+        if hop.decoy is None or hop.left_s is not None:
+            return
+        if jumped or result.score < self.score_threshold:
+            hop.left_s = t
+        else:
+            hop.decoy = result.box
+
+    def avoid(self, t: float) -> tuple[BoxXYWH, ...]:
+        """Boxes known not to be the target at capture time `t` (the look-alike of a hop)."""
+        return self.hop.avoid(t) if self.hop is not None else ()
 
     def _start_point(self) -> tuple[BoxXYWH, tuple[float, float], float] | None:
         """(box, image velocity px/s, its capture s) to search from, or None before any trusted box."""
@@ -164,13 +276,15 @@ class ReacquireUnit:
     def _arm(self, from_hold: bool) -> None:
         if not self._armed:
             self._armed, self._from_hold, self._ended, self._resumed = True, from_hold, False, False
-            self._window.clear()
+            self._window.clear()  # the hop (if any) and the track stay: they tell what the tracker is on
 
     def _disarm(self) -> None:
         self._armed = False
         self._from_hold = False
         self._resumed = False
         self._window.clear()
+        self._track.clear()
+        self.hop = None
         self._decision = None
         self.engage_wanted = False
         self.pending = None
@@ -206,7 +320,7 @@ class ReacquireUnit:
                 taken = self._pending_step(frame_bgr, now_s)
                 if taken is not None:
                     return taken
-            proposal = self.search.step(frame_bgr, capture_s)
+            proposal = self.search.step(frame_bgr, capture_s, avoid=self.avoid(capture_s))
             self.counts["search_frames"] += 1
             if proposal is None:
                 return False
@@ -263,6 +377,8 @@ class ReacquireUnit:
         self._record("accepted", proposal, now_s, by)
         self.take_times_s.append(now_s)
         self._resumed = True
+        self._track.clear()
+        self.hop = None
         self.engage_wanted = self._from_hold
 
     def _record(self, decision: str, proposal: Proposal, now_s: float, by: str) -> None:

@@ -63,6 +63,7 @@ class TrackingLoop:
         self._requested: BoxNorm | None = None
         # while the target is lost: whether a result may reach the controller (app/pipeline/reacquire.py)
         self.gate: Callable[[TrackResult], bool] | None = None
+        self.gated = False  # the last tracked frame's box was held back from the controller by the gate
 
     # --- selection ----------------------------------------------------------------------------------------------
     def request(self, box_norm: BoxNorm) -> None:
@@ -136,7 +137,8 @@ class TrackingLoop:
         track_ms = (time.perf_counter() - started) * 1000.0
         self.latest_result = result
         obs = observation_of(result, frame.capture_time_s, w, h)
-        if obs.valid and self.gate is not None and not self.gate(result):
+        self.gated = obs.valid and self.gate is not None and not self.gate(result)
+        if self.gated:
             obs = Observation((0.0, 0.0, 0.0, 0.0), float(result.score), frame.capture_time_s, valid=False)
         with self.lock:
             self.obs = obs

@@ -229,10 +229,97 @@ def test_a_template_check_that_falls_while_following_is_a_loss(tmp_path) -> None
 def test_while_lost_only_results_passing_the_template_check_reach_the_controller(tmp_path) -> None:
     unit, tracker, _ = _unit(tmp_path, "auto")
     _lose(unit)
-    assert not unit.trusts(_result(0.6, 2.0))  # the reference 0.95 less verify_margin 0.2 = 0.75
+    assert not unit.trusts(_result(0.6, 2.0))  # the reference 0.95 less verify_margin 0.12 = 0.83
     assert unit.trusts(_result(0.9, 2.1))
-    tracker.visible, tracker.verification = True, 0.9
+    tracker.visible, tracker.verification = True, 0.95
     assert _run(unit, 3)[-1]
     assert unit.trusts(_result(0.3, 3.0))  # after a taken proposal the resumed tracker is trusted
     unit.on_transition(Transition(4.0, S.LOST, S.FOLLOWING, "re-acquired"))
     assert unit.trusts(_result(0.95, 4.0))
+
+
+# --- the hop detector and the look-alike it leaves behind ---------------------------------------------------
+def _at(cx: float, cy: float, t: float, verification: float = 0.95, score: float = 0.9) -> TrackResult:
+    return TrackResult(BoxXYWH(cx - 6.0, cy - 5.0, 12.0, 10.0), score, 1, timestamp_s=t, verification=verification)
+
+
+def _follow(unit: ReacquireUnit, frames: int = 30, vx_px_s: float = 6.0) -> float:
+    """Follow a target moving at vx from (66, 45) at 30 fps, every result trusted; returns the next frame's time."""
+    for i in range(frames):
+        t = i / 30.0
+        res = _at(66.0 + vx_px_s * t, 45.0, t)
+        assert unit.trusts(res), i
+        unit.note(res, S.FOLLOWING, t)
+    return frames / 30.0
+
+
+def test_normal_motion_with_jitter_is_no_hop(tmp_path) -> None:
+    import random
+    unit, _, _ = _unit(tmp_path, "auto")
+    rng = random.Random(1)
+    for i in range(300):  # 10 s at 30 fps, jitter 0.1 target sizes, a speed change halfway
+        t = i / 30.0
+        vx = 6.0 if t < 5.0 else -9.0
+        cx = 66.0 + vx * t if t < 5.0 else 66.0 + 30.0 - 9.0 * (t - 5.0)
+        res = _at(cx + rng.uniform(-1.2, 1.2), 45.0 + rng.uniform(-1.2, 1.2), t, rng.uniform(0.85, 0.97))
+        assert unit.trusts(res), t
+        unit.note(res, S.FOLLOWING, t)
+    assert unit.hop is None and unit.summary()["hops"] == 0
+
+
+def test_a_hop_onto_a_look_alike_is_not_trusted_from_its_first_frame(tmp_path) -> None:
+    unit, _, flog = _unit(tmp_path, "auto")
+    t = _follow(unit)
+    cx = 66.0 + 6.0 * t
+    # the target is hidden; the tracker hops 6 px (half its size) onto a twin that checks as well as the target
+    verdicts = [unit.trusts(_at(cx, 51.0 + 0.1 * i, t + i / 30.0)) for i in range(10)]
+    assert verdicts == [False] * 10
+    assert unit.hop is not None and unit.hop.decoy is not None
+    assert unit.avoid(t + 0.3) == (unit.hop.decoy,)
+    events = [e for e in _events(flog) if e["event"] == "tracker_hop"]
+    assert len(events) == 1 and events[0]["look_alike"] and unit.summary()["hops"] == 1
+
+
+def test_the_search_never_proposes_the_look_alike_the_tracker_hopped_onto(tmp_path) -> None:
+    unit, tracker, _ = _unit(tmp_path, "auto")
+    t = _follow(unit)
+    twin = BoxXYWH(100.0, 40.0, 12.0, 10.0)  # where FakeSearchTracker finds its object
+    track = [(t + i / 30.0, BoxXYWH(100.0 - 0.2 * (10 - i), 40.0, 12.0, 10.0)) for i in range(10)]
+    tracker.visible = True  # the search sees the twin, as good a match as the target
+    unit.trusts(TrackResult(track[0][1], 0.9, 1, timestamp_s=track[0][0], verification=0.95))  # the hop
+    _lose(unit)
+    for i, (ts, box) in enumerate(track[1:] + [(t + (10 + k) / 30.0, twin) for k in range(60)]):
+        assert not unit.trusts(TrackResult(box, 0.9, 1, timestamp_s=ts, verification=0.95))
+        assert not unit.step(FRAME, ts)
+    assert tracker.resumed == [] and unit.summary()["proposals"] == 0
+
+
+def test_a_one_frame_hop_back_on_the_track_is_a_false_alarm(tmp_path) -> None:
+    unit, _, _ = _unit(tmp_path, "auto")
+    t = _follow(unit)
+    assert not unit.trusts(_at(66.0 + 6.0 * t, 53.0, t))  # one glitch, 0.8 sizes off
+    assert unit.hop is not None
+    back = [unit.trusts(_at(66.0 + 6.0 * (t + i / 30.0), 45.0, t + i / 30.0)) for i in range(1, 5)]
+    assert back == [False, True, True, True] and unit.hop is None
+
+
+def test_a_one_frame_collapse_of_the_template_check_is_not_trusted(tmp_path) -> None:
+    unit, _, _ = _unit(tmp_path, "auto")
+    t = _follow(unit, vx_px_s=0.0)
+    assert not unit.trusts(_at(66.0, 45.0, t, verification=0.55))  # 0.4 below the follow's 0.95
+    assert unit.trusts(_at(66.0, 45.0, t + 1 / 30.0)) and unit.hop is None
+
+
+def test_a_jump_while_lost_waits_for_a_proposal(tmp_path) -> None:
+    unit, tracker, _ = _unit(tmp_path, "auto")
+    t = _follow(unit, vx_px_s=0.0)
+    _lose(unit)
+    for i in range(5):  # the box stays put on the occluder, the check low
+        assert not unit.trusts(_at(66.0, 45.0, t + i / 30.0, verification=0.3))
+    t += 5 / 30.0
+    # the tracker jumps onto something that checks well: not trusted on its own while lost
+    assert not any(unit.trusts(_at(90.0, 45.0, t + i / 30.0)) for i in range(10))
+    assert unit.hop is not None and unit.hop.decoy is None and unit.avoid(t) == ()
+    tracker.visible = True
+    assert _run(unit, 3, t0=t + 0.5)[-1]  # the search proposes the target: its results are trusted again
+    assert unit.trusts(_at(106.0, 45.0, t + 0.7)) and unit.hop is None

@@ -172,15 +172,51 @@ def test_context_match_with_a_low_core_check_is_not_proposed():
     assert _run(reacq, 3)[-1] is not None
 
 
-def test_nearer_of_two_equal_candidates_wins_and_far_needs_more():
+def test_of_two_candidates_a_far_one_needs_more_and_near_equal_ones_are_ambiguous():
     fake = FakeSearch()
-    reacq = Reacquirer(fake, ReacquireConfig(confirm_frames=1, crops_per_frame=64, rival_margin=0.1))
+    reacq = Reacquirer(fake, ReacquireConfig(confirm_frames=1, crops_per_frame=64, rival_margin=0.1,
+                                             ambiguity_margin=0.05))
     reacq.start(_box(320, 180), (W, H), reference_verification=0.8)
-    near, far = (_box(345, 180), 0.9, 0.76), (_box(40, 30), 0.9, 0.8)
+    near, far = (_box(345, 180), 0.9, 0.76), (_box(260, 140), 0.9, 0.78)
+    assert reacq.verify_threshold(_box(40, 30)) > reacq.verify_threshold(near[0])
     fake.objects = [near, far]
-    p = reacq.step(FRAME)
-    assert p is not None and p.box == near[0]
-    assert reacq.verify_threshold(far[0]) > reacq.verify_threshold(near[0])
+    out = _run(reacq, 10)  # both seen in the first sweeps: which one is the target is not known
+    assert all(p is None for p in out) and reacq.last_stats.ambiguous
+    fake.objects = [near, (far[0], 0.9, 0.68)]  # the other one clearly worse: the near one is proposed
+    out = _run(reacq, 20)
+    assert any(p is not None and p.box == near[0] for p in out)
+    assert all(p is None or p.box == near[0] for p in out)
+
+
+def test_a_candidate_out_of_the_targets_reach_is_no_candidate_until_the_reach_grows():
+    fake = FakeSearch()
+    cfg = ReacquireConfig(confirm_frames=3, crops_per_frame=64, reach_base_sizes=2.0, reach_speed_sizes_s=1.5)
+    reacq = Reacquirer(fake, cfg)
+    reacq.start(_box(320, 180), (W, H), reference_verification=0.8, timestamp_s=0.0)
+    far = _box(470, 180)  # 150 px = 5 sizes (30 px) away: in reach after 2 s
+    fake.objects = [(far, 0.9, 0.8)]
+    early = [reacq.step(FRAME, 0.1 + i / 30.0) for i in range(30)]
+    assert all(p is None for p in early)
+    assert not reacq.within_reach(far, 1.0) and reacq.within_reach(far, 2.1)
+    late = [reacq.step(FRAME, 2.1 + i / 30.0) for i in range(30)]
+    assert any(p is not None and p.box == far for p in late)
+    assert reacq.reach_at(None) == float("inf")
+
+
+def test_a_known_other_object_is_never_proposed_nor_a_rival():
+    fake = FakeSearch()
+    reacq = Reacquirer(fake, ReacquireConfig(confirm_frames=3, crops_per_frame=64))
+    reacq.start(_box(320, 180), (W, H), reference_verification=0.8)
+    twin = _box(330, 200)  # matches as well as the target does
+    fake.objects = [(twin, 0.95, 0.82)]
+    assert all(reacq.step(FRAME, avoid=[twin]) is None for _ in range(30))
+    target = _box(420, 150)
+    fake.objects = [(twin, 0.95, 0.82), (target, 0.9, 0.8)]
+    out = [reacq.step(FRAME, avoid=[twin]) for _ in range(20)]
+    assert any(p is not None for p in out) and all(p is None or p.box == target for p in out)
+    fake.objects = [(twin, 0.95, 0.82), (target, 0.9, 0.8)]  # not known as another: the two are ambiguous
+    reacq.start(_box(320, 180), (W, H), reference_verification=0.8)
+    assert all(p is None for p in _run(reacq, 20))
 
 
 def test_accept_resumes_the_tracker_and_ends_the_search():
