@@ -7,11 +7,14 @@ ORIGINAL template (`SGDViTTracker.resume`). Whether a proposal is taken (auto / 
 application's decision, not this module's.
 
 A same-kind distractor can match the template as well as the target does, so the template check alone cannot
-tell them apart; three motion rules do (tracker/motion_gate.py):
+tell them apart; where it is and what else is seen do (tracker/motion_gate.py):
 - reach: with step timestamps, a hit farther from the predicted position than the target can have moved
   (reach_base_sizes plus reach_speed_sizes_s per second lost, in target sizes) is no candidate;
 - known others: `step(..., avoid=[box])` names objects known NOT to be the target (the application passes the
   object its tracker hopped onto); a hit on one is no candidate and no rival;
+- watch: while the sweep is farther out than one ring, the first crop of a frame without a held candidate that
+  could be proposed cycles through the tiles within one ring of the predicted position (where an occluded
+  target comes back);
 - ambiguity: a candidate is not proposed while another hit, at a separate place and seen within the last
   rival_memory_frames, matches within ambiguity_margin of it; the search waits until one of them is clearly
   better (or gone).
@@ -234,6 +237,7 @@ class Reacquirer:
         self._candidate: _Candidate | None = None
         self._sweep = -1
         self._queue: list[tuple[float, float, float]] = []  # (x, y, scale) still to search in this sweep
+        self._near: list[tuple[float, float, float]] = []  # the watch on the predicted neighbourhood, still to do
         self._rings = None
         self._ring_max = 0
         self._predicted = box.center
@@ -307,8 +311,11 @@ class Reacquirer:
                 recent = (cand.recent + ((h.verification, h.core_verification),))[-cfg.confirm_frames:]
                 held = _Candidate(h.box, h.score, h.verification, cand.frames_held + 1, self._steps, recent)
             self._candidate = held
+        # the sweep has left the predicted neighbourhood, and no candidate that could be proposed is held there
+        watch = self._ring_max not in (0, 1) and (held is None or not self._acceptable(held))
         while crops < cfg.crops_per_frame and self._within_budget(t_start, crops):
-            x, y, scale = self._next_tile()
+            x, y, scale = self._next_watch() if watch else self._next_tile()
+            watch = False
             found += [h for h in self._search(frame_bgr, (x, y), wh, scale) if self._passes(h)]
             crops += 1
         if held is not None:
@@ -387,6 +394,15 @@ class Reacquirer:
         if new.verification >= held.mean_verification + self.config.rival_margin:
             return True
         return not self._acceptable(held) and new.verification > held.mean_verification
+
+    def _next_watch(self) -> tuple[float, float, float]:
+        """While the sweep is farther out, one crop a frame cycles through the tiles within one ring of the
+        predicted position (where an occluded target comes back): found there in a few frames, not a sweep."""
+        if not self._near:
+            for scale in self.config.scales:
+                step = self.config.tile_step_frac * self.tracker.search_crop_px((self._box.w, self._box.h), scale)
+                self._near += [(x, y, scale) for x, y in tile_centres(self._predicted, self._frame_wh, step, 1)]
+        return self._near.pop(0)
 
     def _next_tile(self) -> tuple[float, float, float]:
         while not self._queue:

@@ -128,7 +128,18 @@ def test_reacquirer_widens_then_searches_the_whole_frame():
     # a target far from the last position is found once the sweeps reach it
     fake.calls.clear()
     fake.objects = [(_box(600, 330), 0.9, 0.8)]
-    out = _run(reacq, 80)
+    out = _run(reacq, 140)  # one crop of three watches the last position meanwhile
+    assert any(p is not None for p in out)
+
+
+def test_the_predicted_neighbourhood_is_watched_while_the_sweep_is_far_out():
+    fake = FakeSearch()
+    reacq = Reacquirer(fake, ReacquireConfig(confirm_frames=3, crops_per_frame=3))
+    reacq.start(_box(100, 100), (W, H), reference_verification=0.8)
+    _run(reacq, 12)
+    assert reacq.last_stats.ring_max not in (0, 1)  # the sweep is out past the first ring
+    fake.objects = [(_box(140, 110), 0.9, 0.8)]  # back beside where it was lost
+    out = _run(reacq, 12)  # 9 tiles watched one a frame, then 3 frames held
     assert any(p is not None for p in out)
 
 
