@@ -7,7 +7,8 @@ pipeline with `control.follow.lost.reacquire: auto`) in which, 4 s into the foll
 - distractor: hidden for 3-5 s with a second car (`world.twins`, another colour) parked 5-8 m beside it from the
   moment it is hidden until 3 s after it is back.
 
-Figures, from the log's ground truth: re-acquired = FOLLOWING again on the target (box IoU >= 0.3 with the true
+Figures, from the log's ground truth (and `false_hops`: the hop detector's `tracker_hop` events while following
+before the loss, with the target in view): re-acquired = FOLLOWING again on the target (box IoU >= 0.3 with the true
 box) within 2 s of it being visible again; wrong = any frame FOLLOWING on a same-kind twin (IoU with the twin
 >= 0.3 and above that with the target). A frame whose box the application held back from the controller (the
 record's `untrusted`: the hop detector, the loss signal) is not following on it. The issue's targets: re-acquired >= 90 % of the occluder and leave_frame
@@ -55,7 +56,7 @@ def analyse(records: list[dict], within_s: float = WITHIN_S) -> dict[str, Any]:
     frames = sorted((r for r in records if r.get("type") == "frame"), key=lambda r: r["t_s"])
     started = next((i for i, f in enumerate(frames) if f.get("state") == "FOLLOWING"), None)
     out: dict[str, Any] = {"lost_s": None, "visible_again_s": None, "reacquired_s": None, "reacquired": False,
-                           "wrong": False}
+                           "wrong": False, "false_hops": 0}
     if started is None:
         return out
     frames = frames[started:]
@@ -63,6 +64,9 @@ def analyse(records: list[dict], within_s: float = WITHIN_S) -> dict[str, Any]:
     if lost is None:
         return out
     out["lost_s"] = frames[lost]["t_s"]
+    follow_s = frames[0]["t_s"]
+    out["false_hops"] = sum(1 for r in records if r.get("event") == "tracker_hop"
+                            and follow_s <= r.get("t_s", -1.0) < out["lost_s"])  # the target was in view
     back = next((i for i in range(lost, len(frames)) if frames[i].get("truth_box") is not None), None)
     for f in frames[lost:]:
         if not _followed(f):
@@ -123,6 +127,8 @@ def run_bench(episodes: int, seed: int, out_root: Path, tracker_name: str | None
     return {"episodes": episodes, "seed": seed,
             "reacquired_within_2s_frac": sum(r["reacquired"] for r in loss) / max(len(loss), 1),
             "wrong_reacquisition_frac": sum(r["wrong"] for r in twin) / max(len(twin), 1),
+            "false_hops": sum(r.get("false_hops", 0) for r in results),  # hop detector, target in view
+            "following_s_before_loss": round(LOSS_AT_S * len(results), 1),
             "results": results}
 
 
@@ -141,7 +147,8 @@ def main(argv: list[str]) -> int:
         res = run_bench(args.episodes, args.seed, Path(args.out) if args.out else Path(tmp), args.tracker)
     print(f"re-acquired within {WITHIN_S:g} s of visible again: {res['reacquired_within_2s_frac']:.0%} "
           f"(target >= 90 %); wrong re-acquisition with a same-kind distractor: "
-          f"{res['wrong_reacquisition_frac']:.0%} (target <= 5 %)")
+          f"{res['wrong_reacquisition_frac']:.0%} (target <= 5 %); hops flagged while the target was in view: "
+          f"{res['false_hops']} in about {res['following_s_before_loss']:g} s of following")
     if args.json_out:
         Path(args.json_out).write_text(json.dumps(res, indent=2, default=str), encoding="utf-8")
     return 0
