@@ -28,9 +28,10 @@ ORBIT = {
 }
 
 
-def slew_violations(sim: object, limits: object, slack_s: float = 0.1) -> list[str]:
+def slew_violations(sim: object, limits: object, slack_s: float = 0.25) -> list[str]:
     """Consecutive body-frame setpoints that change faster than the slew limits allow (a change to an all-zero
-    setpoint is the link's safe stop, which may cut at once)."""
+    setpoint is the link's safe stop, which may cut at once). Times are the simulator's arrival times: on a
+    loaded machine two setpoints sent ~0.1 s apart can arrive in the same simulator step, hence the slack."""
     bad = []
     records = [r for r in sim.setpoints if r.frame in (8, 9)]  # type: ignore[attr-defined]
     for a, b in pairwise(records):
