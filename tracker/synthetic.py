@@ -342,6 +342,7 @@ class AerialScene:
         if self._haze_view_key != view_key:
             self._haze_view_key, self._haze_alt_m = view_key, None
             self._haze_down, self._haze_colour = _ray_down_and_sky(self._haze_rays, rot, self._haze_plain)
+        alt_m = round(alt_m, 2)  # to the centimetre: the fog changes < 0.02 grey levels, a hovering camera reuses it
         if self._haze_alt_m != alt_m:
             down = self._haze_down
             fog = (1.0 - np.exp(-(alt_m / np.maximum(down, 1e-3)) / 900.0)).astype(np.float32)
