@@ -6,7 +6,8 @@ command logged checked against the limits.
 (a) auto, occluder: re-acquired within 2 s of being visible again, following resumes;
 (b) confirm, after the lost-target hold: the candidate waits; accepted over the web API -> following resumes
     through start_follow; rejected -> the vehicle stays holding;
-(c) auto, a same-kind twin parked beside the target during the loss: never followed;
+(c) auto, a same-kind twin parked beside the target during the loss: never followed (the hop detector and the
+    look-alike the search avoids, app/pipeline/reacquire.py);
 (d) off, after the lost-target hold: logged only, nothing re-engages.
 """
 from __future__ import annotations
@@ -116,15 +117,12 @@ def test_confirm_waits_for_the_operator_on_the_web_page(tmp_path: Path, accept: 
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="tracker side: on seed 0 the twin (another colour, 5 m beside the hidden car) "
-                   "checks 0.68 against the target's 0.90, just over the Reacquirer's verify_min/verify_margin "
-                   "threshold, and is proposed before the target is back (tracker/reacquire.py tuning)")
 def test_a_same_kind_twin_during_the_loss_is_not_taken(tmp_path: Path) -> None:
     res = _run(tmp_path, _overrides(0, "distractor", {"reacquire": "auto"}))
     fig = analyse(res.records)
     print(fig, res.summary["reacquire"])
     assert any(f.get("truth_twin_boxes") for f in res.frames())  # the twin was in view
-    assert not fig["wrong"], fig
+    assert not fig["wrong"], fig  # the hop onto it is caught at once, and the search avoids it
 
 
 @pytest.mark.slow
