@@ -30,6 +30,8 @@ from app.summary import iou_xywh
 LOSS_AT_S = 4.0  # path s (from the follow start) when the target is lost
 WITHIN_S = 2.0  # the issue's re-acquisition window from visible again
 MIN_IOU = 0.3
+HIDDEN_MAX_S = 5.0  # the longest loss drawn (occluder 3-5 s, out of frame 2-4 s)
+FOLLOW_S = LOSS_AT_S + HIDDEN_MAX_S + WITHIN_S + 1.5  # every episode has its whole window (and 1.5 s to spare)
 KINDS = ("occluder", "leave_frame", "distractor")
 
 
@@ -43,7 +45,7 @@ def episode_overrides(seed: int, kind: str) -> dict[str, Any]:
         world["look_away"] = [{"start_s": LOSS_AT_S, "duration_s": round(rng.uniform(2.0, 4.0), 2),
                                "yaw_deg": round(rng.choice((-1, 1)) * rng.uniform(65.0, 80.0), 1)}]
     else:
-        hidden_s = round(rng.uniform(3.0, 5.0), 2)
+        hidden_s = round(rng.uniform(3.0, HIDDEN_MAX_S), 2)
         world["occlusions"] = [{"start_s": LOSS_AT_S, "duration_s": hidden_s}]
         if kind == "distractor":
             world["twins"] = [{"start_s": LOSS_AT_S, "duration_s": hidden_s + 3.0,
@@ -64,9 +66,9 @@ def analyse(records: list[dict], within_s: float = WITHIN_S) -> dict[str, Any]:
     if lost is None:
         return out
     out["lost_s"] = frames[lost]["t_s"]
-    follow_s = frames[0]["t_s"]
+    start_s = frames[0]["t_s"]
     out["false_hops"] = sum(1 for r in records if r.get("event") == "tracker_hop"
-                            and follow_s <= r.get("t_s", -1.0) < out["lost_s"])  # the target was in view
+                            and start_s <= r.get("t_s", -1.0) < out["lost_s"])  # the target was in view
     back = next((i for i in range(lost, len(frames)) if frames[i].get("truth_box") is not None), None)
     for f in frames[lost:]:
         if not _followed(f):
@@ -82,6 +84,7 @@ def analyse(records: list[dict], within_s: float = WITHIN_S) -> dict[str, Any]:
                None)
     out["reacquired_s"] = None if hit is None else hit - t_back
     out["reacquired"] = hit is not None and hit - t_back <= within_s
+    out["window_s"] = frames[-1]["t_s"] - t_back  # the run's time after the target was visible again
     decisions = [r for r in records if r.get("event") == "reacquire_decision"]
     out["proposals_taken"] = sum(1 for r in decisions if r.get("decision") == "accepted")
     return out
@@ -93,7 +96,7 @@ def _followed(frame: dict) -> bool:
 
 
 def run_episode(seed: int, kind: str, out_dir: Path, tracker_name: str | None = None,
-                follow_s: float = 11.0, speedup: float = 1.0) -> dict[str, Any]:
+                follow_s: float = FOLLOW_S, speedup: float = 1.0) -> dict[str, Any]:
     """One episode in the closed loop; its figures, with its log in `out_dir`."""
     from app.fly import load_station
     from app.pipeline import build_tracker

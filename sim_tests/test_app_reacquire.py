@@ -19,7 +19,7 @@ from typing import Any
 
 import pytest
 
-from app.bench_reacquire import analyse, episode_overrides
+from app.bench_reacquire import FOLLOW_S, analyse, episode_overrides
 from app.gcs import GcsConfig, start_ground_station
 from sim_tests.app_scenarios import (
     ScenarioResult,
@@ -29,7 +29,6 @@ from sim_tests.app_scenarios import (
     station,
 )
 
-FOLLOW_S = 11.0  # 4 s of follow, 3-5 s hidden, then the window to re-acquire in
 BASE = {"tracker": {"name": "sgdvit"}, "camera": {"width_px": 640, "height_px": 360}}
 HOLD_FIRST = {"lost_action_s": 2.0}  # the lost-target hold comes before the target is back
 

@@ -18,13 +18,13 @@ eval's (tracker/eval/reacquire.py).
 
 The median window lets a hop through for its first frames, so a hop detector acts at once: a box whose centre lies
 more than HOP_JUMP_SIZES target sizes from the constant-velocity prediction of the tracker's last HOP_WINDOW_S of
-boxes (tracker/motion_gate.py; widened over gaps in the frames by HOP_ACCEL_SIZES_S2) is not trusted from that frame on: the controller coasts, nothing follows
-it. A hop while following whose destination is a confident match (score over the threshold, template check over
-verify_min) is a look-alike: the object the tracker went on tracking is passed to the search as known NOT to be
-the target (`avoid`) while the tracker stays on it (no jump, score over the threshold; and for DECOY_KEEP_S after it
-leaves it). The hop is a false
-alarm when, within HOP_RECOVER_S, the box is back on the prediction of the track before it with the follow's
-template check for HOP_RECOVER_FRAMES frames; otherwise only a taken proposal trusts the tracker again. A hop while
+boxes (tracker/motion_gate.py; widened over gaps in the frames by HOP_ACCEL_SIZES_S2) is not trusted from that
+frame on: the controller coasts, nothing follows it (a `tracker_hop` event). A hop while following whose
+destination is a confident match (score over the threshold, template check over verify_min) is a look-alike: the
+object the tracker goes on tracking is passed to the search as known NOT to be the target (`avoid`) while the
+tracker stays on it (no jump, score over the threshold) and for DECOY_KEEP_S after it leaves it. The hop is a false
+alarm when, within HOP_RECOVER_S, the box is back on the prediction of the track it left, with the follow's
+template check, for HOP_RECOVER_FRAMES frames; otherwise only a taken proposal trusts the tracker again. A hop while
 the target is already lost has no known destination: the tracker's own results wait for a proposal. One frame whose
 template check is more than HOP_VERIFY_DROP below the follow's own is not trusted either (no hop: the median
 window decides the loss).
@@ -173,8 +173,8 @@ class ReacquireUnit:
         if hop is None and jumped:
             return False
         if hop is not None:
-            if self._armed or not self._back_on_track(hop, t, result, ref):
-                self._follow_decoy(hop, t, result, jumped, ref)
+            if not self._back_on_track(hop, t, result, ref):
+                self._follow_decoy(hop, t, result, jumped)
                 return False
             self.hop = None  # a false alarm: trusted again, on the track it left
             self._track = deque([*hop.before, *hop.back], maxlen=self._track.maxlen)
@@ -213,13 +213,14 @@ class ReacquireUnit:
                 and result.verification >= cfg.verify_min)
 
     def _new_hop(self, t: float, result: TrackResult) -> Hop:
-        before = tuple(self._track)
         if self._armed:  # lost already: the track it left was not the target's
-            return Hop(t, ())
-        hop = Hop(t, before, decoy=result.box if self._confident(result) else None)
+            hop = Hop(t, ())
+        else:
+            hop = Hop(t, tuple(self._track), decoy=result.box if self._confident(result) else None)
         self.flog.write({"type": "event", "t_s": self.clock(), "event": "tracker_hop", "capture_s": round(t, 3),
                          "box": [round(v, 1) for v in result.box.as_tuple()],  # type: ignore[union-attr]
-                         "look_alike": hop.decoy is not None, "verification": round(float(result.verification), 4)})
+                         "look_alike": hop.decoy is not None, "while_lost": self._armed,
+                         "verification": round(float(result.verification), 4)})
         self.counts["hops"] += 1
         return hop
 
@@ -231,7 +232,7 @@ class ReacquireUnit:
         hop.back = [*hop.back, (t, result.box)] if ok else []  # type: ignore[list-item]
         return len(hop.back) >= HOP_RECOVER_FRAMES
 
-    def _follow_decoy(self, hop: Hop, t: float, result: TrackResult, jumped: bool, ref: float | None) -> None:
+    def _follow_decoy(self, hop: Hop, t: float, result: TrackResult, jumped: bool) -> None:
         """The look-alike moves with the tracker's box until the tracker jumps off it or loses it (its score under
         the threshold; a template check that wavers on it does not matter: it is not the target either way)."""
         if hop.decoy is None or hop.left_s is not None:

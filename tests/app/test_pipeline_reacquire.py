@@ -323,3 +323,12 @@ def test_a_jump_while_lost_waits_for_a_proposal(tmp_path) -> None:
     tracker.visible = True
     assert _run(unit, 3, t0=t + 0.5)[-1]  # the search proposes the target: its results are trusted again
     assert unit.trusts(_at(106.0, 45.0, t + 0.7)) and unit.hop is None
+
+
+def test_a_false_hop_recovers_after_the_loss_was_declared(tmp_path) -> None:
+    unit, _, _ = _unit(tmp_path, "auto")
+    t = _follow(unit)
+    assert not unit.trusts(_at(66.0 + 6.0 * t, 53.0, t))  # the glitch: the controller declares LOST at once
+    _lose(unit)
+    back = [unit.trusts(_at(66.0 + 6.0 * (t + i / 30.0), 45.0, t + i / 30.0)) for i in range(1, 5)]
+    assert back == [False, True, True, True] and unit.hop is None and unit.avoid(t + 0.2) == ()
