@@ -132,11 +132,12 @@ def test_slew_rate_and_first_order_response(gimbal_sim) -> None:
     wait_sim(sim, 0.3)
     with sim._lock:
         sim.gimbal.target_pitch_deg = 20.0
-        start = sim.gimbal.pitch_deg
+        start, t0 = sim.gimbal.pitch_deg, sim.sim_time_s
     wait_sim(sim, 0.2)
     with sim._lock:
-        moved = sim.gimbal.pitch_deg - start
-    assert 0.0 < moved <= 120.0 * 0.25 + 1.0  # never faster than the slew limit
+        moved, elapsed_s = sim.gimbal.pitch_deg - start, sim.sim_time_s - t0
+    # never faster than the slew limit over the simulated time that passed (a loaded machine lets more pass)
+    assert 0.0 < moved <= 120.0 * (elapsed_s + 0.05) + 1.0, (moved, elapsed_s)
 
 
 def test_a_setpoint_from_another_component_is_ignored_once_control_is_taken(gimbal_sim) -> None:
