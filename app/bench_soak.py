@@ -94,8 +94,7 @@ class Sampler(_Every):
         pipe = self.pipe
         now = time.monotonic()
         window_s = now - self._prev_wall
-        lat_all = list(pipe.book.latencies_ms)
-        lat = lat_all[self._prev_lat:]
+        lat, lat_count = pipe.book.latencies_since(self._prev_lat)
         ingest = pipe.source.stats() if pipe.source is not None else {}
         dropped = int(ingest.get("frames_dropped") or 0) + int(pipe.frames_skipped_stale)
         try:
@@ -124,7 +123,7 @@ class Sampler(_Every):
             "log_bytes": log_bytes,
             "log_mb_per_hour": (log_bytes - self._prev_log) / window_s * 3600.0 / 1e6 if window_s > 0 else None,
         }
-        self._prev_wall, self._prev_lat, self._prev_log, self._prev_dropped = now, len(lat_all), log_bytes, dropped
+        self._prev_wall, self._prev_lat, self._prev_log, self._prev_dropped = now, lat_count, log_bytes, dropped
         self.samples.append(row)
         if self.echo:
             print(format_row(row), flush=True)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import enum
 import logging
 import threading
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -57,7 +58,8 @@ class StateMachine:
         self._state = AppState.DISCONNECTED
         self._reason = "start"
         self._lock = threading.Lock()
-        self.transitions: list[Transition] = []
+        # the latest transitions (for the web page and tests); all of them are in the flight log
+        self.transitions: deque[Transition] = deque(maxlen=1000)
         self._listeners: list[Callable[[Transition], None]] = []
 
     @property

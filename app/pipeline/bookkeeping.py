@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import bisect
 import threading
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -26,6 +27,9 @@ class PendingRecord:
     tracked_wall_s: float | None = None  # when track() returned (the control stage starts)
 
 
+LATENCIES_KEPT = 20_000  # about 11 min at 30 fps
+
+
 class LatencyBook:
     """Capture-to-setpoint latency: a frame record is held until the link has sent the setpoint of the first
     command computed from the frame's observation, then released with `latency_ms` (thread-safe), and with the
@@ -37,7 +41,9 @@ class LatencyBook:
         self._pending: list[PendingRecord] = []
         self._by_obs: dict[float, PendingRecord] = {}
         self._early: dict[float, float] = {}  # capture time -> handoff wall time, command before its record
-        self.latencies_ms: list[float] = []
+        # the latest latencies (every one is in its frame record): bounded, so hours of flight hold no more
+        self.latencies_ms: deque[float] = deque(maxlen=LATENCIES_KEPT)
+        self.latency_count = 0  # latencies ever added
 
     @property
     def holding(self) -> int:
@@ -47,6 +53,13 @@ class LatencyBook:
     @property
     def last_latency_ms(self) -> float | None:
         return self.latencies_ms[-1] if self.latencies_ms else None
+
+    def latencies_since(self, count: int) -> tuple[list[float], int]:
+        """The latencies added after the first `count` (those still kept), and the count now."""
+        with self._lock:
+            total = self.latency_count
+            new = min(max(total - int(count), 0), len(self.latencies_ms))
+            return (list(self.latencies_ms)[len(self.latencies_ms) - new:] if new else []), total
 
     def command_handed_off(self, capture_time_s: float, wall_s: float) -> None:
         """A command computed from the observation of the frame captured at `capture_time_s` went to the link."""
@@ -95,6 +108,7 @@ class LatencyBook:
                 if lat is not None:
                     pend.record["latency_ms"] = lat
                     self.latencies_ms.append(lat)
+                    self.latency_count += 1
                 out.append(pend.record)
                 self._by_obs.pop(pend.record["t_s"], None)
             self._pending = keep

@@ -105,3 +105,20 @@ def test_a_stale_frame_gives_way_to_the_next_when_it_is_due(now_s, locked, lossl
     assert picked.index == picked_index
     assert picker.frame_interval_s == pytest.approx(0.1)
     assert picker.skipped_stale == (1 if picked_index == 2 else 0)
+
+
+def test_latencies_are_bounded_and_read_since_a_count():
+    from app.pipeline import bookkeeping
+
+    book = bookkeeping.LatencyBook()
+    for i in range(bookkeeping.LATENCIES_KEPT + 50):
+        book.add({"t_s": float(i)}, float(i), 0.0, tracked=True)
+        book.command_handed_off(float(i), 0.001 * i)
+        book.release([0.001 * i + 0.01], 0.001 * i + 0.02, following=True)
+    assert len(book.latencies_ms) == bookkeeping.LATENCIES_KEPT
+    assert book.latency_count == bookkeeping.LATENCIES_KEPT + 50
+    recent, count = book.latencies_since(book.latency_count - 3)
+    assert len(recent) == 3 and count == book.latency_count
+    assert book.latencies_since(count) == ([], count)
+    old, _ = book.latencies_since(0)  # older than what is kept: what is kept
+    assert len(old) == bookkeeping.LATENCIES_KEPT
