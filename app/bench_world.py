@@ -1,8 +1,9 @@
 """`followme bench pipeline --world [--seconds S]`: the demo's closed loop at 1x (synthetic world + simulated
 autopilot + the tracker), once with the world rendered on a thread of this process and once in its own process
-(world.render_process), against track() timed alone on the same world's frames. Prints, per way of rendering:
-frames dropped or passed over, capture-to-setpoint latency (median, p95), track() inside the loop against alone,
-the per-stage timing and the setpoint rate with its p99 jitter - the figures behind `world.render_process`'s default.
+(world.render_process), against track() and the world's render timed alone on the same frames. Prints, per way
+of rendering: frames dropped or passed over, capture-to-setpoint latency (median, p95), track() inside the loop
+against alone, the per-stage timing and the setpoint rate with its p99 jitter - the figures behind
+`world.render_process`'s default.
 """
 from __future__ import annotations
 
@@ -14,13 +15,29 @@ from typing import Any
 from flight.sim.vehicle import VehicleTruth
 
 
-def track_alone_ms(config: Any, tracker: Any, frames: int = 40) -> float | None:
-    """Median track() time on pre-rendered frames of the world, nothing else running (the 'alone' figure)."""
+def _rendered_alone(config: Any, frames: int) -> tuple[Any, list[tuple[Any, dict]], list[float]]:
+    """The world, `frames` of its view from the lock-on pose (the target waiting to be released) and each render's
+    time in ms, nothing else running."""
     from app.world import SyntheticWorld
 
     world = SyntheticWorld(config.world, config.camera.model())
     truth = VehicleTruth(down_m=-config.mission.takeoff_alt_m, armed=True)
-    rendered = [world.render(truth, i / 30.0) for i in range(frames)]
+    rendered, costs = [], []
+    for i in range(frames):
+        started = time.perf_counter()
+        rendered.append(world.render(truth, i / 30.0))
+        costs.append((time.perf_counter() - started) * 1000.0)
+    return world, rendered, costs
+
+
+def render_alone_ms(config: Any, frames: int = 60) -> float:
+    """Median time of one world render (the demo's camera at the lock-on pose), nothing else running."""
+    return statistics.median(_rendered_alone(config, frames)[2][3:])  # the first renders warm up
+
+
+def track_alone_ms(config: Any, tracker: Any, frames: int = 40) -> float | None:
+    """Median track() time on pre-rendered frames of the world, nothing else running (the 'alone' figure)."""
+    world, rendered, _ = _rendered_alone(config, frames)
     image, info = rendered[0]
     box = info["box"] or [world.camera.width_px * 0.45, world.camera.height_px * 0.45, 20, 20]
     if hasattr(tracker, "observe_truth"):
@@ -51,6 +68,7 @@ def run_world_bench(seconds: float, overrides: dict[str, Any], out_root: Path) -
         results["tracker"] = name
         if "track_alone_ms" not in results:
             results["track_alone_ms"] = track_alone_ms(config, tracker)
+            results["render_alone_ms"] = render_alone_ms(config)
         key = "render_process" if render_process else "render_thread"
         summary = run_world(config, out_root / key, tracker, seconds=seconds, speedup=1.0, land=False)
         timing = summary.get("timing") or {}
@@ -111,7 +129,8 @@ def loop_line(r: dict[str, Any]) -> str:
 
 def print_world_bench(res: dict[str, Any]) -> None:
     print(f"closed-loop bench at 1x: tracker {res['tracker']}, {res['seconds']:g} s of following; track() alone "
-          f"{fmt(res['track_alone_ms'], '.1f')} ms (median)")
+          f"{fmt(res['track_alone_ms'], '.1f')} ms, a world render alone {fmt(res.get('render_alone_ms'), '.1f')} ms "
+          "(medians)")
     for key, r in ((k, res[k]) for k in ("render_thread", "render_process")):
         lost = r["dropped_or_passed_over_frac"]
         stages = "  ".join(f"{k[:-3]} {fmt(v[0], '.1f')}/{fmt(v[1], '.1f')}" for k, v in r["timing"].items())
@@ -121,4 +140,5 @@ def print_world_bench(res: dict[str, Any]) -> None:
     print(f"  lower p95 latency: {res['choice']}")
 
 
-__all__ = ["fmt", "loop_line", "merge_overrides", "print_world_bench", "run_world_bench", "track_alone_ms"]
+__all__ = ["fmt", "loop_line", "merge_overrides", "print_world_bench", "render_alone_ms", "run_world_bench",
+           "track_alone_ms"]

@@ -1,0 +1,34 @@
+"""bench pipeline --world: the figures timed alone (the world's render, track()) on the world's own frames."""
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+from app.bench_world import render_alone_ms, track_alone_ms
+from app.config import WorldSection
+from flight.types import CameraModel
+
+
+def _config() -> SimpleNamespace:
+    return SimpleNamespace(world=WorldSection(seed=3, distractors=2, extent_m=120, px_per_m=4),
+                           camera=SimpleNamespace(model=lambda: CameraModel(width_px=160, height_px=90)),
+                           mission=SimpleNamespace(takeoff_alt_m=12.0))
+
+
+class _StubTracker:
+    def __init__(self) -> None:
+        self.init_box = None
+        self.frames = []
+
+    def initialize(self, image, box) -> None:
+        self.init_box = box
+
+    def track(self, image) -> None:
+        self.frames.append(image.shape)
+
+
+def test_render_and_track_alone_run_on_the_world_frames_from_the_lock_on_pose() -> None:
+    assert render_alone_ms(_config(), frames=6) > 0.0
+    tracker = _StubTracker()
+    assert track_alone_ms(_config(), tracker, frames=8) is not None
+    # one lock-on, then one track() a frame
+    assert tracker.init_box is not None and len(tracker.frames) == 7 and tracker.frames[0] == (90, 160, 3)
