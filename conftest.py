@@ -5,6 +5,7 @@ Tests needing shared data skip when it is absent, unless FOLLOWME_REQUIRE_SHARED
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -35,6 +36,6 @@ def shared_path(relative: str) -> Path:
 
 
 @pytest.fixture
-def shared() -> "callable":
+def shared() -> Callable[[str], Path]:
     """Fixture form of shared_path: `shared("data/sequences")`."""
     return shared_path

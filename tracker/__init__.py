@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from tracker.types import BoxXYWH, Tracker, TrackerError, TrackResult
 
-__all__ = ["BoxXYWH", "Tracker", "TrackerError", "TrackResult", "SGDViTTracker"]
+__all__ = ["BoxXYWH", "SGDViTTracker", "TrackResult", "Tracker", "TrackerError"]
 
 
 def __getattr__(name: str):
