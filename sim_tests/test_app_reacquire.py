@@ -29,6 +29,11 @@ from sim_tests.app_scenarios import (
     station,
 )
 
+# The whole pipeline with SGDViT and its search is CPU-bound: at half speed the tracker has twice the wall time per
+# simulated frame, so the figures (all in mission time) do not depend on what else the test run puts on the cores;
+# and these five share one xdist worker (--dist loadgroup), one at a time.
+SPEEDUP = 0.5
+pytestmark = pytest.mark.xdist_group("sgdvit_closed_loop")
 BASE = {"tracker": {"name": "sgdvit"}, "camera": {"width_px": 640, "height_px": 360}}
 HOLD_FIRST = {"lost_action_s": 2.0}  # the lost-target hold comes before the target is back
 
@@ -40,7 +45,7 @@ def _overrides(seed: int, kind: str, lost: dict[str, Any]) -> dict[str, Any]:
 
 
 def _run(tmp_path: Path, overrides: dict, script=None) -> ScenarioResult:
-    res = run_scenario(tmp_path, seconds=FOLLOW_S, overrides=overrides, script=script, speedup=1.0)
+    res = run_scenario(tmp_path, seconds=FOLLOW_S, overrides=overrides, script=script, speedup=SPEEDUP)
     assert res.error is None, res.error
     config = station(overrides)
     assert not setpoint_violations(res.sim, config)

@@ -9,6 +9,9 @@ a proposal does:
   same path, with its dry run, as the operator's start);
 - confirm: the proposal waits for the operator (`decide(accept, by)`: web page, MAVLink) for `timeout_s`, then
   expires and the search goes on; a rejection ends the search for this loss (the operator may select by hand).
+  A momentary loss is not asked about: a candidate within GRACE_S of the last good box and GRACE_SIZES target
+  sizes of where the target should be is taken (`by: grace`), as the controller's own "target seen again" rule
+  would take it, unless the tracker hopped (a look-alike is about) or follow already ended in the lost hold.
 
 The target-loss signal is the tracker's score (the controller's score_threshold) or its template check: while
 following, a result whose template check's median over the last LOSS_WINDOW_S has fallen more than
@@ -77,6 +80,9 @@ HOP_VERIFY_DROP = 0.35  # one frame's template check this far below the follow's
 HOP_RECOVER_S = 1.0  # a hop is a false alarm when, this soon, the box is back on the track it left ...
 HOP_RECOVER_FRAMES = 2  # ... for this many frames in a row
 DECOY_KEEP_S = 2.0  # the look-alike the tracker hopped onto stays avoided this long after the tracker leaves it
+GRACE_S = 1.5  # confirm: a candidate this soon after the last good box (capture s; the controller's own
+GRACE_SIZES = 0.5  # lost_hover_s default) and within this many target sizes of where the target should be is
+# taken without asking, as the controller's own "target seen again" would have; never after a hop or a hold
 DECISIONS = ("accepted", "rejected", "expired", "logged")
 
 
@@ -138,6 +144,7 @@ class ReacquireUnit:
         self.counts = {"proposals": 0, "accepted": 0, "rejected": 0, "expired": 0, "logged": 0, "searches": 0,
                        "search_frames": 0, "hops": 0}
         self.take_times_s: list[float] = []  # mission s of each taken proposal
+        self._search_from_s: float | None = None  # capture s of the box the current search started from
 
     # --- what the pipeline tells it -------------------------------------------------------------------------
     def note(self, result: TrackResult | None, state: AppState, capture_s: float) -> None:
@@ -315,6 +322,7 @@ class ReacquireUnit:
                 box, velocity, t_box = start
                 self.search.start(box, (w, h), self.reference_verification(), velocity_px_s=velocity,
                                   timestamp_s=t_box)
+                self._search_from_s = t_box
                 self.counts["searches"] += 1
                 self._logged = None
             if self.pending is not None:
@@ -328,7 +336,7 @@ class ReacquireUnit:
             if self.pending is not None:  # the shown candidate follows the target
                 self.pending = Pending(proposal, self.pending.proposed_s, self.pending.expires_s)
                 return False
-            return self._propose(frame_bgr, proposal, now_s)
+            return self._propose(frame_bgr, proposal, now_s, capture_s)
 
     def _pending_step(self, frame_bgr: np.ndarray, now_s: float) -> bool | None:
         pending = self.pending
@@ -351,7 +359,15 @@ class ReacquireUnit:
             return False
         return None
 
-    def _propose(self, frame_bgr: np.ndarray, proposal: Proposal, now_s: float) -> bool:
+    def _in_grace(self, proposal: Proposal, capture_s: float) -> bool:
+        """confirm: a momentary loss found again where the target should be (see GRACE_S)."""
+        if self.hop is not None or self._from_hold or self._search_from_s is None:
+            return False
+        size_px = max(proposal.box.w, proposal.box.h)
+        return capture_s - self._search_from_s <= GRACE_S and proposal.distance_px <= GRACE_SIZES * size_px
+
+    def _propose(self, frame_bgr: np.ndarray, proposal: Proposal, now_s: float,
+                 capture_s: float | None = None) -> bool:
         logged = self._logged
         if logged is not None and _near(proposal.box, logged):
             self._logged = proposal.box  # the same candidate, still holding: logged once
@@ -366,6 +382,9 @@ class ReacquireUnit:
             self._take(frame_bgr, proposal, now_s, "auto")
             return True
         if self.policy == "confirm":
+            if self._in_grace(proposal, now_s if capture_s is None else capture_s):
+                self._take(frame_bgr, proposal, now_s, "grace")
+                return True
             self.pending = Pending(proposal, now_s, now_s + self.timeout_s)
             return False
         self._logged = proposal.box

@@ -332,3 +332,30 @@ def test_a_false_hop_recovers_after_the_loss_was_declared(tmp_path) -> None:
     _lose(unit)
     back = [unit.trusts(_at(66.0 + 6.0 * (t + i / 30.0), 45.0, t + i / 30.0)) for i in range(1, 5)]
     assert back == [False, True, True, True] and unit.hop is None and unit.avoid(t + 0.2) == ()
+
+
+def _unit_lost_at_target(tmp_path) -> tuple[ReacquireUnit, FakeSearchTracker, FlightLog]:
+    tracker = FakeSearchTracker()
+    flog = FlightLog(tmp_path / "log.jsonl")
+    unit = ReacquireUnit(tracker, "confirm", ReacquireConfig(confirm_frames=3), flog, lambda: 0.0, 0.5)
+    unit.note(TrackResult(TARGET, 0.9, 1, verification=0.95), S.FOLLOWING, 0.0)
+    return unit, tracker, flog
+
+
+def test_confirm_takes_a_momentary_loss_found_where_the_target_was_without_asking(tmp_path) -> None:
+    unit, tracker, flog = _unit_lost_at_target(tmp_path)
+    _lose(unit)
+    tracker.visible = True
+    assert _run(unit, 3, t0=0.5) == [False, False, True] and tracker.resumed == [TARGET]
+    decision = _events(flog)[-1]
+    assert decision["decision"] == "accepted" and decision["by"] == "grace"
+
+
+@pytest.mark.parametrize("case", ["late", "far", "hold"])
+def test_confirm_asks_for_a_late_or_distant_candidate_and_after_the_hold(tmp_path, case: str) -> None:
+    unit, tracker, _ = (_unit(tmp_path, "confirm") if case == "far" else _unit_lost_at_target(tmp_path))
+    _lose(unit, hold=case == "hold")
+    tracker.visible = True
+    # late: past GRACE_S after the last good box (capture 0.0); far: 40 px (3 sizes) off, within the reach by 1.2 s
+    t0 = {"late": 2.0, "far": 1.2, "hold": 0.5}[case]
+    assert not any(_run(unit, 6, t0=t0)) and tracker.resumed == [] and unit.pending is not None
