@@ -43,6 +43,9 @@ log = logging.getLogger(__name__)
 S = AppState
 
 
+SEARCH_SHARE = 0.5  # of the frame interval, for the lost-target search's crops (tracker.reacquire budget_ms)
+
+
 class Pipeline:
     """One run of the application. Implements app.operator.OperatorControl (thread-safe).
 
@@ -114,9 +117,12 @@ class Pipeline:
         self.reacquire = self._reacquire_unit(tracker)
 
     def _reacquire_unit(self, tracker: Tracker) -> ReacquireUnit:
-        return ReacquireUnit(tracker, self.follow_config.lost.reacquire,
-                             ReacquireConfig.from_dict(dict(self.config.tracker.reacquire)), self.flog, self.clock,
-                             self.follow_config.score_threshold)
+        values = dict(self.config.tracker.reacquire)
+        # within the frame budget: without the station's own budget_ms, the search crops of a frame may use
+        # SEARCH_SHARE of the frame interval (the first crop always runs), so a search does not drop frames
+        values.setdefault("budget_ms", SEARCH_SHARE * 1000.0 / self.config.source.fps)
+        return ReacquireUnit(tracker, self.follow_config.lost.reacquire, ReacquireConfig.from_dict(values),
+                             self.flog, self.clock, self.follow_config.score_threshold)
 
     @property
     def follow_started_mission_s(self) -> float | None:
@@ -335,6 +341,8 @@ class Pipeline:
                               command=self.command_in_force(), phase=self.control.phase, vehicle=self.link.state())
         if result is not None and self.tracking.gated:
             record["untrusted"] = True  # the box did not reach the controller (app/pipeline/reacquire.py)
+        if result is not None and math.isfinite(result.verification):
+            record["verification"] = round(float(result.verification), 4)  # the template check (the loss signal)
         self.records.with_desired_range(record, frame)
         self.records.overlay(frame, record, self.rate.fps(), self.book.last_latency_ms, wanted=bool(self._listeners))
         capture_wall_s = self.mission_clock.to_wall(frame.capture_time_s)
