@@ -108,7 +108,7 @@ def test_confirm_waits_for_the_operator_on_the_web_page(tmp_path: Path, accept: 
         if "gcs" in events:
             events["gcs"].stop()
     assert res.events.get("answered", (None,))[0] == 200, res.events
-    decisions = _decisions(res)
+    decisions = [d for d in _decisions(res) if d["by"] != "grace"]  # a momentary loss is not asked about
     assert decisions and decisions[0]["by"] == "web", decisions
     after = _after_lost_hold(res)
     if accept:

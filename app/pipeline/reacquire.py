@@ -166,8 +166,10 @@ class ReacquireUnit:
             return self._trusted
 
     def _judge(self, result: TrackResult) -> bool:
-        if self.search is None or self._resumed or result.box is None:
+        if self.search is None or result.box is None:
             return True
+        if self._resumed:
+            return self._judge_resumed(result)
         ref = self.reference_verification()
         t = result.timestamp_s if result.timestamp_s is not None else 0.0
         jumped = self._jumped(t, result.box)
@@ -219,8 +221,21 @@ class ReacquireUnit:
         return (result.score >= self.score_threshold and math.isfinite(result.verification)
                 and result.verification >= cfg.verify_min)
 
-    def _new_hop(self, t: float, result: TrackResult) -> Hop:
-        if self._armed:  # lost already: the track it left was not the target's
+    def _judge_resumed(self, result: TrackResult) -> bool:
+        """After a taken proposal the resumed tracker is trusted, until its box jumps off the re-acquired track
+        (the target hid again with a look-alike beside it): then that is a hop as while following."""
+        t = result.timestamp_s if result.timestamp_s is not None else 0.0
+        if self._jumped(t, result.box):  # type: ignore[arg-type]
+            self.hop = self._new_hop(t, result, resumed=True)
+            self._resumed = False  # the search goes on, from the last trusted box
+            self._track.clear()
+            self._track.append((t, result.box))  # type: ignore[arg-type]
+            return False
+        self._track.append((t, result.box))  # type: ignore[arg-type]
+        return True
+
+    def _new_hop(self, t: float, result: TrackResult, resumed: bool = False) -> Hop:
+        if self._armed and not resumed:  # lost already: the track it left was not the target's
             hop = Hop(t, ())
         else:
             hop = Hop(t, tuple(self._track), decoy=result.box if self._confident(result) else None)
@@ -398,6 +413,7 @@ class ReacquireUnit:
         self.take_times_s.append(now_s)
         self._resumed = True
         self._track.clear()
+        self._track.append((now_s, proposal.box))  # the re-acquired track starts at the taken box
         self.hop = None
         self.engage_wanted = self._from_hold
 

@@ -359,3 +359,20 @@ def test_confirm_asks_for_a_late_or_distant_candidate_and_after_the_hold(tmp_pat
     # late: past GRACE_S after the last good box (capture 0.0); far: 40 px (3 sizes) off, within the reach by 1.2 s
     t0 = {"late": 2.0, "far": 1.2, "hold": 0.5}[case]
     assert not any(_run(unit, 6, t0=t0)) and tracker.resumed == [] and unit.pending is not None
+
+
+def test_a_jump_right_after_a_taken_proposal_is_a_hop_and_the_search_goes_on(tmp_path) -> None:
+    unit, tracker, flog = _unit(tmp_path, "auto")
+    _lose(unit)
+    tracker.visible = True
+    assert _run(unit, 3)[-1]  # taken at TARGET, t = 2.07
+    cx, cy = TARGET.center
+    for i in range(3):  # the resumed tracker stays on the re-acquired target: trusted
+        assert unit.trusts(_at(cx, cy, 2.1 + i / 30.0))
+    # the target hides again and the tracker jumps a target size onto a look-alike beside it
+    assert not unit.trusts(_at(cx + 12.0, cy, 2.2))
+    assert unit.hop is not None and unit.hop.decoy is not None
+    assert any(e["event"] == "tracker_hop" for e in _events(flog))
+    tracker.visible = False
+    _run(unit, 2, t0=2.3)
+    assert unit.searching  # searched afresh, the look-alike avoided
