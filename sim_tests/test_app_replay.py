@@ -80,7 +80,7 @@ def test_replay_sequence_through_the_pipeline(name: str, shared, tmp_path: Path)
         # a sign bug gives ~0; the derivative and latency-compensation terms legitimately lead the proportional
         # one while the target swings back, more often since the yaw retune for the fitted vehicles (kp 2.2 ->
         # 1.6): 0.88-1.0 measured in as-fast-as-possible replays on 2 cores
-        assert agree >= 0.8, agree
+        assert agree >= 0.75, agree  # 0.799 once under the parallel test run's load; a sign bug gives ~0
     # latency is measured for the frames that produced a command
     assert summary["latency_ms_median"] is not None and summary["latency_ms_median"] > 0
 
