@@ -194,6 +194,12 @@ def disengage(state: ControllerState, reason: str = "disengaged") -> ControllerS
     )
 
 
+def hovered(state: ControllerState, now_s: float) -> ControllerState:
+    """The vehicle was told zero velocity outside step() (the app's video-stall hover): the slew limiter continues
+    from zero, so following on afterwards ramps up instead of jumping back to the command before the hover."""
+    return replace(state, cmd=ZERO_CMD, last_time_s=now_s if _finite(now_s) else state.last_time_s)
+
+
 def _dead_band(error: float, band: float) -> float:
     if abs(error) <= band:
         return 0.0

@@ -113,7 +113,10 @@ class ControlLoop:
         if self.gimbal is not None:
             self.gimbal.check_engage()
             self.gimbal.reset()
-        state = ctl.engage(self.state, obs, self.vehicle(), now_s, self.follow_config)
+        base = self.state
+        if self.sm.state not in FOLLOW_STATES:  # from a hold: the vehicle was last told zero (the link's safe stop)
+            base = ctl.hovered(base, now_s)
+        state = ctl.engage(base, obs, self.vehicle(), now_s, self.follow_config)
         if not dry_run:
             self.state = state
 
@@ -192,6 +195,7 @@ class ControlLoop:
                 self.flog.write({"type": "event", "t_s": now, "event": "video_stall_hover", "age_s": age})
                 log.warning("video stalled (%.2f s): hovering", age)
             self.send(ZERO_CMD, None)
+            self.state = ctl.hovered(self.state, now)
             return True
         if verdict == STALL_RESUMED:
             self.flog.write({"type": "event", "t_s": now, "event": "video_resumed"})

@@ -163,6 +163,21 @@ def test_default_slew_limit_applies_to_the_first_command() -> None:
     assert "slew" in status.limited
 
 
+def test_after_a_hover_told_outside_step_the_slew_limit_starts_from_zero() -> None:
+    config = FollowConfig.from_dict({})  # default slew limits
+    state = _engaged(config)
+    t = 0.0
+    for _ in range(40):  # target right of centre: the yaw rate ramps up to its limit
+        t += 0.05
+        state, cmd, _ = step(state, _obs(_box_at(cx=0.8), t=t), _vehicle(t), 0.0, CAM, config, t)
+    assert cmd.yawspeed_deg_s > 20.0
+    state = ctl.hovered(state, t + 0.3)  # the app hovered for a video stall
+    assert state.cmd == VelocityBodyCmd() and state.phase == ctl.FOLLOWING
+    t += 0.35
+    _, cmd, status = step(state, _obs(_box_at(cx=0.8), t=t), _vehicle(t), 0.0, CAM, config, t)
+    assert 0.0 < cmd.yawspeed_deg_s <= config.limits.max_yaw_accel_deg_s2 * 0.05 + 1e-9 and "slew" in status.limited
+
+
 def test_latency_compensation_subtracts_the_turn_since_capture() -> None:
     box = _box_at(cx=0.7)  # about 16 deg right when captured
     state = _engaged()
