@@ -114,6 +114,10 @@ class TrackerSection(_Strict):
     device: str = "cpu"
     min_box_px: float = Field(4.0, ge=1.0, le=1000.0)  # smaller selections are refused
     nano_model_dir: str | None = None  # NanoTrack ONNX folder (None: $FOLLOWME_NANO_MODEL)
+    # threads of the tracking step (torch for SGDViT, OpenCV for NanoTrack / MIL; None: the library's own, one per
+    # core): 1 leaves the other core to the loop's other work (the world, the autopilot, the recorder); in the
+    # demo on 2 cores it gave track() p95 18 ms against 30 ms with 2, and no frame dropped while following
+    threads: int | None = Field(1, ge=1, le=256)
     # SGDViT tracking-step hyper-parameters (tracker.config.SGDViTTrackerConfig; when absent, the weights' own
     # values, else the reference's): window_influence, penalty_k, lr, context_amount, cls1_weight, cls2_weight,
     # min_size_px, large_target_frac, verify_low, verify_high

@@ -20,6 +20,7 @@ from torch import nn
 from tracker.config import SGDViTTrackerConfig
 from tracker.types import BoxXYWH, TrackerError, TrackResult
 from tracker.validation import check_box, check_frame
+from tracker.warmup import warm_up_frame
 
 logger = logging.getLogger(__name__)
 
@@ -254,6 +255,20 @@ class SGDViTTracker:
         self._frame_hw = frame.shape[:2]
         self._frame_index = 0
         self.last_raw_score = math.nan
+
+    def warm_up(self, frame_hw: tuple[int, int], tracks: int = 3) -> None:
+        """Run initialize, `tracks` steps and a search on a throwaway frame of `frame_hw` (height, width), then
+        forget it (tracker/warmup.py: the first calls of a fresh model build their kernels)."""
+        frame, box = warm_up_frame(frame_hw)
+        self.initialize(frame, box)
+        for _ in range(max(1, int(tracks))):
+            self.track(frame)
+        self.search(frame, box.center, (box.w, box.h), crop_scale=2.0)
+        self._zf = None
+        self._frame_hw = None
+        self._template_vec = None
+        self._search_map = None
+        self._frame_index = 0
 
     def track(self, frame_bgr: np.ndarray, timestamp_s: float | None = None) -> TrackResult:
         """Locate the target in the next frame. A non-finite network output gives ok=False and box=None."""

@@ -122,7 +122,8 @@ class Pipeline:
         # SEARCH_SHARE of the frame interval (the first crop always runs), so a search does not drop frames
         values.setdefault("budget_ms", SEARCH_SHARE * 1000.0 / self.config.source.fps)
         return ReacquireUnit(tracker, self.follow_config.lost.reacquire, ReacquireConfig.from_dict(values),
-                             self.flog, self.clock, self.follow_config.score_threshold)
+                             self.flog, self.clock, self.follow_config.score_threshold,
+                             frame_interval_ms=1000.0 / (self.config.source.fps * self.time_scale))
 
     @property
     def follow_started_mission_s(self) -> float | None:
@@ -297,7 +298,7 @@ class Pipeline:
             result, track_ms = self.tracking.track(frame)
             tracked_wall_s = time.monotonic()
             self._new_obs.set()
-            self._reacquire_step(frame, result)
+            self._reacquire_step(frame, result, 1000.0 * (time.monotonic() - taken_wall_s))
         self.frames_processed += 1
         if self.config.control.schedule == "per_frame":
             # one controller step per tracked frame, before recording, so the record carries its own command
@@ -305,13 +306,14 @@ class Pipeline:
             self._after_tick()
         self._record_frame(frame, result, track_ms, taken_wall_s, tracked_wall_s)
         self._flush_pending()
+        self.reacquire.frame_done(1000.0 * (time.monotonic() - taken_wall_s))  # the search pacer's balance
 
-    def _reacquire_step(self, frame: Frame, result: TrackResult) -> None:
+    def _reacquire_step(self, frame: Frame, result: TrackResult, spent_ms: float = 0.0) -> None:
         """While the target is lost: one frame of the search (after tracking, on this thread); a proposal taken
         from a lost-target hold re-engages through start_follow once the resumed tracker has a trusted box."""
         unit = self.reacquire
         unit.note(result, self.sm.state, frame.capture_time_s)
-        unit.step(frame.image_bgr, self.clock(), frame.capture_time_s)
+        unit.step(frame.image_bgr, self.clock(), frame.capture_time_s, spent_ms)
         if unit.engage_wanted and result.ok and result.box is not None and result.score >= unit.score_threshold:
             unit.engage_wanted = False
             if self.sm.state == S.HOLDING:
@@ -375,6 +377,14 @@ class Pipeline:
         started_wall = time.monotonic()
         try:
             source = self._source()
+            fps = getattr(source, "fps", None)
+            if self.reacquire.pacer is not None and isinstance(fps, (int, float)) and fps > 0:
+                self.reacquire.pacer.interval_ms = 1000.0 / (float(fps) * self.time_scale)  # the source's own rate
+            warm_ms = self.tracking.warm_up()  # before frames flow: a fresh model's first calls are ~10x slower
+            if warm_ms is not None:
+                log.info("tracker warmed up in %.0f ms", warm_ms)
+                self.flog.write({"type": "event", "t_s": self.clock(), "event": "tracker_warm_up",
+                                 "ms": round(warm_ms, 1)})
             if self.sm.state == S.DISCONNECTED:
                 self.connected()
             if takeoff is not None:

@@ -20,8 +20,26 @@ def nano_model_dir(configured: str | None = None) -> str | None:
     return configured or os.environ.get(NANO_MODEL_ENV) or None
 
 
+def set_tracking_threads(section: TrackerSection) -> int | None:
+    """Apply the section's `threads` to the library its tracker computes with (process-wide); the value set, or
+    None when the section leaves the library's own choice."""
+    if section.threads is None or section.name == "oracle":
+        return None
+    if section.name == "sgdvit":
+        import torch
+
+        torch.set_num_threads(section.threads)
+    else:
+        import cv2
+
+        cv2.setNumThreads(section.threads)
+    return section.threads
+
+
 def build_tracker(section: TrackerSection) -> Tracker:
-    """The tracker named by the section (raises with a clear message if weights or the model folder are missing)."""
+    """The tracker named by the section (raises with a clear message if weights or the model folder are missing),
+    with the section's tracking threads applied."""
+    set_tracking_threads(section)
     if section.name == "oracle":
         from app.eval_oracle import OracleTracker
 

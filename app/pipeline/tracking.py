@@ -14,6 +14,7 @@ from app.ingest import Frame
 from app.pipeline.ports import TruthObserver
 from flight.types import Observation
 from tracker.types import BoxXYWH, Tracker, TrackResult
+from tracker.warmup import warm_up
 
 BoxPx = tuple[float, float, float, float]  # x, y, w, h in pixels
 BoxNorm = tuple[float, float, float, float]  # x, y, w, h as fractions of the frame
@@ -64,6 +65,12 @@ class TrackingLoop:
         # while the target is lost: whether a result may reach the controller (app/pipeline/reacquire.py)
         self.gate: Callable[[TrackResult], bool] | None = None
         self.gated = False  # the last tracked frame's box was held back from the controller by the gate
+
+    def warm_up(self) -> float | None:
+        """Warm the tracker up for this loop's frame size before frames flow (tracker/warmup.py); the wall ms it
+        took, or None for a tracker without warm_up."""
+        w, h = self.frame_size_px
+        return warm_up(self.tracker, (h, w))
 
     # --- selection ----------------------------------------------------------------------------------------------
     def request(self, box_norm: BoxNorm) -> None:

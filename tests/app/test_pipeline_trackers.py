@@ -49,3 +49,25 @@ def test_nano_with_a_folder_missing_its_files_says_which(tmp_path: Path) -> None
 def test_oracle_and_mil_build_without_files() -> None:
     assert isinstance(build_tracker(TrackerSection(name="oracle")), OracleTracker)
     assert build_tracker(TrackerSection(name="mil")).name == "mil"
+
+
+def test_the_tracking_step_gets_the_sections_threads_and_bad_values_are_refused() -> None:
+    import cv2
+    import torch
+    from pydantic import ValidationError
+
+    from app.pipeline.trackers import set_tracking_threads
+
+    torch_before, cv2_before = torch.get_num_threads(), cv2.getNumThreads()
+    try:
+        assert set_tracking_threads(TrackerSection(name="sgdvit", threads=1)) == 1 and torch.get_num_threads() == 1
+        assert set_tracking_threads(TrackerSection(name="mil", threads=1)) == 1 and cv2.getNumThreads() == 1
+        assert set_tracking_threads(TrackerSection(name="sgdvit", threads=None)) is None  # the library's own
+        assert set_tracking_threads(TrackerSection(name="oracle")) is None
+        assert TrackerSection().threads == 1
+    finally:
+        torch.set_num_threads(torch_before)
+        cv2.setNumThreads(cv2_before)
+    for bad in (0, -1, "2", 2.5, True):
+        with pytest.raises(ValidationError, match="threads"):
+            TrackerSection(threads=bad)

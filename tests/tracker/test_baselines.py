@@ -73,3 +73,13 @@ def test_nano_tracks_and_scores_in_unit_range(shared):
     t.initialize(_scene(0), (50, 60, 30, 30))
     res = t.track(_scene(1))
     assert res.ok and 0.0 <= res.score <= 1.0 and res.frame_index == 1
+
+
+def test_opencv_warm_up_leaves_the_tracker_uninitialised():
+    from tracker.warmup import warm_up
+
+    t = MILTracker()
+    assert warm_up(t, (120, 160)) is not None
+    with pytest.raises(TrackerError, match="before initialize"):
+        t.track(np.zeros((120, 160, 3), np.uint8))
+    assert warm_up(object(), (120, 160)) is None  # a tracker without warm_up is left alone

@@ -265,3 +265,19 @@ def test_training_checkpoint_pt_loads(tmp_path):
     ref = model.state_dict()
     got = t.model.state_dict()
     assert all(torch.equal(ref[k], got[k]) for k in ref)
+
+
+def test_warm_up_runs_the_calls_then_forgets_the_throwaway_frame() -> None:
+    net = FakeNet()
+    trk = _tracker(net)
+    trk.warm_up((H, W))
+    assert len(net.seen_x) >= 4  # three steps and a search went through the network
+    with pytest.raises(TrackerError, match="before initialize"):
+        trk.track(_frame())
+    trk.initialize(_frame(), (100, 80, 40, 30))
+    assert trk.track(_frame(1)).frame_index == 1  # counted from the real lock-on
+
+
+def test_warm_up_refuses_a_frame_too_small_to_track() -> None:
+    with pytest.raises(TrackerError, match="frame_hw"):
+        _tracker().warm_up((10, 10))
