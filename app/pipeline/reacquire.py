@@ -80,9 +80,14 @@ HOP_VERIFY_DROP = 0.35  # one frame's template check this far below the follow's
 HOP_RECOVER_S = 1.0  # a hop is a false alarm when, this soon, the box is back on the track it left ...
 HOP_RECOVER_FRAMES = 2  # ... for this many frames in a row
 DECOY_KEEP_S = 2.0  # the look-alike the tracker hopped onto stays avoided this long after the tracker leaves it
+PROBATION_S = 2.0  # after a taken proposal, for this long (capture s), each result must pass the proposal's own
+# template check to reach the controller, through the return to FOLLOWING (the target may hide again at once, with
+# a look-alike beside it that the tracker slides onto without a jump)
 GRACE_S = 1.5  # confirm: a candidate this soon after the last good box (capture s; the controller's own
 GRACE_SIZES = 0.5  # lost_hover_s default) and within this many target sizes of where the target should be is
 # taken without asking, as the controller's own "target seen again" would have; never after a hop or a hold
+PACER_DEBT_FRAMES = 2.0  # the search pacer's balance never owes more than this many frame intervals
+PACER_RESERVE_MS = 4.0  # what a frame needs after its search step (recording, control)
 DECISIONS = ("accepted", "rejected", "expired", "logged")
 
 
@@ -103,6 +108,26 @@ class Hop:
         return (self.decoy,)
 
 
+@dataclass
+class SearchPacer:
+    """Keeps the tracking thread within the frame interval while the search runs. Each frame earns the interval
+    and spends its own wall time (tracking, search, recording): the balance, capped at one interval (no saving up)
+    and floored at PACER_DEBT_FRAMES intervals. A search step gets the room the frame has left (the balance plus
+    the interval, less what the frame has used so far and PACER_RESERVE_MS for its recording and control); with
+    less room than one crop the frame is tracked without a step, instead of making the next frames late."""
+
+    interval_ms: float  # wall ms between frames (the source's rate times the simulator's speed-up)
+    credit_ms: float = 0.0
+
+    def room_ms(self, spent_ms: float) -> float:
+        return self.credit_ms + self.interval_ms - max(0.0, spent_ms) - PACER_RESERVE_MS
+
+    def frame_done(self, busy_ms: float) -> None:
+        if math.isfinite(busy_ms) and busy_ms >= 0.0:
+            self.credit_ms = min(self.interval_ms, max(-PACER_DEBT_FRAMES * self.interval_ms,
+                                                       self.credit_ms + self.interval_ms - busy_ms))
+
+
 @dataclass(frozen=True)
 class Pending:
     """A proposal shown to the operator (box in frame pixels, updated while the candidate holds)."""
@@ -117,8 +142,10 @@ class ReacquireUnit:
     `decide()` may be called from any thread and is applied on the next frame."""
 
     def __init__(self, tracker: object, policy: str, config: ReacquireConfig, flog: FlightLog,
-                 clock: Callable[[], float], score_threshold: float, timeout_s: float = CONFIRM_TIMEOUT_S) -> None:
+                 clock: Callable[[], float], score_threshold: float, timeout_s: float = CONFIRM_TIMEOUT_S,
+                 frame_interval_ms: float | None = None) -> None:
         self.policy = policy
+        self.pacer = None if frame_interval_ms is None else SearchPacer(float(frame_interval_ms))
         self.flog = flog
         self.clock = clock
         self.score_threshold = score_threshold
@@ -132,6 +159,7 @@ class ReacquireUnit:
         self._good: deque[tuple[float, BoxXYWH]] = deque(maxlen=90)  # (capture s, box) of trusted results
         self._verifications: deque[float] = deque(maxlen=600)  # template checks of trusted results (reference)
         self._resumed = False  # a proposal was taken since the loss: the resumed tracker's results are trusted
+        self._probation_until: float | None = None  # capture s: until then results need the proposal's check
         self._window: deque[tuple[float, float]] = deque()  # (capture s, template check) while following
         self._trusted = True  # the last result passed trusts()
         self._track: deque[tuple[float, BoxXYWH]] = deque(maxlen=90)  # (capture s, box): the tracker's last results
@@ -142,7 +170,8 @@ class ReacquireUnit:
         self._logged: BoxXYWH | None = None  # the box last logged (off): a candidate that holds is logged once
         self.engage_wanted = False  # a proposal was taken from HOLDING: the pipeline re-engages on a valid obs
         self.counts = {"proposals": 0, "accepted": 0, "rejected": 0, "expired": 0, "logged": 0, "searches": 0,
-                       "search_frames": 0, "hops": 0}
+                       "search_frames": 0, "paced_frames": 0, "hops": 0,
+                       "slides": 0}
         self.take_times_s: list[float] = []  # mission s of each taken proposal
         self._search_from_s: float | None = None  # capture s of the box the current search started from
 
@@ -191,7 +220,7 @@ class ReacquireUnit:
         if not self._armed:
             if not math.isfinite(v) or ref is None:
                 return True
-            if v < ref - HOP_VERIFY_DROP:
+            if v < ref - HOP_VERIFY_DROP or (self._on_probation(t) and v < self._floor(ref)):
                 return False
             self._window.append((t, v))
             while self._window and self._window[0][0] < t - LOSS_WINDOW_S:
@@ -222,17 +251,46 @@ class ReacquireUnit:
                 and result.verification >= cfg.verify_min)
 
     def _judge_resumed(self, result: TrackResult) -> bool:
-        """After a taken proposal the resumed tracker is trusted, until its box jumps off the re-acquired track
-        (the target hid again with a look-alike beside it): then that is a hop as while following."""
+        """After a taken proposal the resumed tracker is trusted while its result passes the proposal's own
+        template check, until its box jumps off the re-acquired track (the target hid again with a look-alike
+        beside it: a hop as while following) or its check stays under that floor for LOSS_WINDOW_S (it slid off
+        the target: the search goes on, and a confident box it slid onto is a look-alike)."""
         t = result.timestamp_s if result.timestamp_s is not None else 0.0
         if self._jumped(t, result.box):  # type: ignore[arg-type]
             self.hop = self._new_hop(t, result, resumed=True)
-            self._resumed = False  # the search goes on, from the last trusted box
-            self._track.clear()
-            self._track.append((t, result.box))  # type: ignore[arg-type]
+            self._end_resume(t, result)
             return False
         self._track.append((t, result.box))  # type: ignore[arg-type]
-        return True
+        v, ref = float(result.verification), self.reference_verification()
+        if not math.isfinite(v) or ref is None:
+            return True
+        floor = self._floor(ref)
+        self._window.append((t, v))
+        while self._window and self._window[0][0] < t - LOSS_WINDOW_S:
+            self._window.popleft()
+        values = sorted(value for _, value in self._window)
+        if len(values) >= 3 and values[len(values) // 2] < floor:
+            decoy = result.box if self._confident(result) else None
+            self.hop = Hop(t, (), decoy=decoy)
+            self.counts["slides"] += 1
+            self.flog.write({"type": "event", "t_s": self.clock(), "event": "tracker_slide", "capture_s": round(t, 3),
+                             "box": [round(x, 1) for x in result.box.as_tuple()],  # type: ignore[union-attr]
+                             "look_alike": decoy is not None, "verification": round(v, 4),
+                             "floor": round(floor, 4)})
+            self._end_resume(t, result)
+            return False
+        return v >= floor
+
+    def _end_resume(self, t: float, result: TrackResult) -> None:
+        """The resumed tracker left the re-acquired target: the search goes on, from the last trusted box."""
+        self._resumed = False
+        self._probation_until = None
+        self._window.clear()
+        self._track.clear()
+        self._track.append((t, result.box))  # type: ignore[arg-type]
+
+    def _on_probation(self, t: float) -> bool:
+        return self._probation_until is not None and t <= self._probation_until
 
     def _new_hop(self, t: float, result: TrackResult, resumed: bool = False) -> Hop:
         if self._armed and not resumed:  # lost already: the track it left was not the target's
@@ -288,8 +346,8 @@ class ReacquireUnit:
             elif (tr.to_state == S.HOLDING and tr.from_state == S.LOST and self._armed
                   and tr.reason.startswith(LOST_HOLD_PREFIX)):
                 self._from_hold = True
-            else:
-                self._disarm()
+            else:  # following again after a taken proposal: the re-acquired track and its probation go on
+                self._disarm(keep_track=tr.to_state == S.FOLLOWING and self._resumed)
 
     def cancel(self) -> None:
         """An operator stop, abort or cleared target: no re-acquisition until the target is lost again."""
@@ -301,18 +359,25 @@ class ReacquireUnit:
             self._armed, self._from_hold, self._ended, self._resumed = True, from_hold, False, False
             self._window.clear()  # the hop (if any) and the track stay: they tell what the tracker is on
 
-    def _disarm(self) -> None:
+    def _disarm(self, keep_track: bool = False) -> None:
         self._armed = False
         self._from_hold = False
         self._resumed = False
         self._window.clear()
-        self._track.clear()
+        if not keep_track:
+            self._track.clear()
+            self._probation_until = None
         self.hop = None
         self._decision = None
         self.engage_wanted = False
         self.pending = None
         if self.search is not None and self.search.active:
             self.search.stop()
+
+    def frame_done(self, busy_ms: float) -> None:
+        """The tracking thread's wall ms for the frame just processed (the search pacer's balance)."""
+        if self.pacer is not None:
+            self.pacer.frame_done(busy_ms)
 
     def decide(self, accept: bool, by: str) -> None:
         """The operator's answer to the pending proposal (applied on the next frame); ValueError without one."""
@@ -322,9 +387,11 @@ class ReacquireUnit:
             self._decision = (bool(accept), by)
 
     # --- per frame ------------------------------------------------------------------------------------------
-    def step(self, frame_bgr: np.ndarray, now_s: float, capture_s: float | None = None) -> bool:
+    def step(self, frame_bgr: np.ndarray, now_s: float, capture_s: float | None = None,
+             spent_ms: float = 0.0) -> bool:
         """One frame of the search while armed (`now_s`: mission s for the confirm timeout, `capture_s`: the
-        frame's capture time, for the predicted position); True when a proposal was taken this frame."""
+        frame's capture time, for the predicted position, `spent_ms`: the wall ms this frame has used so far);
+        True when a proposal was taken this frame."""
         capture_s = now_s if capture_s is None else capture_s
         with self._lock:
             if not self._armed or self._ended or self._resumed or self.search is None:
@@ -341,10 +408,17 @@ class ReacquireUnit:
                 self.counts["searches"] += 1
                 self._logged = None
             if self.pending is not None:
-                taken = self._pending_step(frame_bgr, now_s)
+                taken = self._pending_step(frame_bgr, now_s, capture_s)
                 if taken is not None:
                     return taken
-            proposal = self.search.step(frame_bgr, capture_s, avoid=self.avoid(capture_s))
+            room = None
+            if self.pacer is not None:
+                room = self.pacer.room_ms(spent_ms)
+                crop = self.search.crop_ms
+                if math.isfinite(crop) and room < crop:
+                    self.counts["paced_frames"] += 1  # no room in this frame: tracked without a search step
+                    return False
+            proposal = self.search.step(frame_bgr, capture_s, avoid=self.avoid(capture_s), budget_ms=room)
             self.counts["search_frames"] += 1
             if proposal is None:
                 return False
@@ -353,7 +427,7 @@ class ReacquireUnit:
                 return False
             return self._propose(frame_bgr, proposal, now_s, capture_s)
 
-    def _pending_step(self, frame_bgr: np.ndarray, now_s: float) -> bool | None:
+    def _pending_step(self, frame_bgr: np.ndarray, now_s: float, capture_s: float) -> bool | None:
         pending = self.pending
         assert pending is not None and self.search is not None
         decision, self._decision = self._decision, None
@@ -361,7 +435,7 @@ class ReacquireUnit:
             accept, by = decision
             self.pending = None
             if accept:
-                self._take(frame_bgr, pending.proposal, now_s, by)
+                self._take(frame_bgr, pending.proposal, now_s, by, capture_s)
                 return True
             self._record("rejected", pending.proposal, now_s, by)
             self._ended = True
@@ -393,12 +467,13 @@ class ReacquireUnit:
         log.info("re-acquisition candidate %s (verification %.2f, %d frames; %s)",
                  [round(v, 1) for v in proposal.box.as_tuple()], proposal.verification, proposal.frames_held,
                  self.policy)
+        capture_s = now_s if capture_s is None else capture_s
         if self.policy == "auto":
-            self._take(frame_bgr, proposal, now_s, "auto")
+            self._take(frame_bgr, proposal, now_s, "auto", capture_s)
             return True
         if self.policy == "confirm":
-            if self._in_grace(proposal, now_s if capture_s is None else capture_s):
-                self._take(frame_bgr, proposal, now_s, "grace")
+            if self._in_grace(proposal, capture_s):
+                self._take(frame_bgr, proposal, now_s, "grace", capture_s)
                 return True
             self.pending = Pending(proposal, now_s, now_s + self.timeout_s)
             return False
@@ -406,14 +481,18 @@ class ReacquireUnit:
         self._record("logged", proposal, now_s, "policy off")
         return False
 
-    def _take(self, frame_bgr: np.ndarray, proposal: Proposal, now_s: float, by: str) -> None:
+    def _take(self, frame_bgr: np.ndarray, proposal: Proposal, now_s: float, by: str, capture_s: float) -> None:
+        """Resume the tracker at the proposal (`now_s`: mission s for the log; `capture_s`: its frame's capture
+        time, the time base of the tracker's results)."""
         assert self.search is not None
         self.search.accept(frame_bgr, proposal)
         self._record("accepted", proposal, now_s, by)
         self.take_times_s.append(now_s)
         self._resumed = True
+        self._window.clear()
+        self._probation_until = capture_s + PROBATION_S
         self._track.clear()
-        self._track.append((now_s, proposal.box))  # the re-acquired track starts at the taken box
+        self._track.append((capture_s, proposal.box))  # the re-acquired track starts at the taken box
         self.hop = None
         self.engage_wanted = self._from_hold
 

@@ -233,9 +233,11 @@ def test_while_lost_only_results_passing_the_template_check_reach_the_controller
     assert unit.trusts(_result(0.9, 2.1))
     tracker.visible, tracker.verification = True, 0.95
     assert _run(unit, 3)[-1]
-    assert unit.trusts(_result(0.3, 3.0))  # after a taken proposal the resumed tracker is trusted
+    assert unit.trusts(_result(0.9, 2.2))  # after a taken proposal the resumed tracker is trusted ...
+    assert not unit.trusts(_result(0.3, 2.25))  # ... while it passes the proposal's own check (0.83)
     unit.on_transition(Transition(4.0, S.LOST, S.FOLLOWING, "re-acquired"))
     assert unit.trusts(_result(0.95, 4.0))
+    assert unit.trusts(_result(0.7, 4.5))  # past the probation: one frame's dip is the median window's to judge
 
 
 # --- the hop detector and the look-alike it leaves behind ---------------------------------------------------
@@ -376,3 +378,102 @@ def test_a_jump_right_after_a_taken_proposal_is_a_hop_and_the_search_goes_on(tmp
     tracker.visible = False
     _run(unit, 2, t0=2.3)
     assert unit.searching  # searched afresh, the look-alike avoided
+
+
+def test_the_resumed_tracker_sliding_onto_a_look_alike_is_caught_and_avoided(tmp_path) -> None:
+    # a CI run under load: the proposal was taken 0.1 s before the target hid again, and the resumed tracker slid
+    # (no jump) onto a same-kind car beside it, whose template check is under the proposal's floor
+    unit, tracker, flog = _unit(tmp_path, "auto")
+    _lose(unit)
+    tracker.visible = True
+    assert _run(unit, 3)[-1]  # taken at TARGET
+    cx, cy = TARGET.center
+    assert unit.trusts(_at(cx, cy, 2.1))
+    verdicts = [unit.trusts(_at(cx + 0.5 * i, cy, 2.13 + i / 30.0, verification=0.75)) for i in range(1, 6)]
+    assert not any(verdicts)  # under the floor 0.83: none reaches the controller
+    assert unit.counts["slides"] == 1 and unit.hop is not None and unit.hop.decoy is not None
+    assert any(e["event"] == "tracker_slide" for e in _events(flog))
+    tracker.visible = False
+    _run(unit, 2, t0=2.4)
+    assert unit.searching  # searched afresh, the look-alike avoided
+    assert unit.avoid(2.45)
+
+
+def test_following_again_after_a_take_keeps_the_track_and_the_probation(tmp_path) -> None:
+    unit, tracker, _ = _unit(tmp_path, "auto")
+    _lose(unit)
+    tracker.visible = True
+    assert _run(unit, 3)[-1]  # taken at TARGET, capture 2.07
+    cx, cy = TARGET.center
+    for i in range(3):
+        assert unit.trusts(_at(cx, cy, 2.1 + i / 30.0))
+    unit.on_transition(Transition(2.2, S.LOST, S.FOLLOWING, "re-acquired: 3 consecutive frames"))
+    assert not unit.trusts(_at(cx + 12.0, cy, 2.2))  # a jump right after the return to FOLLOWING: a hop at once
+    assert unit.hop is not None
+
+
+def test_within_the_probation_a_result_under_the_proposals_floor_does_not_reach_the_controller(tmp_path) -> None:
+    unit, tracker, _ = _unit(tmp_path, "auto")
+    _lose(unit)
+    tracker.visible = True
+    assert _run(unit, 3)[-1]
+    cx, cy = TARGET.center
+    for i in range(3):
+        assert unit.trusts(_at(cx, cy, 2.1 + i / 30.0))
+    unit.on_transition(Transition(2.2, S.LOST, S.FOLLOWING, "re-acquired"))
+    assert not unit.trusts(_at(cx, cy, 2.23, verification=0.78))  # under 0.83, within 2 s of the take
+    assert unit.trusts(_at(cx, cy, 2.27, verification=0.9))
+
+
+def test_the_search_pacer_gives_a_step_the_room_left_in_the_frame_interval(tmp_path) -> None:
+    from app.pipeline.reacquire import PACER_RESERVE_MS, SearchPacer
+
+    pacer = SearchPacer(33.0)
+    assert pacer.room_ms(15.0) == 33.0 - 15.0 - PACER_RESERVE_MS  # tracking took 15 ms of this frame
+    pacer.frame_done(45.0)  # tracking 15 ms + a 30 ms search step: 12 ms over
+    assert pacer.room_ms(15.0) == 33.0 - 12.0 - 15.0 - PACER_RESERVE_MS
+    pacer.frame_done(15.0)  # a frame tracked without a search earns the room back
+    assert pacer.credit_ms == 6.0
+    for _ in range(10):
+        pacer.frame_done(500.0)  # a long stall owes at most two intervals
+    assert pacer.credit_ms == -66.0
+    for _ in range(10):
+        pacer.frame_done(0.0)  # idle frames save at most one interval
+    assert pacer.credit_ms == 33.0
+    pacer.frame_done(float("nan"))
+    assert pacer.credit_ms == 33.0
+
+
+class _SlowSearchTracker(FakeSearchTracker):
+    """Each search crop costs `crop_s` of the unit's clock."""
+
+    def __init__(self, clock: list[float], crop_s: float) -> None:
+        super().__init__()
+        self.clock, self.crop_s = clock, crop_s
+
+    def search(self, *args, **kwargs):
+        self.clock[0] += self.crop_s
+        return super().search(*args, **kwargs)
+
+
+def test_a_frame_without_room_for_a_crop_runs_no_search_step_and_is_counted(tmp_path) -> None:
+    clock = [0.0]
+    tracker = _SlowSearchTracker(clock, 0.017)
+    flog = FlightLog(tmp_path / "log.jsonl")
+    unit = ReacquireUnit(tracker, "auto", ReacquireConfig(confirm_frames=3), flog, lambda: 0.0, 0.5,
+                         frame_interval_ms=33.0)
+    unit.search.__dict__["_clock"] = lambda: clock[0]  # the search times its crops on the fake clock
+    unit.note(TrackResult(BoxXYWH(60.0, 40.0, 12.0, 10.0), 0.9, 1, verification=0.95), S.FOLLOWING, 0.0)
+    _lose(unit)
+    tracker.visible = True
+    assert not unit.step(FRAME, 2.0, spent_ms=15.0)  # room 14 ms, no crop measured yet: the first one runs
+    assert unit.search.last_stats.crops == 1  # the step's budget was the room: one 17 ms crop, no second
+    unit.frame_done(15.0 + 17.0 + 2.0)
+    assert not unit.step(FRAME, 2.03, spent_ms=15.0)  # room 33 - 1 - 15 - 4 = 13 ms < a 17 ms crop
+    assert unit.counts["paced_frames"] == 1 and unit.counts["search_frames"] == 1
+    unit.frame_done(17.0)
+    assert not unit.step(FRAME, 2.06, spent_ms=15.0)  # balance 15: room 29 ms
+    unit.frame_done(34.0)
+    unit.frame_done(17.0)  # one frame paced in between
+    assert unit.step(FRAME, 2.13, spent_ms=15.0)  # held for three search steps: taken
+    assert unit.counts["search_frames"] == 3
