@@ -121,15 +121,14 @@ def test_confirm_waits_for_the_operator_on_the_web_page(tmp_path: Path, accept: 
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="under the test run's concurrent load (2 of 2 clean-clone CI runs) a proposal is taken just "
-                          "before the target hides and the tracker then slides onto the twin; quiet and in the "
-                          "benchmark (0 of 10, 0 of 20 wrong) it holds", strict=False)
 def test_a_same_kind_twin_during_the_loss_is_not_taken(tmp_path: Path) -> None:
     res = _run(tmp_path, _overrides(0, "distractor", {"reacquire": "auto"}))
     fig = analyse(res.records)
     print(fig, res.summary["reacquire"])
     assert any(f.get("truth_twin_boxes") for f in res.frames())  # the twin was in view
-    assert not fig["wrong"], fig  # the hop onto it is caught at once, and the search avoids it
+    # the hop onto it is caught at once, a slide onto it after a take that the target hid again right after (2 of 2
+    # loaded CI runs before the resume was checked) ends the resume, and the search avoids it
+    assert not fig["wrong"], fig
 
 
 @pytest.mark.slow

@@ -35,7 +35,10 @@ window decides the loss).
 While the search runs, the tracker's own result reaches the controller only when it passes the same template check
 a proposal needs (`trusts()`, TrackingLoop's gate): the controller's score-only `reacquire_frames` rule would take
 any object the tracker drifted onto (a same-kind distractor scores as high as the target). After a taken proposal
-the resumed tracker's results pass.
+the resumed tracker's results pass while they pass the proposal's own check; a LOSS_WINDOW_S median under it is a
+slide off the target (a `tracker_slide` event; the search goes on, a confident box it slid onto is avoided). The
+re-acquired track and a PROBATION_S probation (each result must pass that check) carry over into FOLLOWING.
+While searching, SearchPacer keeps the tracking thread within the frame interval.
 
 The search starts from the last trusted box while following (0.3 s before the last one above the score threshold:
 an occluder's edge drags the box), with the target's image velocity over the last second, and the median template
