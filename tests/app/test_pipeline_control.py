@@ -133,58 +133,59 @@ def test_a_video_stall_hovers_with_zero_velocity_then_leaves_for_holding(tmp_pat
     assert events == ["video_stall_hover", "video_stall_hold"]  # the hover is logged once
 
 
+class _Clocked:
+    """A following rig on a hand-driven mission clock: frame() tracks a frame 0.05 s later and ticks."""
+
+    def __init__(self, tmp_path: Path) -> None:
+        self.rig = _Rig(tmp_path)
+        self.t = self.rig.clock.now()
+        self.rig.clock.now = lambda: self.t  # type: ignore[method-assign]
+        self.rig.follow()
+        self.limits = self.rig.config.follow_config().limits
+        self.index = 0
+
+    def frame(self) -> None:
+        self.t += 0.05
+        self.index += 1
+        self.rig.tracking.track(Frame(np.zeros((120, 160, 3), np.uint8), self.index, self.t, 0.0))
+        self.rig.loop.stall.frame_arrived(self.t)
+        self.rig.idle_s = 0.0
+        self.rig.loop.tick()
+
+    def turning_hard(self) -> None:
+        for _ in range(39):
+            self.frame()
+        assert abs(self.rig.link.sent[-1].yawspeed_deg_s) > 20.0  # towards the box right of centre
+
+    def first_step_ramps_from_zero(self) -> None:
+        self.frame()
+        cmd = self.rig.link.sent[-1]
+        assert 0.0 < abs(cmd.yawspeed_deg_s) <= self.limits.max_yaw_accel_deg_s2 * 0.05 + 1e-6, cmd
+
+
 def test_following_on_after_a_stall_hover_ramps_up_from_zero_instead_of_jumping_back(tmp_path: Path) -> None:
     # a CI run's orbit flew 0 -> (1.0, -3.0) m/s in 0.04 s after a 0.31 s stall: the slew limiter went on from the
     # command before the hover, not from the zero the vehicle was told during it
-    rig = _Rig(tmp_path)
-    t = [rig.clock.now()]
-    rig.clock.now = lambda: t[0]  # type: ignore[method-assign]
-    rig.follow()
-    limits = rig.config.follow_config().limits
-
-    def frame_tick(index: int) -> None:
-        t[0] += 0.05
-        rig.tracking.track(Frame(np.zeros((120, 160, 3), np.uint8), index, t[0], 0.0))
-        rig.loop.stall.frame_arrived(t[0])
-        rig.idle_s = 0.0
-        rig.loop.tick()
-
-    for index in range(1, 40):
-        frame_tick(index)
-    assert abs(rig.link.sent[-1].yawspeed_deg_s) > 20.0  # turning hard towards the box right of centre
-    t[0] += 0.6
-    rig.idle_s = 0.6  # past video_stall_hover_s
-    rig.loop.tick()
-    assert rig.link.sent[-1] == ZERO_CMD
-    frame_tick(40)  # frames flow again
-    resumed = rig.link.sent[-1]
-    assert 0.0 < abs(resumed.yawspeed_deg_s) <= limits.max_yaw_accel_deg_s2 * 0.05 + 1e-6, resumed
+    c = _Clocked(tmp_path)
+    c.turning_hard()
+    c.t += 0.6
+    c.rig.idle_s = 0.6  # past video_stall_hover_s
+    c.rig.loop.tick()
+    assert c.rig.link.sent[-1] == ZERO_CMD
+    c.first_step_ramps_from_zero()  # frames flow again
 
 
 def test_following_again_after_a_hold_ramps_up_from_zero(tmp_path: Path) -> None:
-    rig = _Rig(tmp_path)
-    t = [rig.clock.now()]
-    rig.clock.now = lambda: t[0]  # type: ignore[method-assign]
-    rig.follow()
-    limits = rig.config.follow_config().limits
-    for index in range(1, 40):
-        t[0] += 0.05
-        rig.tracking.track(Frame(np.zeros((120, 160, 3), np.uint8), index, t[0], 0.0))
-        rig.loop.stall.frame_arrived(t[0])
-        rig.loop.tick()
-    assert abs(rig.link.sent[-1].yawspeed_deg_s) > 20.0
+    c = _Clocked(tmp_path)
+    c.turning_hard()
+    rig = c.rig
     rig.sm.to(S.HOLDING, "operator hold")  # the link's safe stop told the vehicle zero, then hold
-    t[0] += 5.0
+    c.t += 5.0
     rig.sm.to(S.TRACKING, "test")
-    rig.loop.engage(rig.tracking.obs, t[0])
-    rig.loop.engaged(rig.tracking.obs, t[0])
+    rig.loop.engage(rig.tracking.obs, c.t)
+    rig.loop.engaged(rig.tracking.obs, c.t)
     rig.sm.to(S.FOLLOWING, "test")
-    t[0] += 0.05
-    rig.tracking.track(Frame(np.zeros((120, 160, 3), np.uint8), 40, t[0], 0.0))
-    rig.loop.stall.frame_arrived(t[0])
-    rig.loop.tick()
-    first = rig.link.sent[-1]
-    assert 0.0 < abs(first.yawspeed_deg_s) <= limits.max_yaw_accel_deg_s2 * 0.05 + 1e-6, first
+    c.first_step_ramps_from_zero()
 
 
 def test_the_controllers_lost_action_stops_and_leaves_with_that_action(tmp_path: Path, monkeypatch) -> None:
