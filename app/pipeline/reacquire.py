@@ -173,8 +173,7 @@ class ReacquireUnit:
         self._logged: BoxXYWH | None = None  # the box last logged (off): a candidate that holds is logged once
         self.engage_wanted = False  # a proposal was taken from HOLDING: the pipeline re-engages on a valid obs
         self.counts = {"proposals": 0, "accepted": 0, "rejected": 0, "expired": 0, "logged": 0, "searches": 0,
-                       "search_frames": 0, "paced_frames": 0, "hops": 0,
-                       "slides": 0}
+                       "search_frames": 0, "paced_frames": 0, "hops": 0, "slides": 0}
         self.take_times_s: list[float] = []  # mission s of each taken proposal
         self._search_from_s: float | None = None  # capture s of the box the current search started from
 
@@ -225,11 +224,8 @@ class ReacquireUnit:
                 return True
             if v < ref - HOP_VERIFY_DROP or (self._on_probation(t) and v < self._floor(ref)):
                 return False
-            self._window.append((t, v))
-            while self._window and self._window[0][0] < t - LOSS_WINDOW_S:
-                self._window.popleft()
-            values = sorted(v for _, v in self._window)
-            return len(values) < 3 or values[len(values) // 2] >= max(LOSS_VERIFY_MIN, ref - LOSS_VERIFY_DROP)
+            median, n = self._window_median(t, v)
+            return n < 3 or median >= max(LOSS_VERIFY_MIN, ref - LOSS_VERIFY_DROP)
         if not math.isfinite(v):
             return False
         if self.search.active and not self.search.within_reach(result.box, t):
@@ -268,11 +264,8 @@ class ReacquireUnit:
         if not math.isfinite(v) or ref is None:
             return True
         floor = self._floor(ref)
-        self._window.append((t, v))
-        while self._window and self._window[0][0] < t - LOSS_WINDOW_S:
-            self._window.popleft()
-        values = sorted(value for _, value in self._window)
-        if len(values) >= 3 and values[len(values) // 2] < floor:
+        median, n = self._window_median(t, v)
+        if n >= 3 and median < floor:
             decoy = result.box if self._confident(result) else None
             self.hop = Hop(t, (), decoy=decoy)
             self.counts["slides"] += 1
@@ -291,6 +284,14 @@ class ReacquireUnit:
         self._window.clear()
         self._track.clear()
         self._track.append((t, result.box))  # type: ignore[arg-type]
+
+    def _window_median(self, t: float, v: float) -> tuple[float, int]:
+        """Add one template check to the LOSS_WINDOW_S window; its median and how many values it holds."""
+        self._window.append((t, v))
+        while self._window and self._window[0][0] < t - LOSS_WINDOW_S:
+            self._window.popleft()
+        values = sorted(value for _, value in self._window)
+        return values[len(values) // 2], len(values)
 
     def _on_probation(self, t: float) -> bool:
         return self._probation_until is not None and t <= self._probation_until
