@@ -123,7 +123,11 @@ class Pipeline:
         values.setdefault("budget_ms", SEARCH_SHARE * 1000.0 / self.config.source.fps)
         return ReacquireUnit(tracker, self.follow_config.lost.reacquire, ReacquireConfig.from_dict(values),
                              self.flog, self.clock, self.follow_config.score_threshold,
-                             frame_interval_ms=1000.0 / (self.config.source.fps * self.time_scale))
+                             frame_interval_ms=self._frame_interval_ms(self.config.source.fps))
+
+    def _frame_interval_ms(self, fps: float) -> float:
+        """Wall ms between frames of a source at `fps` (mission time), at this run's speed-up."""
+        return 1000.0 / (float(fps) * self.time_scale)
 
     @property
     def follow_started_mission_s(self) -> float | None:
@@ -379,7 +383,7 @@ class Pipeline:
             source = self._source()
             fps = getattr(source, "fps", None)
             if self.reacquire.pacer is not None and isinstance(fps, (int, float)) and fps > 0:
-                self.reacquire.pacer.interval_ms = 1000.0 / (float(fps) * self.time_scale)  # the source's own rate
+                self.reacquire.pacer.interval_ms = self._frame_interval_ms(fps)  # the source's own rate
             warm_ms = self.tracking.warm_up()  # before frames flow: a fresh model's first calls are ~10x slower
             if warm_ms is not None:
                 log.info("tracker warmed up in %.0f ms", warm_ms)
