@@ -210,6 +210,7 @@ class Reacquirer:
         self._active = False
         self.crop_ms = math.nan  # running mean cost of one search crop
         self._step_budget_ms = self.config.budget_ms  # this step's crop budget (step(budget_ms=...) may lower it)
+        self._watch_turn = False  # whether the last step's first free crop watched the predicted neighbourhood
         self.last_stats = StepStats(0, 0.0, 0, 0)
 
     @property
@@ -305,8 +306,14 @@ class Reacquirer:
         crops = 0
         held: _Candidate | None = None
         found: list[SearchHit] = []
-        if self._candidate is not None:  # follow the candidate first: one crop centred on it
-            cand = self._candidate
+        cand = self._candidate
+        # a candidate that has held confirm_frames and still cannot be proposed is followed every other step only:
+        # with room for one crop a frame it would otherwise take every crop while the target is elsewhere
+        rest = (cand is not None and cand.frames_held >= cfg.confirm_frames and cand.seen_step == self._steps - 1
+                and not self._acceptable(cand))
+        if rest:
+            held = cand
+        elif cand is not None:  # follow the candidate first: one crop centred on it
             hits = self._search(frame_bgr, cand.box.center, wh, 1.0)
             crops += 1
             limit = cfg.max_step_frac * max(cand.box.w, cand.box.h) * (self._steps - cand.seen_step)
@@ -319,6 +326,9 @@ class Reacquirer:
             self._candidate = held
         # the sweep has left the predicted neighbourhood, and no candidate that could be proposed is held there
         watch = self._ring_max not in (0, 1) and (held is None or not self._acceptable(held))
+        if watch:  # the watch and the sweep take turns at a step's first free crop (one a frame on a tight budget)
+            self._watch_turn = not self._watch_turn
+            watch = self._watch_turn
         while crops < cfg.crops_per_frame and self._within_budget(t_start, crops):
             x, y, scale = self._next_watch() if watch else self._next_tile()
             watch = False

@@ -173,6 +173,23 @@ def test_distractor_with_lower_verification_is_not_proposed():
     assert out and all(p.box == _box(335, 190) for p in out)
 
 
+def test_a_held_candidate_that_cannot_be_proposed_does_not_take_every_crop():
+    # closed-loop bench seeds 10 and 12: with room for one crop a frame, a look-alike under the threshold was
+    # followed with that crop for 9 s while the target came back 100 px away and was never searched
+    clock = [0.0]
+    fake = FakeSearch(clock, crop_ms=10.0)
+    reacq = Reacquirer(fake, ReacquireConfig(confirm_frames=3, verify_min=0.6, verify_margin=0.1, budget_ms=5.0),
+                       clock=lambda: clock[0])
+    reacq.start(_box(320, 180), (W, H), reference_verification=0.9)  # proposals need 0.8 or more
+    look_alike = (_box(330, 185), 0.95, 0.7)
+    fake.objects = [look_alike]
+    assert all(p is None for p in _run(reacq, 10))
+    assert all(n == 1 for n in [reacq.last_stats.crops])  # one crop a frame
+    fake.objects = [look_alike, (_box(420, 220), 0.9, 0.95)]  # the target, elsewhere
+    out = [p for p in _run(reacq, 150) if p is not None]
+    assert out and out[0].box == _box(420, 220)
+
+
 def test_context_match_with_a_low_core_check_is_not_proposed():
     fake = FakeSearch()
     reacq = Reacquirer(fake, ReacquireConfig(confirm_frames=3, core_min=0.7))
