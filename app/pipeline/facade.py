@@ -318,7 +318,8 @@ class Pipeline:
         unit = self.reacquire
         unit.note(result, self.sm.state, frame.capture_time_s)
         unit.step(frame.image_bgr, self.clock(), frame.capture_time_s, spent_ms)
-        if unit.engage_wanted and result.ok and result.box is not None and result.score >= unit.score_threshold:
+        if (unit.engage_wanted and result.ok and result.box is not None and result.score >= unit.score_threshold
+                and not self.tracking.gated):  # a box the resume check held back is no box to engage on
             unit.engage_wanted = False
             if self.sm.state == S.HOLDING:
                 threading.Thread(target=self._reengage, name="reacquire-engage", daemon=True).start()

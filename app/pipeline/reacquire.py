@@ -278,8 +278,10 @@ class ReacquireUnit:
         return v >= floor
 
     def _end_resume(self, t: float, result: TrackResult) -> None:
-        """The resumed tracker left the re-acquired target: the search goes on, from the last trusted box."""
+        """The resumed tracker left the re-acquired target: the search goes on, from the last trusted box (and a
+        take from the lost-target hold no longer re-engages)."""
         self._resumed = False
+        self.engage_wanted = False
         self._probation_until = None
         self._window.clear()
         self._track.clear()
