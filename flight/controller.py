@@ -195,8 +195,9 @@ def disengage(state: ControllerState, reason: str = "disengaged") -> ControllerS
 
 
 def hovered(state: ControllerState, now_s: float) -> ControllerState:
-    """The vehicle was told zero velocity outside step() (the app's video-stall hover): the slew limiter continues
-    from zero, so following on afterwards ramps up instead of jumping back to the command before the hover."""
+    """The vehicle was told zero velocity outside step() (the app's video-stall hover, or the link's safe stop before
+    a hold it engages from): the slew limiter continues from zero, so following on afterwards ramps up instead of
+    jumping back to the command from before."""
     return replace(state, cmd=ZERO_CMD, last_time_s=now_s if _finite(now_s) else state.last_time_s)
 
 

@@ -14,7 +14,7 @@ import numpy as np
 
 from tracker.types import BoxXYWH, Tracker, TrackerError, TrackResult
 from tracker.validation import check_box, check_frame
-from tracker.warmup import warm_up_frame
+from tracker.warmup import exercise
 
 logger = logging.getLogger(__name__)
 
@@ -59,10 +59,7 @@ class _OpenCVTracker:
 
     def warm_up(self, frame_hw: tuple[int, int], tracks: int = 3) -> None:
         """initialize and `tracks` steps on a throwaway frame (tracker/warmup.py), then forget it."""
-        frame, box = warm_up_frame(frame_hw)
-        self.initialize(frame, box)
-        for _ in range(max(1, int(tracks))):
-            self.track(frame)
+        exercise(self, frame_hw, tracks)
         self._impl, self._frame_hw, self._frame_index = None, None, 0
 
     def track(self, frame_bgr: np.ndarray, timestamp_s: float | None = None) -> TrackResult:

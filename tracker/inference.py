@@ -20,7 +20,7 @@ from torch import nn
 from tracker.config import SGDViTTrackerConfig
 from tracker.types import BoxXYWH, TrackerError, TrackResult
 from tracker.validation import check_box, check_frame
-from tracker.warmup import warm_up_frame
+from tracker.warmup import exercise
 
 logger = logging.getLogger(__name__)
 
@@ -259,10 +259,7 @@ class SGDViTTracker:
     def warm_up(self, frame_hw: tuple[int, int], tracks: int = 3) -> None:
         """Run initialize, `tracks` steps and a search on a throwaway frame of `frame_hw` (height, width), then
         forget it (tracker/warmup.py: the first calls of a fresh model build their kernels)."""
-        frame, box = warm_up_frame(frame_hw)
-        self.initialize(frame, box)
-        for _ in range(max(1, int(tracks))):
-            self.track(frame)
+        frame, box = exercise(self, frame_hw, tracks)
         self.search(frame, box.center, (box.w, box.h), crop_scale=2.0)
         self._zf = None
         self._frame_hw = None

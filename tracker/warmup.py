@@ -25,6 +25,16 @@ def warm_up_frame(frame_hw: tuple[int, int]) -> tuple[np.ndarray, BoxXYWH]:
     return frame, BoxXYWH(float(x), float(y), float(bw), float(bh))
 
 
+def exercise(tracker: object, frame_hw: tuple[int, int], tracks: int = 3) -> tuple[np.ndarray, BoxXYWH]:
+    """initialize and `tracks` steps of `tracker` (the Tracker protocol) on the throwaway frame; that frame and
+    box, for a tracker's own further calls. Each tracker's warm_up calls this, then forgets the frame."""
+    frame, box = warm_up_frame(frame_hw)
+    tracker.initialize(frame, box)  # type: ignore[attr-defined]
+    for _ in range(max(1, int(tracks))):
+        tracker.track(frame)  # type: ignore[attr-defined]
+    return frame, box
+
+
 def warm_up(tracker: object, frame_hw: tuple[int, int]) -> float | None:
     """Warm `tracker` up for frames of `frame_hw`; the wall ms it took, or None for a tracker without warm_up."""
     method = getattr(tracker, "warm_up", None)
