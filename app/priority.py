@@ -3,7 +3,8 @@
 On a 2-core companion computer the control path (tracking loop, control thread, link sender) runs at the
 process's own priority; everything an operator or a recording can add runs nicer, so that under load it is
 they that wait: the world's render process, the video recorder thread, the web server's event-loop thread and
-the MJPEG encoder thread. Linux keeps a nice value per thread, so one thread can be lowered alone. A priority
+the MJPEG encoder thread; the lost-target search's worker thread runs a little nicer than the tracking loop it
+sits beside. Linux keeps a nice value per thread, so one thread can be lowered alone. A priority
 is only ever lowered (that needs no privilege), never raised back.
 """
 from __future__ import annotations
@@ -12,6 +13,7 @@ import os
 import threading
 
 RENDER_NICE = 5  # the synthetic world's render process (app/world_process.py)
+SEARCH_NICE = 5  # the lost-target search's crops beside the tracking loop (app/pipeline/reacquire.py)
 RECORDER_NICE = 10  # the video recorder thread (app/recording.py)
 WEB_NICE = 10  # the web server's event loop and the MJPEG encoder (app/gcs/web.py)
 
@@ -44,10 +46,11 @@ def cpu_budget(render_process: bool) -> dict[str, object]:
         "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", "default"),
         "world_render": "process" if render_process else "thread",
         "render_nice": RENDER_NICE if render_process else None,
+        "search_nice": SEARCH_NICE,
         "recorder_nice": RECORDER_NICE,
         "web_nice": WEB_NICE,
         "video_encoder_threads": VideoRecorder.ENCODER_THREADS,
     }
 
 
-__all__ = ["RECORDER_NICE", "RENDER_NICE", "WEB_NICE", "cpu_budget", "lower_thread_priority"]
+__all__ = ["RECORDER_NICE", "RENDER_NICE", "SEARCH_NICE", "WEB_NICE", "cpu_budget", "lower_thread_priority"]

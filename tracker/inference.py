@@ -187,11 +187,10 @@ class SGDViTTracker:
         self.template_px = int(getattr(cfg, "template_size_px", 127))
         self.search_px = int(getattr(cfg, "search_size_px", 287))
         self._z_buf = np.empty((self.template_px, self.template_px, 3), np.uint8)
-        self._x_buf = np.empty((self.search_px, self.search_px, 3), np.uint8)
-        # channels_last: the HWC crop buffer copies in without a transpose, and the network runs channels_last
-        self._x_tensor = torch.empty(
-            (1, 3, self.search_px, self.search_px), dtype=self.dtype, device=self.device
-        ).contiguous(memory_format=torch.channels_last)
+        # track() and search() each have their own crop buffers: a lost-target search may run on another thread
+        # while track() runs (app/pipeline/reacquire.py); initialize() and resume() must not run beside either
+        self._x_buf, self._x_tensor = self._crop_buffers()
+        self._search_x_buf, self._search_x_tensor = self._crop_buffers()
         self._grid_n = 0
         self._zf: object | None = None
         self._frame_hw: tuple[int, int] | None = None
@@ -200,6 +199,13 @@ class SGDViTTracker:
         self.last_confidence = math.nan  # the heads' confidence before the template-check gate
         self._template_vec: np.ndarray | None = None
         self._search_map: np.ndarray | None = None
+
+    def _crop_buffers(self) -> tuple[np.ndarray, torch.Tensor]:
+        """A search crop's HWC buffer and its network input (channels_last: the crop copies in without a
+        transpose, and the network runs channels_last)."""
+        tensor = torch.empty((1, 3, self.search_px, self.search_px), dtype=self.dtype, device=self.device)
+        return np.empty((self.search_px, self.search_px, 3), np.uint8), tensor.contiguous(
+            memory_format=torch.channels_last)
 
     def _autocast(self) -> torch.autocast:
         return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.precision == "bf16")
@@ -281,7 +287,8 @@ class SGDViTTracker:
             s_z = self._context_size(w, h)
         scale_z = self.template_px / s_z
         s_x = s_z * self.search_px / self.template_px
-        loc, cls1, cls2 = self._forward(frame, (self._center[0], self._center[1]), s_x)
+        loc, cls1, cls2, self._search_map = self._forward(frame, (self._center[0], self._center[1]), s_x,
+                                                          self._x_buf, self._x_tensor)
         if not (np.isfinite(loc).all() and np.isfinite(cls1).all() and np.isfinite(cls2).all()):
             logger.warning("frame %d: non-finite network output; reporting a failed frame", self._frame_index)
             return TrackResult(
@@ -290,21 +297,22 @@ class SGDViTTracker:
         return self._postprocess(loc, cls1, cls2, scale_z, timestamp_s)
 
     def _forward(
-        self, frame: np.ndarray, center_xy: tuple[float, float], s_x: float
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """One search crop of side s_x around center_xy through the network: (loc, cls1, cls2) as numpy, and the
-        backbone search map kept for the template check."""
-        crop_affine(frame, center_xy, s_x, self.search_px, self._channel_mean, self._x_buf)
-        self._x_tensor.copy_(torch.from_numpy(self._x_buf).permute(2, 0, 1).unsqueeze(0))
+        self, frame: np.ndarray, center_xy: tuple[float, float], s_x: float, x_buf: np.ndarray,
+        x_tensor: torch.Tensor,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        """One search crop of side s_x around center_xy through the network, in the given crop buffers:
+        (loc, cls1, cls2) as numpy, and the backbone search map for the template check (None without one)."""
+        crop_affine(frame, center_xy, s_x, self.search_px, self._channel_mean, x_buf)
+        x_tensor.copy_(torch.from_numpy(x_buf).permute(2, 0, 1).unsqueeze(0))
         verify = self._template_vec is not None
         with torch.inference_mode(), self._autocast():
             extra = {"return_search_features": True} if verify else {}
-            out = self.model.track_features(self._zf, self._x_tensor, **extra)
+            out = self.model.track_features(self._zf, x_tensor, **extra)
             loc = out["loc"][0].float().cpu().numpy()
             cls1 = out["cls1"][0].float().cpu().numpy()
             cls2 = out["cls2"][0].float().cpu().numpy()
-            self._search_map = out["search_features"][0].numpy() if verify else None
-        return loc, cls1, cls2
+            search_map = out["search_features"][0].numpy() if verify else None
+        return loc, cls1, cls2, search_map
 
     def _decode(
         self, loc: np.ndarray, cls1: np.ndarray, cls2: np.ndarray
@@ -364,19 +372,19 @@ class SGDViTTracker:
         self.last_raw_score = float(score[best])
         confidence = self._confidence(p_fg[best], logit2[best])
         box = BoxXYWH(cx - new_w / 2.0, cy - new_h / 2.0, new_w, new_h)
-        verification = self._verification(pred_cx[best], pred_cy[best])
+        verification = self._verification(self._search_map, pred_cx[best], pred_cy[best])
         self.last_confidence = confidence
         if cfg.verify_gate and math.isfinite(verification):
             gate = (verification - cfg.verify_low) / (cfg.verify_high - cfg.verify_low)
             confidence *= min(1.0, max(0.0, gate))
         return TrackResult(box, confidence, self._frame_index, timestamp_s, verification=verification)
 
-    def _verification(self, dx_px: float, dy_px: float, slack_cells: int = 0, core: bool = False) -> float:
+    def _verification(self, xf: np.ndarray | None, dx_px: float, dy_px: float, slack_cells: int = 0,
+                      core: bool = False) -> float:
         """Cosine similarity of the search features under the new box centre (a template-sized window) to the
         first frame's template features: high on the selected target, low on a distractor or background.
         With `slack_cells`, the best over the window shifted by up to that many feature cells (alignment); with
         `core`, on the central cells only (the outer ring, mostly the template's context, left out)."""
-        xf = self._search_map
         if xf is None or self._template_vec is None:
             return math.nan
         k = self._template_cells
@@ -411,7 +419,8 @@ class SGDViTTracker:
         slack_cells: int = 1,
     ) -> list[SearchHit]:
         """Look for the initial template in one search crop around `center_xy`, sized for a target of
-        `target_wh` (times `crop_scale`), without touching the tracking state.
+        `target_wh` (times `crop_scale`), without touching the tracking state: it may run on another thread while
+        track() runs (its own crop buffers and search map), not while initialize() or resume() does.
 
         Returns up to `top_k` candidates, best penalised score first, at least two score cells apart; no cosine
         window (the target may be anywhere in the crop); the template check is the best within `slack_cells`
@@ -423,7 +432,8 @@ class SGDViTTracker:
         w, h = float(target_wh[0]), float(target_wh[1])
         s_x = self.search_crop_px((w, h), crop_scale)
         scale_z = self.search_px / s_x
-        loc, cls1, cls2 = self._forward(frame, (float(center_xy[0]), float(center_xy[1])), s_x)
+        loc, cls1, cls2, xf = self._forward(frame, (float(center_xy[0]), float(center_xy[1])), s_x,
+                                            self._search_x_buf, self._search_x_tensor)
         if not (np.isfinite(loc).all() and np.isfinite(cls1).all() and np.isfinite(cls2).all()):
             return []
         p_fg, logit2, score, (pred_cx, pred_cy, pred_w, pred_h) = self._decode(loc, cls1, cls2)
@@ -444,8 +454,8 @@ class SGDViTTracker:
             if not all(math.isfinite(v) for v in (cx, cy, bw, bh)):
                 continue
             hits.append(SearchHit(BoxXYWH(cx - bw / 2, cy - bh / 2, bw, bh), self._confidence(p_fg[best], logit2[best]),
-                                  self._verification(pred_cx[best], pred_cy[best], slack_cells),
-                                  self._verification(pred_cx[best], pred_cy[best], slack_cells, core=True)))
+                                  self._verification(xf, pred_cx[best], pred_cy[best], slack_cells),
+                                  self._verification(xf, pred_cx[best], pred_cy[best], slack_cells, core=True)))
         return hits
 
     def search_crop_px(self, target_wh: tuple[float, float], crop_scale: float = 1.0) -> float:

@@ -43,7 +43,7 @@ log = logging.getLogger(__name__)
 S = AppState
 
 
-SEARCH_SHARE = 0.5  # of the frame interval, for the lost-target search's crops (tracker.reacquire budget_ms)
+SEARCH_SHARE = 0.5  # of the frame interval, for a frame's lost-target search crops (tracker.reacquire budget_ms)
 
 
 class Pipeline:
@@ -113,21 +113,19 @@ class Pipeline:
 
     @tracker.setter
     def tracker(self, tracker: Tracker) -> None:
+        self.reacquire.close()  # its search step, if one runs beside the loop, ends before the swap
         self.tracking.tracker = tracker
         self.reacquire = self._reacquire_unit(tracker)
 
     def _reacquire_unit(self, tracker: Tracker) -> ReacquireUnit:
         values = dict(self.config.tracker.reacquire)
-        # within the frame budget: without the station's own budget_ms, the search crops of a frame may use
-        # SEARCH_SHARE of the frame interval (the first crop always runs), so a search does not drop frames
+        # without the station's own budget_ms, the search crops of a frame may use SEARCH_SHARE of the frame
+        # interval (the first crop always runs): beside the loop, about that share of the other core
         values.setdefault("budget_ms", SEARCH_SHARE * 1000.0 / self.config.source.fps)
+        # a live source: the search's crops run beside the tracking loop; offline each frame waits for its step
         return ReacquireUnit(tracker, self.follow_config.lost.reacquire, ReacquireConfig.from_dict(values),
                              self.flog, self.clock, self.follow_config.score_threshold,
-                             frame_interval_ms=self._frame_interval_ms(self.config.source.fps))
-
-    def _frame_interval_ms(self, fps: float) -> float:
-        """Wall ms between frames of a source at `fps` (mission time), at this run's speed-up."""
-        return 1000.0 / (float(fps) * self.time_scale)
+                             beside=self.config.source.pace != "asap")
 
     @property
     def follow_started_mission_s(self) -> float | None:
@@ -265,6 +263,7 @@ class Pipeline:
 
     # --- tracking -------------------------------------------------------------------------------------------
     def _lock_on(self, frame: Frame, box_px: BoxPx, why: str) -> None:
+        self.reacquire.settle()  # a search step beside the loop ends before the tracker takes a new template
         obs = self.tracking.initialize(frame, box_px)
         with self._lock:
             self.tracking.adopt(obs)
@@ -302,7 +301,7 @@ class Pipeline:
             result, track_ms = self.tracking.track(frame)
             tracked_wall_s = time.monotonic()
             self._new_obs.set()
-            self._reacquire_step(frame, result, 1000.0 * (time.monotonic() - taken_wall_s))
+            self._reacquire_step(frame, result)
         self.frames_processed += 1
         if self.config.control.schedule == "per_frame":
             # one controller step per tracked frame, before recording, so the record carries its own command
@@ -310,14 +309,14 @@ class Pipeline:
             self._after_tick()
         self._record_frame(frame, result, track_ms, taken_wall_s, tracked_wall_s)
         self._flush_pending()
-        self.reacquire.frame_done(1000.0 * (time.monotonic() - taken_wall_s))  # the search pacer's balance
 
-    def _reacquire_step(self, frame: Frame, result: TrackResult, spent_ms: float = 0.0) -> None:
-        """While the target is lost: one frame of the search (after tracking, on this thread); a proposal taken
+    def _reacquire_step(self, frame: Frame, result: TrackResult) -> None:
+        """While the target is lost: one frame of the search (after tracking; beside the loop with a live source,
+        app/pipeline/reacquire.py); a proposal taken
         from a lost-target hold re-engages through start_follow once the resumed tracker has a trusted box."""
         unit = self.reacquire
         unit.note(result, self.sm.state, frame.capture_time_s)
-        unit.step(frame.image_bgr, self.clock(), frame.capture_time_s, spent_ms)
+        unit.step(frame.image_bgr, self.clock(), frame.capture_time_s)
         if (unit.engage_wanted and result.ok and result.box is not None and result.score >= unit.score_threshold
                 and not self.tracking.gated):  # a box the resume check held back is no box to engage on
             unit.engage_wanted = False
@@ -382,9 +381,6 @@ class Pipeline:
         started_wall = time.monotonic()
         try:
             source = self._source()
-            fps = getattr(source, "fps", None)
-            if self.reacquire.pacer is not None and isinstance(fps, (int, float)) and fps > 0:
-                self.reacquire.pacer.interval_ms = self._frame_interval_ms(fps)  # the source's own rate
             warm_ms = self.tracking.warm_up()  # before frames flow: a fresh model's first calls are ~10x slower
             if warm_ms is not None:
                 log.info("tracker warmed up in %.0f ms", warm_ms)
@@ -456,6 +452,7 @@ class Pipeline:
                     self._control_thread.join(timeout=5.0)
                 if self.source is not None:
                     self.source.stop()
+                self.reacquire.close()
                 try:
                     self._flush_pending(final=True)
                     self.finish(started_wall)

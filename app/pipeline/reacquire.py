@@ -38,7 +38,13 @@ any object the tracker drifted onto (a same-kind distractor scores as high as th
 the resumed tracker's results pass while they pass the proposal's own check; a LOSS_WINDOW_S median under it is a
 slide off the target (a `tracker_slide` event; the search goes on, a confident box it slid onto is avoided). The
 re-acquired track and a PROBATION_S probation (each result must pass that check) carry over into FOLLOWING.
-While searching, SearchPacer keeps the tracking thread within the frame interval.
+
+With a live source the search's crops run beside the tracking loop (`beside`: one worker thread, nicer than the
+control path, on the other core): the tracking thread hands it the newest frame when it is free and takes its
+result on a later frame, so the search never makes a frame late; a proposal is taken on the frame it was found in.
+A search step that is still running when the target's state changes (a new loss, an operator stop, a selection)
+is waited for before the tracker is touched, and its result is dropped. Offline (`source.pace: asap`) each frame
+waits for its own step, so a replay gives the same decisions on every run.
 
 The search starts from the last trusted box while following (0.3 s before the last one above the score threshold:
 an occluder's edge drags the box), with the target's image velocity over the last second, and the median template
@@ -54,10 +60,13 @@ import math
 import threading
 from collections import deque
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from app.priority import SEARCH_NICE, lower_thread_priority
 from app.recording import FlightLog
 from app.state import AppState, Transition
 from tracker.motion_gate import is_jump
@@ -89,8 +98,7 @@ PROBATION_S = 2.0  # after a taken proposal, for this long (capture s), each res
 GRACE_S = 1.5  # confirm: a candidate this soon after the last good box (capture s; the controller's own
 GRACE_SIZES = 0.5  # lost_hover_s default) and within this many target sizes of where the target should be is
 # taken without asking, as the controller's own "target seen again" would have; never after a hop or a hold
-PACER_DEBT_FRAMES = 2.0  # the search pacer's balance never owes more than this many frame intervals
-PACER_RESERVE_MS = 4.0  # what a frame needs after its search step (recording, control)
+SETTLE_TIMEOUT_S = 2.0  # the longest a state change waits for a search step still running beside the loop
 DECISIONS = ("accepted", "rejected", "expired", "logged")
 
 
@@ -111,24 +119,15 @@ class Hop:
         return (self.decoy,)
 
 
-@dataclass
-class SearchPacer:
-    """Keeps the tracking thread within the frame interval while the search runs. Each frame earns the interval
-    and spends its own wall time (tracking, search, recording): the balance, capped at one interval (no saving up)
-    and floored at PACER_DEBT_FRAMES intervals. A search step gets the room the frame has left (the balance plus
-    the interval, less what the frame has used so far and PACER_RESERVE_MS for its recording and control); with
-    less room than one crop the frame is tracked without a step, instead of making the next frames late."""
+@dataclass(frozen=True)
+class _Job:
+    """A search step running beside the tracking loop: its frame, that frame's capture time, and the search it
+    belongs to (ReacquireUnit._generation when it was handed over)."""
 
-    interval_ms: float  # wall ms between frames (the source's rate times the simulator's speed-up)
-    credit_ms: float = 0.0
-
-    def room_ms(self, spent_ms: float) -> float:
-        return self.credit_ms + self.interval_ms - max(0.0, spent_ms) - PACER_RESERVE_MS
-
-    def frame_done(self, busy_ms: float) -> None:
-        if math.isfinite(busy_ms) and busy_ms >= 0.0:
-            self.credit_ms = min(self.interval_ms, max(-PACER_DEBT_FRAMES * self.interval_ms,
-                                                       self.credit_ms + self.interval_ms - busy_ms))
+    future: Future
+    frame_bgr: np.ndarray
+    capture_s: float
+    generation: int
 
 
 @dataclass(frozen=True)
@@ -141,14 +140,18 @@ class Pending:
 
 
 class ReacquireUnit:
-    """The application's side of re-acquisition (see the module docstring). `step()` runs on the tracking thread;
-    `decide()` may be called from any thread and is applied on the next frame."""
+    """The application's side of re-acquisition (see the module docstring). `step()`, `settle()` and `close()`
+    run on the tracking thread; `decide()` may be called from any thread and is applied on the next frame.
+    `beside`: the search's crops run on their own worker thread (a live source)."""
 
     def __init__(self, tracker: object, policy: str, config: ReacquireConfig, flog: FlightLog,
                  clock: Callable[[], float], score_threshold: float, timeout_s: float = CONFIRM_TIMEOUT_S,
-                 frame_interval_ms: float | None = None) -> None:
+                 beside: bool = False) -> None:
         self.policy = policy
-        self.pacer = None if frame_interval_ms is None else SearchPacer(float(frame_interval_ms))
+        self.beside = beside
+        self._executor: ThreadPoolExecutor | None = None  # the worker thread, started at the first search step
+        self._job: _Job | None = None  # the step running beside the loop
+        self._generation = 0  # bumped whenever the search stops or starts: an older step's result is dropped
         self.flog = flog
         self.clock = clock
         self.score_threshold = score_threshold
@@ -173,7 +176,7 @@ class ReacquireUnit:
         self._logged: BoxXYWH | None = None  # the box last logged (off): a candidate that holds is logged once
         self.engage_wanted = False  # a proposal was taken from HOLDING: the pipeline re-engages on a valid obs
         self.counts = {"proposals": 0, "accepted": 0, "rejected": 0, "expired": 0, "logged": 0, "searches": 0,
-                       "search_frames": 0, "paced_frames": 0, "hops": 0, "slides": 0}
+                       "search_frames": 0, "busy_frames": 0, "hops": 0, "slides": 0}
         self.take_times_s: list[float] = []  # mission s of each taken proposal
         self._search_from_s: float | None = None  # capture s of the box the current search started from
 
@@ -377,13 +380,33 @@ class ReacquireUnit:
         self._decision = None
         self.engage_wanted = False
         self.pending = None
+        self._stop_search()
+
+    def _stop_search(self) -> None:
+        """End the current search (a step still running beside the loop is dropped when it finishes)."""
+        self._generation += 1
         if self.search is not None and self.search.active:
             self.search.stop()
 
-    def frame_done(self, busy_ms: float) -> None:
-        """The tracking thread's wall ms for the frame just processed (the search pacer's balance)."""
-        if self.pacer is not None:
-            self.pacer.frame_done(busy_ms)
+    def settle(self) -> None:
+        """Wait for a search step running beside the loop and drop its result: before anything else touches the
+        tracker (a new selection, a swap). A step that failed is logged; the search it belonged to is over."""
+        job, self._job = self._job, None
+        if job is None:
+            return
+        try:
+            job.future.result(timeout=SETTLE_TIMEOUT_S)
+        except FutureTimeout:
+            log.error("a re-acquisition search step was still running after %.1f s", SETTLE_TIMEOUT_S)
+        except Exception as exc:  # noqa: BLE001 - the search it belonged to is over either way
+            log.warning("a dropped re-acquisition search step failed: %s: %s", type(exc).__name__, exc)
+
+    def close(self) -> None:
+        """The run is over: wait for the worker thread to finish its step and end it."""
+        self.settle()
+        if self._executor is not None:
+            self._executor.shutdown(wait=True)
+            self._executor = None
 
     def decide(self, accept: bool, by: str) -> None:
         """The operator's answer to the pending proposal (applied on the next frame); ValueError without one."""
@@ -393,21 +416,29 @@ class ReacquireUnit:
             self._decision = (bool(accept), by)
 
     # --- per frame ------------------------------------------------------------------------------------------
-    def step(self, frame_bgr: np.ndarray, now_s: float, capture_s: float | None = None,
-             spent_ms: float = 0.0) -> bool:
+    def step(self, frame_bgr: np.ndarray, now_s: float, capture_s: float | None = None) -> bool:
         """One frame of the search while armed (`now_s`: mission s for the confirm timeout, `capture_s`: the
-        frame's capture time, for the predicted position, `spent_ms`: the wall ms this frame has used so far);
-        True when a proposal was taken this frame."""
+        frame's capture time, for the predicted position); True when a proposal was taken this frame. Beside the
+        loop, the frame is handed to the worker when it is free, and a finished step's proposal is acted on."""
         capture_s = now_s if capture_s is None else capture_s
         with self._lock:
+            job = self._job
+            if job is not None:
+                if not job.future.done():
+                    if self._armed:
+                        self.counts["busy_frames"] += 1  # the last frame's step still runs: none for this one
+                    return False
+                self._job = None
             if not self._armed or self._ended or self._resumed or self.search is None:
                 return False
+            found = job.future.result() if job is not None else None  # a step that failed fails the run here
             h, w = frame_bgr.shape[:2]
             if not self.search.active:
                 start = self._start_point()
                 if start is None:
                     return False
                 box, velocity, t_box = start
+                self._generation += 1
                 self.search.start(box, (w, h), self.reference_verification(), velocity_px_s=velocity,
                                   timestamp_s=t_box)
                 self._search_from_s = t_box
@@ -417,21 +448,35 @@ class ReacquireUnit:
                 taken = self._pending_step(frame_bgr, now_s, capture_s)
                 if taken is not None:
                     return taken
-            room = None
-            if self.pacer is not None:
-                room = self.pacer.room_ms(spent_ms)
-                crop = self.search.crop_ms
-                if math.isfinite(crop) and room < crop:
-                    self.counts["paced_frames"] += 1  # no room in this frame: tracked without a search step
-                    return False
-            proposal = self.search.step(frame_bgr, capture_s, avoid=self.avoid(capture_s), budget_ms=room)
+            current = job is not None and job.generation == self._generation
+            if current and self._found(job.frame_bgr, found, now_s, job.capture_s):  # type: ignore[union-attr]
+                return True  # taken on the frame it was found in
+            if not self.search.active:
+                return False
+            avoid = self.avoid(capture_s)
             self.counts["search_frames"] += 1
-            if proposal is None:
+            if self.beside:
+                self._submit(frame_bgr, capture_s, avoid)
                 return False
-            if self.pending is not None:  # the shown candidate follows the target
-                self.pending = Pending(proposal, self.pending.proposed_s, self.pending.expires_s)
-                return False
-            return self._propose(frame_bgr, proposal, now_s, capture_s)
+            return self._found(frame_bgr, self.search.step(frame_bgr, capture_s, avoid=avoid), now_s, capture_s)
+
+    def _submit(self, frame_bgr: np.ndarray, capture_s: float, avoid: tuple[BoxXYWH, ...]) -> None:
+        if self._executor is None:
+            self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="reacquire-search",
+                                                initializer=lower_thread_priority, initargs=(SEARCH_NICE,))
+        search = self.search
+        assert search is not None
+        future = self._executor.submit(search.step, frame_bgr, capture_s, avoid)
+        self._job = _Job(future, frame_bgr, capture_s, self._generation)
+
+    def _found(self, frame_bgr: np.ndarray, proposal: Proposal | None, now_s: float, capture_s: float) -> bool:
+        """A step's proposal (of this frame's search): the shown candidate follows it, or it is proposed."""
+        if proposal is None:
+            return False
+        if self.pending is not None:  # the shown candidate follows the target
+            self.pending = Pending(proposal, self.pending.proposed_s, self.pending.expires_s)
+            return False
+        return self._propose(frame_bgr, proposal, now_s, capture_s)
 
     def _pending_step(self, frame_bgr: np.ndarray, now_s: float, capture_s: float) -> bool | None:
         pending = self.pending
@@ -445,12 +490,12 @@ class ReacquireUnit:
                 return True
             self._record("rejected", pending.proposal, now_s, by)
             self._ended = True
-            self.search.stop()
+            self._stop_search()
             return False
         if now_s >= pending.expires_s:
             self.pending = None
             self._record("expired", pending.proposal, now_s, "timeout")
-            self.search.stop()  # searched afresh from the last trusted box on the next frame
+            self._stop_search()  # searched afresh from the last trusted box on the next frame
             return False
         return None
 

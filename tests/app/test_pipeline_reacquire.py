@@ -5,6 +5,8 @@ re-acquisition scenes (look-away, same-kind twins)."""
 from __future__ import annotations
 
 import json
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -425,55 +427,118 @@ def test_within_the_probation_a_result_under_the_proposals_floor_does_not_reach_
     assert unit.trusts(_at(cx, cy, 2.27, verification=0.9))
 
 
-def test_the_search_pacer_gives_a_step_the_room_left_in_the_frame_interval(tmp_path) -> None:
-    from app.pipeline.reacquire import PACER_RESERVE_MS, SearchPacer
+class _GatedSearchTracker(FakeSearchTracker):
+    """Each search crop waits for `gate` (a crop still running beside the loop) and notes its thread; resume
+    notes the frame it was given."""
 
-    pacer = SearchPacer(33.0)
-    assert pacer.room_ms(15.0) == 33.0 - 15.0 - PACER_RESERVE_MS  # tracking took 15 ms of this frame
-    pacer.frame_done(45.0)  # tracking 15 ms + a 30 ms search step: 12 ms over
-    assert pacer.room_ms(15.0) == 33.0 - 12.0 - 15.0 - PACER_RESERVE_MS
-    pacer.frame_done(15.0)  # a frame tracked without a search earns the room back
-    assert pacer.credit_ms == 6.0
-    for _ in range(10):
-        pacer.frame_done(500.0)  # a long stall owes at most two intervals
-    assert pacer.credit_ms == -66.0
-    for _ in range(10):
-        pacer.frame_done(0.0)  # idle frames save at most one interval
-    assert pacer.credit_ms == 33.0
-    pacer.frame_done(float("nan"))
-    assert pacer.credit_ms == 33.0
-
-
-class _SlowSearchTracker(FakeSearchTracker):
-    """Each search crop costs `crop_s` of the unit's clock."""
-
-    def __init__(self, clock: list[float], crop_s: float) -> None:
+    def __init__(self) -> None:
         super().__init__()
-        self.clock, self.crop_s = clock, crop_s
+        self.gate = threading.Event()
+        self.threads: list[str] = []
+        self.resumed_frames: list[np.ndarray] = []
+        self.fail = False
 
     def search(self, *args, **kwargs):
-        self.clock[0] += self.crop_s
+        self.threads.append(threading.current_thread().name)
+        assert self.gate.wait(5.0), "the test never released the crop"
+        if self.fail:
+            raise RuntimeError("crop failed")
         return super().search(*args, **kwargs)
 
+    def resume(self, frame_bgr, box_xywh) -> None:
+        super().resume(frame_bgr, box_xywh)
+        self.resumed_frames.append(frame_bgr)
 
-def test_a_frame_without_room_for_a_crop_runs_no_search_step_and_is_counted(tmp_path) -> None:
-    clock = [0.0]
-    tracker = _SlowSearchTracker(clock, 0.017)
-    flog = FlightLog(tmp_path / "log.jsonl")
-    unit = ReacquireUnit(tracker, "auto", ReacquireConfig(confirm_frames=3), flog, lambda: 0.0, 0.5,
-                         frame_interval_ms=33.0)
-    unit.search.__dict__["_clock"] = lambda: clock[0]  # the search times its crops on the fake clock
+
+def _beside(tmp_path) -> tuple[ReacquireUnit, _GatedSearchTracker]:
+    tracker = _GatedSearchTracker()
+    unit = ReacquireUnit(tracker, "auto", ReacquireConfig(confirm_frames=3), FlightLog(tmp_path / "log.jsonl"),
+                         lambda: 0.0, 0.5, beside=True)
     unit.note(TrackResult(BoxXYWH(60.0, 40.0, 12.0, 10.0), 0.9, 1, verification=0.95), S.FOLLOWING, 0.0)
     _lose(unit)
+    return unit, tracker
+
+
+def _frames(n: int) -> list[np.ndarray]:
+    return [np.full((90, 160, 3), i, np.uint8) for i in range(n)]
+
+
+def test_beside_the_loop_a_search_step_runs_on_its_own_thread_and_never_holds_a_frame(tmp_path) -> None:
+    unit, tracker = _beside(tmp_path)
     tracker.visible = True
-    assert not unit.step(FRAME, 2.0, spent_ms=15.0)  # room 14 ms, no crop measured yet: the first one runs
-    assert unit.search.last_stats.crops == 1  # the step's budget was the room: one 17 ms crop, no second
-    unit.frame_done(15.0 + 17.0 + 2.0)
-    assert not unit.step(FRAME, 2.03, spent_ms=15.0)  # room 33 - 1 - 15 - 4 = 13 ms < a 17 ms crop
-    assert unit.counts["paced_frames"] == 1 and unit.counts["search_frames"] == 1
-    unit.frame_done(17.0)
-    assert not unit.step(FRAME, 2.06, spent_ms=15.0)  # balance 15: room 29 ms
-    unit.frame_done(34.0)
-    unit.frame_done(17.0)  # one frame paced in between
-    assert unit.step(FRAME, 2.13, spent_ms=15.0)  # held for three search steps: taken
-    assert unit.counts["search_frames"] == 3
+    frames = _frames(12)
+    try:
+        assert not unit.step(frames[0], 2.0)  # handed over: returns while the crop is still blocked
+        assert not unit.step(frames[1], 2.03)  # the crop still runs: this frame gets no step of its own
+        assert unit.counts["busy_frames"] == 1 and unit.counts["search_frames"] == 1
+        tracker.gate.set()
+        taken, i = False, 2
+        while not taken and i < len(frames):
+            deadline = time.monotonic() + 5.0
+            while unit._job is not None and not unit._job.future.done() and time.monotonic() < deadline:
+                time.sleep(0.001)
+            taken = unit.step(frames[i], 2.0 + i / 30.0)
+            i += 1
+        assert taken  # held for three steps: taken
+        assert all(name.startswith("reacquire-search") for name in tracker.threads)
+        assert threading.current_thread().name not in tracker.threads
+        # taken on the frame its last step searched, not on the newer frame it was collected with
+        assert tracker.resumed_frames[-1] is frames[i - 2]
+        assert unit.counts["accepted"] == 1
+    finally:
+        tracker.gate.set()
+        unit.close()
+    assert unit._executor is None  # the worker thread ended with the run
+
+
+def test_a_search_step_still_running_when_the_search_ends_is_dropped(tmp_path) -> None:
+    unit, tracker = _beside(tmp_path)
+    tracker.visible = True
+    try:
+        for i in range(3):  # three steps held: the third's result would be taken
+            assert not unit.step(FRAME, 2.0 + i / 30.0)
+            tracker.gate.set()
+            unit._job.future.result(timeout=5.0)
+            tracker.gate.clear()
+        tracker.gate.clear()
+        unit.step(FRAME, 2.1)  # collects the third (taken) ...
+        assert unit.counts["accepted"] == 1
+        unit.on_transition(Transition(3.0, S.LOST, S.FOLLOWING, "re-acquired"))
+        # a new loss: the search starts afresh; a step runs, then an operator stop ends it mid-step
+        unit.on_transition(Transition(4.0, S.FOLLOWING, S.LOST, "COASTING: target not seen"))
+        assert not unit.step(FRAME, 4.1)
+        assert unit._job is not None and not unit._job.future.done()
+        unit.cancel()
+        tracker.gate.set()
+        unit.settle()  # what a new selection does before touching the tracker: waits, drops the result
+        assert unit._job is None
+        for i in range(5):
+            assert not unit.step(FRAME, 4.2 + i / 30.0)  # disarmed: nothing is proposed or taken
+        assert unit.counts["accepted"] == 1 and unit.counts["proposals"] == 1
+    finally:
+        tracker.gate.set()
+        unit.close()
+
+
+def test_a_search_step_that_fails_beside_the_loop_fails_the_run_on_the_tracking_thread(tmp_path) -> None:
+    unit, tracker = _beside(tmp_path)
+    tracker.visible, tracker.fail = True, True
+    try:
+        unit.step(FRAME, 2.0)
+        tracker.gate.set()
+        with pytest.raises(RuntimeError, match="crop failed"):
+            unit._job.future.result(timeout=5.0)
+        with pytest.raises(RuntimeError, match="crop failed"):
+            unit.step(FRAME, 2.03)
+    finally:
+        tracker.gate.set()
+        unit.close()
+
+
+def test_offline_each_frame_waits_for_its_own_search_step(tmp_path) -> None:
+    """beside=False (source.pace asap): the step runs on the calling thread, so a replay's decisions repeat."""
+    unit, tracker, _ = _unit(tmp_path, "auto")
+    _lose(unit)
+    tracker.visible = True
+    assert _run(unit, 3) == [False, False, True]
+    assert unit._executor is None

@@ -189,10 +189,10 @@ def test_verification_is_high_on_the_template_and_lower_elsewhere():
     trk.initialize(frame, (300, 160, 40, 40))
     res = trk.track(frame)
     assert res.ok and np.isfinite(res.verification) and -1.0 <= res.verification <= 1.0
-    on = trk._verification(0.0, 0.0)
-    off = trk._verification(90.0, -90.0)
+    on = trk._verification(trk._search_map, 0.0, 0.0)
+    off = trk._verification(trk._search_map, 90.0, -90.0)
     assert on > off
-    assert on == pytest.approx(trk._verification(1.0, -1.0), abs=0.2)
+    assert on == pytest.approx(trk._verification(trk._search_map, 1.0, -1.0), abs=0.2)
 
 
 def test_roc_auc_and_combined_signal():
@@ -264,3 +264,41 @@ def test_backbone_bn_frozen_keeps_statistics_of_trained_layers():
     model.set_backbone_trainable({4, 5})
     model.train()
     assert all(m.training for m in bns)
+
+
+def test_search_beside_track_on_another_thread_gives_the_serial_results():
+    """search() may run on a worker thread while track() runs (app/pipeline/reacquire.py): own crop buffers and
+    search map, so neither result changes."""
+    import threading
+
+    from tracker.inference import SGDViTTracker
+
+    torch.manual_seed(5)
+    net = build_sgdvit("tiny")
+    rng = np.random.default_rng(2)
+    frames = [rng.integers(0, 255, (360, 640, 3), np.uint8) for _ in range(12)]
+
+    def fresh() -> SGDViTTracker:
+        trk = SGDViTTracker(model=net, precision="fp32")
+        trk.initialize(frames[0], (300, 160, 40, 40))
+        return trk
+
+    def tracks(trk):
+        return [trk.track(f) for f in frames]
+
+    def searches(trk):
+        return [trk.search(f, (200.0 + 10 * i, 150.0), (40.0, 40.0)) for i, f in enumerate(frames)]
+
+    want_tracks, want_hits = tracks(fresh()), searches(fresh())
+    trk = fresh()
+    got: dict[str, list] = {}
+    worker = threading.Thread(target=lambda: got.update(hits=searches(trk)))
+    worker.start()
+    got_tracks = tracks(trk)
+    worker.join(timeout=60.0)
+    for a, b in zip(got_tracks, want_tracks, strict=True):
+        assert a.box.as_tuple() == pytest.approx(b.box.as_tuple(), abs=1e-4)
+        assert a.verification == pytest.approx(b.verification, abs=1e-5)
+    for a_hits, b_hits in zip(got["hits"], want_hits, strict=True):
+        assert [v for h in a_hits for v in (*h.box.as_tuple(), h.verification)] == pytest.approx(
+            [v for h in b_hits for v in (*h.box.as_tuple(), h.verification)], abs=1e-4)
