@@ -316,3 +316,48 @@ def test_a_stale_newest_frame_is_passed_over_for_the_next_one(tmp_path, max_age_
         assert pipe.frames_skipped_stale == 0
     if lossless:
         assert source.mailbox.dropped == 0
+
+
+class _TakenFromHold:
+    """A ReacquireUnit stand-in: a proposal was taken from the lost-target hold, follow should re-engage."""
+
+    score_threshold = 0.5
+
+    def __init__(self) -> None:
+        self.engage_wanted = True
+
+    def note(self, *args) -> None:
+        pass
+
+    def step(self, *args) -> bool:
+        return False
+
+    def on_transition(self, tr) -> None:
+        pass
+
+    def settle(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+@pytest.mark.parametrize("gated", [True, False])
+def test_a_take_from_the_lost_hold_re_engages_only_on_a_box_the_resume_check_let_through(tmp_path: Path,
+                                                                                         gated: bool) -> None:
+    """A result the resume check held back (tracking.gated) is no box to engage on: start_follow would refuse it
+    and nothing would try again; the request waits for a result that passes."""
+    from app.state import AppState
+
+    pipe = Pipeline(_config(), link=FakeLink(), source=ListSource([]), tracker=BoxTracker(), out_dir=tmp_path)
+    pipe.connected()
+    pipe.sm.to(AppState.HOLDING, "target lost for 10.0 s: hold")
+    unit = _TakenFromHold()
+    pipe.reacquire = unit
+    engaged = threading.Event()
+    pipe._reengage = engaged.set  # type: ignore[method-assign]
+    pipe.tracking.gated = gated
+    frame = Frame(_frames(1)[0], 0, time.monotonic(), 0.0)
+    pipe._reacquire_step(frame, TrackResult(BoxXYWH(110, 50, 20, 20), 0.9, 1, 0.0))
+    assert engaged.wait(2.0) is not gated
+    assert unit.engage_wanted is gated  # still wanted: the next trusted result re-engages
