@@ -4,8 +4,9 @@
 /api/status at 10 Hz and a MAVLink GCS sending 200 commands a second to the camera component (all 127.0.0.1).
 Prints the setpoint rate and the capture-to-setpoint latency (median, p95) of both runs and their ratios.
 
-The load's clients run in a separate process (spawn), as a real operator's browser and ground station would be on
-another machine: what is measured is what serving them costs this process.
+The load's clients run in a separate process (spawn) at the lowest priority (nice 19), standing in for an operator's
+browser and ground station on another machine: what is measured is what serving them costs this process, not what
+the clients' own reading and parsing take from the two cores (`--load-nice 0` measures that too).
 """
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ from typing import Any
 log = logging.getLogger(__name__)
 
 MAV_CMD_REQUEST_MESSAGE = 512
+LOAD_NICE = 19  # the clients' process: another machine's work, it waits for the cores this one needs
 CAMERA_INFORMATION_ID = 259
 
 
@@ -94,12 +96,16 @@ def _gcs(address: tuple[str, int], hz: float, stop: Any, counts: dict) -> None:
 
 
 def load_main(conn: Any, port: int, mavlink: tuple[str, int] | None, viewers: int, pollers: int,
-              poll_hz: float, mavlink_hz: float) -> None:
-    """The load process: runs until told to stop on `conn`, then answers with its counts."""
+              poll_hz: float, mavlink_hz: float, nice: int = 0) -> None:
+    """The load process: runs until told to stop on `conn`, then answers with its counts. `nice`: its priority,
+    set before its client threads start (they inherit it)."""
     import collections
     import signal
 
+    from app.priority import lower_thread_priority
+
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    lower_thread_priority(nice)
     stop = threading.Event()
     counts: dict[str, int] = collections.defaultdict(int)
     threads = [threading.Thread(target=_viewer, args=(port, stop, counts, "video"), daemon=True)
@@ -120,6 +126,7 @@ def load_main(conn: Any, port: int, mavlink: tuple[str, int] | None, viewers: in
     for t in threads:
         t.join(timeout=6.0)
     wall = time.monotonic() - started
+    counts["cpu_ms"] = int(1000 * time.process_time())  # what the clients themselves took from the cores
     try:
         conn.send(("counts", dict(counts), wall))
     except (OSError, EOFError):
@@ -130,11 +137,11 @@ class OperatorLoad:
     """The load process, started against a running ground station; `stop()` returns what it did."""
 
     def __init__(self, web_port: int, mavlink: tuple[str, int] | None, viewers: int = 8, pollers: int = 20,
-                 poll_hz: float = 10.0, mavlink_hz: float = 200.0) -> None:
+                 poll_hz: float = 10.0, mavlink_hz: float = 200.0, nice: int = LOAD_NICE) -> None:
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe()
         self.process = ctx.Process(target=load_main, name="followme-load", daemon=True,
-                                   args=(child, web_port, mavlink, viewers, pollers, poll_hz, mavlink_hz))
+                                   args=(child, web_port, mavlink, viewers, pollers, poll_hz, mavlink_hz, nice))
         self.process.start()
         child.close()
         if not self._conn.poll(60.0):
@@ -151,6 +158,7 @@ class OperatorLoad:
                 result = {"wall_s": wall, **counts}
                 for key in ("polls", "commands"):
                     result[key + "_per_s"] = counts.get(key, 0) / wall if wall > 0 else None
+                result["cpu_frac_of_a_core"] = counts.get("cpu_ms", 0) / 1000.0 / wall if wall > 0 else None
         except (OSError, EOFError):
             pass
         self.process.join(timeout=5.0)
@@ -240,6 +248,8 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--pollers", type=int, default=20, help="clients polling /api/status (default 20)")
     parser.add_argument("--poll-hz", type=float, default=10.0, help="each poller's rate (default 10)")
     parser.add_argument("--mavlink-hz", type=float, default=200.0, help="GCS commands per second (default 200)")
+    parser.add_argument("--load-nice", type=int, default=LOAD_NICE, choices=range(20), metavar="0..19",
+                        help=f"the clients' process priority (default {LOAD_NICE}: as if on another machine)")
     parser.add_argument("--override", help='station overrides as JSON, e.g. \'{"link": {"send_on_new_command": false}}\'')
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
@@ -252,7 +262,8 @@ def main(argv: list[str]) -> int:
     if args.tracker:
         overrides["tracker"] = {"name": args.tracker}
     overrides = merge_overrides(overrides, args.override)
-    load = {"viewers": args.viewers, "pollers": args.pollers, "poll_hz": args.poll_hz, "mavlink_hz": args.mavlink_hz}
+    load = {"viewers": args.viewers, "pollers": args.pollers, "poll_hz": args.poll_hz, "mavlink_hz": args.mavlink_hz,
+            "nice": args.load_nice}
     with tempfile.TemporaryDirectory(prefix="followme-load-") as tmp:
         res = run_bench(args.seconds, overrides, load, Path(tmp))
     if args.json:
@@ -266,7 +277,8 @@ def main(argv: list[str]) -> int:
     got = res["loaded"].get("load") or {}
     print(f"  load delivered: {_f(got.get('polls_per_s'), '.0f')} polls/s, {_f(got.get('commands_per_s'), '.0f')} "
           f"commands/s, {got.get('video_bytes', 0) / 1e6:.1f} MB of MJPEG, {got.get('video_refused', 0)} viewer "
-          "connects refused (503, retried)")
+          f"connects refused (503, retried); the clients used {_f(got.get('cpu_frac_of_a_core'), '.2f')} of a core "
+          f"at nice {args.load_nice}")
     print(f"  ratios loaded/quiet: setpoint rate {_f(res['setpoint_hz_ratio'], '.3f')} (target >= 0.95), latency "
           f"median {_f(res['latency_median_ratio'], '.2f')} (target <= 1.3), p95 {_f(res['latency_p95_ratio'], '.2f')}")
     return 0

@@ -23,5 +23,6 @@ def test_load_bench_json_structure(capsys: pytest.CaptureFixture[str]) -> None:
     assert "load" not in res["quiet"]
     load = res["loaded"]["load"]
     assert load["polls"] > 0 and load["commands"] > 0 and load.get("video_bytes", 0) > 0
+    assert load["cpu_frac_of_a_core"] > 0 and res["load_asked"]["nice"] == 19  # the clients' own cost, niced
     assert {"setpoint_hz_ratio", "latency_median_ratio", "latency_p95_ratio", "targets"} <= set(res)
     assert not multiprocessing.active_children()  # the load process is gone
