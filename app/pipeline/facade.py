@@ -312,8 +312,8 @@ class Pipeline:
 
     def _reacquire_step(self, frame: Frame, result: TrackResult) -> None:
         """While the target is lost: one frame of the search (after tracking; beside the loop with a live source,
-        app/pipeline/reacquire.py); a proposal taken
-        from a lost-target hold re-engages through start_follow once the resumed tracker has a trusted box."""
+        app/pipeline/reacquire.py); a proposal taken from a lost-target hold re-engages through start_follow once
+        the resumed tracker has a trusted box."""
         unit = self.reacquire
         unit.note(result, self.sm.state, frame.capture_time_s)
         unit.step(frame.image_bgr, self.clock(), frame.capture_time_s)
