@@ -536,10 +536,15 @@ class FlightLink:
     def stats(self) -> dict[str, Any]:
         """Counters of the sender: setpoints_sent, clamped, stale_decays, last_send_time_s, rate_hz, link_lost_at_s..."""
         with self._lock:
-            times = list(self._send_times)
             now = self._clock()
-            recent = [t for t in times if now - t <= 2.0]
-            rate_hz = (len(recent) - 1) / (recent[-1] - recent[0]) if len(recent) >= 2 and recent[-1] > recent[0] else 0.0
+            newest = oldest = math.nan
+            sent = 0
+            for t in reversed(self._send_times):  # the last 2 s only (status panels call this every frame)
+                if now - t > 2.0:
+                    break
+                newest = t if sent == 0 else newest
+                oldest, sent = t, sent + 1
+            rate_hz = (sent - 1) / (newest - oldest) if sent >= 2 and newest > oldest else 0.0
             return {
                 "backend": self._backend.name,
                 "autopilot": self._backend.autopilot,

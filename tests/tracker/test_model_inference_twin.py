@@ -113,3 +113,26 @@ def test_deconvolution_as_convolution_is_exact():
             assert torch.allclose(deconv_as_conv(deconv)(x), deconv(x), atol=1e-5)
     with pytest.raises(ValueError, match="stride-1"):
         deconv_as_conv(nn.ConvTranspose2d(4, 4, 3, stride=2))
+
+
+def test_twin_is_rebuilt_when_a_weight_is_replaced_or_the_model_converted():
+    """The twin check lists the model's tensors once (cached_weights_key); a parameter replaced by assignment, a
+    new submodule or a conversion lists them again."""
+    from torch import nn
+
+    torch.manual_seed(0)
+    model = build_sgdvit("tiny").eval()
+    z, x = _io()
+    with torch.no_grad():
+        tf = model.template_features(z)
+        before = model.track_features(tf, x)
+        bias = model.heads.cls2.bias
+        model.heads.cls2.bias = nn.Parameter(bias.detach() + 2.0)  # replaced, not edited in place
+        after = model.track_features(tf, x)
+        assert torch.allclose(after["cls2"], before["cls2"] + 2.0, atol=1e-4)
+        model.heads.cls2.bias.data = bias.detach() - 1.0  # the tensor under the parameter swapped
+        swapped = model.track_features(tf, x)
+        assert torch.allclose(swapped["cls2"], before["cls2"] - 1.0, atol=1e-4)
+        model.double().float()  # a conversion
+        converted = model.track_features(tf, x)
+        assert torch.allclose(converted["cls2"], swapped["cls2"], atol=1e-4)

@@ -26,14 +26,45 @@ log = logging.getLogger(__name__)
 FP32_MODULES = ("saliency_mining.saliency_map_head",)
 
 
-def weights_key(model: nn.Module) -> tuple:
-    """Identity + in-place version of every parameter and buffer: changes when any weight changes.
+def weights_key(model: nn.Module, tensors: tuple[torch.Tensor, ...] | None = None) -> tuple:
+    """Identity + in-place version of every parameter and buffer (or of `tensors`, the model's own listed
+    earlier): changes when any weight changes.
 
     Inference tensors (weights created inside torch.inference_mode) carry no version counter; for those only
     a replacement of the tensor is seen, not an in-place edit made inside inference mode.
     """
-    return tuple((t.data_ptr(), -1 if t.is_inference() else t._version, t.dtype, t.device)
-                 for t in (*model.parameters(), *model.buffers()))
+    listed = (*model.parameters(), *model.buffers()) if tensors is None else tensors
+    return tuple((t.data_ptr(), -1 if t.is_inference() else t._version, t.dtype, t.device) for t in listed)
+
+
+_REGISTRATIONS = [0]  # bumped whenever any module anywhere registers a parameter, buffer or submodule
+
+
+def _registered(*_args: object) -> None:
+    _REGISTRATIONS[0] += 1
+
+
+for _hook in (nn.modules.module.register_module_parameter_registration_hook,
+              nn.modules.module.register_module_buffer_registration_hook,
+              nn.modules.module.register_module_module_registration_hook):
+    _hook(_registered)
+
+
+def note_conversion() -> None:
+    """A module was converted (`_apply`: .to(), .half()...), which may swap its tensors without registering."""
+    _registered()
+
+
+def cached_weights_key(model: nn.Module) -> tuple:
+    """weights_key(model) with the module tree's tensors listed again only after a parameter, buffer or submodule
+    was registered anywhere (torch's global registration hooks) or a model converted (`note_conversion`): the
+    per-frame twin check is one pass over the tensors (0.1 ms on the mobile model), not a walk of the tree (0.6)."""
+    epoch = _REGISTRATIONS[0]
+    cached = model.__dict__.get("_weights_tensors")
+    if cached is None or cached[0] != epoch:
+        cached = (epoch, (*model.parameters(), *model.buffers()))
+        model.__dict__["_weights_tensors"] = cached
+    return weights_key(model, cached[1])
 
 
 _CONV_POINTWISE = getattr(torch.ops.mkldnn, "_convolution_pointwise", None)

@@ -16,7 +16,7 @@ from tracker.model.backbone import AlexNetBackbone
 from tracker.model.config import SGDViTConfig, make_config
 from tracker.model.filtering_transformer import SaliencyFilteringTransformer
 from tracker.model.heads import ClassificationRegressionHeads
-from tracker.model.inference import build_twin, weights_key
+from tracker.model.inference import build_twin, cached_weights_key, note_conversion
 from tracker.model.saliency_mining import ObjectSaliencyMining
 from tracker.types import TrackerError
 
@@ -127,6 +127,10 @@ class SGDViT(nn.Module):
                         m.eval()
         return self
 
+    def _apply(self, fn, recurse: bool = True):  # type: ignore[no-untyped-def]
+        note_conversion()  # .to() / .half() may swap tensors without registering them: the twin check relists
+        return super()._apply(fn, recurse)
+
     # -- inference ---------------------------------------------------------------------------------------------
     def _param_dtype(self) -> torch.dtype:
         return self.backbone.stem_weight.dtype
@@ -171,7 +175,7 @@ class SGDViT(nn.Module):
             dtype = torch.get_autocast_dtype(device)
             if dtype not in (torch.bfloat16, torch.float16):
                 return None
-        key = weights_key(self)
+        key = cached_weights_key(self)
         cached = self._twins.get(dtype)
         if cached is None or cached[0] != key:
             self._twins.clear() if cached is not None else None
