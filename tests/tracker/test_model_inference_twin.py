@@ -36,13 +36,19 @@ def test_fp32_twin_matches_the_plain_graph_and_stays_out_of_the_state_dict():
         assert torch.allclose(fast[key], slow[key], atol=1e-4, rtol=1e-4), key
 
 
-def test_twin_is_rebuilt_when_weights_change():
+def _tiny_tracked():
+    """A tiny model, its template features, a search crop and the first output (no grad)."""
     torch.manual_seed(0)
     model = build_sgdvit("tiny").eval()
     z, x = _io()
     with torch.no_grad():
         tf = model.template_features(z)
-        before = model.track_features(tf, x)
+        return model, tf, x, model.track_features(tf, x)
+
+
+def test_twin_is_rebuilt_when_weights_change():
+    model, tf, x, before = _tiny_tracked()
+    with torch.no_grad():
         model.heads.cls2.bias.add_(1.0)  # in place, as an optimizer step would
         after = model.track_features(tf, x)
         plain = _plain(model, tf, x)
@@ -120,12 +126,8 @@ def test_twin_is_rebuilt_when_a_weight_is_replaced_or_the_model_converted():
     new submodule or a conversion lists them again."""
     from torch import nn
 
-    torch.manual_seed(0)
-    model = build_sgdvit("tiny").eval()
-    z, x = _io()
+    model, tf, x, before = _tiny_tracked()
     with torch.no_grad():
-        tf = model.template_features(z)
-        before = model.track_features(tf, x)
         bias = model.heads.cls2.bias
         model.heads.cls2.bias = nn.Parameter(bias.detach() + 2.0)  # replaced, not edited in place
         after = model.track_features(tf, x)
