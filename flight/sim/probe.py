@@ -8,6 +8,7 @@ and the facts page's curve test (`--curve`: 5 s of 2 m/s forward + 20 deg/s yaw 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import itertools
 import json
 import math
@@ -89,9 +90,10 @@ def probe(autopilot: str, speedup: float, seconds: float) -> dict:
         sim.stop()
 
 
-def _command(conn, command: int, *params: float) -> int | None:
+def _command(conn, command: int, *params: float, send_lock: threading.Lock | None = None) -> int | None:
     p = list(params) + [0.0] * (7 - len(params))
-    conn.mav.command_long_send(1, 1, command, 0, *p)
+    with send_lock or contextlib.nullcontext():
+        conn.mav.command_long_send(1, 1, command, 0, *p)
     ack = conn.recv_match(
         type="COMMAND_ACK", blocking=True, timeout=5.0, condition=f"COMMAND_ACK.command=={command}"
     )
@@ -119,23 +121,35 @@ def curve(autopilot: str, speedup: float = 2.0) -> dict:
             frame = mav.MAV_FRAME_BODY_OFFSET_NED
         sim.wait_until(lambda s: s.truth().altitude_m > 4.9 and s.truth().vd_m_s > -0.05, 60.0)
         mask = 0b0000_0111_1100_0111 | (1 << 10)  # velocity + yaw rate
+        # the setpoints stream at 20 Hz (simulated) from their own thread, as a companion's link does, also while
+        # a command waits for its ACK: a gap longer than COM_OF_LOSS_T (1 s) would end OFFBOARD
+        wanted = [0.0, 0.0]  # vx m/s, yaw rate deg/s
+        send_lock, streaming = threading.Lock(), threading.Event()
 
-        def send(vx: float, yaw_rate_deg_s: float) -> None:
-            conn.mav.set_position_target_local_ned_send(
-                0, 1, 1, frame, mask, 0, 0, 0, vx, 0, 0, 0, 0, 0, 0, math.radians(yaw_rate_deg_s)
-            )
+        def stream() -> None:
+            while not streaming.is_set():
+                with send_lock:
+                    conn.mav.set_position_target_local_ned_send(
+                        0, 1, 1, frame, mask, 0, 0, 0, wanted[0], 0, 0, 0, 0, 0, 0, math.radians(wanted[1]))
+                streaming.wait(0.05 / speedup)
 
+        streamer = threading.Thread(target=stream, name="probe-setpoints", daemon=True)
+        streamer.start()
         samples = []
-        send(0.0, 0.0)
-        if autopilot == "px4":
-            time.sleep(0.4 / speedup)  # 0.4 simulated s of setpoints before OFFBOARD (COM_OF_LOSS_T is 1 s)
-            _command(conn, mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6, 0)
-        start = sim.truth()
-        sim.add_step_listener(samples.append)
-        while sim.sim_time_s < start.time_s + 5.0:
-            send(2.0, 20.0)
-            time.sleep(0.05 / speedup)
-        send(0.0, 0.0)
+        try:
+            if autopilot == "px4":
+                time.sleep(0.4 / speedup)  # 0.4 simulated s of setpoints before OFFBOARD
+                _command(conn, mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6, 0,
+                         send_lock=send_lock)
+            start = sim.truth()
+            sim.add_step_listener(samples.append)
+            wanted[:] = [2.0, 20.0]
+            while sim.sim_time_s < start.time_s + 5.0:
+                time.sleep(0.01 / speedup)
+            wanted[:] = [0.0, 0.0]
+        finally:
+            streaming.set()
+            streamer.join(timeout=2.0)
         run = [t for t in samples if start.time_s <= t.time_s <= start.time_s + 5.0]
         path = sum(math.hypot(b.north_m - a.north_m, b.east_m - a.east_m) for a, b in itertools.pairwise(run))
         end = run[-1]
