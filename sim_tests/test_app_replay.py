@@ -68,8 +68,9 @@ def test_replay_sequence_through_the_pipeline(name: str, shared, tmp_path: Path)
     # tracking goes on while the link engages OFFBOARD; from the first FOLLOWING frame on, it follows
     first = next(i for i, r in enumerate(frames) if r["state"] == "FOLLOWING")
     assert all(r["state"] in ("FOLLOWING", "LOST") for r in frames[first:])
-    # as fast as possible, how many frames pass while OFFBOARD engages (~0.2 s) depends on the machine's speed
-    assert first <= 0.5 * len(images)
+    # as fast as possible, how many frames pass while OFFBOARD engages (~0.2-0.4 s) depends on the machine's speed
+    # (41 of this 81-frame clip once): bound the engage in time instead
+    assert frames[first]["t_s"] - frames[0]["t_s"] <= 2.0, (first, frames[first]["t_s"] - frames[0]["t_s"])
     assert len(following) >= 0.7 * len(frames[first:])
     # yaw-rate sign follows the target's horizontal offset (outside a small band around the centre)
     ox = np.array([r["offset_x_norm"] for r in following])
