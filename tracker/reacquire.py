@@ -209,7 +209,6 @@ class Reacquirer:
         self._clock = clock
         self._active = False
         self.crop_ms = math.nan  # running mean cost of one search crop
-        self._step_budget_ms = self.config.budget_ms  # this step's crop budget (step(budget_ms=...) may lower it)
         self._watch_turn = False  # whether the last step's first free crop watched the predicted neighbourhood
         self.last_stats = StepStats(0, 0.0, 0, 0)
 
@@ -285,19 +284,14 @@ class Reacquirer:
 
     # -- one frame -------------------------------------------------------------------------------------------
     def step(self, frame_bgr: np.ndarray, timestamp_s: float | None = None,
-             avoid: tuple[BoxXYWH, ...] | list[BoxXYWH] = (), budget_ms: float | None = None) -> Proposal | None:
+             avoid: tuple[BoxXYWH, ...] | list[BoxXYWH] = ()) -> Proposal | None:
         """Spend this frame's search budget; a Proposal when a candidate has held for confirm_frames frames
         (and on every later frame it still holds, so a confirm prompt can follow it). `avoid`: boxes of objects
-        known not to be the target, this frame. `budget_ms`: this frame's wall budget for the crops when the
-        caller knows better (the room left in its frame interval); the config's budget_ms still caps it."""
+        known not to be the target, this frame."""
         if not self._active:
             raise TrackerError("reacquire: step() called before start() (or after stop() / accept())")
         cfg = self.config
         t_start = self._clock()
-        self._step_budget_ms = cfg.budget_ms
-        if budget_ms is not None and math.isfinite(budget_ms):
-            room = max(1e-3, budget_ms)  # never 0: that would mean "no budget"; a tiny one runs the first crop only
-            self._step_budget_ms = room if cfg.budget_ms <= 0 else min(cfg.budget_ms, room)
         self._steps += 1
         self._predicted = self.predicted_center(timestamp_s)
         self._reach = self.reach_at(timestamp_s)
@@ -366,7 +360,7 @@ class Reacquirer:
         return hits
 
     def _within_budget(self, t_start: float, crops: int) -> bool:
-        budget = self._step_budget_ms
+        budget = self.config.budget_ms
         if crops == 0 or budget <= 0:
             return True
         spent_ms = 1000.0 * (self._clock() - t_start)
