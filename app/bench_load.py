@@ -205,7 +205,7 @@ def run_once(seconds: float, out: Path, overrides: dict[str, Any], load: dict[st
         gcs_cfg = GcsConfig.from_dict({"mavlink": {"gcs_url": "udpin:127.0.0.1:0"},
                                        "web": {"port": 0, "bind": "127.0.0.1"}})
         parts["gcs"] = start_ground_station(pipe, gcs_cfg)
-        parts["load"] = OperatorLoad(parts["gcs"].web.port, parts["gcs"].mavlink_address, **load)
+        parts["load"] = OperatorLoad(parts["gcs"].web_port, parts["gcs"].mavlink_address, **load)
 
     try:
         summary = run_world(config, out, tracker, seconds=seconds, speedup=1.0, land=False, on_pipeline=on_pipeline)

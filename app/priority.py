@@ -18,9 +18,34 @@ RECORDER_NICE = 10  # the video recorder thread (app/recording.py)
 WEB_NICE = 10  # the web server's event loop and the MJPEG encoder (app/gcs/web.py)
 
 
+_process_lowered = 0  # the increment lower_process_priority gave this whole process (0: the control process)
+
+
+def lower_process_priority(increment: int) -> int | None:
+    """For a child process that is all operator or rendering work (app/gcs/process.py), at its start: lower every
+    thread it has by `increment` (the calling one, and those its imports started, such as a BLAS pool); threads
+    started afterwards inherit that. Later `lower_thread_priority(n)` calls in this process lower by what is still
+    missing (n - increment), so a thread asked to run at WEB_NICE runs at WEB_NICE, not at twice that. The calling
+    thread's new value, None where unsupported."""
+    global _process_lowered
+    value = lower_thread_priority(increment)
+    if value is None:
+        return None
+    try:
+        others = [int(tid) for tid in os.listdir("/proc/self/task") if int(tid) != threading.get_native_id()]
+    except OSError:  # no /proc: the calling thread (and what it starts) only
+        others = []
+    for tid in others:
+        lower_thread_priority(increment, tid)
+    _process_lowered = increment
+    return value
+
+
 def lower_thread_priority(increment: int, native_id: int | None = None) -> int | None:
     """Raise a thread's nice value by `increment` (default: the calling thread; else the thread with this
-    `threading.get_native_id()` / `Thread.native_id`); the new value, None where unsupported."""
+    `threading.get_native_id()` / `Thread.native_id`) over the control process's; the new value, None where
+    unsupported or nothing was left to lower (see lower_process_priority)."""
+    increment -= _process_lowered
     if increment <= 0 or not hasattr(os, "setpriority"):
         return None
     try:

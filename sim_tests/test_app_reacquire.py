@@ -83,7 +83,7 @@ def _web_decider(accept: bool):
         if events.get("answered") or not (pipe.status().extra["reacquire"] or {}).get("candidate"):
             return
         gcs = events["gcs"]
-        conn = http.client.HTTPConnection("127.0.0.1", gcs.web.port, timeout=5)
+        conn = http.client.HTTPConnection("127.0.0.1", gcs.web_port, timeout=5)
         conn.request("POST", "/api/reacquire", body=json.dumps({"accept": accept}),
                      headers={"Content-Type": "application/json"})
         resp = conn.getresponse()

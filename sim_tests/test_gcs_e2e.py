@@ -7,6 +7,7 @@
 """
 from __future__ import annotations
 
+import logging
 import random
 import threading
 import time
@@ -44,7 +45,7 @@ def _truth_box_norm(world: SyntheticWorld, sim) -> tuple[float, float, float, fl
 
 
 @pytest.mark.timeout(240)
-def test_ground_station_selects_follows_and_stops_the_target(tmp_path) -> None:
+def test_ground_station_selects_follows_and_stops_the_target(tmp_path, caplog) -> None:
     config = station.load(station.station_path("demo"), overrides={
         "tracker": {"name": "oracle"},
         "target": {"box": None, "auto_follow": False},
@@ -121,7 +122,9 @@ def test_ground_station_selects_follows_and_stops_the_target(tmp_path) -> None:
                 client.send_raw(bytes(rng.randrange(256) for _ in range(rng.randrange(1, 120))))
             _wait(lambda: pipe.frames_processed > frames_before + 10, 10.0, "frames after the garbage burst")
             assert pipe.status().state == "FOLLOWING"
-            assert gcs.component.counters.handler_errors == 0
+            # the component runs in the ground-station process: a handler error would be logged there and reach
+            # this process's log
+            assert not [r for r in caplog.records if r.name.startswith("app.gcs") and r.levelno >= logging.ERROR]
 
             client.stop_tracking()
             ack = client.wait_ack(m.MAV_CMD_CAMERA_STOP_TRACKING, timeout_s=5.0)

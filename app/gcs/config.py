@@ -140,6 +140,21 @@ class GcsConfig(_Strict):
     mavlink: MavlinkConfig = MavlinkConfig()
     video: VideoConfig = VideoConfig()
     web: WebConfig = WebConfig()
+    # true: the ground station runs in its own process (app/gcs/process.py), so the web server, the MJPEG
+    # encoder and the MAVLink camera component never run Python on the control loop's interpreter; false: threads
+    # of the control process (what sharing the vehicle's pymavlink connection needs)
+    process: bool = True
+
+    @model_validator(mode="after")
+    def _vehicle_connection_in_process(self) -> GcsConfig:
+        shared = [name for name, on in (("mavlink.on_vehicle_link", self.mavlink.enabled and self.mavlink.on_vehicle_link),
+                                        ("mavlink.signing.sign_vehicle_link", self.mavlink.signing.sign_vehicle_link))
+                  if on]
+        if self.process and shared:
+            raise ValueError(f"{' and '.join(shared)} (true) needs the vehicle's pymavlink connection, which lives "
+                             "in the control process, and process: true runs the ground station in a process of its own. "
+                             "Set gcs.process: false for these, or use mavlink.gcs_url (a link of its own)")
+        return self
 
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None) -> GcsConfig:

@@ -100,7 +100,8 @@ def test_beyond_loopback_the_browser_needs_the_token(browser_page, tmp_path) -> 
     control = FakeControl()
     _scene(control)
     cfg = GcsConfig.from_dict({"mavlink": {"enabled": False},
-                               "web": {"port": 0, "bind": "127.0.0.2", "token_file": str(token_file)}})
+                               "web": {"port": 0, "bind": "127.0.0.2", "token_file": str(token_file)},
+                               "process": False})
     gcs = start_ground_station(control, cfg)
     page = browser_page
     try:
@@ -132,7 +133,7 @@ def _shows(page, state: str) -> None:
 
 def test_the_page_hears_of_changes_made_elsewhere_over_the_status_socket(browser_page) -> None:
     control = FakeControl()
-    with start_ground_station(control, GcsConfig.from_dict({"mavlink": {"enabled": False}})) as gcs:
+    with start_ground_station(control, GcsConfig.from_dict({"mavlink": {"enabled": False}, "process": False})) as gcs:
         browser_page.goto(gcs.web_url)
         _shows(browser_page, "AWAITING_TARGET")
         assert gcs.web.status_clients == 1  # the page listens on /ws/status; it does not poll

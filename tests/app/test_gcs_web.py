@@ -15,7 +15,9 @@ TOKEN = "correct-horse-battery"
 
 
 def _cfg(**web: object) -> GcsConfig:
-    return GcsConfig.from_dict({"mavlink": {"enabled": False}, "web": {"port": 0, **web}})
+    """In-process (`process: false`): these tests look at the parts themselves (app/gcs/process.py's tests run
+    the same API through the ground-station process)."""
+    return GcsConfig.from_dict({"mavlink": {"enabled": False}, "web": {"port": 0, **web}, "process": False})
 
 
 def _request(gcs, method: str, path: str, body: object = None, headers: dict | None = None,
@@ -190,7 +192,7 @@ def test_public_video_opens_the_video_only(tmp_path) -> None:
 def test_start_ground_station_wires_mavlink_and_web(tmp_path) -> None:
     control = FakeControl()
     cfg = GcsConfig.from_dict({"mavlink": {"gcs_url": "udpin:127.0.0.1:0"}, "web": {"port": 0},
-                               "video": {"rtp": {"enabled": True}}})
+                               "video": {"rtp": {"enabled": True}}, "process": False})
     gcs = start_ground_station(control, cfg)
     try:
         assert gcs.web_url.startswith("http://127.0.0.1:")
@@ -208,7 +210,10 @@ def test_start_ground_station_wires_mavlink_and_web(tmp_path) -> None:
 def test_on_vehicle_link_without_a_connection_is_a_clear_error() -> None:
     from app.gcs import GcsConfigError
 
-    cfg = GcsConfig.from_dict({"mavlink": {"gcs_url": None, "on_vehicle_link": True}, "web": {"enabled": False}})
+    with pytest.raises(GcsConfigError, match=r"on_vehicle_link .*Set gcs.process: false"):
+        GcsConfig.from_dict({"mavlink": {"gcs_url": None, "on_vehicle_link": True}, "web": {"enabled": False}})
+    cfg = GcsConfig.from_dict({"mavlink": {"gcs_url": None, "on_vehicle_link": True}, "web": {"enabled": False},
+                               "process": False})
     with pytest.raises(GcsConfigError, match="on_vehicle_link"):
         start_ground_station(FakeControl(), cfg)
 
@@ -231,7 +236,7 @@ def test_sign_vehicle_link_signs_the_applications_connection(tmp_path) -> None:
     conn = FakeMavutil()
     cfg = GcsConfig.from_dict({"mavlink": {"gcs_url": None, "signing": {"key_file": str(key_file),
                                                                         "sign_vehicle_link": True}},
-                               "web": {"enabled": False}})
+                               "web": {"enabled": False}, "process": False})
     gcs = start_ground_station(FakeControl(), cfg, vehicle_mavlink=conn)
     try:
         conn.mav.heartbeat_send(6, 8, 0, 0, 4)  # what the application's link sends is now signed
@@ -247,7 +252,9 @@ def test_sign_vehicle_link_signs_the_applications_connection(tmp_path) -> None:
         start_ground_station(FakeControl(), cfg)
 
 
-def test_a_port_in_use_is_a_clear_error_and_nothing_is_left_running() -> None:
+@pytest.mark.parametrize("process", [False, True])
+def test_a_port_in_use_is_a_clear_error_and_nothing_is_left_running(process: bool) -> None:
+    import multiprocessing
     import socket
     import threading
 
@@ -256,7 +263,8 @@ def test_a_port_in_use_is_a_clear_error_and_nothing_is_left_running() -> None:
     busy.listen(1)
     port = busy.getsockname()[1]
     before = {t.name for t in threading.enumerate()}
-    cfg = GcsConfig.from_dict({"mavlink": {"gcs_url": "udpin:127.0.0.1:0"}, "web": {"port": port}})
+    cfg = GcsConfig.from_dict({"mavlink": {"gcs_url": "udpin:127.0.0.1:0"}, "web": {"port": port},
+                               "process": process})
     try:
         with pytest.raises(GcsError, match=f"cannot listen on 127.0.0.1:{port}"):
             start_ground_station(FakeControl(), cfg)
@@ -265,3 +273,4 @@ def test_a_port_in_use_is_a_clear_error_and_nothing_is_left_running() -> None:
     time.sleep(0.3)
     leftover = {t.name for t in threading.enumerate() if t.is_alive()} - before
     assert not {n for n in leftover if n.startswith("gcs-")}, leftover
+    assert not [p for p in multiprocessing.active_children() if p.name == "followme-gcs"]

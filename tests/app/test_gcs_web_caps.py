@@ -41,7 +41,7 @@ def test_video_clients_are_capped() -> None:
 
     control = FakeControl()
     cfg = GcsConfig.from_dict({"mavlink": {"enabled": False}, "web": {"port": 0},
-                               "video": {"max_video_clients": 1}})
+                               "video": {"max_video_clients": 1}, "process": False})
     gcs = start_ground_station(control, cfg)
     try:
         gcs.web.video_clients = 1  # one viewer streaming

@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from app.config import WorldSection
+from app.frame_ring import FrameRing, FrameRingError
 from app.world import SyntheticWorld
-from app.world_process import FrameRing, FrameRingError, ProcessWorldSource
+from app.world_process import ProcessWorldSource
 from flight.sim.vehicle import VehicleTruth
 from flight.types import CameraModel
 
