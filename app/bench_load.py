@@ -7,6 +7,10 @@ Prints the setpoint rate and the capture-to-setpoint latency (median, p95) of bo
 The load's clients run in a separate process (spawn) at the lowest priority (nice 19), standing in for an operator's
 browser and ground station on another machine: what is measured is what serving them costs this process, not what
 the clients' own reading and parsing take from the two cores (`--load-nice 0` measures that too).
+
+The ground station runs as the station default has it, in its own process (`gcs.process: true`; the run reports
+the share of a core that process used); `--gcs-threads` runs it as threads of the control process instead
+(`gcs.process: false`), the way to compare the two.
 """
 from __future__ import annotations
 
@@ -186,8 +190,11 @@ def _figures(summary: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def run_once(seconds: float, out: Path, overrides: dict[str, Any], load: dict[str, Any] | None) -> dict[str, Any]:
-    """One closed-loop run; `load`: OperatorLoad's arguments (None: no ground station at all)."""
+def run_once(seconds: float, out: Path, overrides: dict[str, Any], load: dict[str, Any] | None,
+             gcs_process: bool = True) -> dict[str, Any]:
+    """One closed-loop run; `load`: OperatorLoad's arguments (None: no ground station at all); `gcs_process`:
+    the ground station in its own process (else threads of this one)."""
+    from app.bench_soak import cpu_s
     from app.demo import demo_tracker
     from app.fly import load_station
     from app.gcs import GcsConfig, start_ground_station
@@ -203,21 +210,29 @@ def run_once(seconds: float, out: Path, overrides: dict[str, Any], load: dict[st
         if load is None:
             return
         gcs_cfg = GcsConfig.from_dict({"mavlink": {"gcs_url": "udpin:127.0.0.1:0"},
-                                       "web": {"port": 0, "bind": "127.0.0.1"}})
-        parts["gcs"] = start_ground_station(pipe, gcs_cfg)
-        parts["load"] = OperatorLoad(parts["gcs"].web_port, parts["gcs"].mavlink_address, **load)
+                                       "web": {"port": 0, "bind": "127.0.0.1"}, "process": gcs_process})
+        parts["gcs"] = gcs = start_ground_station(pipe, gcs_cfg)
+        parts["gcs_pid"] = getattr(gcs, "pid", None)
+        parts["gcs_cpu_start"] = (time.monotonic(), cpu_s(parts["gcs_pid"]) if parts["gcs_pid"] else None)
+        parts["load"] = OperatorLoad(gcs.web_port, gcs.mavlink_address, **load)
 
     try:
         summary = run_world(config, out, tracker, seconds=seconds, speedup=1.0, land=False, on_pipeline=on_pipeline)
     finally:
         if "load" in parts:
             parts["load_counts"] = parts["load"].stop()
+        if parts.get("gcs_pid"):
+            started_s, cpu0 = parts["gcs_cpu_start"]
+            cpu1 = cpu_s(parts["gcs_pid"])
+            if cpu0 is not None and cpu1 is not None:
+                parts["gcs_cpu_frac"] = (cpu1 - cpu0) / (time.monotonic() - started_s)
         if "gcs" in parts:
             parts["gcs"].stop()
     figures = _figures(summary)
     figures["tracker"] = name
     if load is not None:
         figures["load"] = parts.get("load_counts", {})
+        figures["gcs"] = {"process": gcs_process, "cpu_frac_of_a_core": parts.get("gcs_cpu_frac")}
     return figures
 
 
@@ -225,9 +240,10 @@ def _ratio(a: Any, b: Any) -> float | None:
     return a / b if isinstance(a, (int, float)) and isinstance(b, (int, float)) and b else None
 
 
-def run_bench(seconds: float, overrides: dict[str, Any], load: dict[str, Any], out_root: Path) -> dict[str, Any]:
+def run_bench(seconds: float, overrides: dict[str, Any], load: dict[str, Any], out_root: Path,
+              gcs_process: bool = True) -> dict[str, Any]:
     quiet = run_once(seconds, out_root / "quiet", overrides, None)
-    loaded = run_once(seconds, out_root / "loaded", overrides, load)
+    loaded = run_once(seconds, out_root / "loaded", overrides, load, gcs_process)
     return {
         "seconds": seconds,
         "load_asked": load,
@@ -250,6 +266,8 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--mavlink-hz", type=float, default=200.0, help="GCS commands per second (default 200)")
     parser.add_argument("--load-nice", type=int, default=LOAD_NICE, choices=range(20), metavar="0..19",
                         help=f"the clients' process priority (default {LOAD_NICE}: as if on another machine)")
+    parser.add_argument("--gcs-threads", action="store_true",
+                        help="run the ground station as threads of the control process (gcs.process: false)")
     parser.add_argument("--override", help='station overrides as JSON, e.g. \'{"link": {"send_on_new_command": false}}\'')
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
@@ -265,7 +283,7 @@ def main(argv: list[str]) -> int:
     load = {"viewers": args.viewers, "pollers": args.pollers, "poll_hz": args.poll_hz, "mavlink_hz": args.mavlink_hz,
             "nice": args.load_nice}
     with tempfile.TemporaryDirectory(prefix="followme-load-") as tmp:
-        res = run_bench(args.seconds, overrides, load, Path(tmp))
+        res = run_bench(args.seconds, overrides, load, Path(tmp), gcs_process=not args.gcs_threads)
     if args.json:
         print(json.dumps(res, indent=2, default=str))
         return 0
@@ -279,6 +297,10 @@ def main(argv: list[str]) -> int:
           f"commands/s, {got.get('video_bytes', 0) / 1e6:.1f} MB of MJPEG, {got.get('video_refused', 0)} viewer "
           f"connects refused (503, retried); the clients used {_f(got.get('cpu_frac_of_a_core'), '.2f')} of a core "
           f"at nice {args.load_nice}")
+    gcs = res["loaded"].get("gcs") or {}
+    where = "threads of the control process" if not gcs.get("process") else (
+        f"its own process, which used {_f(gcs.get('cpu_frac_of_a_core'), '.2f')} of a core")
+    print(f"  ground station: {where}")
     print(f"  ratios loaded/quiet: setpoint rate {_f(res['setpoint_hz_ratio'], '.3f')} (target >= 0.95), latency "
           f"median {_f(res['latency_median_ratio'], '.2f')} (target <= 1.3), p95 {_f(res['latency_p95_ratio'], '.2f')}")
     return 0

@@ -44,6 +44,15 @@ def open_fds(pid: int | str = "self") -> int | None:
         return None
 
 
+def cpu_s(pid: int | str = "self") -> float | None:
+    """CPU seconds (user + system) a process has used, from /proc (None where there is no /proc)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
 def _pct(values: list[float], q: float) -> float | None:
     return float(np.percentile(values, q)) if values else None
 

@@ -2,9 +2,9 @@
 
 On a 2-core companion computer the control path (tracking loop, control thread, link sender) runs at the
 process's own priority; everything an operator or a recording can add runs nicer, so that under load it is
-they that wait: the world's render process, the video recorder thread, the web server's event-loop thread and
-the MJPEG encoder thread; the lost-target search's worker thread runs a little nicer than the tracking loop it
-sits beside. Linux keeps a nice value per thread, so one thread can be lowered alone. A priority
+they that wait: the world's render process, the video recorder thread, the ground station (its own process,
+every thread at WEB_NICE; or, as threads here, the web server's event loop and the MJPEG encoder); the
+lost-target search's worker thread runs a little nicer than the tracking loop it sits beside. Linux keeps a nice value per thread, so one thread can be lowered alone. A priority
 is only ever lowered (that needs no privilege), never raised back.
 """
 from __future__ import annotations
@@ -15,7 +15,7 @@ import threading
 RENDER_NICE = 5  # the synthetic world's render process (app/world_process.py)
 SEARCH_NICE = 5  # the lost-target search's crops beside the tracking loop (app/pipeline/reacquire.py)
 RECORDER_NICE = 10  # the video recorder thread (app/recording.py)
-WEB_NICE = 10  # the web server's event loop and the MJPEG encoder (app/gcs/web.py)
+WEB_NICE = 10  # the ground station: its process (app/gcs/process.py), or the web event loop and MJPEG encoder
 
 
 _process_lowered = 0  # the increment lower_process_priority gave this whole process (0: the control process)

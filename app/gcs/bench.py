@@ -1,14 +1,19 @@
 """Ground-station figures on this machine: command round trip (TRACK_RECTANGLE -> COMMAND_ACK) over loopback UDP,
-the CAMERA_TRACKING_IMAGE_STATUS rate achieved, MJPEG encode time, and hostile-input throughput.
+the CAMERA_TRACKING_IMAGE_STATUS rate achieved, MJPEG encode time, and hostile-input throughput; then, through the
+ground station as the application starts it, as threads and in its own process (the default, app/gcs/process.py,
+where the selection crosses a pipe to the pipeline): TRACK_RECTANGLE -> ACK again, and the web page's Abort
+(POST /api/abort -> the pipeline's abort() -> the answer).
 
 Run: `followme bench gcs [--json]` (a stand-in pipeline; nothing is flown).
 """
 from __future__ import annotations
 
 import argparse
+import http.client
 import json
 import logging
 import random
+import socket
 import statistics
 import threading
 import time
@@ -33,6 +38,7 @@ class _StandIn:
         self._status = OperatorStatus(state="AWAITING_TARGET", frame_width_px=width_px, frame_height_px=height_px)
         rng = np.random.default_rng(0)
         self.frame = rng.integers(0, 255, (height_px, width_px, 3), dtype=np.uint8)
+        self.aborts = 0
 
     def select_target(self, box_norm: tuple[float, float, float, float]) -> None:
         with self._lock:
@@ -41,7 +47,9 @@ class _StandIn:
     def start_follow(self) -> None: ...
     def set_follow_mode(self, mode: str) -> None: ...
     def stop_follow(self) -> None: ...
-    def abort(self) -> None: ...
+
+    def abort(self) -> None:
+        self.aborts += 1
 
     def clear_target(self) -> None:
         with self._lock:
@@ -101,6 +109,58 @@ def run(rounds: int = 50, width_px: int = 640, height_px: int = 360, status_s: f
     out["mjpeg_encode_ms_median"] = statistics.median(times)
     out["mjpeg_frame_kib"] = len(encoder.latest()[1]) / 1024
     out["frame"] = f"{width_px}x{height_px} (random noise: the worst case for JPEG)"
+    out.update(round_trips(control, rounds, process=False))
+    out.update(round_trips(control, rounds, process=True))
+    return out
+
+
+def _median_p95(values: list[float], key: str) -> dict[str, float]:
+    ordered = sorted(values)
+    return {f"{key}_median": statistics.median(ordered), f"{key}_p95": ordered[int(0.95 * (len(ordered) - 1))]}
+
+
+def round_trips(control: _StandIn, rounds: int, process: bool) -> dict[str, float]:
+    """TRACK_RECTANGLE -> ACK and POST /api/abort round trips through start_ground_station, in the ground
+    station's own process (keys `process_...`) or as threads of this one (keys `threads_...`)."""
+    from app.gcs import GcsConfig, start_ground_station
+
+    gcs = start_ground_station(control, GcsConfig.from_dict({"mavlink": {"gcs_url": "udpin:127.0.0.1:0"},
+                                                             "web": {"port": 0}, "process": process}))
+    prefix = "process" if process else "threads"
+    client = GcsClient(gcs.mavlink_address)
+    out: dict[str, float] = {}
+    try:
+        client.heartbeat()
+        acks, aborts = [], []
+        for i in range(rounds):
+            x = 0.1 + 0.5 * (i % 10) / 10
+            time.sleep(0.02)
+            t0 = time.perf_counter()
+            client.track_rectangle(x, 0.2, x + 0.2, 0.5)
+            if client.wait_ack(mav2.MAV_CMD_CAMERA_TRACK_RECTANGLE, 2.0) is not None:
+                acks.append((time.perf_counter() - t0) * 1000.0)
+        conn = http.client.HTTPConnection("127.0.0.1", gcs.web_port, timeout=5)
+        conn.connect()
+        # http.client sends a request's headers and body in two writes: without this, Nagle's algorithm and
+        # the server's delayed ACK add 40 ms that a browser's one-packet POST does not see
+        conn.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        for _ in range(rounds):
+            time.sleep(0.02)
+            before = control.aborts
+            t0 = time.perf_counter()
+            conn.request("POST", "/api/abort", body=b"{}", headers={"Content-Type": "application/json"})
+            resp = conn.getresponse()
+            resp.read()
+            if resp.status == 200 and control.aborts == before + 1:
+                aborts.append((time.perf_counter() - t0) * 1000.0)
+        conn.close()
+        if acks:
+            out.update(_median_p95(acks, f"{prefix}_track_rectangle_ack_ms"))
+        if aborts:
+            out.update(_median_p95(aborts, f"{prefix}_web_abort_ms"))
+    finally:
+        client.close()
+        gcs.stop()
     return out
 
 

@@ -277,6 +277,11 @@ class GroundStationProcess:
         self._threads: list[threading.Thread] = []
         self._stopped = False
 
+    @property
+    def pid(self) -> int | None:
+        """The ground-station process's id (None before start)."""
+        return self._process.pid if self._process is not None else None
+
     # --- life cycle -------------------------------------------------------------------------------------------
     def start(self) -> None:
         ctx = mp.get_context("spawn")
@@ -286,7 +291,8 @@ class GroundStationProcess:
         try:
             self._process = ctx.Process(
                 target=child_main, name="followme-gcs", daemon=True,
-                args=(self._config, down_child, up_child, self._control.status(), logging.getLogger().level))
+                args=(self._config, down_child, up_child, self._control.status(),
+                      logging.getLogger().getEffectiveLevel()))
             self._process.start()
             down_child.close()
             up_child.close()

@@ -25,4 +25,6 @@ def test_load_bench_json_structure(capsys: pytest.CaptureFixture[str]) -> None:
     assert load["polls"] > 0 and load["commands"] > 0 and load.get("video_bytes", 0) > 0
     assert load["cpu_frac_of_a_core"] > 0 and res["load_asked"]["nice"] == 19  # the clients' own cost, niced
     assert {"setpoint_hz_ratio", "latency_median_ratio", "latency_p95_ratio", "targets"} <= set(res)
-    assert not multiprocessing.active_children()  # the load process is gone
+    gcs = res["loaded"]["gcs"]  # the station default: the ground station in its own process, its CPU share measured
+    assert gcs["process"] is True and gcs["cpu_frac_of_a_core"] > 0
+    assert not multiprocessing.active_children()  # the load and ground-station processes are gone

@@ -15,3 +15,7 @@ def test_bench_gcs_runs_and_reports_every_figure(capsys, monkeypatch) -> None:
     assert result["garbage_datagrams_per_s"] > 0
     assert result["mjpeg_encode_ms_median"] > 0 and result["mjpeg_frame_kib"] > 0
     assert "640x360" in result["frame"]
+    # as threads and through the ground-station process: the selection and the web Abort reached the stand-in
+    for mode in ("threads", "process"):
+        assert 0 < result[f"{mode}_track_rectangle_ack_ms_median"] <= result[f"{mode}_track_rectangle_ack_ms_p95"]
+        assert 0 < result[f"{mode}_web_abort_ms_median"] <= result[f"{mode}_web_abort_ms_p95"] < 2000
