@@ -82,6 +82,9 @@ class FlightLink:
         self._phase = _Phase.IDLE
         self._latest_cmd: VelocityBodyCmd = ZERO_CMD
         self._latest_cmd_time_s: float = -math.inf
+        # a zero (hover) handed after motion and not sent yet; a command handed meanwhile waits in _after_zero
+        self._zero_unsent = False
+        self._after_zero: VelocityBodyCmd | None = None
         self._decaying = False
         self._last_heartbeat_s: float | None = None
         self._last_mode: str = FlightMode.UNKNOWN
@@ -274,6 +277,13 @@ class FlightLink:
             self._last_send_time_s = now_s
             self._send_times.append(now_s)
             self._gimbal.send_due(now_s)
+            if cmd.is_zero():
+                self._zero_unsent = False
+                if self._after_zero is not None:  # the command handed after the hover: the next send
+                    self._latest_cmd, self._after_zero = self._after_zero, None
+                    if self.config.send_on_new_command:
+                        self._fresh_cmd = True
+                        self._wake.set()
             return cmd
 
     def _check_link(self, now_s: float) -> None:
@@ -317,7 +327,15 @@ class FlightLink:
             if changed:
                 self._clamped += 1
                 log.debug("command clamped: %s -> %s", cmd, clamped)
-            self._latest_cmd = clamped
+            if self._zero_unsent and not clamped.is_zero():
+                # A hover the vehicle has not been sent yet is never coalesced away: it goes out first, this
+                # command at the next send (else the vehicle would see motion -> new motion, no stop between).
+                self._after_zero = clamped
+            else:
+                self._latest_cmd = clamped
+                self._after_zero = None
+                last = self._last_sent_cmd
+                self._zero_unsent = clamped.is_zero() and (last is None or not last.is_zero())
             self._latest_cmd_time_s = self._clock()
             if self._phase_lock is not None and self._phase in _STREAMING:
                 self._phase_lock.arrived(self._latest_cmd_time_s)
@@ -436,6 +454,7 @@ class FlightLink:
             self.events.pilot_takeover.clear()
             # A command stored before engaging is not flown: start from hover.
             self._latest_cmd, self._latest_cmd_time_s, self._decaying = ZERO_CMD, -math.inf, False
+            self._zero_unsent, self._after_zero = False, None
             sent_before = self._setpoints_sent
             if self._phase_lock is not None:
                 self._phase_lock.reset()
@@ -498,6 +517,7 @@ class FlightLink:
             was_streaming = self._phase in (_Phase.PRIMING, _Phase.FOLLOWING)
             self._phase = _Phase.STOPPING if was_streaming else _Phase.IDLE
             self._latest_cmd, self._latest_cmd_time_s = ZERO_CMD, self._clock()
+            self._zero_unsent, self._after_zero = False, None
         try:
             if was_streaming:
                 # A couple of zero setpoints first, so the vehicle brakes even if the mode change is slow.

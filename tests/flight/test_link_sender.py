@@ -474,3 +474,52 @@ def test_a_phase_locked_stream_keeps_its_rate_and_sends_each_command_soon_after_
     assert len(waits) >= 15  # on a loaded machine two commands may meet within one tick: one is never sent
     assert waits[len(waits) // 2] < 0.012  # unlocked, the median wait would be ~16 ms
     assert 28.5 < stats["rate_hz"] < 31.5
+
+
+def test_a_hover_not_yet_sent_is_never_coalesced_away_by_the_next_command():
+    # the control loop hovers on a video stall (zero) and resumes on the next frame before the sender ran: the
+    # vehicle must still get the zero first, then the new command (never 2 m/s -> 0.05 m/s with no stop between)
+    link, backend, clock = make_link()
+    link.start_follow()
+    link.send(VelocityBodyCmd(forward_m_s=2.0))
+    assert link.tick(clock.advance(0.05)).forward_m_s == 2.0
+    link.send(VelocityBodyCmd())  # the hover
+    resumed = VelocityBodyCmd(forward_m_s=0.05)
+    link.send(resumed)  # slewed from the hover's zero
+    assert link.tick(clock.advance(0.05)).is_zero()
+    assert link.tick(clock.advance(0.05)) == resumed
+    assert link.tick(clock.advance(0.05)) == resumed
+    # once the vehicle has the zero, zeros and commands replace each other as before
+    link.send(VelocityBodyCmd())
+    assert link.tick(clock.advance(0.05)).is_zero()
+    link.send(VelocityBodyCmd())
+    link.send(VelocityBodyCmd(forward_m_s=0.1))
+    assert link.tick(clock.advance(0.05)).forward_m_s == 0.1
+    # a command that replaces a command (no hover between) is coalesced: the newest goes out
+    link.send(VelocityBodyCmd(forward_m_s=0.2))
+    link.send(VelocityBodyCmd(forward_m_s=0.3))
+    assert link.tick(clock.advance(0.05)).forward_m_s == 0.3
+    sent = [c.forward_m_s for c in backend.setpoints()]
+    assert sent[-6:] == [0.0, 0.05, 0.05, 0.0, 0.1, 0.3]
+
+
+def test_a_hover_goes_out_under_the_rate_cap_before_the_command_after_it():
+    backend = TimedBackend()
+    link = FlightLink(backend, LinkConfig(setpoint_rate_hz=10.0, max_setpoint_rate_hz=25.0), start_threads=True)
+    link.open()
+    try:
+        link.start_follow()
+        moving, resumed = VelocityBodyCmd(forward_m_s=2.0), VelocityBodyCmd(forward_m_s=0.05)
+        link.send(moving)
+        assert _first_send_of(backend, moving, time.monotonic() + 1.0) is not None
+        with link._lock:  # both handed before the sender can run (as when a frame follows the stall at once)
+            link.send(VelocityBodyCmd())  # the hover: it goes out at the cap's time ...
+            link.send(resumed)  # ... and this one, handed meanwhile, one cap interval after it
+        t_resumed = _first_send_of(backend, resumed, time.monotonic() + 1.0)
+        assert t_resumed is not None
+        sent = [c for _, c in backend.sent_at]
+        last_moving = max(i for i, c in enumerate(sent) if c == moving)
+        after_moving = sent[last_moving + 1:]
+        assert after_moving[0].is_zero() and resumed in after_moving[1:], after_moving[:4]
+    finally:
+        link.close()
