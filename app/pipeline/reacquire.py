@@ -152,6 +152,7 @@ class ReacquireUnit:
         self._executor: ThreadPoolExecutor | None = None  # the worker thread, started at the first search step
         self._job: _Job | None = None  # the step running beside the loop
         self._generation = 0  # bumped whenever the search stops or starts: an older step's result is dropped
+        self._search_generation = -1  # the generation the search was started at (stale: it has been ended)
         self.flog = flog
         self.clock = clock
         self.score_threshold = score_threshold
@@ -231,7 +232,7 @@ class ReacquireUnit:
             return n < 3 or median >= max(LOSS_VERIFY_MIN, ref - LOSS_VERIFY_DROP)
         if not math.isfinite(v):
             return False
-        if self.search.active and not self.search.within_reach(result.box, t):
+        if self._search_live() and not self.search.within_reach(result.box, t):
             return False
         return v >= self._floor(ref)
 
@@ -383,10 +384,28 @@ class ReacquireUnit:
         self._stop_search()
 
     def _stop_search(self) -> None:
-        """End the current search (a step still running beside the loop is dropped when it finishes)."""
+        """End the current search. A step still running beside the loop is dropped when it finishes, and the
+        search is stopped then (`_end_stale_search`, on the tracking thread): never while the worker is inside
+        it (this may run on the control thread or an operator's)."""
         self._generation += 1
-        if self.search is not None and self.search.active:
+        job = self._job
+        if job is None or job.future.done():
+            self._end_stale_search()
+
+    def _search_live(self) -> bool:
+        """The search runs and has not been ended (one ended while its step ran is stopped later)."""
+        return self.search is not None and self.search.active and self._search_generation == self._generation
+
+    def _end_stale_search(self) -> None:
+        if self.search is not None and self.search.active and self._search_generation != self._generation:
             self.search.stop()
+
+    @staticmethod
+    def _dropped(job: _Job) -> None:
+        """A finished step of an ended search: its proposal is moot, and so is its failure (logged)."""
+        exc = job.future.exception()
+        if exc is not None:
+            log.warning("a dropped re-acquisition search step failed: %s: %s", type(exc).__name__, exc)
 
     def settle(self) -> None:
         """Wait for a search step running beside the loop and drop its result: before anything else touches the
@@ -398,8 +417,11 @@ class ReacquireUnit:
             job.future.result(timeout=SETTLE_TIMEOUT_S)
         except FutureTimeout:
             log.error("a re-acquisition search step was still running after %.1f s", SETTLE_TIMEOUT_S)
+            return
         except Exception as exc:  # noqa: BLE001 - the search it belonged to is over either way
             log.warning("a dropped re-acquisition search step failed: %s: %s", type(exc).__name__, exc)
+        with self._lock:
+            self._end_stale_search()
 
     def close(self) -> None:
         """The run is over: wait for the worker thread to finish its step and end it."""
@@ -429,6 +451,10 @@ class ReacquireUnit:
                         self.counts["busy_frames"] += 1  # the last frame's step still runs: none for this one
                     return False
                 self._job = None
+                if job.generation != self._generation:  # its search was ended (or restarted) while it ran
+                    self._dropped(job)
+                    job = None
+            self._end_stale_search()
             if not self._armed or self._ended or self._resumed or self.search is None:
                 return False
             found = job.future.result() if job is not None else None  # a step that failed fails the run here
@@ -441,6 +467,7 @@ class ReacquireUnit:
                 self._generation += 1
                 self.search.start(box, (w, h), self.reference_verification(), velocity_px_s=velocity,
                                   timestamp_s=t_box)
+                self._search_generation = self._generation
                 self._search_from_s = t_box
                 self.counts["searches"] += 1
                 self._logged = None
@@ -555,7 +582,7 @@ class ReacquireUnit:
     # --- read back ------------------------------------------------------------------------------------------
     @property
     def searching(self) -> bool:
-        return self._armed and not self._ended and self.search is not None and self.search.active
+        return self._armed and not self._ended and self._search_live()
 
     def candidate(self, frame_wh: tuple[int, int], now_s: float) -> dict | None:
         """The candidate waiting for the operator (normalized box), for status panels and MAVLink; None."""

@@ -535,6 +535,52 @@ def test_a_search_step_that_fails_beside_the_loop_fails_the_run_on_the_tracking_
         unit.close()
 
 
+def test_a_search_ended_while_its_step_runs_is_stopped_after_the_step_and_its_failure_is_moot(tmp_path) -> None:
+    # an operator stop (another thread) ends the search while its step runs beside the loop; a new loss re-arms
+    # before the tracking thread collects the step, which failed (as the real search's does when stopped under
+    # it). Seen once in a loaded soak: the dropped step's error ended the run.
+    unit, tracker = _beside(tmp_path)
+    tracker.visible = True
+    inside = threading.Event()
+    stops_during_a_step: list[bool] = []
+    crop = tracker.search
+
+    def search(*args, **kwargs):
+        inside.set()
+        try:
+            return crop(*args, **kwargs)
+        finally:
+            inside.clear()
+
+    tracker.search = search  # type: ignore[method-assign]
+    stop = unit.search.stop
+
+    def noted_stop() -> None:
+        stops_during_a_step.append(inside.is_set())
+        stop()
+
+    unit.search.stop = noted_stop  # type: ignore[method-assign]
+    try:
+        assert not unit.step(FRAME, 2.0)
+        assert inside.wait(5.0)
+        unit.cancel()
+        unit.on_transition(Transition(2.05, S.FOLLOWING, S.LOST, "COASTING: target not seen"))
+        tracker.fail = True
+        tracker.gate.set()
+        with pytest.raises(RuntimeError, match="crop failed"):
+            unit._job.future.result(timeout=5.0)
+        tracker.fail = False
+        assert not unit.step(FRAME, 2.1)  # collected: dropped, its search stopped now, a new one started
+        assert stops_during_a_step == [False]
+        assert unit.counts["searches"] == 2 and unit.counts["search_frames"] == 2
+        unit._job.future.result(timeout=5.0)
+        unit.step(FRAME, 2.13)  # the new search's step is collected as usual
+        assert unit.searching
+    finally:
+        tracker.gate.set()
+        unit.close()
+
+
 def test_offline_each_frame_waits_for_its_own_search_step(tmp_path) -> None:
     """beside=False (source.pace asap): the step runs on the calling thread, so a replay's decisions repeat."""
     unit, tracker, _ = _unit(tmp_path, "auto")
