@@ -57,3 +57,31 @@ def test_web_threads_run_nicer_than_the_caller(slow_status) -> None:
     mine = os.getpriority(os.PRIO_PROCESS, 0)
     for thread in (gcs.web._thread, gcs.encoder._thread):
         assert os.getpriority(os.PRIO_PROCESS, thread.native_id) >= min(19, mine + WEB_NICE)
+
+
+def test_accepted_connections_get_tcp_nodelay() -> None:
+    """asyncio sets TCP_NODELAY on an accepted connection only when its socket says IPPROTO_TCP (it copies the
+    listening socket's proto); without it a keep-alive answer (an Abort) waited 40 ms for Nagle + delayed ACK."""
+    import asyncio.base_events
+    import socket
+
+    from app.gcs.config import WebConfig
+    from app.gcs.mjpeg import MjpegEncoder
+    from app.gcs.web import WebServer
+
+    control = FakeControl()
+    server = WebServer(control, WebConfig(port=0), MjpegEncoder(control.latest_annotated_frame), 1, dict)
+    listening = server._listen()
+    client = socket.create_connection(("127.0.0.1", server.port))
+    try:
+        listening.setblocking(True)
+        accepted, _ = listening.accept()
+        try:
+            assert accepted.proto == socket.IPPROTO_TCP
+            asyncio.base_events._set_nodelay(accepted)  # what the event loop's transport does with it
+            assert accepted.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY) == 1
+        finally:
+            accepted.close()
+    finally:
+        client.close()
+        listening.close()
