@@ -69,7 +69,11 @@ def _check_records(out: Path, name: str) -> None:
     while cap.read()[0]:
         n += 1
     cap.release()
-    assert frames > 0 and abs(n - frames) <= 1, (n, frames)
+    # every frame record is in the video, less the ones the recorder's bounded queue dropped (counted) rather than
+    # delay the loop: on a loaded machine a few are
+    video = end.get("video_stats") or {}
+    dropped = video.get("video_frames_dropped") or 0
+    assert frames > 0 and abs(n - (frames - dropped)) <= 1, (n, frames, video)
 
 
 @pytest.mark.slow
