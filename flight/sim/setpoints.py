@@ -32,7 +32,7 @@ class SetpointRecord(NamedTuple):
 
 @dataclass(eq=False)
 class Setpoints:
-    """Turns setpoint messages into the shared state's target; keeps the last 200,000 as `records`."""
+    """Turns setpoint messages into the shared state's target; keeps the last 20,000 as `records` (bounded)."""
 
     state: SimState
     p: Personality  # the autopilot being simulated (identity, modes, parameters, streams)
