@@ -48,6 +48,11 @@ def _wait(predicate, timeout_s: float = 5.0, what: str = "") -> None:
     raise AssertionError(f"not within {timeout_s:g} s: {what}")
 
 
+def _snapshot_shape(gcs: GroundStationProcess) -> tuple[int, ...] | None:
+    code, jpeg = _request(gcs, "GET", "/snapshot.jpg")
+    return cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR).shape if code == 200 else None
+
+
 @pytest.fixture
 def station():
     control = FakeControl()
@@ -86,6 +91,7 @@ def test_frames_come_through_shared_memory_once_per_change(station) -> None:
         cb(control.status())
     _wait(lambda: _request(gcs, "GET", "/snapshot.jpg")[0] == 200, what="a snapshot")
     code, jpeg = _request(gcs, "GET", "/snapshot.jpg")
+    assert code == 200
     image = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
     assert image.shape == control.frame.shape
     assert np.abs(image[50:60, 50:60].astype(int) - (10, 200, 30)).max() < 12  # BGR, through JPEG
@@ -96,8 +102,7 @@ def test_frames_come_through_shared_memory_once_per_change(station) -> None:
     old_ring = gcs._ring.name
     control.frame = bigger
     _wait(lambda: gcs._ring is not None and gcs._ring.name != old_ring, what="a new ring")
-    _wait(lambda: (lambda r: r[0] == 200 and cv2.imdecode(np.frombuffer(r[1], np.uint8), 1).shape == bigger.shape)(
-        _request(gcs, "GET", "/snapshot.jpg")), what="the new size in the snapshot")
+    _wait(lambda: _snapshot_shape(gcs) == bigger.shape, what="the new size in the snapshot")
     with pytest.raises(FileNotFoundError):
         shared_memory.SharedMemory(name=old_ring)
 
@@ -195,6 +200,6 @@ def test_a_start_that_fails_in_the_child_raises_here_with_its_reason(tmp_path) -
     from app.gcs import GcsError
 
     missing = tmp_path / "no-such.key"
-    cfg = _cfg(**{"web": {"port": 0, "bind": "127.0.0.2", "token_file": str(missing)}})
+    cfg = _cfg(web={"port": 0, "bind": "127.0.0.2", "token_file": str(missing)})
     with pytest.raises(GcsError, match="no-such.key"):
         start_ground_station(FakeControl(), cfg)
