@@ -39,19 +39,12 @@ the resumed tracker's results pass while they pass the proposal's own check; a L
 slide off the target (a `tracker_slide` event; the search goes on, a confident box it slid onto is avoided). The
 re-acquired track and a PROBATION_S probation (each result must pass that check) carry over into FOLLOWING.
 
-With a live source the search's crops run beside the tracking loop (`beside`: one worker thread, nicer than the
-control path, on the other core): the tracking thread hands it the newest frame when it is free and takes its
-result on a later frame, so the search never makes a frame late; a proposal is taken on the frame it was found in.
-A search step that is still running when the target's state changes (a new loss, an operator stop, a selection)
-is waited for before the tracker is touched, and its result is dropped. Offline (`source.pace: asap`) each frame
-waits for its own step, so a replay gives the same decisions on every run.
-
-The search starts from the last trusted box while following (0.3 s before the last one above the score threshold:
-an occluder's edge drags the box), with the target's image velocity over the last second, and the median template
-check of the follow so far as the target's own level (`reference_verification`).
-
-Every proposal (box, score, verification, frames held, decision, by whom) is an event in log.jsonl
-(`reacquire_proposal`, then `reacquire_decision`) and counted in summary.json (`reacquire`).
+With a live source the search's steps run beside the tracking loop on one worker thread (`beside`; offline each
+frame waits for its own); how a step and its result are handed over, dropped and waited for is in docs/app.md
+(§ Re-acquisition). The search starts from the last trusted box (BOX_LAG_S before the last one above the score
+threshold: an occluder's edge drags the box) with the image velocity over VELOCITY_WINDOW_S and the follow's
+median template check as the target's own level. Every proposal is logged (`reacquire_proposal`, then
+`reacquire_decision`) and counted in summary.json (`reacquire`).
 """
 from __future__ import annotations
 
@@ -384,12 +377,10 @@ class ReacquireUnit:
         self._stop_search()
 
     def _stop_search(self) -> None:
-        """End the current search. A step still running beside the loop is dropped when it finishes, and the
-        search is stopped then (`_end_stale_search`, on the tracking thread): never while the worker is inside
-        it (this may run on the control thread or an operator's)."""
+        """End the current search (from any thread). With a step still running beside the loop, the search is
+        stopped once it has finished (`_end_stale_search`), never under the worker's feet; its result is dropped."""
         self._generation += 1
-        job = self._job
-        if job is None or job.future.done():
+        if self._job is None or self._job.future.done():
             self._end_stale_search()
 
     def _search_live(self) -> bool:
@@ -408,18 +399,17 @@ class ReacquireUnit:
             log.warning("a dropped re-acquisition search step failed: %s: %s", type(exc).__name__, exc)
 
     def settle(self) -> None:
-        """Wait for a search step running beside the loop and drop its result: before anything else touches the
-        tracker (a new selection, a swap). A step that failed is logged; the search it belonged to is over."""
+        """Wait for a search step running beside the loop and drop its result (a failure is logged): before
+        anything else touches the tracker (a new selection, a swap)."""
         job, self._job = self._job, None
         if job is None:
             return
         try:
-            job.future.result(timeout=SETTLE_TIMEOUT_S)
+            job.future.exception(timeout=SETTLE_TIMEOUT_S)  # waits; a failure is logged below, not raised
         except FutureTimeout:
             log.error("a re-acquisition search step was still running after %.1f s", SETTLE_TIMEOUT_S)
             return
-        except Exception as exc:  # noqa: BLE001 - the search it belonged to is over either way
-            log.warning("a dropped re-acquisition search step failed: %s: %s", type(exc).__name__, exc)
+        self._dropped(job)
         with self._lock:
             self._end_stale_search()
 
