@@ -101,8 +101,19 @@ def test_sim_ardupilot_guided_velocity_times_out_after_3_s(ap):
     assert sim.mode == "GUIDED"
 
 
-def test_sim_ardupilot_body_offset_forward_moves_along_heading_and_yaw_rate_is_clockwise(ap):
-    sim, client = ap
+@pytest.fixture
+def ap_3x():
+    """At 3x, not 10x: the streamer sends on the wall clock, and at 10x a 150 ms stall of a loaded machine is 1.5 s
+    of simulated flight without the new command (a clean-clone CI run flew 3.95 of the > 4 m asked)."""
+    sim = make_sim("ardupilot", speedup=3.0)
+    client = RawClient(sim, "tcp")
+    yield sim, client
+    client.close()
+    sim.stop()
+
+
+def test_sim_ardupilot_body_offset_forward_moves_along_heading_and_yaw_rate_is_clockwise(ap_3x):
+    sim, client = ap_3x
     _guided_takeoff(sim, client)
     stream = Streamer(client, mav.MAV_FRAME_BODY_OFFSET_NED).start()
     try:
