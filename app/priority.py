@@ -4,8 +4,9 @@ On a 2-core companion computer the control path (tracking loop, control thread, 
 process's own priority; everything an operator or a recording can add runs nicer, so that under load it is
 they that wait: the world's render process, the video recorder thread, the ground station (its own process,
 every thread at WEB_NICE; or, as threads here, the web server's event loop and the MJPEG encoder); the
-lost-target search's worker thread runs a little nicer than the tracking loop it sits beside. Linux keeps a nice value per thread, so one thread can be lowered alone. A priority
-is only ever lowered (that needs no privilege), never raised back.
+lost-target search's worker thread runs a little nicer than the tracking loop it sits beside. Linux keeps a nice
+value per thread, so one thread can be lowered alone. A priority is only ever lowered (that needs no privilege),
+never raised back.
 """
 from __future__ import annotations
 
