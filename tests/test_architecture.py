@@ -117,3 +117,14 @@ def test_only_the_pipeline_wiring_joins_tracker_and_flight() -> None:
     assert not stray, (f"only {list(APP_MODULES_JOINING_TRACKER_AND_FLIGHT)} may import both tracker and flight; "
                        f"also: {stray}")
     assert any(m.startswith("app/pipeline/") for m in joiners)  # the rule is about something real
+
+
+def test_every_package_is_installed() -> None:
+    """pyproject.toml lists the packages explicitly (config/ travels as app.stations): each directory with an
+    __init__.py must be in that list, or a plain `pip install .` ships without it (app.pipeline once was missing:
+    the tests passed from the source tree while the installed `followme demo` failed to import)."""
+    tomllib = pytest.importorskip("tomllib")  # Python 3.11+
+    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["tool"]["setuptools"]["packages"])
+    found = {".".join(p.parent.relative_to(ROOT).parts) for top in ("app", "tracker", "flight")
+             for p in (ROOT / top).rglob("__init__.py")}
+    assert found <= listed, f"missing from [tool.setuptools] packages: {sorted(found - listed)}"
