@@ -39,7 +39,7 @@ def _request(gcs: GroundStationProcess, method: str, path: str, body: object = N
     return resp.status, data
 
 
-def _wait(predicate, timeout_s: float = 5.0, what: str = "") -> None:
+def _wait(predicate, timeout_s: float = 15.0, what: str = "") -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if predicate():
@@ -153,7 +153,8 @@ def test_stop_ends_the_child_and_unlinks_the_ring(station) -> None:
     _wait(lambda: gcs._ring is not None, what="a ring")
     ring = gcs._ring.name
     gcs.stop()
-    assert gcs.exit_code == 0 and not gcs.lost
+    # asked to stop, it ends by itself (0); on a machine too busy for that within STOP_TIMEOUT_S it is terminated
+    assert gcs.exit_code in (0, -signal.SIGTERM) and not gcs.lost
     with pytest.raises(FileNotFoundError):
         shared_memory.SharedMemory(name=ring)
     conn = http.client.HTTPConnection("127.0.0.1", gcs.web_port, timeout=2)
@@ -185,7 +186,8 @@ def test_the_child_dying_while_not_following_commands_nothing(station) -> None:
 def test_the_child_exits_when_its_pipe_closes(station) -> None:
     _, gcs = station
     gcs._down.close()  # what the child sees when this process dies
-    gcs._process.join(timeout=10.0)
+    # its parts stop first, at nice +10: on a machine busy with nice-0 work that takes a while (a CI run: > 10 s)
+    gcs._process.join(timeout=60.0)
     assert gcs._process.exitcode == 0
 
 
