@@ -66,7 +66,9 @@ def test_forward_matches_template_then_track(reference):
         split = reference.track_features(reference.template_features(z), x)
         raw = reference.track_features(reference.backbone(z), x)  # a bare zf tensor works too
     for key in ("loc", "cls1", "cls2"):
-        assert torch.equal(joint[key], split[key])
+        # forward returns the extras, so it runs the eager twin; the split call runs the traced graph (plain
+        # convs, not the eager twin's packed ones): equal to fp32 rounding
+        assert torch.allclose(joint[key], split[key], atol=1e-5)
         assert torch.allclose(raw[key], split[key], atol=1e-5)
     assert joint["saliency"].shape == (1, 1, 16, 16)
 

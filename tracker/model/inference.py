@@ -102,8 +102,9 @@ class PackedConv2d(nn.Module):
         c = self.conv
         w = c.weight
         if (x.device.type != "cpu" or torch.is_grad_enabled() or not isinstance(c.padding, tuple)
-                or x.dim() != 4):
-            y = c(x)
+                or x.dim() != 4 or torch.jit.is_tracing()):
+            # traced (sgdvit.TrackGraph): the plain conv, whose reorders oneDNN caches inside the graph run
+            y = c(x.to(w.dtype)) if torch.jit.is_tracing() else c(x)
             return torch.relu(y) if self.relu else F.gelu(y) if self.gelu else y
         x = x.to(w.dtype)
         key = (tuple(x.shape), w.dtype)

@@ -80,8 +80,12 @@ class SGDViT(nn.Module):
         self._backbone_bn_frozen = False
         self.is_inference_twin = False
         self.use_inference_twin = True  # eval + no grad: run a BN-folded channels_last copy (see inference.py)
-        # plain dict, not a registered submodule: twins never appear in state_dict() or parameters()
+        # the twin's per-frame step as one traced graph (see _track_graph); off: the twin's Python modules
+        self.use_traced_graph = True
+        # plain dicts, not registered submodules: twins and graphs never appear in state_dict() or parameters()
         object.__setattr__(self, "_twins", {})
+        object.__setattr__(self, "_graphs", {})
+        self._graph_failed = False
 
     # -- training controls -------------------------------------------------------------------------------------
     def set_backbone_trainable(self, layers: set[int] | frozenset[int], freeze_bn: bool = False) -> None:
@@ -202,8 +206,39 @@ class SGDViT(nn.Module):
                 zf = self._as_template(zf)
             # the crop to the twin's weight dtype, then layout (two plain copies beat one strided cast)
             x = x.to(twin.backbone.stem_weight.dtype).contiguous(memory_format=torch.channels_last)
+            if self.use_traced_graph and not return_extras and window_order is None:
+                graph = twin._track_graph(zf, x, return_search_features)
+                if graph is not None:
+                    return graph(zf, x)
             return twin._track(zf, x, return_extras, window_order, return_search_features)
         return self._track(self._as_template(zf), x, return_extras, window_order, return_search_features)
+
+    def _track_graph(self, tf: TemplateFeatures, x: torch.Tensor, search_features: bool) -> TrackGraph | None:
+        """On an inference twin: its per-frame step for these input shapes, traced once into a TorchScript graph
+        (None where the graph does not apply: Gumbel noise drawn at inference, or tracing failed here before).
+
+        Why: in eager mode every module call and op of the step goes through Python and takes the GIL back;
+        beside other Python threads (the link's sender, a lost-target search, the recorder) each take can wait,
+        and the sender waits for the step. The graph runs the whole step in C++ with the GIL released. Same ops:
+        the outputs agree with the eager twin to bf16 rounding (tests/tracker/test_model_inference_twin.py)."""
+        if self.adaption_embedding.inference_generator is not None or getattr(self, "_graph_failed", False):
+            return None
+        device = x.device.type
+        autocast = (torch.is_autocast_enabled(device),
+                    torch.get_autocast_dtype(device) if torch.is_autocast_enabled(device) else None)
+        key = (tuple(x.shape), x.dtype, tuple(tuple(t.shape) for t in (tf.zf, tf.kernel, tf.key, tf.value)),
+               tf.zf.dtype, search_features, autocast)
+        graph = self._graphs.get(key)
+        if graph is None:
+            try:
+                graph = TrackGraph(self, tf, x, search_features)
+            except Exception as exc:  # noqa: BLE001 - any tracing failure: the eager twin runs, as before
+                log.warning("SGDViT per-frame step could not be traced (%s: %s); running it eagerly",
+                            type(exc).__name__, exc)
+                object.__setattr__(self, "_graph_failed", True)
+                return None
+            self._graphs[key] = graph
+        return graph
 
     def _track(self, tf: TemplateFeatures, x: torch.Tensor, return_extras: bool,
                window_order: torch.Tensor | None, return_search_features: bool = False
@@ -236,6 +271,57 @@ class SGDViT(nn.Module):
     def forward(self, z: torch.Tensor, x: torch.Tensor) -> dict[str, torch.Tensor]:
         """Training entry: template [B,3,127,127] and search [B,3,287,287] -> loc, cls1, cls2, saliency, mask."""
         return self.track_features(self.template_features(z), x, return_extras=True)
+
+
+class _TrackStep(nn.Module):
+    """An inference twin's `_track` over plain tensors, returning a tuple (what torch.jit.trace takes)."""
+
+    def __init__(self, twin: SGDViT, search_features: bool) -> None:
+        super().__init__()
+        self.twin = twin
+        self.search_features = search_features
+
+    def forward(self, zf: torch.Tensor, kernel: torch.Tensor, key: torch.Tensor, value: torch.Tensor,
+                x: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        out = self.twin._track(TemplateFeatures(zf, kernel, key, value), x, False, None, self.search_features)
+        return tuple(out[k] for k in TrackGraph.keys(self.search_features))
+
+
+class TrackGraph:
+    """An inference twin's per-frame step traced once for fixed input shapes (SGDViT._track_graph).
+
+    Traced under the caller's autocast state, so the casts autocast made are recorded in the graph (and the
+    saliency projection's fp32 island stays fp32); it then runs with autocast off, the recorded casts standing
+    in for it. The data-dependent parts (the saliency argmax, the window order, the gathers) are tensor ops and
+    stay dynamic; only shapes are fixed, and they are part of the cache key. Called from two threads at once
+    (track() and a lost-target search) it needs no lock: a TorchScript graph keeps no state between runs.
+    """
+
+    def __init__(self, twin: SGDViT, tf: TemplateFeatures, x: torch.Tensor, search_features: bool) -> None:
+        import warnings
+
+        self.search_features = search_features
+        self.device_type = x.device.type
+        with warnings.catch_warnings():
+            # torch.jit.trace is marked deprecated in favour of torch.compile / torch.export; neither runs a
+            # whole graph without the GIL on the CPU here (export runs Python, compile needs a compiler and
+            # minutes of start-up). Should a later torch drop tracing, _track_graph falls back to eager.
+            warnings.filterwarnings("ignore", message=r".*torch\.jit\.trace.* is deprecated")
+            # the shapes read into Python ints (kernel sizes, batch) are frozen, which is right: they are part
+            # of the cache key. No tensor value is read into Python on this path (tests compare graph and eager
+            # twin on different crops, so a frozen value would show).
+            warnings.simplefilter("ignore", torch.jit.TracerWarning)
+            self.module = torch.jit.trace(_TrackStep(twin, search_features),
+                                          (tf.zf, tf.kernel, tf.key, tf.value, x), check_trace=False)
+
+    @staticmethod
+    def keys(search_features: bool) -> tuple[str, ...]:
+        return ("loc", "cls1", "cls2", "search_features") if search_features else ("loc", "cls1", "cls2")
+
+    def __call__(self, tf: TemplateFeatures, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        with torch.autocast(self.device_type, enabled=False):
+            out = self.module(tf.zf, tf.kernel, tf.key, tf.value, x)
+        return dict(zip(self.keys(self.search_features), out))
 
 
 def build_sgdvit(variant: str = "reference", **overrides: Any) -> SGDViT:
