@@ -4,6 +4,11 @@ autopilot + the tracker), once with the world rendered on a thread of this proce
 of rendering: frames dropped or passed over, capture-to-setpoint latency (median, p95), track() inside the loop
 against alone, the per-stage timing and the setpoint rate with its p99 jitter - the figures behind
 `world.render_process`'s default.
+
+track() alone is timed just before and just after each run (the machine's own speed drifts between minutes:
+on a shared VM the same step took 11 to 16 ms in runs a minute apart), two ways: back to back, and at the
+video's frame rate, with the thread idle between frames as it is in the loop. The idle gap alone costs the
+next call 1.5-2 ms here, with nothing else running; "inside vs alone" is quoted against both.
 """
 from __future__ import annotations
 
@@ -35,8 +40,9 @@ def render_alone_ms(config: Any, frames: int = 60) -> float:
     return statistics.median(_rendered_alone(config, frames)[2][3:])  # the first renders warm up
 
 
-def track_alone_ms(config: Any, tracker: Any, frames: int = 40) -> float | None:
-    """Median track() time on pre-rendered frames of the world, nothing else running (the 'alone' figure)."""
+def track_alone_ms(config: Any, tracker: Any, frames: int = 40, frame_rate_hz: float | None = None) -> float | None:
+    """Median track() time on pre-rendered frames of the world, nothing else running (the 'alone' figure):
+    back to back, or with `frame_rate_hz` one call per frame period (idle in between, as in the loop)."""
     world, rendered, _ = _rendered_alone(config, frames)
     image, info = rendered[0]
     box = info["box"] or [world.camera.width_px * 0.45, world.camera.height_px * 0.45, 20, 20]
@@ -50,7 +56,21 @@ def track_alone_ms(config: Any, tracker: Any, frames: int = 40) -> float | None:
         started = time.perf_counter()
         tracker.track(image)
         costs.append((time.perf_counter() - started) * 1000.0)
+        if frame_rate_hz:
+            time.sleep(max(0.0, started + 1.0 / frame_rate_hz - time.perf_counter()))
     return statistics.median(costs[3:]) if len(costs) > 3 else None  # the first calls warm up
+
+
+def _alone_both_ways(config: Any, tracker: Any) -> tuple[float | None, float | None]:
+    """track() alone (back to back, at the video's frame rate), ms."""
+    from app.simrun import WORLD_FPS
+
+    return track_alone_ms(config, tracker), track_alone_ms(config, tracker, frame_rate_hz=WORLD_FPS)
+
+
+def _ratio(inside: float | None, alone: list[float | None]) -> float | None:
+    known = [a for a in alone if a]
+    return inside / statistics.mean(known) if inside and known else None
 
 
 def run_world_bench(seconds: float, overrides: dict[str, Any], out_root: Path) -> dict[str, Any]:
@@ -66,17 +86,17 @@ def run_world_bench(seconds: float, overrides: dict[str, Any], out_root: Path) -
         run_preflight(config, allow_sim=True)
         tracker, name, _ = demo_tracker(config.tracker)
         results["tracker"] = name
-        if "track_alone_ms" not in results:
-            results["track_alone_ms"] = track_alone_ms(config, tracker)
+        if "render_alone_ms" not in results:
             results["render_alone_ms"] = render_alone_ms(config)
         key = "render_process" if render_process else "render_thread"
+        before = _alone_both_ways(config, tracker)
         summary = run_world(config, out_root / key, tracker, seconds=seconds, speedup=1.0, land=False)
+        after = _alone_both_ways(config, tracker)
         timing = summary.get("timing") or {}
         st = summary.get("setpoint_timing") or {}
         frames = summary.get("frames") or 0
         dropped = (summary.get("frames_dropped") or 0) + (summary.get("frames_skipped_stale") or 0)
         inside = (timing.get("track_ms") or {}).get("median")
-        alone = results["track_alone_ms"]
         results[key] = {
             "frames": frames,
             "frames_offered": frames + (summary.get("frames_dropped") or 0),
@@ -86,7 +106,11 @@ def run_world_bench(seconds: float, overrides: dict[str, Any], out_root: Path) -
             "latency_ms_median": summary.get("latency_ms_median"),
             "latency_ms_p95": summary.get("latency_ms_p95"),
             "track_ms_median": inside,
-            "track_inside_vs_alone": inside / alone if inside and alone else None,
+            # before and after the run: back to back, and at the video's frame rate
+            "track_alone_ms": [before[0], after[0]],
+            "track_alone_at_frame_rate_ms": [before[1], after[1]],
+            "track_inside_vs_alone": _ratio(inside, [before[0], after[0]]),
+            "track_inside_vs_alone_at_frame_rate": _ratio(inside, [before[1], after[1]]),
             "render_ms_median": summary.get("render_ms_median"),
             "setpoint_hz": st.get("achieved_hz"),
             "setpoint_configured_hz": st.get("configured_hz"),
@@ -128,14 +152,17 @@ def loop_line(r: dict[str, Any]) -> str:
 
 
 def print_world_bench(res: dict[str, Any]) -> None:
-    print(f"closed-loop bench at 1x: tracker {res['tracker']}, {res['seconds']:g} s of following; track() alone "
-          f"{fmt(res['track_alone_ms'], '.1f')} ms, a world render alone {fmt(res.get('render_alone_ms'), '.1f')} ms "
-          "(medians)")
+    print(f"closed-loop bench at 1x: tracker {res['tracker']}, {res['seconds']:g} s of following; a world render "
+          f"alone {fmt(res.get('render_alone_ms'), '.1f')} ms (median); track() alone before / after each run")
     for key, r in ((k, res[k]) for k in ("render_thread", "render_process")):
         lost = r["dropped_or_passed_over_frac"]
         stages = "  ".join(f"{k[:-3]} {fmt(v[0], '.1f')}/{fmt(v[1], '.1f')}" for k, v in r["timing"].items())
-        print(f"  {key:<15} {loop_line(r)} of {r['frames_offered']} ({fmt(lost and 100 * lost, '.1f')} %), track "
-              f"{fmt(r['track_inside_vs_alone'], '.2f')}x alone, configured {fmt(r['setpoint_configured_hz'], 'g')} Hz\n"
+        alone = " / ".join(fmt(a, ".1f") for a in r["track_alone_ms"])
+        paced = " / ".join(fmt(a, ".1f") for a in r["track_alone_at_frame_rate_ms"])
+        print(f"  {key:<15} {loop_line(r)} of {r['frames_offered']} ({fmt(lost and 100 * lost, '.1f')} %), "
+              f"configured {fmt(r['setpoint_configured_hz'], 'g')} Hz\n"
+              f"  {'':<15} track inside {fmt(r['track_inside_vs_alone'], '.2f')}x alone back to back ({alone} ms), "
+              f"{fmt(r['track_inside_vs_alone_at_frame_rate'], '.2f')}x alone at the frame rate ({paced} ms)\n"
               f"  {'':<15} stages median/p95 ms: {stages}")
     print(f"  lower p95 latency: {res['choice']}")
 
