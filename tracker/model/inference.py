@@ -103,7 +103,8 @@ class PackedConv2d(nn.Module):
         w = c.weight
         if (x.device.type != "cpu" or torch.is_grad_enabled() or not isinstance(c.padding, tuple)
                 or x.dim() != 4 or torch.jit.is_tracing()):
-            # traced (sgdvit.TrackGraph): the plain conv, whose reorders oneDNN caches inside the graph run
+            # traced (sgdvit.TrackGraph): the packed op does not trace, so the plain conv, which reorders its
+            # weight on each call (alone: as fast for the mobile model, ~10 % slower for the reference one)
             y = c(x.to(w.dtype)) if torch.jit.is_tracing() else c(x)
             return torch.relu(y) if self.relu else F.gelu(y) if self.gelu else y
         x = x.to(w.dtype)
