@@ -30,7 +30,9 @@ from __future__ import annotations
 import logging
 import math
 import multiprocessing as mp
+import os
 import signal
+import sys
 import threading
 import time
 import traceback
@@ -243,6 +245,13 @@ def child_main(config: GcsConfig, down: Any, up: Any, initial: OperatorStatus, l
         pass
     finally:
         control.close()
+    # Stopped cleanly: exit now, without the interpreter's finalization. Nothing is left to flush (logs went up the
+    # pipe as they came; the parts closed their sockets), and at nice +10 beside busy nice-0 work, tearing down the
+    # imported modules took 6 s here with 8 CPU-bound processes running (0.2 s for the stop itself), and over 60 s
+    # once in CI: a child whose control process died must not linger that long.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 # --- the control process ----------------------------------------------------------------------------------------
@@ -454,6 +463,10 @@ class GroundStationProcess:
     def _lost(self) -> None:
         proc = self._process
         proc.join(timeout=1.0)
+        # another thread joining at the same moment (stop()) may reap it first: its code then shows a moment later
+        deadline = time.monotonic() + 1.0
+        while proc.exitcode is None and time.monotonic() < deadline:
+            time.sleep(0.01)
         self.exit_code = proc.exitcode
         self.lost = True
         log.error("ground station: its process ended unasked (exit code %s): the web page and the MAVLink camera "

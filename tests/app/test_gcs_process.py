@@ -186,9 +186,13 @@ def test_the_child_dying_while_not_following_commands_nothing(station) -> None:
 def test_the_child_exits_when_its_pipe_closes(station) -> None:
     _, gcs = station
     gcs._down.close()  # what the child sees when this process dies
-    # its parts stop first, at nice +10: on a machine busy with nice-0 work that takes a while (a CI run: > 10 s)
+    # it stops its parts, then leaves without the interpreter's finalization, which at nice +10 beside busy
+    # nice-0 work once took over 60 s in CI (0.4 s now with 8 CPU-bound processes beside it; the bound is generous)
     gcs._process.join(timeout=60.0)
+    # the handle's own thread reaps it too (it saw the pipe close): whichever waitpid loses reads no code yet
+    _wait(lambda: gcs._process.exitcode is not None, what="the process's exit code")
     assert gcs._process.exitcode == 0
+    _wait(lambda: gcs.exit_code == 0, what="the handle's exit code")
 
 
 def test_only_operator_calls_are_run(station) -> None:
