@@ -4,6 +4,7 @@ filtering Transformer -> heads. Template work runs once per target (`template_fe
 from __future__ import annotations
 
 import logging
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -298,8 +299,6 @@ class TrackGraph:
     """
 
     def __init__(self, twin: SGDViT, tf: TemplateFeatures, x: torch.Tensor, search_features: bool) -> None:
-        import warnings
-
         self.search_features = search_features
         self.device_type = x.device.type
         with warnings.catch_warnings():
