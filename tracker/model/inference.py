@@ -101,11 +101,12 @@ class PackedConv2d(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         c = self.conv
         w = c.weight
+        tracing = torch.jit.is_tracing()
         if (x.device.type != "cpu" or torch.is_grad_enabled() or not isinstance(c.padding, tuple)
-                or x.dim() != 4 or torch.jit.is_tracing()):
+                or x.dim() != 4 or tracing):
             # traced (sgdvit.TrackGraph): the packed op does not trace, so the plain conv, which reorders its
             # weight on each call (alone: as fast for the mobile model, ~10 % slower for the reference one)
-            y = c(x.to(w.dtype)) if torch.jit.is_tracing() else c(x)
+            y = c(x.to(w.dtype) if tracing else x)
             return torch.relu(y) if self.relu else F.gelu(y) if self.gelu else y
         x = x.to(w.dtype)
         key = (tuple(x.shape), w.dtype)

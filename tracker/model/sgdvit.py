@@ -222,11 +222,10 @@ class SGDViT(nn.Module):
         beside other Python threads (the link's sender, a lost-target search, the recorder) each take can wait,
         and the sender waits for the step. The graph runs the whole step in C++ with the GIL released. Same ops:
         the outputs agree with the eager twin to bf16 rounding (tests/tracker/test_model_inference_twin.py)."""
-        if self.adaption_embedding.inference_generator is not None or getattr(self, "_graph_failed", False):
+        if self.adaption_embedding.inference_generator is not None or self._graph_failed:
             return None
         device = x.device.type
-        autocast = (torch.is_autocast_enabled(device),
-                    torch.get_autocast_dtype(device) if torch.is_autocast_enabled(device) else None)
+        autocast = torch.get_autocast_dtype(device) if torch.is_autocast_enabled(device) else None
         key = (tuple(x.shape), x.dtype, tuple(tuple(t.shape) for t in (tf.zf, tf.kernel, tf.key, tf.value)),
                tf.zf.dtype, search_features, autocast)
         graph = self._graphs.get(key)
@@ -236,7 +235,7 @@ class SGDViT(nn.Module):
             except Exception as exc:  # noqa: BLE001 - any tracing failure: the eager twin runs, as before
                 log.warning("SGDViT per-frame step could not be traced (%s: %s); running it eagerly",
                             type(exc).__name__, exc)
-                object.__setattr__(self, "_graph_failed", True)
+                self._graph_failed = True
                 return None
             self._graphs[key] = graph
         return graph
