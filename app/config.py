@@ -496,6 +496,9 @@ def validate_dict(data: Any, source: str = "<config>", check_sections: bool = Tr
 def load(path: str | Path, overrides: dict[str, Any] | None = None, check_sections: bool = True) -> StationConfig:
     """Load and validate a station YAML file; `overrides` is a nested dict merged on top."""
     path = Path(path)
+    if not path.exists():
+        raise StationConfigError(str(path), [f"no such station file; give a path or one of the known station names: "
+                                             f"{', '.join(known_stations())}"])
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
@@ -503,7 +506,9 @@ def load(path: str | Path, overrides: dict[str, Any] | None = None, check_sectio
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise StationConfigError(str(path), [f"not valid YAML: {exc}"]) from None
+        # the parser read a string, so its marks name "<unicode string>": name the file instead
+        text = " ".join(str(exc).replace('"<unicode string>"', f'"{path}"').split())
+        raise StationConfigError(str(path), [f"not valid YAML: {text}"]) from None
     if overrides:
         data = merge(data or {}, overrides)
     return validate_dict(data, str(path), check_sections=check_sections)
@@ -539,15 +544,29 @@ def resolve_station(name_or_path: str) -> tuple[Path, str]:
     A bare name is looked up in ./config/ of the working directory first (a local edit wins), then in the
     checkout the package runs from, then in the packaged copy."""
     path = Path(name_or_path)
-    if path.exists() or path.suffix in (".yaml", ".yml") or len(path.parts) > 1:
+    # a bare name is a station name even when a folder of that name lies here (a run folder `--out demo`)
+    if path.is_file() or path.suffix in (".yaml", ".yml") or len(path.parts) > 1:
         return path, "as given"
-    candidates = [(Path.cwd() / "config", "local config/"), (config_dir(), "checkout config/"),
-                  (packaged_config_dir(), "packaged copy")]
-    for folder, origin in candidates:
+    for folder, origin in _station_folders():
         found = folder / f"{name_or_path}.yaml"
         if found.is_file():
             return found, origin
-    return candidates[0][0] / f"{name_or_path}.yaml", "not found"
+    return Path.cwd() / "config" / f"{name_or_path}.yaml", "not found"
+
+
+def _station_folders() -> list[tuple[Path, str]]:
+    """Where bare station names are looked up, in order, each with how a run names it; the checkout's config/
+    only when there is a checkout (installed, config_dir() is the packaged copy and is named so)."""
+    folders = [(Path.cwd() / "config", "local config/")]
+    if config_dir() != packaged_config_dir():
+        folders.append((config_dir(), "checkout config/"))
+    folders.append((packaged_config_dir(), "packaged copy"))
+    return folders
+
+
+def known_stations() -> list[str]:
+    """The bare station names resolve_station finds (every folder it looks in), sorted."""
+    return sorted({p.stem for folder, _ in _station_folders() if folder.is_dir() for p in folder.glob("*.yaml")})
 
 
 def station_path(name_or_path: str) -> Path:
@@ -565,27 +584,38 @@ def announce_station(command: str, name_or_path: str) -> Path:
 
 def check_main(argv: list[str]) -> int:
     """`followme check-config FILE...`: validate station files and run the pre-flight checks that need no
-    vehicle (link URL form, source file exists, the tracker and its weights load); exit 1 listing every problem."""
-    from app.preflight import vehicle_free_problems
+    vehicle (link URL form, source file exists, the tracker and its weights load); exit 1 listing every problem.
+    The verdict goes to stdout, with what was not checked here (a camera, a stream, the vehicle's port)."""
+    from app.preflight import vehicle_free_problems, vehicle_free_skipped
 
     parser = argparse.ArgumentParser(prog="followme check-config", description=check_main.__doc__)
     parser.add_argument("files", nargs="+", help="station YAML files (or bare names: ./config/NAME.yaml first)")
     parser.add_argument("--no-tracker", action="store_true", help="do not load the tracker and its weights")
+    parser.add_argument("--nano-model", help="NanoTrack model folder, as `fly --nano-model` would use (overrides "
+                                             "tracker.nano_model_dir; default: the station's, else "
+                                             "$FOLLOWME_NANO_MODEL, else the shipped NanoTrack v2)")
     args = parser.parse_args(argv)
+    overrides = {"tracker": {"nano_model_dir": args.nano_model}} if args.nano_model else None
     failed = 0
     for name in args.files:
         path, origin = resolve_station(name)
         shown = f"{path.resolve() if path.exists() else path} ({origin})"
+        notes: list[str] = []
         try:
-            config = load(path)
+            config = load(path, overrides)
             problems = vehicle_free_problems(config, load_tracker=not args.no_tracker)
+            notes = vehicle_free_skipped(config)
+            if args.no_tracker:
+                notes.append(f"tracker {config.tracker.name}: not loaded (--no-tracker)")
         except StationConfigError as exc:
             problems = exc.problems
         if problems:
             failed += 1
-            print(f"{shown}: INVALID", file=sys.stderr)
+            print(f"{shown}: INVALID")
             for problem in problems:
-                print(f"  {problem}", file=sys.stderr)
+                print(f"  {problem}")
             continue
-        print(f"{shown}: OK")
+        print(f"{shown}: OK" + (f"; not checked here ({len(notes)}):" if notes else ""))
+        for note in notes:
+            print(f"  - {note}")
     return 1 if failed else 0

@@ -160,7 +160,8 @@ def build_checked_tracker(section: Any) -> Any:
 def tracker_problem(section: Any, exc: BaseException) -> str:
     """One line: which tracker did not load, why, and what is allowed."""
     if section.name == "nano":
-        hint = "allowed: --nano-model DIR, tracker.nano_model_dir or $FOLLOWME_NANO_MODEL naming a NanoTrack folder"
+        hint = ("allowed: --nano-model DIR, tracker.nano_model_dir or $FOLLOWME_NANO_MODEL naming a NanoTrack folder, "
+                "or none of the three for the NanoTrack v2 shipped with the package")
     elif section.name == "sgdvit" and section.checkpoint:
         hint = (f"allowed: an existing SGDViT checkpoint (tracker.checkpoint = {section.checkpoint!r} / "
                 "--checkpoint), or no checkpoint for the shipped weights")
@@ -222,6 +223,36 @@ def vehicle_free_problems(config: StationConfig, *, load_tracker: bool = True) -
     return problems
 
 
+def vehicle_free_skipped(config: StationConfig) -> list[str]:
+    """What `check-config` leaves to the machine that flies (it opens no camera, stream or vehicle port), one line
+    each, so an OK never hides them."""
+    from flight.endpoint import parse_url
+    from flight.types import BadUrl
+
+    notes = []
+    uri = config.source.uri
+    try:
+        kind = classify(uri) if uri != "world" else "world"
+    except IngestError:
+        kind = "unknown"
+    if kind in ("camera", "stream", "gstreamer"):
+        notes.append(f"source.uri = {uri!r} ({kind}): not opened here; `fly` opens it and decodes its first frame "
+                     "before anything connects")
+    url = config.link.url
+    if url != "sim":
+        try:
+            endpoint = parse_url(url)
+        except BadUrl:
+            endpoint = None
+        if endpoint is not None and endpoint.kind == "serial":
+            present = "present" if Path(endpoint.device).exists() else "not present on this machine"
+            notes.append(f"link.url = {url!r}: the serial device {endpoint.device} is {present}; no vehicle is "
+                         "contacted here (`fly` waits link.connect_timeout_s for its HEARTBEAT)")
+        elif endpoint is not None:
+            notes.append(f"link.url = {url!r}: the form is valid for the backend; no vehicle is contacted here")
+    return notes
+
+
 def report(command: str, exc: PreflightError) -> int:
     """Print the one-line failure (stderr) and return its exit code."""
     import sys
@@ -261,4 +292,4 @@ def run_guarded(command: str, body: Callable[[], int], records: Callable[[], Any
 
 
 __all__ = ["Exit", "Preflight", "PreflightError", "build_checked_tracker", "check_box", "check_url", "first_frame",
-           "report", "run_guarded", "run_preflight", "tracker_problem", "vehicle_free_problems"]
+           "report", "run_guarded", "run_preflight", "tracker_problem", "vehicle_free_problems", "vehicle_free_skipped"]

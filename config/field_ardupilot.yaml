@@ -27,12 +27,10 @@ camera:
   mount_pitch_down_deg: 25
 tracker:
   # NanoTrack v2 measures best on real footage today (success AUC 0.781 on the shared UAV sequences; the shipped
-  # SGDViT weights 0.399, see tracker/weights/MODEL_CARD.md). Point nano_model_dir (or $FOLLOWME_NANO_MODEL) at
-  # the folder holding nanotrack_backbone_sim.onnx and nanotrack_head_sim.onnx; without it the pre-flight check
-  # stops with exit 5 before anything connects. For SGDViT: name: sgdvit (the shipped weights) or a checkpoint.
+  # SGDViT weights 0.399, see tracker/weights/MODEL_CARD.md). It ships with the package
+  # (tracker/weights/nanotrack_v2, Apache-2.0): null = that copy; name another NanoTrack folder here, with
+  # --nano-model DIR or $FOLLOWME_NANO_MODEL. For SGDViT: name: sgdvit (the shipped weights) or a checkpoint.
   name: nano
-  # REQUIRED on this station: the NanoTrack folder, e.g. /opt/followme/models/nanotrack_v2 (or pass
-  # --nano-model DIR, or set $FOLLOWME_NANO_MODEL); null stops check-config and fly with exit 5, naming this key.
   nano_model_dir: null
   precision: bf16
 target:

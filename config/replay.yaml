@@ -1,4 +1,6 @@
 # followme replay: recorded footage through the whole pipeline against the simulated autopilot (open loop).
+# The footage and the start box come from the command line (`followme replay VIDEO_OR_FOLDER [--box X,Y,W,H]`),
+# so this file names neither: it passes `check-config` as shipped, with or without ../shared beside the clone.
 station: replay
 link:
   url: sim
@@ -8,7 +10,7 @@ link:
   command_timeout_s: 0.5
   link_loss_s: 1.5
 source:
-  uri: ../shared/data/sequences/uav123_10fps_boat1/img
+  uri: "0"            # replaced by the VIDEO_OR_FOLDER argument
   pace: asap          # every frame is processed, as fast as the tracker goes
   fps: 10             # UAV123@10fps
 camera:
@@ -21,7 +23,7 @@ tracker:
   name: sgdvit
   precision: bf16
 target:
-  box: 393,328,155,319
+  box: null           # --box, or a sequence folder's first ground-truth box
   at_time_s: 0
   auto_follow: true
 control:

@@ -250,6 +250,8 @@ def _from_dict(cls: type, data: Any, prefix: str) -> Any:
             continue
         if float in types and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)  # a YAML int for a float field; types and ranges are checked on construction
+        elif float in types and not isinstance(value, (int, float)):  # '20' (quoted in YAML) is text, not a number
+            raise ConfigError(f"{key}={value!r} is not a number ({type(value).__name__}); allowed a number, unquoted")
         kwargs[name] = value
     try:
         return cls(**kwargs)

@@ -58,8 +58,8 @@ def test_readme_command_exists_with_its_options(command: str, capsys) -> None:
 
 
 def test_check_config_on_every_station_file(capsys) -> None:
-    names = sorted(p.stem for p in config_dir().glob("*.yaml") if p.stem != "replay")  # replay needs ../shared
-    assert cli.main(["check-config", "--no-tracker", *names]) == 0, capsys.readouterr().err
+    names = sorted(p.stem for p in config_dir().glob("*.yaml"))  # replay too: it names no footage of ../shared
+    assert cli.main(["check-config", "--no-tracker", *names]) == 0, capsys.readouterr().out
     assert cli.main(["check-config", "demo"]) == 0  # with the shipped weights loading
     out = capsys.readouterr().out
     assert out.count(": OK") == len(names) + 1

@@ -21,6 +21,8 @@ logger = logging.getLogger(__name__)
 NANO_MODEL_ENV = "FOLLOWME_NANO_MODEL"  # env var naming the NanoTrack model folder
 NANO_BACKBONE_FILE = "nanotrack_backbone_sim.onnx"
 NANO_HEAD_FILE = "nanotrack_head_sim.onnx"
+# NanoTrack v2 ships with the package (Apache-2.0, weights/nanotrack_v2/NOTICE.md): the folder used when none is named
+SHIPPED_NANO_MODEL_DIR = Path(__file__).resolve().parent / "weights" / "nanotrack_v2"
 TRACKER_NAMES = ("sgdvit", "nano", "mil")
 
 
@@ -78,18 +80,15 @@ class _OpenCVTracker:
 
 
 def resolve_nano_model_dir(model_dir: str | os.PathLike[str] | None = None) -> Path:
-    """The NanoTrack model folder: the argument, else $FOLLOWME_NANO_MODEL; both files must exist."""
+    """The NanoTrack model folder: the argument, else $FOLLOWME_NANO_MODEL, else the shipped NanoTrack v2
+    (SHIPPED_NANO_MODEL_DIR); both files must exist."""
     if model_dir is None:
-        model_dir = os.environ.get(NANO_MODEL_ENV)
-    if not model_dir:
-        raise TrackerError(
-            f"no NanoTrack model folder: pass --nano-model DIR (or nano_model_dir=...) or set {NANO_MODEL_ENV}; "
-            f"the folder must hold {NANO_BACKBONE_FILE} and {NANO_HEAD_FILE}"
-        )
-    folder = Path(model_dir)
+        model_dir = os.environ.get(NANO_MODEL_ENV) or None
+    folder = Path(model_dir) if model_dir else SHIPPED_NANO_MODEL_DIR
     for fname in (NANO_BACKBONE_FILE, NANO_HEAD_FILE):
         if not (folder / fname).is_file():
-            raise TrackerError(f"NanoTrack model file missing: {folder / fname}")
+            raise TrackerError(f"NanoTrack model file missing: {folder / fname}; the folder must hold "
+                               f"{NANO_BACKBONE_FILE} and {NANO_HEAD_FILE}")
     return folder
 
 
@@ -110,10 +109,17 @@ class NanoTracker(_OpenCVTracker):
         self.model_dir = folder
 
     def _create(self) -> cv2.Tracker:
+        # OpenCV 5's DNN engine warns "setPreferableTarget: Targets are not supported by the new graph engine" for
+        # each of the two networks on every create (a note about its CPU-only graph engine, nothing to act on):
+        # quiet for the create only, then back to the level the process had
+        level = cv2.utils.logging.getLogLevel()
+        cv2.utils.logging.setLogLevel(min(level, cv2.utils.logging.LOG_LEVEL_ERROR))
         try:
             return cv2.TrackerNano_create(self._params)
         except cv2.error as exc:
             raise TrackerError(f"cannot load NanoTrack from {self.model_dir}: {exc}") from exc
+        finally:
+            cv2.utils.logging.setLogLevel(level)
 
     def _score(self, ok: bool) -> float:
         assert self._impl is not None
@@ -145,7 +151,7 @@ def make_tracker(name: str, **kwargs: object) -> Tracker:
     """Build a tracker by name.
 
     - "sgdvit": kwargs go to `tracker.inference.SGDViTTracker` (checkpoint, device, precision, hyper-parameters).
-    - "nano": `model_dir` (or alias `nano_model_dir`), else $FOLLOWME_NANO_MODEL.
+    - "nano": `model_dir` (or alias `nano_model_dir`), else $FOLLOWME_NANO_MODEL, else the shipped NanoTrack v2.
     - "mil": optional `seed`.
     """
     key = name.lower()

@@ -1,5 +1,5 @@
 """The tracker a station names (app.config.TrackerSection): SGDViT, NanoTrack, MIL, or the synthetic world's
-ground truth (evaluation only). The NanoTrack folder comes from the station, --nano-model or the environment.
+ground truth (evaluation only). The NanoTrack folder comes from the station, --nano-model or the environment, else the one shipped.
 """
 from __future__ import annotations
 
@@ -7,17 +7,19 @@ import os
 from typing import Any
 
 from app.config import TrackerSection
-from tracker.baselines import NANO_MODEL_ENV
+from tracker.baselines import NANO_MODEL_ENV, SHIPPED_NANO_MODEL_DIR
 from tracker.types import Tracker, TrackerError
 
 # what building a tracker raises when its weights, model files or libraries are missing or broken
 TRACKER_LOAD_ERRORS: tuple[type[Exception], ...] = (TrackerError, OSError, ImportError, ValueError, RuntimeError)
-NANO_MODEL_SETTINGS = f"tracker.nano_model_dir in the station file, --nano-model DIR or ${NANO_MODEL_ENV}"
+NANO_MODEL_SETTINGS = (f"tracker.nano_model_dir in the station file, --nano-model DIR or ${NANO_MODEL_ENV} (none of "
+                       "them: the NanoTrack v2 shipped with the package)")
 
 
-def nano_model_dir(configured: str | None = None) -> str | None:
-    """The NanoTrack model folder: the station's (or --nano-model's) setting, else $FOLLOWME_NANO_MODEL; None."""
-    return configured or os.environ.get(NANO_MODEL_ENV) or None
+def nano_model_dir(configured: str | None = None) -> str:
+    """The NanoTrack model folder: the station's (or --nano-model's) setting, else $FOLLOWME_NANO_MODEL, else the
+    NanoTrack v2 the package ships (tracker/weights/nanotrack_v2)."""
+    return configured or os.environ.get(NANO_MODEL_ENV) or str(SHIPPED_NANO_MODEL_DIR)
 
 
 def set_tracking_threads(section: TrackerSection) -> int | None:
@@ -55,8 +57,5 @@ def build_tracker(section: TrackerSection) -> Tracker:
     from tracker.baselines import make_tracker
 
     if section.name == "nano":
-        folder = nano_model_dir(section.nano_model_dir)
-        if folder is None:
-            raise TrackerError(f"no NanoTrack model folder: set {NANO_MODEL_SETTINGS}")
-        return make_tracker("nano", model_dir=folder)
+        return make_tracker("nano", model_dir=nano_model_dir(section.nano_model_dir))
     return make_tracker(section.name)

@@ -110,8 +110,8 @@ def test_check_config_cli_exit_codes(tmp_path: Path, capsys: pytest.CaptureFixtu
     bad.write_text("link:\n  max_yawspeed_deg_s: -5\n")
     assert check_main([str(good)]) == 0
     assert check_main([str(bad)]) == 1
-    err = capsys.readouterr().err
-    assert "link.max_yawspeed_deg_s = -5" in err and ">= 0.0" in err
+    out = capsys.readouterr().out
+    assert "link.max_yawspeed_deg_s = -5" in out and ">= 0.0" in out
 
 
 def test_parse_box_pixels_and_normalized() -> None:

@@ -55,8 +55,8 @@ def test_missing_checkpoint_fails_check_config_fly_and_replay(tmp_path: Path, ca
     path = tmp_path / "px4_copy.yaml"
     path.write_text(yaml.safe_dump(station))
     assert check_main([str(path)]) == 1
-    err = capsys.readouterr().err
-    assert "INVALID" in err and "/nonexistent/ckpt.safetensors" in err and "tracker sgdvit" in err
+    out = capsys.readouterr().out
+    assert "INVALID" in out and "/nonexistent/ckpt.safetensors" in out and "tracker sgdvit" in out
 
     # fly: refused before it connects (the URL points at a port nothing sends to: connecting would time out)
     url = f"udpin://127.0.0.1:{_free_port()}"
@@ -182,8 +182,8 @@ def test_local_station_file_wins_and_is_announced(tmp_path: Path, capsys, monkey
     path, origin = resolve_station("demo")
     assert path == Path.cwd() / "config" / "demo.yaml" and origin == "local config/"
     assert check_main(["demo", "--no-tracker"]) == 1
-    err = capsys.readouterr().err
-    assert str(local.resolve()) in err and "bogus_section: unknown key" in err
+    out = capsys.readouterr().out
+    assert str(local.resolve()) in out and "bogus_section: unknown key" in out
     # a run names the station file it resolved, before anything else happens
     assert cli.main(["demo", "--out", str(tmp_path / "out")]) == Exit.CONFIG
     err = capsys.readouterr().err
@@ -234,8 +234,8 @@ def test_http_url_is_refused_by_check_config_and_fly(tmp_path: Path, capsys) -> 
     station.write_text(yaml.safe_dump({"station": "web", "link": {"url": "http://192.0.2.1/"},
                                        "tracker": {"name": "mil"}}))
     assert check_main([str(station)]) == 1
-    err = capsys.readouterr().err
-    assert "link.url" in err and "http://192.0.2.1/" in err and "accepted forms" in err
+    out = capsys.readouterr().out
+    assert "link.url" in out and "http://192.0.2.1/" in out and "accepted forms" in out
     imgs = _images(tmp_path / "imgs")
     assert cli.main(["fly", "--config", PX4_SITL, "--url", "http://192.0.2.1/", "--source", str(imgs),
                      "--out", str(tmp_path / "out")]) == Exit.CONFIG

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tracker.baselines import NANO_MODEL_ENV, MILTracker, NanoTracker, make_tracker
+from tracker.baselines import NANO_MODEL_ENV, SHIPPED_NANO_MODEL_DIR, MILTracker, NanoTracker, make_tracker
 from tracker.types import Tracker, TrackerError
 
 
@@ -18,10 +18,9 @@ def _scene(k: int) -> np.ndarray:
     return frame
 
 
-def test_nano_needs_a_model_folder(monkeypatch, tmp_path):
+def test_nano_loads_the_shipped_model_unless_a_folder_is_named(monkeypatch, tmp_path):
     monkeypatch.delenv(NANO_MODEL_ENV, raising=False)
-    with pytest.raises(TrackerError, match=NANO_MODEL_ENV):
-        NanoTracker()
+    assert NanoTracker().model_dir == SHIPPED_NANO_MODEL_DIR
     with pytest.raises(TrackerError, match=r"NanoTrack model file missing: .*nanotrack_backbone_sim\.onnx"):
         NanoTracker(tmp_path)
     monkeypatch.setenv(NANO_MODEL_ENV, str(tmp_path / "elsewhere"))
