@@ -5,6 +5,7 @@ Each subcommand is a `main(argv) -> int` function imported only when used, so `f
 from __future__ import annotations
 
 import importlib
+import importlib.metadata
 import logging
 import sys
 
@@ -46,8 +47,23 @@ def _usage() -> str:
     for name, (_, _, text) in BENCHES.items():
         lines.append(f"    {name:<12} {text}")
     lines.append("")
-    lines.append("`followme COMMAND --help` shows each command's options.")
+    lines.append("`followme COMMAND --help` shows each command's options; `followme --version` the version.")
     return "\n".join(lines)
+
+
+def _bench_usage() -> str:
+    lines = ["usage: followme bench WHAT [ARGS...]", "", "benchmarks:"]
+    lines += [f"  {name:<12} {text}" for name, (_, _, text) in BENCHES.items()]
+    lines += ["", "`followme bench WHAT --help` shows each benchmark's options."]
+    return "\n".join(lines)
+
+
+def version() -> str:
+    """The installed package's version (pyproject.toml's), or 'unknown' when run from a tree never installed."""
+    try:
+        return importlib.metadata.version("followme")
+    except importlib.metadata.PackageNotFoundError:
+        return "unknown (not installed)"
 
 
 # subcommand -> modules it needs beyond the base install, and the hint when one is missing
@@ -79,10 +95,16 @@ def main(argv: list[str] | None = None) -> int:
     if not argv or argv[0] in ("-h", "--help", "help"):
         print(_usage())
         return 0
+    if argv[0] in ("--version", "-V", "version"):
+        print(f"followme {version()}")
+        return 0
     command, rest = argv[0], argv[1:]
     if command == "bench":
+        if rest and rest[0] in ("-h", "--help"):
+            print(_bench_usage())
+            return 0
         if not rest or rest[0] not in BENCHES:
-            print(f"followme bench: choose one of {', '.join(BENCHES)}", file=sys.stderr)
+            print(f"followme bench: choose one of {', '.join(BENCHES)}\n\n{_bench_usage()}", file=sys.stderr)
             return 2
         return _run(BENCHES, rest[0], rest[1:])
     if command not in COMMANDS:

@@ -41,7 +41,7 @@ def _invocations(command: str) -> list[list[str]]:
 def test_the_readme_names_commands() -> None:
     commands = _readme_commands()
     assert len(commands) >= 15, commands
-    assert any(c.startswith("followme demo --tracker nano --nano-model") for c in commands)
+    assert any(c.startswith("followme demo --tracker nano") for c in commands)
 
 
 @pytest.mark.parametrize("command", _readme_commands())

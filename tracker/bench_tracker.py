@@ -33,11 +33,14 @@ def _default_dataset() -> Path | None:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="followme bench tracker", description=__doc__.splitlines()[0])
-    p.add_argument("--dataset", type=Path, help="folder of sequences (default: ../shared/data/sequences)")
+    p.add_argument("--dataset", type=Path, help="folder of tracking sequences (each img/ + groundtruth_rect.txt, "
+                                                "e.g. UAV123); default: $FOLLOWME_SHARED_DIR/data/sequences, or "
+                                                "../shared/data/sequences beside a development checkout")
     p.add_argument("--frames", type=int, default=60, help="frames tracked per sequence (default 60)")
     p.add_argument("--warmup", type=int, default=3, help="untimed frames per sequence first (default 3)")
     p.add_argument("--checkpoint", type=Path, help="SGDViT weights (default weights; random init if absent)")
-    p.add_argument("--nano-model", type=Path, help="NanoTrack ONNX folder (default $FOLLOWME_NANO_MODEL)")
+    p.add_argument("--nano-model", type=Path, help="NanoTrack ONNX folder (default $FOLLOWME_NANO_MODEL, else the "
+                                                   "shipped NanoTrack v2)")
     p.add_argument(
         "--tracker",
         action="append",
@@ -103,7 +106,9 @@ def main(argv: list[str]) -> int:
     dataset = args.dataset or _default_dataset()
     if dataset is None:
         print(
-            "followme bench tracker: pass --dataset DIR (no ../shared/data/sequences here)", file=sys.stderr
+            "followme bench tracker: it times real footage: pass --dataset DIR, a folder of sequences (img/ + "
+            "groundtruth_rect.txt each); none found at $FOLLOWME_SHARED_DIR or ../shared/data/sequences",
+            file=sys.stderr,
         )
         return 2
     if args.frames < 1 or args.warmup < 0:
