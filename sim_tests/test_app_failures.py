@@ -181,7 +181,7 @@ def test_autopilot_refusing_offboard_is_a_clear_error_and_nothing_flies(tmp_path
     assert "DENIED" in str(res.error) or "denied" in str(res.error).lower()
     assert "followed" not in res.events
     assert "FOLLOWING" not in res.state_names()
-    refused = [r for r in res.records if r.get("event") == "start_follow_refused"]
+    refused = [r for r in res.records if r.get("event") == "follow_refused"]
     assert refused and "rejected" in refused[0]["error"]
     sim = res.sim
     assert sim.mode != "OFFBOARD"

@@ -42,30 +42,27 @@ class Engagement:
         self.follow_started_mission_s: float | None = None
 
     def start_follow(self, reason: str = "operator start") -> None:
-        """TRACKING -> FOLLOWING after a dry run of the controller; raises (OperatorRefused, FlightLinkError,
-        ValueError) when it may not or the autopilot refuses."""
+        """TRACKING -> FOLLOWING after a dry run of the controller: the one engage rule every door goes through
+        (the station's auto-follow and --box, the terminal keys, the web page, MAVLink, a re-acquisition). Each
+        refusal raises OperatorRefused (or the autopilot's FlightLinkError) with one plain line, logged as a
+        `follow_refused` event in log.jsonl and as a warning on the terminal."""
         with self._op_lock:  # one engage / stop at a time; the control lock is not held while the link engages
             with self.lock:
-                state = self.sm.state
-                if state in FOLLOW_STATES:
+                if self.sm.state in FOLLOW_STATES:
                     return
-                if not self.tracking.locked:
-                    raise OperatorRefused(f"start_follow: no target locked (state {state.value}); select one first")
-                if self.monitor.link_lost:
-                    raise FlightLinkError("start_follow: the link to the vehicle is lost")
+                problem = self.engage_problem()
+                if problem is not None:
+                    raise self._refused(reason, OperatorRefused(problem))
                 obs = self.tracking.obs
-                if obs is None or not obs.valid:
-                    raise OperatorRefused(
-                        f"start_follow: the tracker has no valid box of the target now (state {state.value})")
-                # a dry run first: a box or vehicle state the controller refuses must not engage the autopilot
-                self.control.engage(obs, self.clock.now(), dry_run=True)
+                try:  # a dry run first: a box or vehicle state the controller refuses must not engage the autopilot
+                    self.control.engage(obs, self.clock.now(), dry_run=True)
+                except ValueError as exc:
+                    raise self._refused(reason, OperatorRefused(f"Follow refused: the controller cannot follow "
+                                                                f"from here: {exc}")) from None
             try:
                 self.link.start_follow()  # tracking goes on meanwhile (PX4: setpoint priming, then OFFBOARD)
             except FlightLinkError as exc:
-                self.flog.write({"type": "event", "t_s": self.clock.now(), "event": "start_follow_refused",
-                                 "error": str(exc)})
-                log.error("follow refused: %s", exc)
-                raise
+                raise self._refused(reason, exc, f"Follow refused by the autopilot: {exc}") from None
             with self.lock:
                 newest = self.tracking.obs
                 newest = newest if newest is not None and newest.valid else obs
@@ -80,6 +77,37 @@ class Engagement:
                 if self.follow_started_mission_s is None:
                     self.follow_started_mission_s = now
                 self.sm.to(S.FOLLOWING, reason)
+
+    def engage_problem(self) -> str | None:
+        """Why follow may not start now, in one plain line naming what to do (call under the lock); None when it
+        may. The same checks for every door: a connected vehicle, a locked target, a live link, and a box the
+        tracker holds with at least the confidence the controller's loss logic needs (score_threshold)."""
+        state = self.sm.state
+        if state == S.DISCONNECTED:
+            return "Follow refused: not connected to the vehicle yet"
+        if not self.tracking.locked:
+            return ("Follow refused: no target locked; select one first (drag a box on the web page or in "
+                    "QGroundControl, `b X,Y,W,H` on the terminal, or --box)")
+        if self.monitor.link_lost:
+            return "Follow refused: the link to the vehicle is lost (no HEARTBEAT); wait until it is back"
+        obs = self.tracking.obs
+        if obs is None or not obs.valid:
+            return (f"Follow refused: the tracker has no valid box of the target now (state {state.value}); "
+                    "wait until it holds the target or select it again")
+        threshold = self.control.follow_config.score_threshold
+        if obs.score < threshold:
+            return (f"Follow refused: the tracker's confidence {obs.score:.2f} is below the loss threshold "
+                    f"{threshold:.2f} (control.follow.score_threshold); wait until it holds the target or select "
+                    "it again")
+        return None
+
+    def _refused(self, reason: str, exc: Exception, text: str | None = None) -> Exception:
+        """Log one refusal (log.jsonl event + terminal warning) and hand back the exception to raise."""
+        text = text or str(exc)
+        self.flog.write({"type": "event", "t_s": self.clock.now(), "event": "follow_refused", "by": reason,
+                         "reason": text, "error": str(exc)})
+        log.warning("%s (asked by: %s)", text, reason)
+        return exc
 
     def command(self, action: str) -> None:
         """Hold through the link's safe stop (zero velocity, then hold); other actions as the autopilot's mode."""

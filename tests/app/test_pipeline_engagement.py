@@ -50,8 +50,9 @@ def test_start_follow_engages_the_controller_and_the_autopilot(tmp_path: Path) -
     ("why", "error", "fragment"),
     [
         ("not locked", OperatorRefused, "no target locked"),
-        ("link lost", FlightLinkError, "link to the vehicle is lost"),
+        ("link lost", OperatorRefused, "link to the vehicle is lost"),
         ("no valid box", OperatorRefused, "no valid box"),
+        ("low score", OperatorRefused, "confidence 0.08 is below the loss threshold 0.30"),
     ],
 )
 def test_start_follow_is_refused_before_the_autopilot_is_asked(tmp_path: Path, why, error, fragment) -> None:
@@ -60,9 +61,27 @@ def test_start_follow_is_refused_before_the_autopilot_is_asked(tmp_path: Path, w
         rig.link.events.link_lost.set()
     if why == "no valid box":
         rig.tracking.obs = Observation((0.0, 0.0, 0.0, 0.0), 0.0, 0.0, valid=False)
+    if why == "low score":  # what the web page's Follow was once accepted at, to go LOST 26 ms later
+        assert rig.loop.follow_config.score_threshold == pytest.approx(0.30)
+        rig.tracking.obs = Observation((0.4, 0.4, 0.1, 0.1), 0.08, 0.0)
     with pytest.raises(error, match=fragment):
-        eng.start_follow()
+        eng.start_follow("web")
     assert rig.link.calls == [] and rig.sm.state != S.FOLLOWING
+    refused = _events(rig)
+    assert [e["event"] for e in refused] == ["follow_refused"]  # every refusal is in log.jsonl, with its door
+    assert refused[0]["by"] == "web" and fragment in refused[0]["reason"]
+    assert refused[0]["reason"].startswith("Follow refused: ")  # plain words, not "start_follow: ..."
+
+
+def test_every_door_gets_the_same_refusal_text(tmp_path: Path) -> None:
+    texts = set()
+    for door in ("auto-follow after lock-on", "operator start", "terminal", "target re-acquired"):
+        rig, eng = _engagement(tmp_path / door.replace(" ", "_"))
+        rig.tracking.obs = Observation((0.4, 0.4, 0.1, 0.1), 0.1, 0.0)
+        with pytest.raises(OperatorRefused) as info:
+            eng.start_follow(door)
+        texts.add(str(info.value))
+    assert len(texts) == 1
 
 
 def test_an_autopilot_refusal_is_logged_and_raised(tmp_path: Path) -> None:
@@ -71,7 +90,9 @@ def test_an_autopilot_refusal_is_logged_and_raised(tmp_path: Path) -> None:
     with pytest.raises(CommandRejected):
         eng.start_follow()
     assert rig.sm.state == S.TRACKING
-    assert [e["event"] for e in _events(rig)] == ["start_follow_refused"]
+    events = _events(rig)
+    assert [e["event"] for e in events] == ["follow_refused"]
+    assert events[0]["reason"].startswith("Follow refused by the autopilot: ")
 
 
 def test_leaving_follow_changes_state_even_when_the_command_fails(tmp_path: Path) -> None:
