@@ -54,6 +54,11 @@ def demo_tracker(section: TrackerSection) -> tuple[Tracker, str, str]:
     return tracker, section.name, why
 
 
+def _no_operator(pipe: Any, _session: Any, _world: Any) -> None:
+    """The demo has nobody to confirm a re-acquisition candidate: `confirm` logs one instead of waiting."""
+    pipe.reacquire.operator_attached = False
+
+
 def main(argv: list[str]) -> int:
     from app.fly import add_mode_arguments, load_station, mode_overrides
     from app.preflight import Exit, PreflightError, run_guarded, run_preflight
@@ -110,7 +115,7 @@ def main(argv: list[str]) -> int:
         from app.simrun import run_world
 
         started = time.monotonic()
-        summary = run_world(config, out, tracker, seconds=seconds, speedup=args.speedup)
+        summary = run_world(config, out, tracker, seconds=seconds, speedup=args.speedup, on_pipeline=_no_operator)
         summary["tracker"] = tracker_name
         summary["tracker_why"] = why
         summary["demo_wall_s"] = time.monotonic() - started

@@ -2,7 +2,8 @@
 
 The config is validated before anything connects. The vehicle link's safety behaviour applies throughout:
 pilot takeover disengages for good, link loss stops commanding, any error ends in the safe stop. Without a
-ground station (gcs:) and without `target.auto_follow`, the operator confirms on the terminal.
+ground station (gcs:) and without `target.auto_follow`, the operator selects the target (`b X,Y,W,H`), follows and
+confirms on the terminal.
 """
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from app.config import StationConfig, StationConfigError, announce_station, load, parse_box
+from flight.types import FlightLinkError
 
 if TYPE_CHECKING:
     from app.pipeline import Pipeline, Tracker
@@ -23,7 +25,50 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-TERMINAL_HELP = "keys + Enter: f = start follow, s = stop follow (hold), c = clear target, a = abort, q = quit"
+TERMINAL_HELP = ("keys + Enter: b X,Y,W,H = select the target (pixels of the tracked frame, or X,Y,W,Hn normalized; "
+                 "b alone = the centre fifth of the frame), f = start follow, s = stop follow (hold), "
+                 "y / n = accept / reject a re-acquisition candidate, c = clear target, a = abort, q = quit")
+CENTRE_BOX_NORM = (0.4, 0.4, 0.2, 0.2)  # `b` alone: point the camera at the target, then select the middle
+
+
+def terminal_box_norm(text: str, frame_size_px: tuple[int, int]) -> tuple[float, float, float, float]:
+    """The normalized box of a terminal `b ...` line (its text after the key); ValueError naming the problem."""
+    text = text.strip()
+    if not text:
+        return CENTRE_BOX_NORM
+    values, normalized = parse_box(text)
+    if normalized:
+        return values
+    w, h = frame_size_px
+    if w <= 0 or h <= 0:
+        raise ValueError("no frame yet to select in; wait for the video")
+    return (values[0] / w, values[1] / h, values[2] / w, values[3] / h)
+
+
+def terminal_command(pipe: Pipeline, line: str) -> bool:
+    """Run one terminal line on the pipeline; False when it asked to quit. Refusals raise (ValueError for a bad
+    box or an OperatorRefused, FlightLinkError / RuntimeError from the link)."""
+    key, rest = line.strip()[:1].lower(), line.strip()[1:]
+    if key == "b":
+        pipe.select_target(terminal_box_norm(rest, pipe.tracking.frame_size_px))
+        print(f"target selected: locking on at the next frame (normalized box "
+              f"{[round(v, 3) for v in terminal_box_norm(rest, pipe.tracking.frame_size_px)]})", file=sys.stderr)
+    elif key == "f":
+        pipe.start_follow("terminal")
+    elif key == "s":
+        pipe.stop_follow()
+    elif key in ("y", "n"):
+        pipe.decide_reacquire(key == "y", "terminal")
+    elif key == "c":
+        pipe.clear_target()
+    elif key == "a":
+        pipe.abort()
+    elif key == "q":
+        pipe.stop()
+        return False
+    else:
+        print(TERMINAL_HELP, file=sys.stderr)
+    return True
 
 
 def _terminal_operator(pipe: Pipeline, stop: threading.Event) -> None:
@@ -33,22 +78,10 @@ def _terminal_operator(pipe: Pipeline, stop: threading.Event) -> None:
         line = sys.stdin.readline()
         if not line:
             return
-        key = line.strip().lower()[:1]
         try:
-            if key == "f":
-                pipe.start_follow()
-            elif key == "s":
-                pipe.stop_follow()
-            elif key == "c":
-                pipe.clear_target()
-            elif key == "a":
-                pipe.abort()
-            elif key == "q":
-                pipe.stop()
+            if not terminal_command(pipe, line):
                 return
-            else:
-                print(TERMINAL_HELP, file=sys.stderr)
-        except (ValueError, RuntimeError) as exc:
+        except (ValueError, RuntimeError, FlightLinkError) as exc:
             print(f"refused: {exc}", file=sys.stderr)
         print(f"state: {pipe.sm.state.value} ({pipe.sm.reason})", file=sys.stderr)
 
@@ -109,9 +142,12 @@ def fly(config: StationConfig, out_dir: Path, tracker: Tracker, *, stdin_operato
             gcs = start_ground_station(pipe, gcs_cfg)
             log.info("ground station: web %s, MAVLink camera %s", gcs.web_url, gcs.mavlink_address)
         stop_console = threading.Event()
-        if stdin_operator and gcs is None and not config.target.auto_follow:
+        console = stdin_operator and gcs is None and not config.target.auto_follow
+        if console:
             threading.Thread(target=_terminal_operator, args=(pipe, stop_console), daemon=True,
                              name="operator-console").start()
+        if gcs is None and not console:
+            pipe.reacquire.operator_attached = False  # confirm: nobody could answer a candidate
         takeoff = None
         if config.mission.takeoff:
             def takeoff() -> None:

@@ -7,8 +7,9 @@ a proposal does:
 - auto: taken at once (the tracker resumes at the proposed box with its ORIGINAL template); LOST goes on to
   FOLLOWING through the controller's own `reacquire_frames` rule, HOLDING re-engages through start_follow (the
   same path, with its dry run, as the operator's start);
-- confirm: the proposal waits for the operator (`decide(accept, by)`: web page, MAVLink) for `timeout_s`, then
-  expires and the search goes on; a rejection ends the search for this loss (the operator may select by hand).
+- confirm: the proposal waits for the operator (`decide(accept, by)`: terminal, web page, MAVLink) for `timeout_s`,
+  then expires and the search goes on; a rejection ends the search for this loss (the operator may select by
+  hand). Where no operator is attached (`operator_attached` False) the candidate is logged once instead.
   A momentary loss is not asked about: a candidate within GRACE_S of the last good box and GRACE_SIZES target
   sizes of where the target should be is taken (`by: grace`), as the controller's own "target seen again" rule
   would take it, unless the tracker hopped (a look-alike is about) or follow already ended in the lost hold.
@@ -141,6 +142,9 @@ class ReacquireUnit:
                  clock: Callable[[], float], score_threshold: float, timeout_s: float = CONFIRM_TIMEOUT_S,
                  beside: bool = False) -> None:
         self.policy = policy
+        # confirm asks someone: False where no operator can answer (no ground station, no terminal console), so a
+        # candidate outside the grace is logged once instead of waiting for a confirmation that cannot come
+        self.operator_attached = True
         self.beside = beside
         self._executor: ThreadPoolExecutor | None = None  # the worker thread, started at the first search step
         self._job: _Job | None = None  # the step running beside the loop
@@ -532,18 +536,27 @@ class ReacquireUnit:
         self.counts["proposals"] += 1
         self.flog.write({"type": "event", "t_s": now_s, "event": "reacquire_proposal", "policy": self.policy,
                          **_proposal_fields(proposal)})
-        log.info("re-acquisition candidate %s (verification %.2f, %d frames; %s)",
-                 [round(v, 1) for v in proposal.box.as_tuple()], proposal.verification, proposal.frames_held,
-                 self.policy)
         capture_s = now_s if capture_s is None else capture_s
+        grace = self.policy == "confirm" and self._in_grace(proposal, capture_s)
+        asks = self.policy == "confirm" and not grace and self.operator_attached
+        what = {"auto": "taken (auto)", "off": "logged only (policy off)"}.get(self.policy) or (
+            "taken: a momentary loss (grace)" if grace else
+            f"confirm within {self.timeout_s:g} s: y / n on the terminal, Accept / Reject on the web page, or a "
+            "TRACK_RECTANGLE on it" if asks else "logged only: no operator is attached to confirm it")
+        log.info("re-acquisition candidate %s (verification %.2f, %d frames): %s",
+                 [round(v, 1) for v in proposal.box.as_tuple()], proposal.verification, proposal.frames_held, what)
         if self.policy == "auto":
             self._take(frame_bgr, proposal, now_s, "auto", capture_s)
             return True
-        if self.policy == "confirm":
-            if self._in_grace(proposal, capture_s):
-                self._take(frame_bgr, proposal, now_s, "grace", capture_s)
-                return True
+        if grace:
+            self._take(frame_bgr, proposal, now_s, "grace", capture_s)
+            return True
+        if asks:
             self.pending = Pending(proposal, now_s, now_s + self.timeout_s)
+            return False
+        if self.policy == "confirm":  # nobody could ever answer: said once, like policy off
+            self._logged = proposal.box
+            self._record("logged", proposal, now_s, "no operator attached")
             return False
         self._logged = proposal.box
         self._record("logged", proposal, now_s, "policy off")
