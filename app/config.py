@@ -212,7 +212,7 @@ class RecordingSection(_Strict):
 
     out_dir: str = "runs/{station}-{time}"  # {station}, {time} are filled in
     video: bool = True  # annotated video (mp4)
-    video_fps: float = Field(30.0, gt=0.0, le=240.0)
+    video_fps: float = Field(30.0, gt=0.0, le=240.0)  # nominal rate (keyframe interval); each frame keeps its own time
     plots: bool = True  # PNG plots at the end
     annotate_every_frame: bool = True  # False: annotate only frames that are recorded or viewed
 

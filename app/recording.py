@@ -106,12 +106,16 @@ TRUTH_COLOR_BGR = (255, 255, 255)
 
 def annotate(image_bgr: np.ndarray, *, box: Iterable[float] | None, score: float | None, state: str,
              command: dict | None, fps: float | None, latency_ms: float | None,
-             truth_box: Iterable[float] | None = None, extra: str = "") -> np.ndarray:
-    """Draw box, score, state, command arrows, fps and latency on a copy of the frame."""
+             truth_box: Iterable[float] | None = None, extra: str = "",
+             mission_time_s: float | None = None) -> np.ndarray:
+    """Draw box, score, state, command arrows, fps, latency and the mission time (the plots' time axis) on a copy
+    of the frame. Text scales with the frame (sized for 640 px wide); the status line is white on black with the
+    state in its colour."""
     img = image_bgr.copy()
     h, w = img.shape[:2]
     color = STATE_COLORS_BGR.get(state, (255, 255, 255))
     font = cv2.FONT_HERSHEY_SIMPLEX
+    k = max(1.0, w / 640.0)  # 1280x720 gets text twice the size of 640x360
     if truth_box is not None:
         x, y, bw, bh = (round(v) for v in truth_box)
         cv2.rectangle(img, (x, y), (x + bw, y + bh), TRUTH_COLOR_BGR, 1, cv2.LINE_AA)
@@ -143,12 +147,20 @@ def annotate(image_bgr: np.ndarray, *, box: Iterable[float] | None, score: float
             y0 = 44
             end = int(cx + max(-1.0, min(1.0, yaw / 60.0)) * w * 0.25)
             cv2.arrowedLine(img, (cx, y0), (end, y0), (255, 255, 0), 2, cv2.LINE_AA, tipLength=0.2)
-    cv2.rectangle(img, (0, h - 22), (w, h), (0, 0, 0), -1)
-    parts = [state]
+    bar_h = round(22 * k)
+    cv2.rectangle(img, (0, h - bar_h), (w, h), (0, 0, 0), -1)
+    thick = max(1, round(k))
+    scale = 0.42 * k
+    prefix = f"T+{mission_time_s:6.1f} s  " if mission_time_s is not None else ""
+    (pw, _), _ = cv2.getTextSize(prefix, font, scale, thick)
+    cv2.putText(img, prefix, (round(6 * k), h - round(7 * k)), font, scale, (255, 255, 255), thick, cv2.LINE_AA)
+    (sw, _), _ = cv2.getTextSize(state, font, scale, thick)
+    x0 = round(6 * k) + pw
+    cv2.putText(img, state, (x0, h - round(7 * k)), font, scale, color, thick, cv2.LINE_AA)
+    parts = [""]
     if fps is not None:
         parts.append(f"{fps:4.1f} fps")
-    if latency_ms is not None:
-        parts.append(f"lat {latency_ms:5.1f} ms")
+    parts.append("lat  --   " if latency_ms is None else f"lat {latency_ms:5.1f} ms")
     if command:
         parts.append(
             f"fwd {float(command.get('forward_m_s') or 0):+.1f} right {float(command.get('right_m_s') or 0):+.1f} "
@@ -156,7 +168,8 @@ def annotate(image_bgr: np.ndarray, *, box: Iterable[float] | None, score: float
         )
     if extra:
         parts.append(extra)
-    cv2.putText(img, " | ".join(parts), (6, h - 7), cv2.FONT_HERSHEY_SIMPLEX, 0.42, color, 1, cv2.LINE_AA)
+    cv2.putText(img, " | ".join(parts), (x0 + sw, h - round(7 * k)), font, scale, (255, 255, 255), thick,
+                cv2.LINE_AA)
     return img
 
 
@@ -168,6 +181,8 @@ class VideoRecorder:
     BIT_RATE = 2_000_000
     ENCODER_THREADS = 1
 
+    TIME_BASE_S = 0.001  # timestamps in ms: a variable frame rate, each frame at its own time
+
     def __init__(self, path: Path, fps: float) -> None:
         self.path = Path(path)
         self.fps = fps
@@ -175,6 +190,8 @@ class VideoRecorder:
         self._stream: Any = None
         self.frames = 0
         self._size: tuple[int, int] | None = None
+        self._t0_s: float | None = None  # the first frame's time: the video starts at 0
+        self._last_pts = -1
 
     def _open(self, w: int, h: int) -> None:
         from fractions import Fraction
@@ -190,6 +207,7 @@ class VideoRecorder:
             raise OSError(f"cannot open a video writer at {self.path}: {exc}") from exc
         rate = Fraction(self.fps).limit_denominator(1001)
         stream = container.add_stream(self.CODEC, rate=rate)
+        stream.codec_context.time_base = stream.time_base = Fraction(1, round(1 / self.TIME_BASE_S))
         stream.width, stream.height = w - w % 2, h - h % 2  # yuv420p needs even sizes
         stream.pix_fmt = "yuv420p"
         stream.bit_rate = self.BIT_RATE
@@ -198,7 +216,12 @@ class VideoRecorder:
         stream.codec_context.thread_count = self.ENCODER_THREADS  # budgeted: the tracker has the other core
         self._container, self._stream, self._size = container, stream, (w, h)
 
-    def write(self, image_bgr: np.ndarray) -> None:
+    def write(self, image_bgr: np.ndarray, time_s: float | None = None) -> None:
+        """Append a frame shown at `time_s` (the capture clock, s; the video starts at the first frame's), held
+        on screen until the next one: the video plays in real time however many frames were processed. Without
+        `time_s`, 1 / fps after the previous frame."""
+        from fractions import Fraction
+
         import av
 
         h, w = image_bgr.shape[:2]
@@ -211,6 +234,14 @@ class VideoRecorder:
         if (sw, sh) != self._size:
             image_bgr = image_bgr[:sh, :sw]
         frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(image_bgr), format="bgr24")
+        if time_s is None:
+            pts = self._last_pts + max(1, round(1.0 / (self.fps * self.TIME_BASE_S)))
+        else:
+            if self._t0_s is None:
+                self._t0_s = time_s
+            pts = max(self._last_pts + 1, round((time_s - self._t0_s) / self.TIME_BASE_S))
+        frame.pts, frame.time_base = pts, Fraction(1, round(1 / self.TIME_BASE_S))
+        self._last_pts = pts
         for packet in self._stream.encode(frame):
             self._container.mux(packet)
         self.frames += 1
@@ -243,7 +274,7 @@ class QueuedVideoRecorder:
         self.error = ""
         self._nice = nice
         self._lossless = lossless
-        self._queue: queue.Queue[np.ndarray | None] = queue.Queue(maxsize=max(1, queue_frames))
+        self._queue: queue.Queue[tuple[np.ndarray, float | None] | None] = queue.Queue(maxsize=max(1, queue_frames))
         self._closed = False
         self._thread = threading.Thread(target=self._run, name="video-recorder", daemon=True)
         self._thread.start()
@@ -253,8 +284,9 @@ class QueuedVideoRecorder:
         """Frames written to the file so far."""
         return self.recorder.frames
 
-    def write(self, image_bgr: np.ndarray) -> bool:
-        """Queue a frame (the caller must not modify it afterwards); False when it was dropped."""
+    def write(self, image_bgr: np.ndarray, time_s: float | None = None) -> bool:
+        """Queue a frame shown at `time_s` (VideoRecorder.write; the caller must not modify it afterwards); False
+        when it was dropped (the previous frame stays on screen meanwhile)."""
         import queue
 
         if self._closed or self.error:
@@ -262,9 +294,9 @@ class QueuedVideoRecorder:
             return False
         try:
             if self._lossless:
-                self._queue.put(image_bgr, timeout=30.0)
+                self._queue.put((image_bgr, time_s), timeout=30.0)
             else:
-                self._queue.put_nowait(image_bgr)
+                self._queue.put_nowait((image_bgr, time_s))
         except queue.Full:
             self.frames_dropped += 1
             return False
@@ -273,13 +305,17 @@ class QueuedVideoRecorder:
     def _run(self) -> None:
         lower_thread_priority(self._nice)
         while True:
-            image = self._queue.get()
-            if image is None:
+            item = self._queue.get()
+            if item is None:
                 return
             if self.error:
                 continue
+            image, time_s = item
             try:
-                self.recorder.write(image)
+                if time_s is None:
+                    self.recorder.write(image)
+                else:
+                    self.recorder.write(image, time_s)
             except Exception as exc:  # noqa: BLE001 - the run goes on without its video; reported in stats
                 self.error = f"{type(exc).__name__}: {exc}"
                 log.error("video recording failed, the run continues without it: %s", self.error)
@@ -299,7 +335,8 @@ class QueuedVideoRecorder:
 
 # --- plots --------------------------------------------------------------------------------------------------
 def plot_log(records: list[dict], out_dir: str | Path) -> list[Path]:
-    """Draw target offset, range, commands and the state timeline from log records; returns the PNG paths."""
+    """Draw target offset, range, commands, the state timeline and the top-down track from log records; returns
+    the PNG paths."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -382,7 +419,49 @@ def plot_log(records: list[dict], out_dir: str | Path) -> list[Path]:
     ax.set_xlabel("time (s)")
     ax.set_title("state timeline")
     _save(fig, out / "states.png", paths)
+
+    # 5. where the vehicle (and, where known, the target) went, seen from above
+    _plot_track(plt, frames, out, paths)
     return paths
+
+
+def _ne_track(frames: list[dict], pick: Any) -> np.ndarray:
+    """(north, east) rows of the frames where `pick(record)` gives a finite pair; empty (0, 2) otherwise."""
+    rows = []
+    for r in frames:
+        value = pick(r)
+        if isinstance(value, (list, tuple)) and len(value) >= 2 and value[0] is not None and value[1] is not None:
+            rows.append((float(value[0]), float(value[1])))
+    track = np.array(rows, float).reshape(-1, 2)
+    return track[np.isfinite(track).all(axis=1)]
+
+
+def _plot_track(plt: Any, frames: list[dict], out: Path, paths: list[Path]) -> None:
+    """track.png: the vehicle's NED north / east from its telemetry, the target's from the world's truth where
+    there is one, equal axes, start and end marked; following frames drawn thick."""
+    vehicle = _ne_track(frames, lambda r: (r.get("vehicle") or {}).get("ned_m"))
+    target = _ne_track(frames, lambda r: r.get("truth_target_ne_m"))
+    following = _ne_track(frames, lambda r: (r.get("vehicle") or {}).get("ned_m")
+                          if r.get("state") in ("FOLLOWING", "LOST") else None)
+    fig, ax = plt.subplots(figsize=(6.5, 6.5))
+    if len(vehicle):
+        ax.plot(vehicle[:, 1], vehicle[:, 0], color="tab:blue", lw=0.8, label="vehicle")
+        if len(following):
+            ax.plot(following[:, 1], following[:, 0], ".", color="tab:blue", ms=1.5, label="vehicle, following")
+        ax.plot(vehicle[0, 1], vehicle[0, 0], "o", color="tab:blue", label="vehicle start")
+        ax.plot(vehicle[-1, 1], vehicle[-1, 0], "s", color="tab:blue", label="vehicle end")
+    if len(target):
+        ax.plot(target[:, 1], target[:, 0], "--", color="tab:red", lw=0.8, label="target (ground truth)")
+        ax.plot(target[0, 1], target[0, 0], "o", color="tab:red", mfc="none", label="target start")
+    if not len(vehicle) and not len(target):
+        ax.text(0.5, 0.5, "no position in the log", ha="center", va="center", transform=ax.transAxes)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.grid(True, lw=0.3)
+    ax.set_title("track seen from above (NED, from the vehicle's telemetry)")
+    _legend(ax)
+    _save(fig, out / "track.png", paths)
 
 
 def _legend(ax: Any, extra: Any = None) -> None:

@@ -143,12 +143,18 @@ class RunRecords:
             return
         image = annotate(
             frame.image_bgr, box=record["box"], score=record["score"], state=record["state"],
-            command=record["command"], fps=fps, latency_ms=latency_ms,
+            command=record["command"],
+            fps=fps,
+            # capture -> setpoint latency exists only while a command is flown: none drawn in HOLDING and the like
+            latency_ms=latency_ms if record["command"] is not None else None,
             truth_box=frame.truth.get("box") if frame.truth else None,
+            mission_time_s=frame.capture_time_s,
         )
         self.latest_annotated = image
         if self.video is not None:
-            self.video.write(image)
+            # the video's clock is the stream's: capture time for live sources and the world, the footage's own
+            # time for recorded files (frame.stream_time_s), so it plays in real time whatever was processed
+            self.video.write(image, frame.stream_time_s)
 
     def finish(self, end: dict[str, Any], max_abs_cmd: dict[str, float]) -> dict:
         """Close the video, write the end record (with the video's counts), close the log, plot; returns the

@@ -71,7 +71,7 @@ def test_plots_and_report_command(tmp_path: Path, capsys: pytest.CaptureFixture[
         flog.write(r)
     flog.close()
     paths = plot_log(read_log(tmp_path / "log.jsonl"), tmp_path / "plots")
-    assert [p.name for p in paths] == ["offset.png", "range.png", "commands.png", "states.png"]
+    assert [p.name for p in paths] == ["offset.png", "range.png", "commands.png", "states.png", "track.png"]
     assert all(p.stat().st_size > 1000 for p in paths)
     assert report_main([str(tmp_path), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
