@@ -22,6 +22,25 @@ def default_out_dir(prefix: str) -> Path:
     return Path("runs") / f"{prefix}-{time.strftime('%Y%m%d-%H%M%S')}"
 
 
+def unused_out_dir(command: str, wanted: Path) -> Path:
+    """The run folder to write: `wanted` when it is new or empty, else the first free `wanted-2`, `wanted-3`, ...
+    (said on stderr): a run never overwrites another's log, video or summary."""
+    import sys
+
+    def taken(path: Path) -> bool:
+        return path.exists() and (not path.is_dir() or any(path.iterdir()))
+
+    if not taken(wanted):
+        return wanted
+    n = 2
+    while taken(wanted.with_name(f"{wanted.name}-{n}")):
+        n += 1
+    chosen = wanted.with_name(f"{wanted.name}-{n}")
+    print(f"followme {command}: {wanted} already holds a run (kept as it is); this run writes to {chosen}",
+          file=sys.stderr, flush=True)
+    return chosen
+
+
 def demo_tracker(section: TrackerSection) -> tuple[Tracker, str, str]:
     """(tracker, name, why) for the demo. Only here, and only for the shipped SGDViT weights (no checkpoint
     configured), a tracker that does not load is replaced by a baseline - and the reason says so. A tracker the
@@ -110,7 +129,7 @@ def main(argv: list[str]) -> int:
         tracker, tracker_name, why = demo_tracker(config.tracker)
         print(f"followme demo: tracker {tracker_name}: {why}", flush=True)
         seconds = args.seconds if args.seconds is not None else (config.mission.duration_s or 60.0)
-        out = Path(args.out) if args.out else default_out_dir("demo")
+        out = unused_out_dir("demo", Path(args.out) if args.out else default_out_dir("demo"))
         out_holder.append(out)
         from app.simrun import run_world
 

@@ -290,7 +290,9 @@ def main(argv: list[str]) -> int:
         run_preflight(config, allow_sim=False, box_origin="--box" if args.box else f"target.box in {path}",
                       url_origin="--url" if args.url else f"link.url in {path}")
         tracker = build_checked_tracker(config.tracker)
-        out = Path(args.out) if args.out else out_dir_for(config)
+        from app.demo import unused_out_dir
+
+        out = unused_out_dir("fly", Path(args.out) if args.out else out_dir_for(config))
         out_holder.append(out)
         summary = fly(config, out, tracker)
         summary["tracker"] = config.tracker.name

@@ -46,7 +46,7 @@ def run_replay(config: StationConfig, out_dir: Path, tracker: Tracker, *, speedu
 
 
 def main(argv: list[str]) -> int:
-    from app.demo import default_out_dir
+    from app.demo import default_out_dir, unused_out_dir
     from app.fly import cli_box, load_station
     from app.ingest import classify, read_groundtruth, resolve_sequence
     from app.preflight import Exit, PreflightError, build_checked_tracker, run_guarded, run_preflight
@@ -104,7 +104,7 @@ def main(argv: list[str]) -> int:
         config, _ = load_station("replay", args.config, overrides)
         run_preflight(config, allow_sim=True, box_origin=box_origin)
         tracker = build_checked_tracker(config.tracker)
-        out = Path(args.out) if args.out else default_out_dir("replay")
+        out = unused_out_dir("replay", Path(args.out) if args.out else default_out_dir("replay"))
         out_holder.append(out)
         started = time.monotonic()
         summary = run_replay(config, out, tracker, speedup=args.speedup, truth_boxes=truth)

@@ -85,3 +85,19 @@ def test_every_run_folder_gets_a_top_down_track(tmp_path: Path) -> None:
     (tmp_path / "b").mkdir()
     no_truth = [{k: v for k, v in f.items() if k != "truth_target_ne_m"} for f in frames]
     assert tmp_path / "b" / "track.png" in plot_log(no_truth, tmp_path / "b")
+
+
+def test_a_run_folder_is_never_overwritten(tmp_path: Path, capsys) -> None:
+    from app.demo import unused_out_dir
+
+    wanted = tmp_path / "replay_seq"
+    assert unused_out_dir("replay", wanted) == wanted  # new
+    wanted.mkdir()
+    assert unused_out_dir("replay", wanted) == wanted  # empty: nothing to lose
+    (wanted / "log.jsonl").write_text("{}\n")
+    second = unused_out_dir("replay", wanted)
+    assert second == tmp_path / "replay_seq-2" and "already holds a run" in capsys.readouterr().err
+    second.mkdir()
+    (second / "log.jsonl").write_text("{}\n")
+    assert unused_out_dir("replay", wanted) == tmp_path / "replay_seq-3"
+    assert (wanted / "log.jsonl").read_text() == "{}\n"
