@@ -74,8 +74,12 @@ def demo_tracker(section: TrackerSection) -> tuple[Tracker, str, str]:
 
 
 def _no_operator(pipe: Any, _session: Any, _world: Any) -> None:
-    """The demo has nobody to confirm a re-acquisition candidate: `confirm` logs one instead of waiting."""
+    """The demo has nobody to confirm a re-acquisition candidate: `confirm` logs one instead of waiting; and it says
+    how it goes every few seconds (app/progress.py)."""
+    from app.progress import RunWatch
+
     pipe.reacquire.operator_attached = False
+    RunWatch(pipe, "demo").start()
 
 
 def main(argv: list[str]) -> int:
@@ -143,7 +147,8 @@ def main(argv: list[str]) -> int:
             print(json.dumps(summary, indent=2, default=str))
         else:
             print_summary(summary, out)
-            print(f"  {'demo wall time (s)':<26} {summary['demo_wall_s']:.1f}")
+            print(f"  {'command wall time (s)':<26} {summary['demo_wall_s']:.1f} (the run wall time plus the "
+                  "speed calibration, the autopilot's boot and the landing)")
         return int(Exit.OK)
 
     return run_guarded("demo", body, lambda: out_holder[0] if out_holder else None)

@@ -148,6 +148,9 @@ def fly(config: StationConfig, out_dir: Path, tracker: Tracker, *, stdin_operato
                              name="operator-console").start()
         if gcs is None and not console:
             pipe.reacquire.operator_attached = False  # confirm: nobody could answer a candidate
+        from app.progress import RunWatch
+
+        watch = RunWatch(pipe, "fly").start()
         takeoff = None
         if config.mission.takeoff:
             def takeoff() -> None:
@@ -161,18 +164,27 @@ def fly(config: StationConfig, out_dir: Path, tracker: Tracker, *, stdin_operato
             return summary
         finally:
             stop_console.set()
+            watch.stop()
             if gcs is not None:
                 gcs.stop()
 
 
 def wait_landed(link: FlightLink, timeout_s: float) -> bool:
     """After a land end action: wait (wall clock) until the telemetry says on the ground; True when it did."""
-    deadline = time.monotonic() + timeout_s
+    from app.progress import LANDING_REPORT_S
+
+    started = time.monotonic()
+    deadline = started + timeout_s
+    next_report = started + LANDING_REPORT_S
     while time.monotonic() < deadline:
         state = link.state()
         if not state.in_air:
             log.info("landed (%s, armed=%s)", state.flight_mode, state.armed)
             return True
+        if time.monotonic() >= next_report:  # a landing takes tens of seconds: never silent
+            next_report += LANDING_REPORT_S
+            log.info("landing: altitude %.1f m, %.0f s since the land command (%s)", state.relative_alt_m,
+                     time.monotonic() - started, state.flight_mode)
         time.sleep(0.1)
     log.warning("not landed within %.0f s of the land command", timeout_s)
     return False

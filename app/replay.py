@@ -19,9 +19,10 @@ log = logging.getLogger(__name__)
 
 
 def run_replay(config: StationConfig, out_dir: Path, tracker: Tracker, *, speedup: float | None = None,
-               on_session: Any = None, truth_boxes: list | None = None) -> dict:
+               on_session: Any = None, truth_boxes: list | None = None, on_pipeline: Any = None) -> dict:
     """Replay config.source through the pipeline against the simulated autopilot; returns the summary.
-    `truth_boxes`: the sequence's ground truth per frame (recorded beside the tracker's box, scored)."""
+    `truth_boxes`: the sequence's ground truth per frame (recorded beside the tracker's box, scored);
+    `on_pipeline(pipe)`: called once the pipeline and its source exist, before it runs."""
     from app.ingest import VideoSource
     from app.pipeline import Pipeline
     from app.simrun import sim_session, takeoff_fn
@@ -37,10 +38,13 @@ def run_replay(config: StationConfig, out_dir: Path, tracker: Tracker, *, speedu
         src = config.source
         pipe.source = VideoSource(src.uri, pace=src.pace, fps=src.fps, loop=False, stall_report_s=src.stall_report_s,
                                   clock=pipe.clock, truth_boxes=truth_boxes)
+        if on_pipeline is not None:
+            on_pipeline(pipe)
         takeoff = takeoff_fn(session, config.mission.takeoff_alt_m) if config.mission.takeoff else None
         summary = pipe.run(takeoff=takeoff, end_action=config.mission.end_action)
         summary["frames_in_source"] = pipe.source.stats().get("frames_read")
         summary["sim_setpoints"] = len(session.sim.setpoints)
+        summary["open_loop"] = True  # centring and range are the recorded camera's, not the follow's
         pipe.write_summary()
         return summary
 
@@ -107,10 +111,14 @@ def main(argv: list[str]) -> int:
         out = unused_out_dir("replay", Path(args.out) if args.out else default_out_dir("replay"))
         out_holder.append(out)
         started = time.monotonic()
-        summary = run_replay(config, out, tracker, speedup=args.speedup, truth_boxes=truth)
+        from app.progress import RunWatch
+
+        summary = run_replay(config, out, tracker, speedup=args.speedup, truth_boxes=truth,
+                             on_pipeline=lambda pipe: RunWatch(pipe, "replay").start())
         summary["tracker"] = config.tracker.name
         print_summary(summary, out)
-        print(f"  {'wall time (s)':<26} {time.monotonic() - started:.1f}")
+        print(f"  {'command wall time (s)':<26} {time.monotonic() - started:.1f} (the run wall time plus the "
+              "autopilot's boot)")
         return int(Exit.OK)
 
     return run_guarded("replay", body, lambda: out_holder[0] if out_holder else None)

@@ -126,11 +126,22 @@ def takeoff_fn(session: SimSession, alt_m: float) -> Callable[[], None]:
 
 def wait_landed(session: SimSession, timeout_sim_s: float = 60.0) -> bool:
     """Wait (sim time) until the vehicle is on the ground; True when it landed."""
-    deadline = time.monotonic() + timeout_sim_s / session.speedup
+    from app.progress import LANDING_REPORT_S
+
+    started = time.monotonic()
+    deadline = started + timeout_sim_s / session.speedup
+    next_report = started + LANDING_REPORT_S
     while time.monotonic() < deadline:
-        if not session.sim.truth().in_air:
+        truth = session.sim.truth()
+        if not truth.in_air:
+            log.info("landed after %.0f s", time.monotonic() - started)
             return True
+        if time.monotonic() >= next_report:  # a landing takes tens of seconds: never silent
+            next_report += LANDING_REPORT_S
+            log.info("landing: altitude %.1f m, %.0f s since the land command", -truth.down_m,
+                     time.monotonic() - started)
         time.sleep(0.05)
+    log.warning("not landed within %.0f simulated s of the land command", timeout_sim_s)
     return False
 
 

@@ -206,6 +206,17 @@ TABLE_KEYS = SUMMARY_KEYS + ("orbit_radius_err_frac", "orbit_radius_err_frac_p95
                              "sim_speedup", "wall_s", "final_state", "end_reason", "error", "landed", "tracker")
 
 
+# how the table names the keys whose bare names read alike or contradict each other (summary.json keeps the keys)
+TABLE_LABELS = {
+    "frames_dropped": "frames dropped (tracker busy)",  # replaced in the source's mailbox before tracking
+    "frames_skipped_stale": "frames passed over (stale)",  # taken, but a fresher one was due
+    "video_frames_dropped": "video frames dropped",  # the recorder's queue was full; the video held the last
+    "wall_s": "run wall time (s)",  # the pipeline's run: take-off to the end action
+    "final_state": "final state (follow)",  # the application's state; `landed` is the vehicle's
+}
+OPEN_LOOP_KEYS = ("center_within_15pct_frac", "range_err_frac")  # figures of the closed loop only
+
+
 def timing_lines(summary: dict[str, Any]) -> list[str]:
     """The timing block as `stage median / p95 ms` lines (empty without one)."""
     block = summary.get("timing") or {}
@@ -216,8 +227,12 @@ def timing_lines(summary: dict[str, Any]) -> list[str]:
             lines.append(f"  {'time ' + key[:-3] + ' (ms) med/p95':<26} {row['median']:.1f} / {row['p95']:.1f}")
     st = summary.get("setpoint_timing") or {}
     if st:
-        lines.append(f"  {'setpoint rate (Hz)':<26} {st['achieved_hz']:.2f} of {st['configured_hz']:g} "
-                     f"(p99 jitter {st['jitter_ms_p99']:.1f} ms; {st.get('jitter_vs_median_ms_p99', math.nan):.1f} ms "
+        # the configured rate is a floor: with link.send_on_new_command each new command also goes out at once
+        over = st["achieved_hz"] > 1.02 * st["configured_hz"]
+        against = (f"floor {st['configured_hz']:g} Hz, plus each new command at once" if over
+                   else f"of {st['configured_hz']:g} Hz")
+        lines.append(f"  {'setpoint rate (Hz)':<26} {st['achieved_hz']:.2f} ({against}; p99 jitter "
+                     f"{st['jitter_ms_p99']:.1f} ms; {st.get('jitter_vs_median_ms_p99', math.nan):.1f} ms "
                      f"around its median interval {st['interval_ms_median']:.1f} ms)")
     return lines
 
@@ -226,12 +241,20 @@ def summary_table(summary: dict[str, Any]) -> list[str]:
     """The summary as aligned `key value` lines, floats to 3 decimals; absent keys are left out; then the timing
     block."""
     lines = []
+    open_loop = bool(summary.get("open_loop"))
     for key in TABLE_KEYS:
+        if open_loop and key in OPEN_LOOP_KEYS:
+            continue
         if key in summary and (summary[key] is not None or key in SUMMARY_KEYS):
             value = summary[key]
             if isinstance(value, float):
                 value = f"{value:.3f}"
-            lines.append(f"  {key:<26} {value}")
+            if key == "final_state" and summary.get("landed") is True:
+                value = f"{value} (follow ended, then the vehicle landed)"
+            lines.append(f"  {TABLE_LABELS.get(key, key):<26} {value}")
+    if open_loop:
+        lines.append(f"  {'open loop':<26} recorded footage: the camera does not turn with the vehicle, so centring "
+                     "and range are no figures of the follow (left out)")
     lines.extend(timing_lines(summary))
     for key in ("log", "video"):
         if summary.get(key):
@@ -248,5 +271,5 @@ def print_summary(summary: dict[str, Any], out: Any) -> None:
     print(f"  {'summary':<26} {out}/summary.json")
 
 
-__all__ = ["ORBIT_ENTRY_S", "SUMMARY_KEYS", "TABLE_KEYS", "TIMING_STAGES", "iou_xywh", "orbit_figures", "print_summary",
+__all__ = ["OPEN_LOOP_KEYS", "ORBIT_ENTRY_S", "SUMMARY_KEYS", "TABLE_KEYS", "TABLE_LABELS", "TIMING_STAGES", "iou_xywh", "orbit_figures", "print_summary",
            "success_auc", "summarize", "summary_table", "timing_block", "timing_lines"]

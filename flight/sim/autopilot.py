@@ -130,7 +130,7 @@ class SimAutopilot:
         log.info(
             "simulated %s listening on %s (speed-up %.3g)", self.p.name, self.endpoints, self.config.speedup
         )
-        log.info(
+        log.debug(  # every field (about 1,200 characters): for a debug log, not the terminal
             "resolved sim config: %s (ekf_gps_delay_s=%.1f)",
             self.config,
             self.config.resolved_ekf_gps_delay_s,

@@ -168,12 +168,13 @@ class Commands(Handler):
         if px4:
             min_alt = self.params.get("MIS_TAKEOFF_ALT")
             alt_rel = min_alt
-            text = f"Takeoff to {min_alt:.1f} meters above home"
             if math.isfinite(p[6]):
                 alt_rel = p[6] - self.config.home_alt_m  # PX4 takes an AMSL altitude
-                if alt_rel < min_alt:
-                    text = f"Using minimum takeoff altitude: {min_alt:.2f} m"
-                    alt_rel = min_alt
+            # the text names the altitude it climbs to (the commanded one, not MIS_TAKEOFF_ALT beside it)
+            text = f"Takeoff to {alt_rel:.1f} meters above home"
+            if alt_rel < min_alt:
+                text = f"Using minimum takeoff altitude: {min_alt:.2f} m"
+                alt_rel = min_alt
             self.modes.set_mode(self.p.mode("AUTO.TAKEOFF"))
             self.state.takeoff_down_m = -alt_rel  # above home, also when already flying
             self.state.takeoff_started_s = self.state.sim_time_s

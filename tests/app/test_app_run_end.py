@@ -189,7 +189,7 @@ def test_plots_show_desired_distance_and_keep_legends_inside(tmp_path: Path, mon
 
     monkeypatch.setattr(Figure, "savefig", spy)
     paths = plot_log(_records(), tmp_path)
-    assert [p.name for p in paths] == ["offset.png", "range.png", "commands.png", "states.png"]
+    assert [p.name for p in paths] == ["offset.png", "range.png", "commands.png", "states.png", "track.png"]
     by_name = {name: (labels, inside) for name, labels, inside in saved}
     assert "desired follow distance (m)" in by_name["range.png"][0]
     assert "box height (fraction of image)" in by_name["range.png"][0]  # one legend for both axes
@@ -206,7 +206,7 @@ def test_report_prints_the_demo_table_rounded(tmp_path: Path, capsys) -> None:
     out = capsys.readouterr().out.splitlines()
     table = summary_table({**summarize(_records()), "plots": [str(tmp_path / n) for n in
                                                               ("offset.png", "range.png", "commands.png",
-                                                               "states.png")]})
+                                                               "states.png", "track.png")]})
     assert out[1:] == table
     assert "  setpoint_hz                19.877" in out and "  end_reason                 video source ended" in out
     assert not any("19.87654" in line for line in out)

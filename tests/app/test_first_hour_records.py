@@ -101,3 +101,22 @@ def test_a_run_folder_is_never_overwritten(tmp_path: Path, capsys) -> None:
     (second / "log.jsonl").write_text("{}\n")
     assert unused_out_dir("replay", wanted) == tmp_path / "replay_seq-3"
     assert (wanted / "log.jsonl").read_text() == "{}\n"
+
+
+def test_the_summary_table_does_not_contradict_itself() -> None:
+    from app.summary import summary_table
+
+    summary = {"frames": 100, "success_auc": None, "center_within_15pct_frac": 0.8, "range_err_frac": 0.1,
+               "setpoint_hz": 26.6, "latency_ms_median": 15.0, "frames_dropped": 3, "frames_skipped_stale": 4,
+               "video_frames_dropped": 0, "wall_s": 74.3, "final_state": "HOLDING", "landed": True,
+               "setpoint_timing": {"achieved_hz": 26.61, "configured_hz": 20.0, "jitter_ms_p99": 30.0,
+                                   "jitter_vs_median_ms_p99": 5.0, "interval_ms_median": 33.3}}
+    text = "\n".join(summary_table(summary))
+    assert "26.61 of 20" not in text and "floor 20 Hz, plus each new command at once" in text
+    assert "HOLDING (follow ended, then the vehicle landed)" in text
+    for label in ("frames dropped (tracker busy)", "frames passed over (stale)", "video frames dropped",
+                  "run wall time (s)"):
+        assert label in text
+    open_loop = "\n".join(summary_table({**summary, "open_loop": True}))
+    assert "center_within_15pct_frac" not in open_loop and "range_err_frac" not in open_loop
+    assert "open loop" in open_loop
