@@ -3,6 +3,7 @@ pipeline, and what it can read back. The pipeline implements it; `app/gcs/` only
 """
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
@@ -30,6 +31,23 @@ class OperatorStatus:
     frame_height_px: int = 0
     follow_mode: str = "follow"  # what the next (or the current) follow does: follow | orbit
     extra: dict = field(default_factory=dict)
+
+
+def flight_figures(vehicle: object, geofence_radius_m: float | None, command: dict | None) -> dict:
+    """The status panel's flight figures (JSON-safe, None where unknown): ground speed, horizontal distance from
+    home, what is left of the geofence radius, and the velocity command in force (None when nothing is flown).
+    `vehicle` is a flight.types.VehicleState."""
+
+    def finite(value: float) -> float | None:
+        return float(value) if isinstance(value, (int, float)) and math.isfinite(value) else None
+
+    vn, ve, _ = getattr(vehicle, "ned_velocity_m_s", (math.nan,) * 3)
+    n, e, _ = getattr(vehicle, "ned_position_m", (math.nan,) * 3)
+    home_m = finite(math.hypot(n, e))
+    margin = None if geofence_radius_m is None or home_m is None else geofence_radius_m - home_m
+    return {"ground_speed_m_s": finite(math.hypot(vn, ve)), "home_distance_m": home_m,
+            "geofence_radius_m": geofence_radius_m, "geofence_margin_m": margin,
+            "command": None if command is None else {k: finite(v) for k, v in command.items()}}
 
 
 @runtime_checkable

@@ -13,6 +13,7 @@ import dataclasses
 import json
 import logging
 import math
+import re
 import socket
 import threading
 import time
@@ -52,7 +53,7 @@ from app.priority import WEB_NICE, lower_thread_priority
 log = logging.getLogger(__name__)
 
 STATIC_FILES = {"index.html": "text/html; charset=utf-8", "app.js": "text/javascript; charset=utf-8",
-                "style.css": "text/css; charset=utf-8"}
+                "style.css": "text/css; charset=utf-8", "favicon.svg": "image/svg+xml"}
 PAGE_CSP = "default-src 'self'; img-src 'self' blob: data:; connect-src 'self'"
 CONTROL_PATHS = ("/api/select", "/api/follow", "/api/stop", "/api/clear", "/api/abort", "/api/mode",
                  "/api/reacquire")
@@ -81,9 +82,20 @@ def status_to_json(status: OperatorStatus, extra: dict[str, Any] | None = None) 
     return data
 
 
+_CODE_PREFIX = re.compile(r"^(?:[a-z]+_[a-z_]+|reacquire): ")  # "start_follow: ", "select_target: ", ...
+
+
+def plain_error(text: str) -> str:
+    """A refusal as the operator reads it: without the name of the call that refused ("start_follow: ...";
+    what follows it then starts with a capital)."""
+    text = text.strip()
+    plain = _CODE_PREFIX.sub("", text, count=1)
+    return plain if plain == text else plain[:1].upper() + plain[1:]
+
+
 def access_of(path: str) -> Access:
     """Which rule a path falls under; anything not listed needs the token (default deny)."""
-    if path in ("/", "/index.html", "/api/info") or path.startswith("/static/"):
+    if path in ("/", "/index.html", "/api/info", "/favicon.ico") or path.startswith("/static/"):
         return Access.PUBLIC
     if path in ("/video.mjpg", "/snapshot.jpg"):
         return Access.VIEW
@@ -358,6 +370,7 @@ class WebServer:
             Route("/", self._page, methods=["GET"]),
             Route("/index.html", self._page, methods=["GET"]),
             Route("/static/{name}", self._static_file, methods=["GET"]),
+            Route("/favicon.ico", self._favicon, methods=["GET"]),  # browsers ask for it whatever the page says
             Route("/api/info", self._info, methods=["GET"]),
             Route("/api/status", self._status, methods=["GET"]),
             Route("/snapshot.jpg", self._snapshot, methods=["GET"]),
@@ -381,6 +394,9 @@ class WebServer:
 
     async def _static_file(self, request: Request) -> Response:
         return self._file(request.path_params["name"])
+
+    async def _favicon(self, _request: Request) -> Response:
+        return self._file("favicon.svg")
 
     def _file(self, name: str) -> Response:
         if name not in STATIC_FILES:
@@ -433,10 +449,10 @@ class WebServer:
         try:
             message = self.control_action(path, body)
         except ValueError as exc:  # bad input, or the pipeline's OperatorRefused (a ValueError with .reason)
-            return _error(400, getattr(exc, "reason", None) or str(exc))
+            return _error(400, plain_error(getattr(exc, "reason", None) or str(exc)))
         except Exception as exc:  # noqa: BLE001 - the pipeline refused: tell the operator why
             log.warning("web: %s refused by the pipeline: %s", path, exc)
-            return _error(409, str(exc) or type(exc).__name__)
+            return _error(409, plain_error(str(exc) or type(exc).__name__))
         client = request.client.host if request.client else "?"
         log.info("web: %s from %s: %s", path, client, message)
         self._mark_dirty()  # the status sockets hear of the change now

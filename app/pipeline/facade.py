@@ -21,7 +21,7 @@ import numpy as np
 from app.config import StationConfig
 from app.errors import OperatorRefused, PipelineError
 from app.ingest import Frame, FrameSource
-from app.operator import OperatorStatus
+from app.operator import OperatorStatus, flight_figures
 from app.pipeline.bookkeeping import FrameRate, FreshFramePicker, LatencyBook
 from app.pipeline.control import ControlLoop
 from app.pipeline.engagement import Engagement
@@ -230,7 +230,8 @@ class Pipeline:
             frame_width_px=w,
             frame_height_px=h,
             follow_mode=self.follow_config.mode,
-            extra=self._reacquire_status(w, h),
+            extra={**self._reacquire_status(w, h),
+                   "flight": flight_figures(st, self.follow_config.limits.geofence_radius_m, self.command_in_force())},
         )
 
     def _reacquire_status(self, w: int, h: int) -> dict:

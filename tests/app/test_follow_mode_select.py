@@ -50,7 +50,7 @@ def test_an_unknown_mode_and_a_change_while_following_are_refused_with_the_reaso
     assert code == 400 and "mode='circle'" in data["error"] and "'orbit'" in data["error"]
     assert _request(gcs, "POST", "/api/follow", {})[0] == 200
     code, data, _ = _request(gcs, "POST", "/api/mode", {"mode": "orbit"})
-    assert code == 400 and "stop follow" in data["error"]
+    assert code == 400 and "stop follow" in data["error"].lower()
     assert control.status().follow_mode == "follow"
 
 

@@ -73,7 +73,7 @@ def test_web_calls_cross_to_the_pipeline_and_refusals_come_back_typed(station) -
     _wait(lambda: _request(gcs, "GET", "/api/status")[1]["state"] == "FOLLOWING", what="FOLLOWING")
     # OperatorRefused keeps its reason (400); another error of the pipeline is 409 with its message
     code, data = _request(gcs, "POST", "/api/mode", {"mode": "orbit"})
-    assert code == 400 and "stop follow before switching" in data["error"], data
+    assert code == 400 and "stop follow before switching" in data["error"].lower(), data
     assert _request(gcs, "POST", "/api/abort", {})[0] == 200
     _wait(lambda: _request(gcs, "GET", "/api/status")[1]["state"] == "HOLDING", what="HOLDING after abort")
     code, data = _request(gcs, "POST", "/api/follow", {})

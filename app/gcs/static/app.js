@@ -13,6 +13,8 @@ let info = { token_required: false, public_video: false };
 let drag = null;          // {x0, y0, x1, y1} in canvas pixels while dragging
 let socket = null;        // the status WebSocket while open
 let retryTimer = null;
+let lastStatusAt = 0;     // when the last status arrived (pushed or polled)
+const STALE_MS = 3000;    // the badge says "reconnecting" only once no status came for this long
 
 function readFragmentToken() {
   const m = /(?:^|[#&])token=([^&]+)/.exec(location.hash);
@@ -86,6 +88,17 @@ function showStatus(s) {
   $("st-setpoint").textContent = fmt(s.setpoint_hz, 1, " Hz");
   $("st-fps").textContent = fmt(s.fps, 1);
   $("st-latency").textContent = fmt(s.latency_ms, 0, " ms");
+  const f = (s.extra || {}).flight || {};
+  $("st-speed").textContent = fmt(f.ground_speed_m_s, 1, " m/s");
+  $("st-home").textContent = fmt(f.home_distance_m, 0, " m");
+  $("st-fence").textContent = f.geofence_radius_m === null || f.geofence_radius_m === undefined ? "no geofence"
+    : fmt(f.geofence_margin_m, 0, " m") + " of " + fmt(f.geofence_radius_m, 0, " m");
+  const c = f.command;
+  $("st-command").textContent = !c ? "none (nothing commanded)" :
+    "fwd " + fmt(c.forward_m_s, 1) + " right " + fmt(c.right_m_s, 1) + " down " + fmt(c.down_m_s, 1) +
+    " m/s, yaw " + fmt(c.yawspeed_deg_s, 0) + " deg/s";
+  lastStatusAt = Date.now();
+  connState("connected", true);
   showCandidate(s);
 }
 
@@ -115,10 +128,7 @@ function connectStatus() {
   socket = new WebSocket(scheme + location.host + "/ws/status" + q);
   socket.onmessage = (ev) => {
     const m = JSON.parse(ev.data);
-    if (m.type === "status") {
-      showStatus(m.status);
-      connState("connected", true);
-    }
+    if (m.type === "status") showStatus(m.status);  // showStatus marks the badge connected
   };
   socket.onclose = () => { socket = null; checkStatus(); };
 }
@@ -131,12 +141,21 @@ async function checkStatus() {
       $("token-form").hidden = false;
       return;  // tried again once a token is entered
     }
-    if (r.ok) showStatus(await r.json());
-    connState("reconnecting…", false);
+    if (r.ok) showStatus(await r.json());  // status still flows: the badge stays "connected"
   } catch (e) {
-    connState("no connection", false);
+    if (Date.now() - lastStatusAt > STALE_MS) connState("no connection", false);
   }
   retryTimer = setTimeout(connectStatus, 2000);
+}
+
+function watchStale() {
+  // one place decides the badge: "reconnecting" only when no status arrived for STALE_MS (no flicker while
+  // the socket is re-opened and polled status keeps coming)
+  setInterval(() => {
+    if (lastStatusAt && Date.now() - lastStatusAt > STALE_MS && $("conn").textContent === "connected") {
+      connState("reconnecting…", false);
+    }
+  }, 1000);
 }
 
 // --- drag to select ---------------------------------------------------------------------------------------
@@ -225,6 +244,7 @@ async function init() {
   window.addEventListener("resize", drawDrag);
   startVideo();
   connectStatus();
+  watchStale();
 }
 
 init();
