@@ -105,6 +105,20 @@ def orbit_figures(frames: list[dict]) -> dict[str, Any]:
     }
 
 
+ENGAGE_WINDOW_S = 2.0  # engage_min_forward_m_s looks at this much of the first follow
+
+
+def engage_min_forward_m_s(frames: list[dict]) -> float | None:
+    """The smallest forward command in the frames of the first ENGAGE_WINDOW_S after the first FOLLOWING frame
+    (negative: the vehicle was told to back off at engage); None without a command there."""
+    frames = sorted(frames, key=lambda x: x.get("t_s") or 0.0)
+    t0 = next((r["t_s"] for r in frames if r.get("state") == "FOLLOWING"), None)
+    values = [float(r["command"]["forward_m_s"]) for r in frames
+              if t0 is not None and t0 <= r["t_s"] <= t0 + ENGAGE_WINDOW_S and (r.get("command") or {}).get("forward_m_s")
+              is not None]
+    return min(values) if values else None
+
+
 # where a frame's time went, in order: rendering/decoding, waiting in the mailbox, track(), track() returned ->
 # command handed to the link (the controller and its schedule), handed -> setpoint sent; latency_ms spans
 # capture to setpoint sent (so it is queue + track + control + send, plus the bookkeeping in between)
@@ -192,6 +206,10 @@ def summarize(records: list[dict]) -> dict[str, Any]:
         "setpoint_jitter_ms_p99": (end.get("setpoint_timing") or {}).get("jitter_ms_p99"),
         "video_frames_dropped": (end.get("video_stats") or {}).get("video_frames_dropped"),
         "cpu_budget": end.get("cpu_budget"),
+        # issue 27: episodes of the target outrunning the vehicle (each logged once), and the engage's smallest
+        # forward command (negative: it backed off) over its first ENGAGE_WINDOW_S
+        "target_outran_vehicle": sum(1 for r in records if r.get("event") == "target_outruns_vehicle"),
+        "engage_min_forward_m_s": engage_min_forward_m_s(frames),
     }
     summary.update(orbit_figures(frames))
     return summary
@@ -208,7 +226,7 @@ TABLE_KEYS = SUMMARY_KEYS + ("orbit_radius_err_frac", "orbit_radius_err_frac_p95
 
 # how the table names the keys whose bare names read alike or contradict each other (summary.json keeps the keys)
 TABLE_LABELS = {
-    "frames_dropped": "frames dropped (tracker busy)",  # replaced in the source's mailbox before tracking
+    "frames_dropped": "frames dropped (busy)",  # tracker busy: replaced in the source's mailbox before tracking
     "frames_skipped_stale": "frames passed over (stale)",  # taken, but a fresher one was due
     "video_frames_dropped": "video frames dropped",  # the recorder's queue was full; the video held the last
     "wall_s": "run wall time (s)",  # the pipeline's run: take-off to the end action

@@ -114,7 +114,7 @@ def test_the_summary_table_does_not_contradict_itself() -> None:
     text = "\n".join(summary_table(summary))
     assert "26.61 of 20" not in text and "floor 20 Hz, plus each new command at once" in text
     assert "HOLDING (follow ended, then the vehicle landed)" in text
-    for label in ("frames dropped (tracker busy)", "frames passed over (stale)", "video frames dropped",
+    for label in ("frames dropped (busy)", "frames passed over (stale)", "video frames dropped",
                   "run wall time (s)"):
         assert label in text
     open_loop = "\n".join(summary_table({**summary, "open_loop": True}))
