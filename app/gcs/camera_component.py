@@ -493,7 +493,8 @@ class CameraComponent:
                     log.info("camera component: follow started after the ground station's selection")
                     return
                 except Exception as exc:  # noqa: BLE001 - tell the pilot why follow did not start
-                    problem = f"follow refused: {exc}"
+                    # the pipeline's refusals already read "Follow refused: ..." (one text for every door)
+                    problem = str(exc) if str(exc).startswith("Follow refused") else f"Follow refused: {exc}"
                     break
             self._stop.wait(0.02)
         log.warning("camera component: %s", problem)

@@ -223,7 +223,7 @@ def test_follow_on_track_reports_a_refused_follow() -> None:
         client.heartbeat()
         client.track_rectangle(0.1, 0.1, 0.4, 0.4)
         assert client.wait_ack(m.MAV_CMD_CAMERA_TRACK_RECTANGLE).result == m.MAV_RESULT_ACCEPTED
-        text = client.wait_for(lambda x: x.get_type() == "STATUSTEXT" and "follow refused" in x.text, 5.0)
+        text = client.wait_for(lambda x: x.get_type() == "STATUSTEXT" and "follow refused" in x.text.lower(), 5.0)
         assert text is not None and "link lost" in text.text
         assert control.status().state == "TRACKING"
     finally:
