@@ -82,7 +82,8 @@ def _terminal_operator(pipe: Pipeline, stop: threading.Event) -> None:
             if not terminal_command(pipe, line):
                 return
         except (ValueError, RuntimeError, FlightLinkError) as exc:
-            print(f"refused: {exc}", file=sys.stderr)
+            if not str(exc).startswith("Follow refused"):  # those the engage rule has printed already
+                print(f"refused: {exc}", file=sys.stderr)
         print(f"state: {pipe.sm.state.value} ({pipe.sm.reason})", file=sys.stderr)
 
 
