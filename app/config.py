@@ -497,8 +497,8 @@ def load(path: str | Path, overrides: dict[str, Any] | None = None, check_sectio
     """Load and validate a station YAML file; `overrides` is a nested dict merged on top."""
     path = Path(path)
     if not path.exists():
-        raise StationConfigError(str(path), [f"no such station file; give a path or one of the known station names: "
-                                             f"{', '.join(known_stations())}"])
+        known = ", ".join(known_stations())
+        raise StationConfigError(str(path), [f"no such station file; give a path or one of the known station names: {known}"])
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:

@@ -7,6 +7,7 @@ or a latency beyond the frame interval), so a long run or a slow machine never r
 from __future__ import annotations
 
 import logging
+import math
 import statistics
 import threading
 import time
@@ -108,7 +109,7 @@ class RunWatch:
         alt = state.relative_alt_m
         lat = f", latency {statistics.median(period.latencies_ms):.0f} ms" if period.latencies_ms else ""
         fps = period.processed / period.wall_s if period.wall_s > 0 else 0.0
-        alt_text = f", altitude {alt:.1f} m" if alt == alt else ""  # NaN: no telemetry of it
+        alt_text = f", altitude {alt:.1f} m" if math.isfinite(alt) else ""  # NaN: no telemetry of it
         log.info("%s: T+%.0f s, %s, %d frames (%.1f fps)%s%s", self.command, pipe.clock(), pipe.sm.state.value,
                  pipe.frames_processed, fps, lat, alt_text)
 

@@ -26,7 +26,7 @@ def test_bench_help_lists_the_benchmarks_and_exits_0(capsys) -> None:
 
 def test_the_readme_install_line_takes_torch_from_the_cpu_index() -> None:
     text = README.read_text(encoding="utf-8")
-    block = re.search(r"## Install and run the demo\s+```bash\n(.+?)```", text, re.S)
+    block = re.search(r"## Install and run the demo\s+```bash\n(.+?)```", text, re.DOTALL)
     assert block is not None
     first = block.group(1).strip().splitlines()[0]
     assert "torch==" in first and "download.pytorch.org/whl/cpu" in first, first

@@ -72,9 +72,8 @@ def test_the_panel_gets_ground_speed_home_distance_geofence_margin_and_the_comma
 
 
 def test_the_pipeline_status_carries_the_flight_figures(tmp_path: Path) -> None:
-    from tests.app.test_app_pipeline import BoxTracker, FakeLink, _config
-
     from app.pipeline import Pipeline
+    from tests.app.test_app_pipeline import BoxTracker, FakeLink, _config
 
     pipe = Pipeline(_config(), link=FakeLink(), source=None, tracker=BoxTracker(), out_dir=tmp_path)
     flight = pipe.status().extra["flight"]
