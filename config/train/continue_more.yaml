@@ -17,7 +17,9 @@ data:
   template_aug: {shift_px: 4, scale: 0.05, blur: 0.0, flip: 0.0, color: 1.0}
   search_aug: {shift_px: 64, scale: 0.18, blur: 0.2, flip: 0.0, color: 1.0}
   datasets:
-    - {kind: otb, name: uav123_train, path: ../../../shared/data/train, weight: 0.2, frame_range: 50}
+    - {kind: corpus, name: corpus, path: ../../../shared/data/corpus, weight: 0.2, frame_range: 60,
+       exclude: [UAV123_10fps_person11, UAV123_10fps_boat5, UAV123_10fps_car14, UAVDT_S0601, SPBACF-demo_Biker,
+                 DTB70_BMX3]}
     - {kind: synthetic, name: synthetic, weight: 0.8, n_scenes: 16}
 optim:
   epochs: 33
@@ -37,7 +39,9 @@ optim:
   max_loss: 10000.0
   loc_l1_weight: 1.0   # not in the reference: at lr 0.01 the raw loc left (-1, 1) by step 60 and regression died
 validation:
-  sequences: ../../../shared/data/sequences
+  sequences: ../../../shared/data/corpus  # held-back videos, never the evaluation sequences
+  include: [UAV123_10fps_person11, UAV123_10fps_boat5, UAV123_10fps_car14, UAVDT_S0601, SPBACF-demo_Biker,
+            DTB70_BMX3]
   every_epochs: 2
   max_frames: 60
   synthetic_sequences: 4

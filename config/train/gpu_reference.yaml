@@ -21,9 +21,9 @@ data:
   template_aug: {shift_px: 4, scale: 0.05, blur: 0.0, flip: 0.0, color: 1.0}
   search_aug: {shift_px: 64, scale: 0.18, blur: 0.2, flip: 0.0, color: 1.0}
   datasets:
-    - {kind: otb, name: uav123_train, path: ../../../shared/data/train, weight: 0.5, frame_range: 50}
-    - {kind: otb, name: train_extra, path: ../../../shared/data/train_extra, weight: 0.4, frame_range: 8,
-       exclude: [uav123_10fps_person11, uav123_10fps_boat5, uavdt_S0601, spbacfdemo_Biker]}
+    - {kind: corpus, name: corpus, path: ../../../shared/data/corpus, weight: 0.9, frame_range: 60,
+       exclude: [UAV123_10fps_person11, UAV123_10fps_boat5, UAV123_10fps_car14, UAVDT_S0601, SPBACF-demo_Biker,
+                 DTB70_BMX3]}
     - {kind: synthetic, name: synthetic, weight: 0.1, n_scenes: 24}
 optim:
   epochs: 30
@@ -44,8 +44,9 @@ optim:
   loc_l1_weight: 1.0
   max_wall_s: 540      # stop, checkpointed, before the 10-minute mark whatever the throughput
 validation:
-  sequences: ../../../shared/data/train_extra
-  include: [uav123_10fps_person11, uav123_10fps_boat5, uavdt_S0601, spbacfdemo_Biker]
+  sequences: ../../../shared/data/corpus
+  include: [UAV123_10fps_person11, UAV123_10fps_boat5, UAV123_10fps_car14, UAVDT_S0601, SPBACF-demo_Biker,
+            DTB70_BMX3]
   every_epochs: 3
   max_frames: 0
   synthetic_sequences: 0

@@ -38,7 +38,9 @@ optim:
   backbone_train_layers: [3, 4, 5]
   max_loss: 10000.0
 validation:
-  sequences: ../../../shared/data/sequences
+  sequences: ../../../shared/data/corpus  # held-back videos, never the evaluation sequences
+  include: [UAV123_10fps_person11, UAV123_10fps_boat5, UAV123_10fps_car14, UAVDT_S0601, SPBACF-demo_Biker,
+            DTB70_BMX3]
   every_epochs: 1
   max_frames: 0
   synthetic_sequences: 10

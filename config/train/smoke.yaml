@@ -9,7 +9,9 @@ data:
   workers: 0
   datasets:
     - {kind: synthetic, weight: 1.0, n_scenes: 2}
-    - {kind: otb, path: ../../../shared/data/train, weight: 1.0, frame_range: 50}
+    - {kind: corpus, path: ../../../shared/data/corpus, weight: 1.0, frame_range: 60,
+       exclude: [UAV123_10fps_person11, UAV123_10fps_boat5, UAV123_10fps_car14, UAVDT_S0601, SPBACF-demo_Biker,
+                 DTB70_BMX3]}
 optim:
   epochs: 2
   batch_size: 8
@@ -21,7 +23,9 @@ optim:
   backbone_train_epoch: 0
   backbone_train_layers: [1, 2, 3, 4, 5]
 validation:
-  sequences: ../../../shared/data/sequences
+  sequences: ../../../shared/data/corpus  # held-back videos, never the evaluation sequences
+  include: [UAV123_10fps_person11, UAV123_10fps_boat5, UAV123_10fps_car14, UAVDT_S0601, SPBACF-demo_Biker,
+            DTB70_BMX3]
   max_frames: 20
   synthetic_sequences: 2
   synthetic_frames: 20

@@ -149,7 +149,11 @@ def test_all_images_corrupt_raises(tmp_path):
 
 
 @pytest.mark.shared
-def test_shared_training_sequences_read(shared):
-    tracks = read_otb_folder(shared("data/train"))
-    assert len(tracks) == 9
-    assert sum(len(t.frames) for t in tracks) == 2345
+def test_shared_training_corpus_lists_its_videos(shared):
+    from tracker.corpus import list_corpus
+
+    videos = list_corpus(shared("data/corpus"))
+    assert len(videos) == 44
+    assert all(v.video.is_file() and v.groundtruth.is_file() for v in videos)
+    # never the evaluation sequences
+    assert not {"boat1", "person12_1", "MountainBike6"} & {v.name.split("_", 2)[-1] for v in videos}

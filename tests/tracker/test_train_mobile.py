@@ -4,6 +4,7 @@ the template-similarity verification and its ROC AUC."""
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -45,14 +46,31 @@ def test_new_config_keys_are_strict(raw, message):
         config_from_dict(raw)
 
 
-def test_mobile_config_file_holds_back_its_validation_sequences():
-    cfg = load_config("config/train/mobile.yaml")
+@pytest.mark.parametrize("name", sorted(p.name for p in Path("config/train").glob("*.yaml")))
+def test_training_configs_hold_back_their_validation_videos(name):
+    cfg = load_config(f"config/train/{name}")
     held = set(cfg.validation.include)
-    assert held and cfg.validation.sequences.endswith("train_extra")
-    extra = [d for d in cfg.data.datasets if d.path.endswith("train_extra")]
-    assert extra and set(extra[0].exclude) == held  # never trained on what selects the checkpoint
-    assert "sequences" not in cfg.validation.sequences.split("/")[-1]  # not the evaluation set
+    assert cfg.validation.sequences, f"{name} validates on nothing"
+    assert cfg.validation.sequences.endswith("corpus"), f"{name}: validate on held-back corpus videos"
+    assert held, f"{name}: name the held-back videos (validation.include)"
+    for d in cfg.data.datasets:
+        assert not d.path.rstrip("/").endswith("sequences"), f"{name}: trains on the evaluation sequences"
+        if d.kind == "corpus":  # never trained on what selects the checkpoint
+            assert set(d.exclude) == held, f"{name}: dataset {d.name} must exclude exactly {sorted(held)}"
+
+
+def test_mobile_config_starts_from_nanotrack():
+    cfg = load_config("config/train/mobile.yaml")
     assert cfg.variant == "mobile" and cfg.backbone_init.endswith("nanotrackv2.pth")
+
+
+def test_distill_recipe_uses_the_teacher_and_pseudo_labels():
+    cfg = load_config("config/train/mobile_distill.yaml")
+    assert cfg.distill.teacher.endswith("nanotrackv2.pth")
+    kinds = {d.kind for d in cfg.data.datasets}
+    assert {"corpus", "pseudo", "synthetic"} <= kinds
+    assert cfg.optim.backbone_train_epoch >= cfg.optim.epochs  # frozen throughout
+    assert cfg.data.search_aug.scale >= 0.35  # the size lesson (docs/training.md)
 
 
 def test_exclude_drops_sequences_and_unknown_names_are_refused(tmp_path):

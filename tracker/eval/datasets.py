@@ -14,12 +14,13 @@ from pathlib import Path
 
 import numpy as np
 
+from tracker.corpus import cached_corpus, is_corpus
 from tracker.types import DatasetError, TrackerError
 
 logger = logging.getLogger(__name__)
 
 IMAGE_EXTS = (".jpg", ".jpeg", ".png", ".bmp")
-FORMATS = ("auto", "otb", "uav123", "dtb70", "uavtrack112")
+FORMATS = ("auto", "otb", "corpus", "uav123", "dtb70", "uavtrack112")
 
 # Attribute names in the order of the flags in each benchmark's per-sequence attribute file.
 UAV123_ATTRIBUTES = ("SV", "ARC", "LR", "FM", "FOC", "POC", "OV", "BC", "IV", "VC", "CM", "SOB")
@@ -293,9 +294,24 @@ def read_uavtrack112(root: Path) -> list[Sequence]:
     return seqs
 
 
+def read_corpus(root: Path) -> list[Sequence]:
+    """A corpus of annotated videos (`<name>/video.mp4` + `groundtruth_rect.txt`), decoded once into the local
+    frame cache (`tracker.corpus`); for training and validation, never for reported evaluation."""
+    seqs = []
+    for seq_dir in cached_corpus(root):
+        gt_path = seq_dir / "groundtruth_rect.txt"
+        gt = read_groundtruth(gt_path)
+        frames = _images(seq_dir / "img")
+        _check_lengths(seq_dir.name, frames, gt, gt_path)
+        seqs.append(Sequence(seq_dir.name, tuple(frames), gt))
+    return seqs
+
+
 def detect_format(root: Path) -> str:
-    """Guess the layout of a dataset folder: uav123, uavtrack112, dtb70-like otb."""
+    """Guess the layout of a dataset folder: uav123, uavtrack112, a video corpus, dtb70-like otb."""
     root = Path(root)
+    if is_corpus(root):
+        return "corpus"
     if (root / "data_seq").is_dir() and (root / "anno").is_dir():
         anno = root / "anno"
         if any(p.is_dir() and p.name.upper().startswith("UAV") for p in anno.iterdir()):
@@ -320,7 +336,7 @@ def load_dataset(root: str | Path, fmt: str = "auto") -> list[Sequence]:
     if fmt == "auto":
         fmt = detect_format(root)
         logger.info("dataset %s: detected format %s", root, fmt)
-    readers = {"otb": read_otb, "uav123": read_uav123, "dtb70": read_dtb70, "uavtrack112": read_uavtrack112}
+    readers = {"corpus": read_corpus, "otb": read_otb, "uav123": read_uav123, "dtb70": read_dtb70, "uavtrack112": read_uavtrack112}
     return readers[fmt](root)
 
 

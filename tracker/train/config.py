@@ -34,14 +34,14 @@ class AugConfig:
 class DatasetConfig:
     """One training source."""
 
-    kind: str = "otb"  # otb | got10k | crop511 | synthetic
-    path: str = ""  # folder (otb, got10k, crop511 image root); relative to the config file
+    kind: str = "otb"  # otb | corpus | pseudo | got10k | crop511 | synthetic
+    path: str = ""  # folder (otb, corpus of videos, got10k, crop511 image root) or pseudo-label json; relative to the config file
     anno: str = ""  # crop511 json index; relative to the config file
     weight: float = 1.0  # sampling weight [0, 1e6]
     frame_range: int = 100  # search frame within +-frame_range of the template [0, 10000]
     n_scenes: int = 12  # synthetic: distinct procedural scenes [1, 1000]
     name: str = ""  # label in logs (default: kind)
-    exclude: tuple[str, ...] = ()  # otb / got10k: sequence folder names left out (held back for validation)
+    exclude: tuple[str, ...] = ()  # otb / corpus / got10k: sequence (video) folder names left out (held back for validation)
 
 
 @dataclass(frozen=True)
@@ -91,7 +91,7 @@ class OptimConfig:
 class ValidationConfig:
     """Periodic OPE validation; the best checkpoint by mean success AUC is kept."""
 
-    sequences: str = ""  # OTB-style folder of sequences; "" = none; relative to the config file
+    sequences: str = ""  # OTB-style folder of sequences or a corpus of videos; "" = none; relative to the config file
     every_epochs: int = 1  # [1, 10000]
     max_frames: int = 0  # frames per sequence (0 = all) [0, 1e6]
     synthetic_sequences: int = 0  # seeded synthetic sequences (tracker.synthetic) [0, 1000]
@@ -100,6 +100,16 @@ class ValidationConfig:
     include: tuple[str, ...] = ()  # only these sequence folder names of `sequences`; () = all
     # tracking-step hyper-parameters for validation (tracker.config.SGDViTTrackerConfig keys); {} = defaults
     postprocess: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class DistillConfig:
+    """NanoTrack v2 as a teacher (tracker.train.distill): its score map and boxes beside the ground truth."""
+
+    teacher: str = ""  # nanotrackv2.pth; "" = no teacher; relative to the config file
+    map_weight: float = 1.0  # BCE of the student's cls1 foreground probability against the teacher's map [0, 100]
+    box_weight: float = 1.0  # 1 - IoU of the student's boxes against the teacher's, per cell [0, 100]
+    agree_iou: float = 0.6  # positive pairs: the teacher's box counts only when it overlaps the GT this much [0, 1]
 
 
 @dataclass(frozen=True)
@@ -120,6 +130,7 @@ class TrainConfig:
     data: DataConfig = DataConfig()
     optim: OptimConfig = OptimConfig()
     validation: ValidationConfig = ValidationConfig()
+    distill: DistillConfig = DistillConfig()
 
 
 RANGES: dict[str, tuple[float, float]] = {
@@ -138,9 +149,10 @@ RANGES: dict[str, tuple[float, float]] = {
     "ValidationConfig.synthetic_sequences": (0, 1000), "ValidationConfig.synthetic_frames": (2, 10000),
     "TrainConfig.seed": (0, 2**31 - 1), "TrainConfig.loc_init_px": (0, 143), "TrainConfig.threads": (0, 1024),
     "TrainConfig.checkpoint_every_steps": (0, 1e9), "DataConfig.image_cache_mb": (0, 65536),
+    "DistillConfig.map_weight": (0, 100), "DistillConfig.box_weight": (0, 100), "DistillConfig.agree_iou": (0, 1),
 }
 CHOICES: dict[str, tuple[str, ...]] = {
-    "DatasetConfig.kind": ("otb", "got10k", "crop511", "synthetic"),
+    "DatasetConfig.kind": ("otb", "corpus", "pseudo", "got10k", "crop511", "synthetic"),
     "TrainConfig.variant": ("reference", "mobile", "tiny"),
     "DataConfig.negative_labels": ("reference", "background"),
     "TrainConfig.precision": ("auto", "fp32", "bf16", "amp"),
@@ -220,6 +232,7 @@ def config_from_dict(raw: dict, base_dir: Path | None = None) -> TrainConfig:
         datasets = tuple(dataclasses.replace(d, path=rel(d.path), anno=rel(d.anno)) for d in cfg.data.datasets)
         cfg = dataclasses.replace(
             cfg, init=rel(cfg.init), backbone_init=rel(cfg.backbone_init), data=dataclasses.replace(cfg.data, datasets=datasets),
+            distill=dataclasses.replace(cfg.distill, teacher=rel(cfg.distill.teacher)),
             validation=dataclasses.replace(cfg.validation, sequences=rel(cfg.validation.sequences)))
     for i, d in enumerate(cfg.data.datasets):
         if d.kind != "synthetic" and not d.path:

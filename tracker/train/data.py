@@ -1,4 +1,4 @@
-"""Training pairs: dataset readers (pysot crop511 json, GOT-10k raw, OTB folders, synthetic) mixed by weight.
+"""Training pairs: dataset readers (pysot crop511 json, GOT-10k raw, OTB folders, video corpus, synthetic) mixed by weight.
 
 Every pair is a pure function of (seed, epoch, index): a `PairDataset` item draws its source, frames and
 augmentation from an rng seeded with those three numbers, so any sampler order, worker count or resume point
@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 import torch
 
+from tracker.corpus import cached_corpus
 from tracker.synthetic import KIND_SIZE_M, AerialScene, SceneObject, random_color_bgr
 from tracker.train.augmentation import (
     EXEMPLAR_SIZE_PX,
@@ -183,6 +184,15 @@ def read_otb_folder(root: Path) -> list[Track]:
             raise DatasetError(f"{gt_files[0]}: {len(boxes)} GT lines but {len(images)} images in {seq / 'img'}")
         frames = [Frame(p, b) for p, b in zip(images, boxes) if b is not None and b[2] > 0 and b[3] > 0]
         tracks.append(Track(seq.name, frames))
+    return tracks
+
+
+def read_corpus_tracks(root: Path, exclude: tuple[str, ...] = ()) -> list[Track]:
+    """A corpus of annotated videos (`<name>/video.mp4` + `groundtruth_rect.txt`), less the `exclude`d videos,
+    decoded once into the frame cache (`tracker.corpus`) and read as OTB-style tracks."""
+    tracks = []
+    for seq in cached_corpus(root, exclude, exclude=True):
+        tracks.extend(read_otb_folder(seq))
     return tracks
 
 

@@ -32,12 +32,15 @@ from tracker.train.data import (
     PairDataset,
     SyntheticPairSource,
     TrackSource,
+    read_corpus_tracks,
     read_crop511,
     read_got10k_raw,
     read_otb_folder,
 )
+from tracker.train.distill import Teacher, distill_loss
 from tracker.train.init import init_geometric_attention, init_loc_head
 from tracker.train.losses import LossWeights, sgdvit_loss
+from tracker.train.pseudo import read_pseudo_tracks
 from tracker.train.schedule import ScheduleConfig, group_lr
 from tracker.types import TrackerError
 
@@ -99,11 +102,15 @@ def build_sources(cfg: TrainConfig) -> tuple[list, list[float]]:
                 raise DatasetError(f"dataset {name!r}: path not found: {d.path}")
             if d.kind == "otb":
                 tracks = read_otb_folder(Path(d.path))
+            elif d.kind == "corpus":
+                tracks = read_corpus_tracks(Path(d.path), d.exclude)
+            elif d.kind == "pseudo":
+                tracks = read_pseudo_tracks(Path(d.path))
             elif d.kind == "got10k":
                 tracks = read_got10k_raw(Path(d.path))
             else:
                 tracks = read_crop511(Path(d.path), Path(d.anno))
-            if d.exclude:
+            if d.exclude and d.kind not in ("corpus", "pseudo"):
                 from tracker.eval.datasets import select_named
 
                 tracks = select_named(tracks, d.exclude, f"dataset {name!r} exclude ({d.path})", exclude=True,
@@ -168,6 +175,10 @@ class Trainer:
                 model.load_state_dict(load(cfg.init).state_dict())
                 log.info("initialised from %s", cfg.init)
         self.model = model.to(self.device)
+        self.teacher = Teacher(cfg.distill.teacher, self.device) if cfg.distill.teacher else None
+        if self.teacher is not None:
+            log.info("distillation: teacher %s (map weight %g, box weight %g)", cfg.distill.teacher,
+                     cfg.distill.map_weight, cfg.distill.box_weight)
         if sources is None:
             sources, weights = build_sources(cfg)
         d = cfg.data
@@ -334,6 +345,12 @@ class Trainer:
         with self._autocast():
             out = net(batch["template"], batch["search"])
         losses = sgdvit_loss(out, batch, LossWeights(loc_l1=self.cfg.optim.loc_l1_weight))
+        if self.teacher is not None:
+            with self._autocast():
+                targets = self.teacher.targets(batch["template"], batch["search"])
+            d = self.cfg.distill
+            losses.update(distill_loss(out, batch, targets, d.map_weight, d.box_weight, d.agree_iou))
+            losses["total"] = losses["total"] + losses["distill"]
         loss = losses["total"]
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -399,8 +416,9 @@ class Trainer:
                 for b, batch in enumerate(loader, start=start):
                     lr = self._set_lr(epoch + b / len(batches))
                     corrupt = int(batch.pop("n_corrupt").sum())
-                    batch.pop("negative", None)
-                    batch.pop("box", None)
+                    if self.teacher is None:  # the distillation terms need them; the rest do not
+                        batch.pop("negative", None)
+                        batch.pop("box", None)
                     ok, terms = self.train_step(net, batch)
                     n_pairs = o.batch_size * self.world
                     corrupt = self._sum_across(corrupt)
@@ -526,15 +544,36 @@ class Trainer:
 
 
 class _CsvLog:
-    """Append rows to a CSV, writing the header once."""
+    """Append rows to a CSV, writing the header once; a row with new columns (a resume that adds loss terms)
+    rewrites the file once with the wider header, earlier rows left blank there."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
+        self._fields: list[str] | None = None
+
+    def _read_fields(self) -> list[str]:
+        if not self.path.exists():
+            return []
+        with self.path.open(newline="") as fh:
+            return next(csv.reader(fh), [])
 
     def write(self, row: dict) -> None:
+        if self._fields is None:
+            self._fields = self._read_fields()
+        added = [k for k in row if k not in self._fields]
+        if added and self._fields:
+            with self.path.open(newline="") as fh:
+                old_rows = list(csv.DictReader(fh))
+            self._fields = self._fields + added
+            with self.path.open("w", newline="") as fh:
+                writer = csv.DictWriter(fh, fieldnames=self._fields, restval="")
+                writer.writeheader()
+                writer.writerows(old_rows)
+        elif added:
+            self._fields = list(row)
         new = not self.path.exists()
         with self.path.open("a", newline="") as fh:
-            writer = csv.DictWriter(fh, fieldnames=list(row), extrasaction="ignore")
+            writer = csv.DictWriter(fh, fieldnames=self._fields, extrasaction="ignore", restval="")
             if new:
                 writer.writeheader()
             writer.writerow(row)
@@ -556,10 +595,16 @@ def plot_loss_curve(metrics_csv: Path, out_png: Path) -> None:
     steps = np.array([float(r["step"]) for r in rows])
     fig, (ax, ax_lr) = plt.subplots(2, 1, figsize=(8, 6), sharex=True, gridspec_kw={"height_ratios": [3, 1]})
     k = max(1, len(rows) // 50)
-    for key in ("total", "cls1", "cls2", "iou"):
-        vals = np.array([float(r[key]) for r in rows])
+    for key in ("total", "cls1", "cls2", "iou", "distill_map", "distill_box"):
+        if key not in rows[-1] or rows[-1][key] in ("", None):
+            continue
+        kept = [(float(r["step"]), float(r[key])) for r in rows if r.get(key) not in ("", None)]
+        if len(kept) < k:
+            continue
+        steps_k = np.array([p[0] for p in kept])
+        vals = np.array([p[1] for p in kept])
         smooth = np.convolve(vals, np.ones(k) / k, mode="valid")
-        ax.plot(steps[k - 1:], smooth, label=key)
+        ax.plot(steps_k[k - 1:], smooth, label=key)
     ax.set_ylabel("loss")
     ax.legend()
     ax.grid(alpha=0.3)
