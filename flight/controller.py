@@ -52,6 +52,28 @@ _LOST_STAGES = (COASTING, DECAYING, LOST_HOVER, LOST_ACTION)  # in the order tim
 
 _MAX_RANGE_M = 10000.0  # range estimates are capped here: beyond it the number means nothing anyway
 _MIN_SIZE_RATIO = 1e-3
+# engage / re-acquisition: a measured range at most this fraction short of the hold distance glides out to it
+# (gains.engage_glide_m_s); a target closer than that is backed off from at once, as always
+GLIDE_MAX_SHORTFALL_FRAC = 0.2
+# a new track (engage, re-acquisition) carries the tracker's own settling (a box adapting after initialisation
+# grows or shrinks for ~1 s) and the target filter's start-up: read as the target coming closer, that backed the
+# vehicle off at engage. The backward share of the target's estimated motion (feed-forward and catch-up) is
+# therefore left out for BACKWARD_LEAD_WAIT_S and fades in over the next BACKWARD_LEAD_FADE_S; forward motion is
+# followed from the first frame, and the range PID acts throughout (a target that really closes in is backed off
+# from on the range error).
+BACKWARD_LEAD_WAIT_S = 1.0
+BACKWARD_LEAD_FADE_S = 1.0
+# "the target outruns the vehicle" (ControlStatus.outrun): while FOLLOWING, the range more than OUTRUN_RANGE_FRAC
+# beyond the hold distance with the forward command at OUTRUN_SATURATION_FRAC of its limit or more and the target
+# (its estimated speed along the line of sight) faster than the vehicle (telemetry) by OUTRUN_MARGIN_M_S, all for
+# OUTRUN_S, and the range grown by OUTRUN_GROWTH_FRAC of the hold distance meanwhile (a vehicle that lags but closes
+# in again is not outrun); the episode ends when the range is back within OUTRUN_CLEAR_FRAC or following stops
+OUTRUN_RANGE_FRAC = 0.15
+OUTRUN_GROWTH_FRAC = 0.02
+OUTRUN_MARGIN_M_S = 0.2
+OUTRUN_CLEAR_FRAC = 0.10
+OUTRUN_SATURATION_FRAC = 0.95
+OUTRUN_S = 2.0
 
 Transition = tuple[str, str, str]
 
@@ -86,6 +108,12 @@ class ControllerState:
     target_ne_m: tuple[float, float] = (math.nan, math.nan)  # filtered ground position of the target (NED)
     target_vel_ne_m_s: tuple[float, float] = (math.nan, math.nan)  # its filtered ground velocity
     target_rejects: int = 0  # consecutive target fixes rejected as box jumps
+    glide_pending: bool = False  # engaged / re-acquired: the next range estimate may start a set-point glide
+    track_start_s: float = math.nan  # capture time of the frame the current track (engage, re-acquisition) began
+    range_setpoint_m: float = math.nan  # the gliding range set-point (NaN: the hold distance itself)
+    outrun_since_s: float = math.nan  # when the range last started to run away at full forward command (NaN: not)
+    outrun_range_m: float = math.nan  # the range then
+    outrun: bool = False  # an outrun episode is under way (reported once, at its start)
     good_frames: int = 0  # consecutive frames above the threshold while lost
     requested_action: str | None = None  # the lost action once requested (LOST_ACTION)
     pending: tuple[Transition, ...] = ()  # transitions made outside step() (engage), reported by the next step
@@ -101,6 +129,7 @@ class ControlStatus:
     diagnostics: dict[str, float] = field(default_factory=dict)
     transitions: tuple[Transition, ...] = ()
     limited: tuple[str, ...] = ()  # names of the safety limits that changed the command
+    outrun: bool = False  # the target outruns the vehicle (OUTRUN_*): True from an episode's start to its end
 
     @property
     def lost(self) -> bool:
@@ -180,6 +209,8 @@ def engage(
         last_time_s=now_s if _finite(now_s) else math.nan,
         cmd=state.cmd,  # the slew limiter continues from what the vehicle was last told
         last_good_capture_s=capture if _finite(capture) else math.nan,
+        glide_pending=True,
+        track_start_s=capture if _finite(capture) else math.nan,
         pending=state.pending + ((state.phase, FOLLOWING, reason),),
     )
 
@@ -199,6 +230,18 @@ def hovered(state: ControllerState, now_s: float) -> ControllerState:
     a hold it engages from): the slew limiter continues from zero, so following on afterwards ramps up instead of
     jumping back to the command from before."""
     return replace(state, cmd=ZERO_CMD, last_time_s=now_s if _finite(now_s) else state.last_time_s)
+
+
+def estimates(state: ControllerState) -> dict[str, float | list[float] | None]:
+    """The controller's own view of the target, for logs and status panels: its range estimate (m) and the
+    target's estimated ground velocity (NED m/s) and speed; None where it has none (not following, no fix yet)."""
+    vn, ve = state.target_vel_ne_m_s
+    known = state.phase != IDLE and _finite(vn) and _finite(ve)
+    return {
+        "range_est_m": float(state.last_range_m) if state.phase != IDLE and _finite(state.last_range_m) else None,
+        "target_vel_ne_m_s": [float(vn), float(ve)] if known else None,
+        "target_speed_m_s": math.hypot(vn, ve) if known else None,
+    }
 
 
 def _dead_band(error: float, band: float) -> float:
@@ -301,6 +344,60 @@ def _altitude_hold(
     return pid, -up, state.ref_alt_m - alt
 
 
+def _backward_lead_weight(state: ControllerState, now_s: float) -> float:
+    """0 .. 1: how much of the target's estimated motion towards us may lead the forward command yet
+    (BACKWARD_LEAD_*); 1 when the track's start is unknown."""
+    if not (_finite(state.track_start_s) and _finite(now_s)):
+        return 1.0
+    age_s = now_s - state.track_start_s
+    return min(1.0, max(0.0, (age_s - BACKWARD_LEAD_WAIT_S) / BACKWARD_LEAD_FADE_S))
+
+
+def _range_setpoint(
+    setpoint_m: float, glide_pending: bool, range_m: float, hold_m: float, config: FollowConfig, dt_s: float
+) -> float:
+    """The range the distance loop aims at: the hold distance, or while a glide lasts a set-point that started at
+    the range measured at engage (a shortfall of at most GLIDE_MAX_SHORTFALL_FRAC) and moves out at
+    gains.engage_glide_m_s. The operator engaged on a framing they judged right; an estimate a little short of the
+    hold distance (ground_range sees the target's near edge, a tracker's box bottom sits low) is let out gently
+    instead of being closed at once with a backward jolt. NaN: no glide (the hold distance)."""
+    rate = config.gains.engage_glide_m_s
+    if glide_pending:
+        short = rate > 0.0 and hold_m * (1.0 - GLIDE_MAX_SHORTFALL_FRAC) <= range_m < hold_m
+        return range_m if short else math.nan
+    if not _finite(setpoint_m):
+        return math.nan
+    setpoint_m += rate * max(0.0, dt_s)
+    return setpoint_m if setpoint_m < hold_m else math.nan
+
+
+def _outrun_step(state: ControllerState, cmd: VelocityBodyCmd, vehicle: VehicleState, config: FollowConfig,
+                 now_s: float) -> ControllerState:
+    """Advance the outrun episode (OUTRUN_*): the range runs away although the forward command is at its limit."""
+    hold_m, range_m = config.hold_distance_m, state.last_range_m
+    following = state.phase == FOLLOWING and config.distance_mode != "yaw_only" and _finite(range_m) and _finite(now_s)
+    if not following:
+        return replace(state, outrun=False, outrun_since_s=math.nan, outrun_range_m=math.nan)
+    excess = (range_m - hold_m) / hold_m
+    if state.outrun:
+        if excess < OUTRUN_CLEAR_FRAC:
+            return replace(state, outrun=False, outrun_since_s=math.nan, outrun_range_m=math.nan)
+        return state
+    saturated = cmd.forward_m_s >= OUTRUN_SATURATION_FRAC * config.limits.max_forward_m_s
+    target_m_s = lead.target_los_speed_m_s(state.target_vel_ne_m_s, state.los_deg)
+    own_m_s = lead.own_forward_m_s(vehicle)
+    faster = not (_finite(target_m_s) and _finite(own_m_s)) or target_m_s > own_m_s + OUTRUN_MARGIN_M_S
+    if excess <= OUTRUN_RANGE_FRAC or not saturated or not faster:
+        return replace(state, outrun_since_s=math.nan, outrun_range_m=math.nan)
+    if not _finite(state.outrun_since_s):
+        return replace(state, outrun_since_s=now_s, outrun_range_m=range_m)
+    if now_s - state.outrun_since_s < OUTRUN_S:
+        return state
+    if range_m >= state.outrun_range_m + OUTRUN_GROWTH_FRAC * hold_m:  # farther after OUTRUN_S at full command
+        return replace(state, outrun=True)
+    return replace(state, outrun_since_s=now_s, outrun_range_m=range_m)  # holding or closing: look again
+
+
 def _follow_command(
     state: ControllerState, vehicle: VehicleState, config: FollowConfig, dt_s: float, now_s: float,
     diag: dict[str, float],
@@ -334,21 +431,31 @@ def _follow_command(
         yawspeed = yaw_ff + yaw_fb
     forward = 0.0
     range_m = state.last_range_m
+    setpoint_m = state.range_setpoint_m
+    glide_pending = state.glide_pending
     if config.distance_mode != "yaw_only" and _finite(range_m):
         hold_m = config.hold_distance_m  # follow_distance_m, or orbit.radius_m
-        error_m = range_m - hold_m
-        diag["range_err_m"] = error_m
+        setpoint_m = _range_setpoint(setpoint_m, glide_pending, range_m, hold_m, config, dt_s)
+        glide_pending = False
+        error_m = range_m - (setpoint_m if _finite(setpoint_m) else hold_m)
+        diag["range_err_m"] = range_m - hold_m
+        if _finite(setpoint_m):
+            diag["range_setpoint_m"] = setpoint_m
         band_m = config.range_dead_band_frac * hold_m
         # Feed-forward: the target's speed along the line of sight, from its filtered ground track (flight.lead).
         los_now = vehicle.yaw_deg + bearing if _finite(bearing) else vehicle.yaw_deg
+        settled = _backward_lead_weight(state, now_s)
         fwd_ff = lead.forward_feedforward_m_s(config, state.target_vel_ne_m_s, los_now)
+        fwd_ff *= settled if fwd_ff < 0.0 else 1.0
         diag["forward_ff_m_s"] = fwd_ff
         # Process variable -range (closeness), set point -follow distance: farther -> positive forward.
         distance_pid, forward_fb, _ = pid_step(
             distance_pid, orbit.distance_gains(config), -hold_m, -range_m, dt_s,
             -limits.max_backward_m_s - fwd_ff, limits.max_forward_m_s - fwd_ff, error=_dead_band(error_m, band_m),
         )
-        catch_up = lead.catch_up_m_s(config, fwd_ff + forward_fb, vehicle)  # the vehicle lags: ask for more
+        target_los = lead.target_los_speed_m_s(state.target_vel_ne_m_s, los_now)
+        target_los *= settled if target_los < 0.0 else 1.0
+        catch_up = lead.catch_up_m_s(config, fwd_ff + forward_fb, target_los, vehicle)  # it lags: ask for more
         diag["forward_catch_up_m_s"] = catch_up
         forward = fwd_ff + forward_fb + catch_up
         if _finite(bearing):
@@ -359,7 +466,8 @@ def _follow_command(
     lateral_pid, right = orbit.lateral_step(config, state.lateral_pid, state.target_vel_ne_m_s, vehicle, dt_s)
     cmd = VelocityBodyCmd(forward_m_s=forward, right_m_s=right, down_m_s=down, yawspeed_deg_s=yawspeed)
     return replace(state, yaw_pid=yaw_pid, distance_pid=distance_pid, altitude_pid=altitude_pid,
-                   lateral_pid=lateral_pid, held_cmd=cmd), cmd
+                   lateral_pid=lateral_pid, held_cmd=cmd, glide_pending=glide_pending,
+                   range_setpoint_m=setpoint_m), cmd
 
 
 def _lost_command(
@@ -447,7 +555,7 @@ def _reset_pids(state: ControllerState) -> ControllerState:
     return replace(
         state, yaw_pid=PidState(), distance_pid=PidState(), altitude_pid=PidState(), lateral_pid=PidState(), los_deg=math.nan,
         los_rate_deg_s=math.nan, last_range_m=math.nan, target_ne_m=(math.nan, math.nan),
-        target_vel_ne_m_s=(math.nan, math.nan), target_rejects=0,
+        target_vel_ne_m_s=(math.nan, math.nan), target_rejects=0, glide_pending=True, range_setpoint_m=math.nan,
     )
 
 
@@ -508,7 +616,8 @@ def step(
                     msg = (f"re-acquired: {count} consecutive frames above score {config.score_threshold:.2f}; "
                            f"PIDs reset")
                     transitions.append((state.phase, FOLLOWING, msg))
-                    state = _reset_pids(replace(state, phase=FOLLOWING, lost_stage="", good_frames=0))
+                    state = _reset_pids(replace(state, phase=FOLLOWING, lost_stage="", good_frames=0,
+                                                track_start_s=obs.capture_time_s))
                     state = _take_frame(state, obs, vehicle, yaw_at_capture_deg, camera, config)
                     reason = msg
                 else:
@@ -557,6 +666,7 @@ def step(
         diag["good_frames"] = float(state.good_frames)
     diag = {k: float(v) for k, v in diag.items() if _finite(v)}
     state = replace(state, cmd=safe.cmd, last_time_s=now_s if _finite(now_s) else state.last_time_s)
+    state = _outrun_step(state, safe.cmd, vehicle, config, now_s)
     status = ControlStatus(
         phase=state.phase,
         reason=reason,
@@ -564,11 +674,12 @@ def step(
         diagnostics=diag,
         transitions=tuple(transitions),
         limited=safe.limited,
+        outrun=state.outrun,
     )
     return state, safe.cmd, status
 
 
 __all__ = [
     "COASTING", "DECAYING", "FOLLOWING", "IDLE", "LOST_ACTION", "LOST_HOVER", "PHASES", "REACQUIRING", "ControlStatus",
-    "ControllerState", "EngageRefused", "disengage", "engage", "initial_state", "step",
+    "ControllerState", "EngageRefused", "disengage", "engage", "estimates", "initial_state", "step",
 ]

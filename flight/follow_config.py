@@ -49,7 +49,10 @@ class FollowGains:
     yaw_feedforward: float = 1.0  # fraction of the target's estimated line-of-sight rate added to yawspeed
     distance_feedforward: float = 1.0  # fraction of the target's estimated speed along the line of sight
     catch_up_gain: float = 2.0  # forward m/s added per m/s the vehicle (telemetry) flies short of the wanted
-    #                             forward speed (feed-forward + distance PID); never brakes (flight.lead)
+    #                             forward speed, as far as the target's own speed explains it (flight.lead);
+    #                             never brakes
+    engage_glide_m_s: float = 0.25  # engage / re-acquisition inside the hold distance: the range set-point starts
+    #                                 at the measured range and moves out at this speed (no backward jolt); 0 = off
     rate_filter_tau_s: float = 0.3  # low-pass time constant of the line-of-sight rate estimate (per frame)
     max_los_rate_deg_s: float = 60.0  # frame-to-frame line-of-sight rates above this are box jumps: ignored
     target_filter_tau_s: float = 0.1  # alpha-beta filter of the target's ground position (distance feed-forward)
@@ -68,6 +71,7 @@ class FollowGains:
         check_range(f"{prefix}.yaw_feedforward", self.yaw_feedforward, 0.0, 1.5)
         check_range(f"{prefix}.distance_feedforward", self.distance_feedforward, 0.0, 1.5)
         check_range(f"{prefix}.catch_up_gain", self.catch_up_gain, 0.0, 5.0)
+        check_range(f"{prefix}.engage_glide_m_s", self.engage_glide_m_s, 0.0, 10.0)
         check_range(f"{prefix}.rate_filter_tau_s", self.rate_filter_tau_s, 0.0, 10.0)
         check_range(f"{prefix}.max_los_rate_deg_s", self.max_los_rate_deg_s, 1.0, 1000.0)
         check_range(f"{prefix}.target_filter_tau_s", self.target_filter_tau_s, 0.01, 10.0)

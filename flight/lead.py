@@ -24,6 +24,8 @@ from flight.frames import ned_to_body
 from flight.types import VehicleState
 
 Track = tuple[tuple[float, float], tuple[float, float], int]  # (position NE m, velocity NE m/s, rejects in a row)
+# the catch-up acts on all of the wanted speed once the target moves its way this fast (flight.lead.catch_up_m_s)
+CATCH_UP_FULL_TARGET_M_S = 0.5
 
 
 def _finite(*values: float) -> bool:
@@ -50,13 +52,20 @@ def track_target(track: Track, fix: tuple[float, float], dt_s: float, range_m: f
     return (pred_n + alpha * res_n, pred_e + alpha * res_e), (vn + beta / dt_s * res_n, ve + beta / dt_s * res_e), 0
 
 
+def target_los_speed_m_s(target_vel_ne_m_s: tuple[float, float], los_deg: float) -> float:
+    """The target's estimated ground speed along the line of sight (away from us positive; NaN while unknown)."""
+    tvn, tve = target_vel_ne_m_s
+    if not _finite(tvn, tve, los_deg):
+        return math.nan
+    return tvn * math.cos(math.radians(los_deg)) + tve * math.sin(math.radians(los_deg))
+
+
 def forward_feedforward_m_s(config: FollowConfig, target_vel_ne_m_s: tuple[float, float], los_deg: float) -> float:
     """`distance_feedforward` x the target's estimated ground speed along the line of sight (0 while unknown),
     within the forward / backward speed limits."""
-    tvn, tve = target_vel_ne_m_s
-    if not _finite(tvn, tve, los_deg):
+    along = target_los_speed_m_s(target_vel_ne_m_s, los_deg)
+    if not _finite(along):
         return 0.0
-    along = tvn * math.cos(math.radians(los_deg)) + tve * math.sin(math.radians(los_deg))
     limits = config.limits
     return min(limits.max_forward_m_s, max(-limits.max_backward_m_s, config.gains.distance_feedforward * along))
 
@@ -69,17 +78,29 @@ def own_forward_m_s(vehicle: VehicleState) -> float:
     return ned_to_body(vn, ve, vehicle.yaw_deg)[0]
 
 
-def catch_up_m_s(config: FollowConfig, wanted_m_s: float, vehicle: VehicleState) -> float:
-    """`catch_up_gain` x (wanted - own forward speed) while the vehicle is short of the wanted speed, else 0; with
-    the sign of `wanted_m_s` and limited so that wanted + it stays within the forward / backward speed limits."""
+def catch_up_m_s(config: FollowConfig, wanted_m_s: float, target_m_s: float, vehicle: VehicleState) -> float:
+    """`catch_up_gain` x (the target's share of the wanted speed - own forward speed) while the vehicle is short of
+    it, else 0; with the sign of `wanted_m_s` and limited so that wanted + it stays within the speed limits.
+
+    The share: all of the wanted speed once the target itself moves that way at CATCH_UP_FULL_TARGET_M_S along the
+    line of sight (`target_m_s`), in proportion below it (but at least the target's own speed), none when it
+    moves the other way. A lagging velocity loop matters when the vehicle must keep up with the target's motion;
+    a range correction alone (a still target, an estimate a little short at engage) is the distance PID's.
+    Multiplying the whole wanted speed whatever the target did (issue 27) turned a small backward correction at
+    engage, with the vehicle at rest (short = all of it), into 1 + catch_up_gain times it, which then rang."""
     own = own_forward_m_s(vehicle)
-    if not _finite(own, wanted_m_s) or wanted_m_s == 0.0:
+    if not _finite(own, wanted_m_s, target_m_s) or wanted_m_s * target_m_s <= 0.0:
         return 0.0
+    weight = min(1.0, abs(target_m_s) / CATCH_UP_FULL_TARGET_M_S)
+    share = math.copysign(min(abs(wanted_m_s), max(abs(target_m_s), weight * abs(wanted_m_s))), wanted_m_s)
     limits = config.limits
-    short = wanted_m_s - own
+    short = share - own
     if wanted_m_s > 0.0:
         return min(max(0.0, config.gains.catch_up_gain * short), max(0.0, limits.max_forward_m_s - wanted_m_s))
     return max(min(0.0, config.gains.catch_up_gain * short), min(0.0, -limits.max_backward_m_s - wanted_m_s))
 
 
-__all__ = ["Track", "catch_up_m_s", "forward_feedforward_m_s", "own_forward_m_s", "track_target"]
+__all__ = [
+    "CATCH_UP_FULL_TARGET_M_S", "Track", "catch_up_m_s", "forward_feedforward_m_s", "own_forward_m_s",
+    "target_los_speed_m_s", "track_target",
+]

@@ -44,6 +44,8 @@ class Scenario:
     circle_radius_m: float = 0.0  # circle path: radius (the target turns right, clockwise seen from above)
     target_height_m: float = 1.7  # walking person; a car is lower and wider
     target_width_m: float = 0.6
+    target_depth_m: float = 0.0  # extent along the line of sight (a car ~4): the box is of its near edge, so a
+    #                              ground-range estimate reads half of it short of the target's position
     obs_rate_hz: float = 30.0  # tracker output rate
     latency_s: float = 0.0  # capture -> controller delay of each frame
     step_deg: float = 0.0  # yaw_step: the target jumps this far to the right (bearing) at step_at_s
@@ -89,6 +91,10 @@ class HarnessSetup:
     control_rate_hz: float = 50.0  # controller / setpoint rate
     vehicle_substeps: int = 2  # kinematic integration steps per control tick
     box_noise_frac: float = 0.0  # std-dev of Gaussian jitter on each box edge, fraction of the image size
+    # a tracker settling after lock-on (SGDViT in the demo: the box bottom sinks ~4.5 px of 360 in its first second):
+    # the bottom edge moves down by this fraction of the image height, linearly over box_settle_s, then stays
+    box_settle_frac: float = 0.0
+    box_settle_s: float = 1.0
     seed: int = 0  # of that jitter (runs are deterministic)
     command_delay_s: float = 0.0  # extra setpoint -> vehicle delay the controller knows nothing of (margins)
 
@@ -104,6 +110,7 @@ class TraceRow:
     cmd: VelocityBodyCmd
     phase: str
     diagnostics: dict[str, float] = field(default_factory=dict)  # the controller's, this tick
+    outrun: bool = False  # ControlStatus.outrun: the controller says the target outruns the vehicle
 
 
 @dataclass
@@ -195,13 +202,21 @@ def run_scenario(
     rng = random.Random(setup.seed)
 
     def frame(t_capture: float, at: VehicleTruth) -> Observation:
-        box = project_target(at, _target_ne(sc, d_m, t_capture), sc.target_height_m, sc.target_width_m, camera)
+        tn, te = _target_ne(sc, d_m, t_capture)
+        if sc.target_depth_m > 0.0:  # the camera sees the near edge, half the depth closer along the line of sight
+            dn, de = tn - at.north_m, te - at.east_m
+            shift = 0.5 * sc.target_depth_m / max(1e-6, math.hypot(dn, de))
+            tn, te = tn - dn * shift, te - de * shift
+        box = project_target(at, (tn, te), sc.target_height_m, sc.target_width_m, camera)
         if box is not None and setup.box_noise_frac > 0:
             # jitter the edges (not the size directly), as a tracker's box wobbles
             x0, y0 = box[0] + rng.gauss(0, setup.box_noise_frac), box[1] + rng.gauss(0, setup.box_noise_frac)
             x1 = box[0] + box[2] + rng.gauss(0, setup.box_noise_frac)
             y1 = box[1] + box[3] + rng.gauss(0, setup.box_noise_frac)
             box = (x0, y0, max(1e-4, x1 - x0), max(1e-4, y1 - y0))
+        if box is not None and setup.box_settle_frac and t_capture > 0.0:
+            box = (box[0], box[1], box[2],
+                   box[3] + setup.box_settle_frac * min(1.0, t_capture / max(1e-6, setup.box_settle_s)))
         hidden = sc.kind == "lost" and sc.lost_at_s <= t_capture < sc.lost_at_s + sc.lost_for_s
         if box is None:
             return Observation(box_norm=(0.0, 0.0, 0.0, 0.0), score=0.0, capture_time_s=t_capture, valid=False)
@@ -250,6 +265,7 @@ def run_scenario(
             cmd=cmd,
             phase=status.phase,
             diagnostics=status.diagnostics,
+            outrun=status.outrun,
         ))
 
         # the autopilot turns the body-frame setpoint into NED with its heading when the setpoint arrives
@@ -419,6 +435,8 @@ def _metrics(
         "peak_abs_yawspeed_deg_s": num(max(abs(r.cmd.yawspeed_deg_s) for r in trace)),
         "peak_abs_down_m_s": num(max(abs(r.cmd.down_m_s) for r in trace)),
         "phases": [f"{a}->{b}" for a, b in phase_seq],
+        # episodes of "the target outruns the vehicle" the controller reported (ControlStatus.outrun rising edges)
+        "outrun_reported": sum(1 for a, b in pairwise(trace) if b.outrun and not a.outrun) + int(trace[0].outrun),
         "requested_actions": [a for _, a in actions],
         "checks": checks,
         "pass": all(checks.values()),

@@ -50,23 +50,32 @@ def test_feedforward_is_the_targets_speed_along_the_line_of_sight_within_the_env
 
 
 @pytest.mark.parametrize(
-    ("wanted", "own", "expected"),
+    ("wanted", "own", "target", "expected"),
     [
-        (5.0, 4.0, 2.0),  # 1 m/s short, gain 2
-        (5.0, 5.0, 0.0),  # the vehicle flies what it is asked: nothing
-        (5.0, 6.0, 0.0),  # faster than wanted: never brakes (the PID does)
-        (5.0, 0.0, 3.0),  # limited: wanted + catch-up <= max_forward_m_s (8)
-        (8.0, 2.0, 0.0),  # already at the limit
-        (-2.0, 0.0, -1.0),  # backing off: the same, with the wanted sign, within max_backward_m_s (3)
-        (-2.0, -3.0, 0.0),
-        (0.0, 3.0, 0.0),  # nothing wanted: nothing added
-        (5.0, math.nan, 0.0),  # no velocity telemetry
+        (5.0, 4.0, 5.0, 2.0),  # 1 m/s short, gain 2
+        (5.0, 5.0, 5.0, 0.0),  # the vehicle flies what it is asked: nothing
+        (5.0, 6.0, 5.0, 0.0),  # faster than wanted: never brakes (the PID does)
+        (5.0, 0.0, 5.0, 3.0),  # limited: wanted + catch-up <= max_forward_m_s (8)
+        (8.0, 2.0, 5.0, 0.0),  # already at the limit
+        (-2.0, 0.0, -2.0, -1.0),  # a target coming towards us: the same, with the wanted sign, within 3 m/s back
+        (-2.0, -3.0, -2.0, 0.0),
+        (0.0, 3.0, 1.0, 0.0),  # nothing wanted: nothing added
+        (5.0, math.nan, 5.0, 0.0),  # no velocity telemetry
+        # only while the target itself moves that way: a range correction alone is the PID's (issue 27: at engage
+        # the vehicle is at rest, so "short" was all of a backward correction, x3 with gain 2)
+        (-0.5, 0.0, 0.0, 0.0),  # a still target, the range estimate a little short: no backward jolt
+        (-0.5, 0.0, 0.3, 0.0),  # ... nor behind one driving away: against the target's motion it is a correction
+        (-0.5, 0.0, 3.0, 0.0),
+        (1.0, 0.0, 0.25, 1.0),  # a slow target (below CATCH_UP_FULL_TARGET_M_S = 0.5): half of the wanted speed
+        (1.0, 0.0, 0.05, 0.2),  # ... or at least the target's own speed; a still target's noise: ~nothing
+        (1.0, 0.5, 3.0, 1.0),  # a target that moves: all of the wanted speed (2 x 0.5 short)
+        (1.0, 0.0, math.nan, 0.0),  # no target track yet
     ],
 )
 def test_catch_up_adds_the_vehicles_shortfall_never_brakes_and_stays_within_limits(
-    wanted: float, own: float, expected: float
+    wanted: float, own: float, target: float, expected: float
 ) -> None:
-    got = lead.catch_up_m_s(CFG, wanted, _own(own))
+    got = lead.catch_up_m_s(CFG, wanted, target, _own(own))
     assert got == pytest.approx(expected, abs=1e-9)
     assert -CFG.limits.max_backward_m_s - 1e-9 <= wanted + got <= CFG.limits.max_forward_m_s + 1e-9
     assert got * wanted >= 0.0  # same sign as the wanted speed: no sign change
@@ -75,7 +84,7 @@ def test_catch_up_adds_the_vehicles_shortfall_never_brakes_and_stays_within_limi
 def test_catch_up_uses_the_speed_along_the_heading_and_its_gain() -> None:
     assert lead.own_forward_m_s(_own(3.0, yaw_deg=90.0)) == pytest.approx(3.0)
     off = replace(CFG, gains=replace(CFG.gains, catch_up_gain=0.0))
-    assert lead.catch_up_m_s(off, 5.0, _own(0.0)) == 0.0
+    assert lead.catch_up_m_s(off, 5.0, 5.0, _own(0.0)) == 0.0
 
 
 def _fly(profile: Callable[[float], float], params: VehicleParams, seconds: float, config: FollowConfig = CFG,
