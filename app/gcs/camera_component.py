@@ -39,6 +39,7 @@ from app.gcs.camera_messages import (
     CANDIDATE_TEXT,
     HEARTBEAT_ID,
     NAN,
+    OUTRUN_TEXT,
     TRACKING_STATUS_ID,
     VIDEO_STREAM_INFORMATION_ID,
     VideoStreamInfo,
@@ -46,6 +47,7 @@ from app.gcs.camera_messages import (
     frame_size,
     has_box,
     on_candidate,
+    outrun_active,
     send_camera_information,
     send_camera_settings,
     send_capture_status,
@@ -166,6 +168,7 @@ class CameraComponent:
         self._point_radius_norm = NAN
         self._follow_pending = False
         self._candidate_announced = False  # STATUSTEXT said for the waiting re-acquisition candidate
+        self._outrun_announced = False  # STATUSTEXT said for the outrun episode under way
 
     # --- links ------------------------------------------------------------------------------------------------
     def _encoder(self, send: Callable[[bytes], None]) -> mav2.MAVLink:
@@ -280,6 +283,7 @@ class CameraComponent:
                 if next_status_s < now:  # fell behind (loaded machine): no burst to catch up
                     next_status_s = now + interval
             self._announce_candidate()
+            self._announce_outrun()
             self._wake.wait(timeout=max(0.0, min(min(next_heartbeat_s, next_status_s) - self._clock(), 0.5)))
             if self._wake.is_set():  # the rate changed: start the new cadence now
                 self._wake.clear()
@@ -292,6 +296,14 @@ class CameraComponent:
             self._broadcast(lambda link: link.encoder.statustext_send(mav2.MAV_SEVERITY_NOTICE,
                                                                       CANDIDATE_TEXT.encode("ascii")))
         self._candidate_announced = waiting
+
+    def _announce_outrun(self) -> None:
+        """STATUSTEXT (warning) once for each episode of the target outrunning the vehicle."""
+        active = outrun_active(self._control.status())
+        if active and not self._outrun_announced:
+            self._broadcast(lambda link: link.encoder.statustext_send(mav2.MAV_SEVERITY_WARNING,
+                                                                      OUTRUN_TEXT.encode("ascii")))
+        self._outrun_announced = active
 
     def _broadcast(self, send: Callable[[_Link], None]) -> None:
         with self._lock:

@@ -83,6 +83,14 @@ def has_box(status: OperatorStatus) -> bool:
 CANDIDATE_TEXT = "followme: target candidate, confirm"
 
 
+OUTRUN_TEXT = "followme: target outruns vehicle"  # STATUSTEXT once per episode (ControlLoop.outrun)
+
+
+def outrun_active(status: OperatorStatus) -> bool:
+    """Whether the target outruns the vehicle now (the pipeline's status extra["outrun"])."""
+    return bool(((status.extra or {}).get("outrun") or {}).get("active"))
+
+
 def candidate_box(status: OperatorStatus) -> tuple[float, float, float, float] | None:
     """The re-acquisition candidate waiting for the operator (normalized x, y, w, h), or None."""
     cand = ((status.extra or {}).get("reacquire") or {}).get("candidate") or {}

@@ -101,6 +101,8 @@ class ControlLoop:
         self.last_status: ctl.ControlStatus | None = None
         self.obs_used: Observation | None = None
         self.commands_sent = 0
+        self.outrun = False  # an episode of the target outrunning the vehicle is under way (ControlStatus.outrun)
+        self.outrun_episodes = 0  # how many started this run (each said once: log event, terminal, status)
         self.max_abs_cmd = {"forward_m_s": 0.0, "right_m_s": 0.0, "down_m_s": 0.0, "yawspeed_deg_s": 0.0}
 
     def vehicle(self) -> VehicleState:
@@ -130,6 +132,7 @@ class ControlLoop:
     def engaged(self, obs: Observation, now_s: float) -> None:
         """Follow started on `obs`: the next step sees only newer observations; stalls and events start afresh."""
         self.obs_used = obs
+        self.outrun = False  # a new engage starts afresh: an episode from before it is over
         self.stall.engaged(now_s)
         self.monitor.rearm()
 
@@ -141,6 +144,45 @@ class ControlLoop:
             self.max_abs_cmd[key] = max(self.max_abs_cmd[key], abs(getattr(cmd, key)))
         if obs is not None:
             self.book.command_handed_off(obs.capture_time_s, time.monotonic())
+
+    def estimates(self) -> dict[str, object]:
+        """For the frame log: the controller's range estimate, the target's estimated ground velocity and the
+        forward command's feed-forward and catch-up parts at the last step (None where it has none)."""
+        out: dict[str, object] = dict(ctl.estimates(self.state))
+        diag = self.last_status.diagnostics if self.last_status is not None else {}
+        for key in ("forward_ff_m_s", "forward_catch_up_m_s"):
+            out[key] = diag.get(key) if self.state.phase != ctl.IDLE else None
+        return out
+
+    def outrun_text(self) -> str:
+        """One line for the operator while the target outruns the vehicle ("" otherwise)."""
+        if not self.outrun:
+            return ""
+        est = ctl.estimates(self.state)
+        speed = est["target_speed_m_s"]
+        return (f"target outruns the vehicle: {est['range_est_m'] or math.nan:.0f} m away at full forward speed"
+                + (f" (target {speed:.1f} m/s)" if isinstance(speed, float) else ""))
+
+    def _note_outrun(self, status: ctl.ControlStatus, cmd: VelocityBodyCmd, now_s: float) -> None:
+        """Say once per episode that the target outruns the vehicle (flight.controller OUTRUN_*): an event in the
+        log and a terminal warning at its start, an event at its end; `outrun` / `outrun_text()` for the status."""
+        if status.outrun == self.outrun:
+            return
+        self.outrun = status.outrun
+        est = ctl.estimates(self.state)
+        if status.outrun:
+            self.outrun_episodes += 1
+            limit = self.follow_config.limits.max_forward_m_s
+            self.flog.write({"type": "event", "t_s": now_s, "event": "target_outruns_vehicle",
+                             "range_est_m": est["range_est_m"], "hold_m": self.follow_config.hold_distance_m,
+                             "target_speed_m_s": est["target_speed_m_s"], "forward_m_s": cmd.forward_m_s,
+                             "max_forward_m_s": limit, "episode": self.outrun_episodes})
+            log.warning("%s; hold %.0f m, forward command %.1f of %.1f m/s", self.outrun_text(),
+                        self.follow_config.hold_distance_m, cmd.forward_m_s, limit)
+        else:
+            self.flog.write({"type": "event", "t_s": now_s, "event": "target_outrun_ended",
+                             "range_est_m": est["range_est_m"], "phase": str(status.phase)})
+            log.info("the vehicle keeps up with the target again (%s)", status.phase)
 
     @property
     def phase(self) -> str | None:
@@ -165,6 +207,7 @@ class ControlLoop:
             camera = self.camera if self.gimbal is None else self.gimbal.camera_for(vehicle)
             self.state, cmd, status = ctl.step(self.state, obs, vehicle, yaw_cap, camera, self.follow_config, now)
             self.last_status = status
+            self._note_outrun(status, cmd, now)
             for tr in status.transitions:
                 self.flog.write({"type": "controller", "t_s": now, "from": str(tr[0]), "to": str(tr[1]),
                                  "reason": str(tr[2])})

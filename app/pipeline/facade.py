@@ -231,8 +231,15 @@ class Pipeline:
             frame_height_px=h,
             follow_mode=self.follow_config.mode,
             extra={**self._reacquire_status(w, h),
-                   "flight": flight_figures(st, self.follow_config.limits.geofence_radius_m, self.command_in_force())},
+                   "flight": flight_figures(st, self.follow_config.limits.geofence_radius_m, self.command_in_force()),
+                   "outrun": self._outrun_status()},
         )
+
+    def _outrun_status(self) -> dict:
+        """Whether the target outruns the vehicle now (while following), the operator's line, episodes so far."""
+        active = self.control.outrun and self.sm.state in FOLLOW_STATES
+        return {"active": active, "text": self.control.outrun_text() if active else "",
+                "episodes": self.control.outrun_episodes}
 
     def _reacquire_status(self, w: int, h: int) -> dict:
         unit = self.reacquire
@@ -346,6 +353,7 @@ class Pipeline:
         box, score = self.tracking.shown_box(result)
         record = frame_record(frame, state=state, box=box, score=score, track_ms=track_ms,
                               command=self.command_in_force(), phase=self.control.phase, vehicle=self.link.state())
+        record.update(self.control.estimates())  # the controller's range estimate and target velocity
         if result is not None and self.tracking.gated:
             record["untrusted"] = True  # the box did not reach the controller (app/pipeline/reacquire.py)
         if result is not None and math.isfinite(result.verification):

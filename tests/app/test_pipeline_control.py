@@ -2,6 +2,8 @@
 observation, hover then hold on a stall, the lost action, link events first."""
 from __future__ import annotations
 
+import dataclasses
+import logging
 import threading
 import time
 from pathlib import Path
@@ -226,3 +228,44 @@ def test_the_fixed_rate_loop_ticks_until_stopped_and_reports_a_failure(tmp_path:
     thread.start()
     thread.join(timeout=5.0)
     assert not thread.is_alive() and len(ticks) == 3 and isinstance(errors[0], RuntimeError)
+
+
+def test_the_target_outrunning_the_vehicle_is_said_once_per_episode(tmp_path: Path, monkeypatch, caplog) -> None:
+    # issue 27: the controller's ControlStatus.outrun stays True for an episode; the loop logs one event and one
+    # terminal warning at its start, one event at its end, and counts the episodes (summary.json, web status)
+    rig = _Rig(tmp_path)
+    rig.follow()
+    real_step = control_mod.ctl.step
+    script = iter([False, True, True, True, False, False, True, True])
+
+    def step_outrun(*args, **kwargs):
+        state, cmd, status = real_step(*args, **kwargs)
+        return state, cmd, dataclasses.replace(status, outrun=next(script))
+
+    monkeypatch.setattr(control_mod.ctl, "step", step_outrun)
+    texts = []
+    with caplog.at_level(logging.WARNING, logger="app.pipeline.control"):
+        for _ in range(8):
+            rig.loop.tick()
+            texts.append(rig.loop.outrun_text())
+    rig.flog.close()
+    events = [r["event"] for r in read_log(rig.flog.path) if r.get("type") == "event"]
+    assert events == ["target_outruns_vehicle", "target_outrun_ended", "target_outruns_vehicle"]
+    assert rig.loop.outrun_episodes == 2 and rig.loop.outrun
+    assert [bool(t) for t in texts] == [False, True, True, True, False, False, True, True]
+    assert sum("target outruns the vehicle" in r.getMessage() for r in caplog.records) == 2
+    rig.loop.engaged(rig.tracking.obs, rig.clock.now())  # a new engage: the episode from before is over
+    assert not rig.loop.outrun and rig.loop.outrun_episodes == 2
+
+
+def test_the_control_loop_reports_the_controllers_estimates(tmp_path: Path) -> None:
+    rig = _Rig(tmp_path)
+    assert rig.loop.estimates() == {"range_est_m": None, "target_vel_ne_m_s": None, "target_speed_m_s": None,
+                                    "forward_ff_m_s": None, "forward_catch_up_m_s": None}
+    c = _Clocked(tmp_path / "c")
+    for _ in range(5):
+        c.frame()
+    est = c.rig.loop.estimates()
+    assert est["range_est_m"] is not None and est["range_est_m"] > 0  # box_height: on the lock-on scale
+    assert est["target_vel_ne_m_s"] is not None and len(est["target_vel_ne_m_s"]) == 2
+    assert est["forward_ff_m_s"] is not None

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from itertools import pairwise
 
 import pytest
 
@@ -50,7 +51,7 @@ def test_the_glide_lets_the_shortfall_out_and_then_holds_the_follow_distance() -
     est = [r.diagnostics.get("range_m") for r in result.trace]
     setpoints = [r.diagnostics.get("range_setpoint_m") for r in result.trace if "range_setpoint_m" in r.diagnostics]
     assert setpoints and setpoints[0] == pytest.approx(20.0, abs=0.1)  # started at the range measured at engage
-    assert all(b >= a for a, b in zip(setpoints, setpoints[1:]))  # only outwards, at engage_glide_m_s
+    assert all(b >= a for a, b in pairwise(setpoints))  # only outwards, at engage_glide_m_s
     assert len(setpoints) / 50.0 == pytest.approx(2.0 / DEMO.gains.engage_glide_m_s, rel=0.1)
     assert est[-1] == pytest.approx(22.0, abs=DEMO.range_dead_band_frac * 22.0 + 0.05)  # then the follow distance
 
