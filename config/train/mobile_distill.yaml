@@ -24,6 +24,7 @@ data:
   gray_prob: 0.05
   workers: 1
   image_cache_mb: 6144
+  label_threshold_quirk: false   # the reference's raw-d^2 targets sent the cls2 BCE to -2.8 (docs/training.md)
   template_aug: {shift_px: 4, scale: 0.05, blur: 0.0, flip: 0.0, color: 1.0}
   # scale 0.4, not the reference's 0.18: with 0.18 the head learned to echo the size the crop assumes (a static
   # target's box drifted to 0.31-1.23x over 300 frames); docs/training.md § The box's size

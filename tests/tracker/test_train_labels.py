@@ -64,6 +64,21 @@ def test_weight_on_threshold_keeps_raw_d2_quirk():
     assert math.isclose(lab.loc_weight[5, 4], 0.5, rel_tol=1e-6)
 
 
+def test_without_the_threshold_quirk_targets_stay_in_range():
+    # the same box: the four threshold cells get 0 (the soft map's own boundary value), not d^2 = 64
+    x1, x2 = 63 + 16 * 3, 63 + 16 * 7
+    y1, y2 = 63 + 16 * 4, 63 + 16 * 6
+    lab = build_labels((x1, y1, x2, y2), np.random.default_rng(1), threshold_quirk=False)
+    assert [lab.loc_weight[5, 3], lab.loc_weight[5, 7], lab.loc_weight[3, 5], lab.loc_weight[7, 5]] == [0.0] * 4
+    assert math.isclose(lab.loc_weight[5, 4], 0.5, rel_tol=1e-6)
+    rng = np.random.default_rng(0)
+    for i in range(300):  # any box: cls2 in [0, 1] (BCE bounded below), IoU weights <= the 1.5 boost
+        cx, cy = rng.uniform(60, 227, 2)
+        w, h = np.exp(rng.uniform(np.log(10), np.log(250), 2))
+        lab = build_labels((cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2), np.random.default_rng(i), False)
+        assert 0.0 <= lab.cls2.min() and lab.cls2.max() <= 1.0 and lab.loc_weight.max() <= 1.5
+
+
 def test_negative_slice_start_wraps_at_border_quirk():
     # box from the left border: ix1 = 0, w//4 = 1 -> slice [-1:5] is empty, so no ignore band at all
     lab = build_labels((0, 111, 111, 175), np.random.default_rng(0))

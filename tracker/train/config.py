@@ -60,6 +60,9 @@ class DataConfig:
     # sampled cell is background, no centre target and no box loss (what a negative pair means)
     negative_labels: str = "reference"
     image_cache_mb: int = 0  # decoded training images kept in memory (per process); 0 = read every time [0, 65536]
+    # true = the reference: soft-map cells exactly on the threshold keep the raw d^2 (16-64) as cls2 target and IoU
+    # weight (SGDVIT_FACTS s.7); false: 0 there (a cls2 target above 1 makes the BCE unbounded below)
+    label_threshold_quirk: bool = True
 
 
 @dataclass(frozen=True)

@@ -384,6 +384,7 @@ class PairConfig:
     search_aug: AugmentParams = SEARCH_AUG
     max_retries: int = 50  # replacement draws after corrupt images before giving up
     negative_background: bool = False  # negative pairs get background labels (False: positive ones, reference)
+    threshold_quirk: bool = True  # the reference's raw d^2 on the soft maps' threshold (labels._soft_map)
 
 
 class PairDataset(torch.utils.data.Dataset):
@@ -434,7 +435,7 @@ class PairDataset(torch.utils.data.Dataset):
         gray = bool(self.pair.gray_prob > rng.random())
         z, _ = augmented_crop(z_img, z_box, EXEMPLAR_SIZE_PX, self.pair.template_aug, rng, gray=gray)
         x, box = augmented_crop(x_img, x_box, SEARCH_SIZE_PX, self.pair.search_aug, rng, gray=gray)
-        lab = build_labels(box, rng)  # negatives keep positive labels: reference behaviour, unless asked
+        lab = build_labels(box, rng, self.pair.threshold_quirk)  # negatives keep positive labels: reference behaviour, unless asked
         if neg and self.pair.negative_background:
             lab = background_labels(lab, rng)
         return {

@@ -36,9 +36,12 @@ def cell_centres_px() -> np.ndarray:
     return GRID_OFFSET_PX + GRID_STRIDE_PX * np.arange(OUTPUT_SIZE, dtype=np.float64)
 
 
-def _soft_map(d2: np.ndarray, threshold: float) -> np.ndarray:
-    """1 - normalised d^2 inside d^2 < threshold, 0 outside, raw d^2 where d^2 == threshold (reference quirk)."""
+def _soft_map(d2: np.ndarray, threshold: float, quirk: bool = True) -> np.ndarray:
+    """1 - normalised d^2 inside d^2 < threshold, 0 outside; where d^2 == threshold the raw d^2 with `quirk`
+    (the reference's bug: a cls2 target or IoU weight of 16-64, unbounded below in BCE), else 0."""
     out = d2.astype(np.float64).copy()
+    if not quirk:
+        out[d2 == threshold] = 0.0
     inside = d2 < threshold
     vals = d2[inside]
     if vals.size:
@@ -48,8 +51,10 @@ def _soft_map(d2: np.ndarray, threshold: float) -> np.ndarray:
     return out
 
 
-def build_labels(box_xyxy_px: tuple[float, float, float, float], rng: np.random.Generator) -> Labels:
-    """Targets for a target box (x1, y1, x2, y2) in 287-crop pixels; `rng` draws the sampled negatives."""
+def build_labels(box_xyxy_px: tuple[float, float, float, float], rng: np.random.Generator,
+                 threshold_quirk: bool = True) -> Labels:
+    """Targets for a target box (x1, y1, x2, y2) in 287-crop pixels; `rng` draws the sampled negatives.
+    `threshold_quirk` keeps the reference's raw-d^2 values on the soft maps' threshold (see _soft_map)."""
     x1, y1, x2, y2 = (float(v) for v in box_xyxy_px)
     ix1, iy1, ix2, iy2 = cell_index(x1), cell_index(y1), cell_index(x2), cell_index(y2)
     w = ix2 - ix1 + 1
@@ -71,8 +76,8 @@ def build_labels(box_xyxy_px: tuple[float, float, float, float], rng: np.random.
     jj, ii = np.meshgrid(np.arange(n), np.arange(n))
     d2 = (LABEL_RANGE * (jj - cx_cell)) ** 2 + (LABEL_RANGE * (ii - cy_cell)) ** 2
     radius = (w // 2 + h // 2) * LABEL_RANGE
-    cls2 = _soft_map(d2, (radius / 1.2) ** 2)
-    weight = _soft_map(d2, (radius / 1.5) ** 2)
+    cls2 = _soft_map(d2, (radius / 1.2) ** 2, threshold_quirk)
+    weight = _soft_map(d2, (radius / 1.5) ** 2, threshold_quirk)
     strong = np.flatnonzero(weight > 0.8)
     n_boost = strong.size // 4
     if n_boost > 0:

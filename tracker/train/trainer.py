@@ -185,6 +185,7 @@ class Trainer:
         self.dataset = PairDataset(sources, weights or [1.0] * len(sources), d.pairs_per_epoch, cfg.seed,
                                    PairConfig(neg_prob=d.neg_prob, gray_prob=d.gray_prob,
                                               negative_background=d.negative_labels == "background",
+                                              threshold_quirk=d.label_threshold_quirk,
                                               template_aug=_aug(d.template_aug), search_aug=_aug(d.search_aug)))
         o = cfg.optim
         self.schedule = ScheduleConfig(epochs=o.epochs, warmup_epochs=o.warmup_epochs, warmup_start=o.warmup_start,
