@@ -111,6 +111,7 @@ class TraceRow:
     phase: str
     diagnostics: dict[str, float] = field(default_factory=dict)  # the controller's, this tick
     outrun: bool = False  # ControlStatus.outrun: the controller says the target outruns the vehicle
+    vehicle_ne_m: tuple[float, float] = (math.nan, math.nan)  # the vehicle's true position (orbit rate, plots)
 
 
 @dataclass
@@ -266,6 +267,7 @@ def run_scenario(
             phase=status.phase,
             diagnostics=status.diagnostics,
             outrun=status.outrun,
+            vehicle_ne_m=(truth.north_m, truth.east_m),
         ))
 
         # the autopilot turns the body-frame setpoint into NED with its heading when the setpoint arrives

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from itertools import pairwise
 
 import pytest
 from hypothesis import given, settings
@@ -251,3 +252,34 @@ def test_closed_loop_orbit_keeps_the_radius_and_the_target_centred(path: str, sp
     assert max(abs(r.range_m - 15.0) / 15.0 for r in steady) <= 0.10
     assert all(abs(r.center_err_frac) <= 0.15 for r in result.trace)
     assert all(within_limits(r.cmd, config.limits) for r in result.trace)
+
+
+def _orbit_rate_flown(vehicle: VehicleParams) -> tuple[float, list]:
+    """The README's orbit (15 m, 10 deg/s, 10 m up, from 22 m out) in the harness: the vehicle's measured angular
+    speed around the target after a 10 s entry (deg/s, the slope of its azimuth), and the steady rows."""
+    config = FollowConfig.from_dict({
+        "mode": "orbit", "distance_mode": "ground_range", "follow_distance_m": 22.0,
+        "orbit": {"radius_m": 15.0, "rate_deg_s": 10.0}, "limits": {"geofence_radius_m": None}})
+    result = run_scenario(Scenario("orbit", "follow", duration_s=50.0, path="static"), config,
+                          HarnessSetup(altitude_m=10.0, control_rate_hz=20.0, vehicle=vehicle))
+    steady = [r for r in result.trace if r.time_s >= 10.0]
+    azimuth = [math.atan2(r.vehicle_ne_m[1], r.vehicle_ne_m[0] - 22.0) for r in steady]
+    turned = sum((b - a + math.pi) % (2.0 * math.pi) - math.pi for a, b in pairwise(azimuth))
+    return math.degrees(turned / (steady[-1].time_s - steady[0].time_s)), steady
+
+
+@pytest.mark.parametrize("vehicle", [VehicleParams(), ARDUPILOT_VEHICLE], ids=["legacy", "ardupilot"])
+def test_the_orbit_flies_the_rate_asked(vehicle: VehicleParams) -> None:
+    rate, _ = _orbit_rate_flown(vehicle)
+    assert rate == pytest.approx(10.0, rel=0.05)
+
+
+def test_on_the_fitted_px4_the_lateral_limit_sets_the_orbit_rate() -> None:
+    # issue 27 asked for 10 deg/s +-5 %: PX4's velocity loop flies ~73 % of a lateral setpoint that turns with the
+    # heading (integrator kept in NED, drag), so 15 m x 10 deg/s = 2.62 m/s needs ~3.6 m/s of command; the 3 m/s
+    # lateral limit (the demo link's and the default) holds it at ~2.4 m/s, 8.8 deg/s. The speed loop is pinned
+    # at the limit, the command never beyond it.
+    rate, steady = _orbit_rate_flown(PX4_VEHICLE)
+    assert 8.5 <= rate < 9.5
+    assert sum(r.cmd.right_m_s <= -3.0 + 1e-6 for r in steady) / len(steady) > 0.9
+    assert all(abs(r.cmd.right_m_s) <= 3.0 + 1e-9 for r in steady)
