@@ -22,7 +22,7 @@ def _dataset(root, n=6):
 
 
 def test_bench_reports_median_and_skips_unavailable(tmp_path, monkeypatch, capsys):
-    monkeypatch.delenv("FOLLOWME_NANO_MODEL", raising=False)
+    monkeypatch.setenv("FOLLOWME_NANO_MODEL", str(tmp_path / "no_model"))  # a folder without the ONNX pair
     data = _dataset(tmp_path / "data")
     out = tmp_path / "bench.json"
     rc = main(
@@ -45,8 +45,18 @@ def test_bench_reports_median_and_skips_unavailable(tmp_path, monkeypatch, capsy
     result = json.loads(out.read_text())
     mil = result["trackers"]["mil"]
     assert mil["frames"] == 3 and mil["median_ms"] > 0 and mil["p90_ms"] >= mil["median_ms"]
-    assert "FOLLOWME_NANO_MODEL" in result["trackers"]["nano"]["skipped"]
+    assert "nanotrack_backbone_sim.onnx" in result["trackers"]["nano"]["skipped"]
     assert "skipped" in capsys.readouterr().out
+
+
+def test_bench_times_the_shipped_nanotrack_without_a_folder(tmp_path, monkeypatch):
+    monkeypatch.delenv("FOLLOWME_NANO_MODEL", raising=False)
+    out = tmp_path / "bench.json"
+    rc = main(["--dataset", str(_dataset(tmp_path / "data")), "--frames", "3", "--warmup", "1", "--tracker", "nano",
+               "--json", str(out)])
+    assert rc == 0
+    nano = json.loads(out.read_text())["trackers"]["nano"]
+    assert nano["frames"] == 3 and nano["median_ms"] > 0
 
 
 def test_bench_rejects_bad_arguments(tmp_path):
