@@ -16,7 +16,9 @@ Public API (kept stable for app/pipeline/)::
         NaN when unknown.
     ControlStatus: phase, reason, requested_action ("hold"|"rtl"|"land"|None, set on one step only),
         diagnostics (dict of floats: bearing_err_deg, range_m, range_err_m, size_ratio, lost_for_s, ...),
-        transitions (tuple of (from, to, reason) since the previous step), limited (safety limits that acted)
+        transitions (tuple of (from, to, reason) since the previous step), limited (safety limits that acted),
+        outrun (the target outruns the vehicle: OUTRUN_*)
+    estimates(state) -> dict          the range estimate and the target's estimated ground velocity (for logs)
 
 Phases: IDLE -> FOLLOWING -> COASTING (last command held) -> DECAYING (command ramps to zero) -> LOST_HOVER
 (zero, report LOST) -> LOST_ACTION (action requested; terminal until the next engage). REACQUIRING while the
