@@ -153,3 +153,32 @@ def test_teacher_boxes_sit_on_the_target_of_a_training_pair(shared):
     x1, y1, x2, y2 = t["teacher_best_box"][0].tolist()
     assert abs((x1 + x2) / 2 - 143) < 8 and abs((y1 + y2) / 2 - 143) < 8
     assert t["teacher_p"].shape == (1, OUTPUT_SIZE, OUTPUT_SIZE) and float(t["teacher_best_p"][0]) > 0.5
+
+
+@pytest.mark.shared
+def test_a_training_step_with_the_teacher_logs_the_distillation_terms(shared, tmp_path):
+    from tracker.train.config import config_from_dict
+    from tracker.train.trainer import Trainer
+
+    cfg = config_from_dict({"run_dir": str(tmp_path), "variant": "tiny", "distill": {"teacher": str(shared(PTH))},
+                            "data": {"pairs_per_epoch": 4, "datasets": [{"kind": "synthetic", "n_scenes": 1}]},
+                            "optim": {"epochs": 1, "batch_size": 2}})
+    summary = Trainer(cfg, show_progress=False).fit()
+    assert summary.global_step == 2
+    header = (tmp_path / "metrics.csv").read_text().splitlines()[0].split(",")
+    assert {"distill_map", "distill_box", "teacher_agree"} <= set(header)
+
+
+def test_a_resume_that_adds_loss_terms_widens_the_csv(tmp_path):
+    import csv
+
+    from tracker.train.trainer import _CsvLog
+
+    path = tmp_path / "metrics.csv"
+    _CsvLog(path).write({"step": 1, "total": 2.0})
+    log_ = _CsvLog(path)  # a resumed run: a new writer on the same file
+    log_.write({"step": 2, "total": 1.5, "distill": 0.4})
+    log_.write({"step": 3, "total": 1.2, "distill": 0.3})
+    rows = list(csv.DictReader(path.open()))
+    assert [r["step"] for r in rows] == ["1", "2", "3"]
+    assert rows[0]["distill"] == "" and rows[2]["distill"] == "0.3" and rows[1]["total"] == "1.5"

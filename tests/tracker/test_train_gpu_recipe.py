@@ -34,6 +34,7 @@ def test_gpu_recipe_command_on_cpu_with_a_tiny_config(tmp_path):
     raw["data"].update(workers=0, pairs_per_epoch=4, datasets=[{"kind": "synthetic", "n_scenes": 1}])
     raw["optim"].update(batch_size=2, epochs=3, backbone_train_layers=[1, 2, 3, 4, 5], max_wall_s=600)
     raw["validation"] = {"synthetic_sequences": 1, "synthetic_frames": 4, "every_epochs": 1}
+    raw.pop("distill")  # the teacher needs ../shared (test_teacher_distill trains with it)
     cfg = tmp_path / "tiny_gpu.yaml"
     cfg.write_text(yaml.safe_dump(raw))
     out = tmp_path / "weights.safetensors"
