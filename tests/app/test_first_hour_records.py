@@ -120,3 +120,18 @@ def test_the_summary_table_does_not_contradict_itself() -> None:
     open_loop = "\n".join(summary_table({**summary, "open_loop": True}))
     assert "center_within_15pct_frac" not in open_loop and "range_err_frac" not in open_loop
     assert "open loop" in open_loop
+
+
+def test_a_runs_video_takes_each_frames_stream_time(tmp_path: Path) -> None:
+    from app.config import validate_dict
+    from app.ingest import Frame
+    from app.pipeline.records import RunRecords
+    from flight.follow_config import FollowConfig
+
+    records = RunRecords(tmp_path, validate_dict({"recording": {"plots": False}}), FollowConfig())
+    for index, stream_s in enumerate((4.0, 4.5, 7.0, 9.0)):  # frames tracked far apart (a slow machine)
+        frame = Frame(np.zeros((360, 640, 3), np.uint8), index, 100.0 + stream_s, stream_s)
+        records.overlay(frame, {"box": None, "score": None, "state": "TRACKING", "command": None}, 2.0, None,
+                        wanted=False)
+    records.finish({"type": "end", "t_s": 9.0}, {})
+    assert _frame_times(tmp_path / "video.mp4") == [0.0, 0.5, 3.0, 5.0]
