@@ -68,3 +68,21 @@ def test_the_installed_copy_is_not_called_the_checkout(monkeypatch, tmp_path: Pa
     monkeypatch.setattr(station, "config_dir", lambda: packaged)
     monkeypatch.setattr(station, "packaged_config_dir", lambda: packaged)
     assert resolve_station("demo")[1] == "packaged copy"
+
+
+def test_a_plain_install_carries_nanotrack_v2_and_its_licence() -> None:
+    import fnmatch
+    import tomllib
+
+    root = Path(__file__).resolve().parents[2]
+    data = tomllib.loads((root / "pyproject.toml").read_text(encoding="utf-8"))
+    patterns = data["tool"]["setuptools"]["package-data"]["tracker"]
+    shipped = sorted(p.relative_to(root / "tracker").as_posix()
+                     for p in (root / "tracker" / "weights" / "nanotrack_v2").iterdir())
+    assert shipped == ["weights/nanotrack_v2/LICENSE", "weights/nanotrack_v2/NOTICE.md",
+                       "weights/nanotrack_v2/nanotrack_backbone_sim.onnx",
+                       "weights/nanotrack_v2/nanotrack_head_sim.onnx"]
+    for name in shipped:
+        assert any(fnmatch.fnmatch(name, pattern) for pattern in patterns), name
+    size = sum((root / "tracker" / name).stat().st_size for name in shipped if name.endswith(".onnx"))
+    assert size < 2_000_000  # the ONNX pair only, 1.8 MB (no .pth, no data)
