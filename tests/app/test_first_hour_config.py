@@ -72,8 +72,8 @@ def test_the_installed_copy_is_not_called_the_checkout(monkeypatch, tmp_path: Pa
 
 def test_a_plain_install_carries_nanotrack_v2_and_its_licence() -> None:
     import fnmatch
-    import tomllib
 
+    tomllib = pytest.importorskip("tomllib")  # Python 3.11+
     root = Path(__file__).resolve().parents[2]
     data = tomllib.loads((root / "pyproject.toml").read_text(encoding="utf-8"))
     patterns = data["tool"]["setuptools"]["package-data"]["tracker"]
