@@ -236,8 +236,8 @@ def vehicle_free_skipped(config: StationConfig) -> list[str]:
     except IngestError:
         kind = "unknown"
     if kind in ("camera", "stream", "gstreamer"):
-        notes.append(f"source.uri = {uri!r} ({kind}): not opened here; `fly` opens it and decodes its first frame "
-                     "before anything connects")
+        notes.append(f"source.uri = {uri!r} ({kind}): not opened here; a run opens it and decodes its first frame "
+                     "before anything connects (`replay VIDEO` and `fly --source` put their own in its place)")
     url = config.link.url
     if url != "sim":
         try:
