@@ -11,6 +11,8 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from app.recording import unused_out_dir
+
 if TYPE_CHECKING:
     from app.config import TrackerSection
     from app.pipeline import Tracker
@@ -20,25 +22,6 @@ log = logging.getLogger(__name__)
 
 def default_out_dir(prefix: str) -> Path:
     return Path("runs") / f"{prefix}-{time.strftime('%Y%m%d-%H%M%S')}"
-
-
-def unused_out_dir(command: str, wanted: Path) -> Path:
-    """The run folder to write: `wanted` when it is new or empty, else the first free `wanted-2`, `wanted-3`, ...
-    (said on stderr): a run never overwrites another's log, video or summary."""
-    import sys
-
-    def taken(path: Path) -> bool:
-        return path.exists() and (not path.is_dir() or any(path.iterdir()))
-
-    if not taken(wanted):
-        return wanted
-    n = 2
-    while taken(wanted.with_name(f"{wanted.name}-{n}")):
-        n += 1
-    chosen = wanted.with_name(f"{wanted.name}-{n}")
-    print(f"followme {command}: {wanted} already holds a run (kept as it is); this run writes to {chosen}",
-          file=sys.stderr, flush=True)
-    return chosen
 
 
 def demo_tracker(section: TrackerSection) -> tuple[Tracker, str, str]:

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from app.config import StationConfig, StationConfigError, announce_station, load, parse_box
+from app.recording import unused_out_dir
 from flight.types import FlightLinkError
 
 if TYPE_CHECKING:
@@ -303,8 +304,6 @@ def main(argv: list[str]) -> int:
         run_preflight(config, allow_sim=False, box_origin="--box" if args.box else f"target.box in {path}",
                       url_origin="--url" if args.url else f"link.url in {path}")
         tracker = build_checked_tracker(config.tracker)
-        from app.demo import unused_out_dir
-
         out = unused_out_dir("fly", Path(args.out) if args.out else out_dir_for(config))
         out_holder.append(out)
         summary = fly(config, out, tracker)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import sys
 import threading
 from collections.abc import Iterable
 from pathlib import Path
@@ -97,6 +98,23 @@ def read_log(path: str | Path) -> list[dict]:
     if broken:
         log.warning("skipped %d line(s) of %s that are no JSON log record", broken, path)
     return records
+
+
+def unused_out_dir(command: str, wanted: Path) -> Path:
+    """The run folder to write: `wanted` when it is new or empty, else the first free `wanted-2`, `wanted-3`, ...
+    (said on stderr): a run never overwrites another's log, video or summary."""
+    def taken(path: Path) -> bool:
+        return path.exists() and (not path.is_dir() or any(path.iterdir()))
+
+    if not taken(wanted):
+        return wanted
+    n = 2
+    while taken(wanted.with_name(f"{wanted.name}-{n}")):
+        n += 1
+    chosen = wanted.with_name(f"{wanted.name}-{n}")
+    print(f"followme {command}: {wanted} already holds a run (kept as it is); this run writes to {chosen}",
+          file=sys.stderr, flush=True)
+    return chosen
 
 
 TRACKER_LABEL = "tracker"
@@ -484,4 +502,4 @@ def _save(fig: Any, path: Path, paths: list[Path]) -> None:
     paths.append(path)
 
 
-__all__ = ["FlightLog", "QueuedVideoRecorder", "VideoRecorder", "annotate", "plot_log", "read_log"]
+__all__ = ["FlightLog", "QueuedVideoRecorder", "VideoRecorder", "annotate", "plot_log", "read_log", "unused_out_dir"]

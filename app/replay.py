@@ -50,10 +50,11 @@ def run_replay(config: StationConfig, out_dir: Path, tracker: Tracker, *, speedu
 
 
 def main(argv: list[str]) -> int:
-    from app.demo import default_out_dir, unused_out_dir
+    from app.demo import default_out_dir
     from app.fly import cli_box, load_station
     from app.ingest import classify, read_groundtruth, resolve_sequence
     from app.preflight import Exit, PreflightError, build_checked_tracker, run_guarded, run_preflight
+    from app.recording import unused_out_dir
     from app.summary import print_summary
 
     parser = argparse.ArgumentParser(prog="followme replay", description=__doc__)

@@ -88,7 +88,7 @@ def test_every_run_folder_gets_a_top_down_track(tmp_path: Path) -> None:
 
 
 def test_a_run_folder_is_never_overwritten(tmp_path: Path, capsys) -> None:
-    from app.demo import unused_out_dir
+    from app.recording import unused_out_dir
 
     wanted = tmp_path / "replay_seq"
     assert unused_out_dir("replay", wanted) == wanted  # new
