@@ -457,6 +457,10 @@ def _follow_command(
         )
         target_los = lead.target_los_speed_m_s(state.target_vel_ne_m_s, los_now)
         target_los *= settled if target_los < 0.0 else 1.0
+        if config.mode == "orbit":
+            # circling, the vehicle's velocity loop lags every radial correction against its own turning
+            # setpoint (PX4 drifts outwards): all of the wanted speed is the catch-up's to make up, as before
+            target_los = fwd_ff + forward_fb
         catch_up = lead.catch_up_m_s(config, fwd_ff + forward_fb, target_los, vehicle)  # it lags: ask for more
         diag["forward_catch_up_m_s"] = catch_up
         forward = fwd_ff + forward_fb + catch_up
