@@ -145,7 +145,7 @@ def _bang_range_err_at_5s(slew_m_s2: float) -> float:
 def test_the_default_setpoint_slew_puts_the_5m_s_drives_out_of_reach_on_the_fitted_px4() -> None:
     # The fitted PX4 + SIH (like the real one) flies ~75 % of a velocity step for seconds (drag against a slow
     # integrator): to keep up with a car accelerating at 2 m/s^2 the setpoint must lead by more than the default
-    # 3 m/s^2 slew limit lets it. Even a prescient full-slew ramp from t = 0 is 16 % behind at 5 s; 6 m/s^2 is not.
+    # 3 m/s^2 slew limit lets it. Even a prescient full-slew ramp from t = 0 is 17 % behind at 5 s; 6 m/s^2 is not.
     assert top_speed_m_s(PX4_VEHICLE) > 5.5  # 5 m/s itself is within its reach
     assert FollowConfig().limits.max_forward_accel_m_s2 == 3.0
     assert _bang_range_err_at_5s(3.0) > 0.15
