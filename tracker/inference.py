@@ -17,7 +17,10 @@ import numpy as np
 import torch
 from torch import nn
 
+from tracker import checkpoint as ckpt
+from tracker.checkpoint import load_state_strict
 from tracker.config import SGDViTTrackerConfig
+from tracker.model import bf16_supported, build_sgdvit
 from tracker.types import BoxXYWH, TrackerError, TrackResult
 from tracker.validation import check_box, check_frame
 from tracker.warmup import exercise
@@ -93,8 +96,6 @@ def _load_model(checkpoint: str | Path | None, device: torch.device) -> nn.Modul
                 "(a project .safetensors, a training run .pt, or the official .pth)"
             )
         raise TrackerError(f"checkpoint not found: {path}")
-    from tracker import checkpoint as ckpt
-
     if path.suffix in (".pth", ".pt"):
         blob = _torch_load(path)
         if isinstance(blob, dict) and "model" in blob and "optimizer" in blob:
@@ -116,9 +117,6 @@ def _torch_load(path: Path) -> object:
 
 def _from_training_checkpoint(path: Path, blob: dict) -> nn.Module:
     """Weights from a `followme train` run checkpoint (runs/<run>/checkpoints/*.pt)."""
-    from tracker.checkpoint import load_state_strict
-    from tracker.model import build_sgdvit
-
     variant = blob.get("variant") or "reference"
     model = build_sgdvit(variant)
     load_state_strict(model, blob["model"], source=str(path))
@@ -166,14 +164,9 @@ class SGDViTTracker:
         if precision not in ("bf16", "fp32"):
             raise TrackerError(f"precision={precision!r} is not allowed; choose 'bf16' or 'fp32'")
         self.device = _resolve_device(device)
-        if precision == "bf16" and self.device.type == "cpu":
-            from tracker.model import bf16_supported
-
-            if not bf16_supported():
-                logger.warning(
-                    "bf16 requested but this CPU has no native bf16 (AMX / AVX512-BF16); using fp32"
-                )
-                precision = "fp32"
+        if precision == "bf16" and self.device.type == "cpu" and not bf16_supported():
+            logger.warning("bf16 requested but this CPU has no native bf16 (AMX / AVX512-BF16); using fp32")
+            precision = "fp32"
         self.precision = precision
         # Weights stay fp32; bf16 runs under autocast, so the model can keep its precision-critical
         # parts (the saliency projection that feeds an argmax) in fp32 and use its cached bf16 twin.

@@ -11,7 +11,6 @@ import pytest
 import torch
 from torch import nn
 
-import tracker.model
 from tracker.config import TrackerConfigError
 from tracker.inference import SGDViTTracker, crop_affine
 from tracker.types import TrackerError
@@ -218,7 +217,7 @@ def test_missing_default_weights_names_path(tmp_path, monkeypatch):
 
 
 def test_bf16_falls_back_to_fp32_with_warning(monkeypatch, caplog):
-    monkeypatch.setattr(tracker.model, "bf16_supported", lambda: False)
+    monkeypatch.setattr("tracker.inference.bf16_supported", lambda: False)
     with caplog.at_level(logging.WARNING):
         t = SGDViTTracker(model=FakeNet(), precision="bf16")
     assert t.precision == "fp32" and not t._autocast()._enabled
@@ -229,7 +228,7 @@ def test_bf16_falls_back_to_fp32_with_warning(monkeypatch, caplog):
 
 
 def test_bf16_runs_the_network_under_autocast(monkeypatch):
-    monkeypatch.setattr(tracker.model, "bf16_supported", lambda: True)
+    monkeypatch.setattr("tracker.inference.bf16_supported", lambda: True)
     t = SGDViTTracker(model=FakeNet(), precision="bf16")
     t.initialize(_frame(), (140.0, 100.0, 40.0, 40.0))
     assert t.track(_frame()).ok

@@ -16,6 +16,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from tracker.bench_tracker import passive_omp_wait
+from tracker.eval.cli import parse_params
 from tracker.eval.datasets import DatasetError, Sequence, load_dataset, select_named
 from tracker.eval.metrics import iou
 from tracker.eval.runner import TrackerSpec, run_sequence
@@ -222,15 +224,11 @@ def main(argv: list[str]) -> int:
                    help="instead: ROC AUC of score / verification / combined for on-target (IoU >= 0.5) vs "
                         "lost (IoU < 0.1, or target hidden) frames, pooled over the dataset")
     args = p.parse_args(argv)
-    from tracker.bench_tracker import passive_omp_wait
-
     passive_omp_wait()
     specs = []
     for name in dict.fromkeys(args.tracker or ["sgdvit"]):
         kw: dict = {}
         if name == "sgdvit":
-            from tracker.eval.cli import parse_params
-
             kw = {"precision": args.precision, **parse_params(args.sgdvit_param)}
             if args.checkpoint:
                 kw["checkpoint"] = str(args.checkpoint)

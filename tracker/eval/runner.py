@@ -19,6 +19,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from tracker.baselines import make_tracker
 from tracker.eval.datasets import Sequence
 from tracker.eval.metrics import AggregateScores, SequenceScores, aggregate, score_sequence
 from tracker.types import Tracker, TrackerError
@@ -39,8 +40,6 @@ class TrackerSpec:
         return self.label or self.name
 
     def build(self) -> Tracker:
-        from tracker.baselines import make_tracker
-
         return make_tracker(self.name, **dict(self.kwargs))
 
 

@@ -12,6 +12,7 @@ from typing import Any
 import yaml
 
 from tracker.checks import check_choice, check_number
+from tracker.config import SGDViTTrackerConfig, TrackerConfigError
 from tracker.types import TrackerError
 
 
@@ -198,8 +199,6 @@ def _coerce(owner: str, name: str, key: str, value: Any, default: Any) -> Any:
         check_choice(key, value, (True, False), TrainConfigError)
         return value
     if rule == "ValidationConfig.postprocess":
-        from tracker.config import SGDViTTrackerConfig, TrackerConfigError
-
         if not isinstance(value, dict):
             raise TrainConfigError(f"{key}={value!r} is not allowed; allowed a mapping of tracking hyper-parameters")
         try:

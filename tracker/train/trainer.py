@@ -24,6 +24,10 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
+from tracker.checkpoint import load
+from tracker.eval.datasets import select_named
+from tracker.model import bf16_supported, build_sgdvit
+from tracker.model.mobile_backbone import load_nanotrack_backbone
 from tracker.train.augmentation import AugmentParams
 from tracker.train.config import TrainConfig, to_dict
 from tracker.train.data import (
@@ -42,6 +46,7 @@ from tracker.train.init import init_geometric_attention, init_loc_head
 from tracker.train.losses import LossWeights, sgdvit_loss
 from tracker.train.pseudo import read_pseudo_tracks
 from tracker.train.schedule import ScheduleConfig, group_lr
+from tracker.train.validate import validate
 from tracker.types import TrackerError
 
 log = logging.getLogger(__name__)
@@ -111,8 +116,6 @@ def build_sources(cfg: TrainConfig) -> tuple[list, list[float]]:
             else:
                 tracks = read_crop511(Path(d.path), Path(d.anno))
             if d.exclude and d.kind not in ("corpus", "pseudo"):
-                from tracker.eval.datasets import select_named
-
                 tracks = select_named(tracks, d.exclude, f"dataset {name!r} exclude ({d.path})", exclude=True,
                                       error=DatasetError)
             src = TrackSource(name, tracks, d.frame_range, cfg.data.min_box_px,
@@ -158,20 +161,14 @@ class Trainer:
             (self.run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
             (self.run_dir / "config.resolved.json").write_text(json.dumps(to_dict(cfg), indent=2))
         if model is None:
-            from tracker.model import build_sgdvit
-
             model = build_sgdvit(cfg.variant)
             init_loc_head(model, cfg.loc_init_px)
             if cfg.geometric_attention_init:
                 init_geometric_attention(model)
             if cfg.backbone_init:
-                from tracker.model.mobile_backbone import load_nanotrack_backbone
-
                 n = load_nanotrack_backbone(model, cfg.backbone_init)
                 log.info("backbone: %d tensors from %s", n, cfg.backbone_init)
             if cfg.init:
-                from tracker.checkpoint import load
-
                 model.load_state_dict(load(cfg.init).state_dict())
                 log.info("initialised from %s", cfg.init)
         self.model = model.to(self.device)
@@ -219,8 +216,6 @@ class Trainer:
         if precision == "auto":
             if self.device.type == "cuda":
                 return "amp"
-            from tracker.model import bf16_supported
-
             return "bf16" if bf16_supported() else "fp32"
         if precision == "amp" and self.device.type != "cuda":
             raise TrackerError("precision='amp' needs CUDA; allowed on CPU: auto, fp32, bf16")
@@ -500,8 +495,6 @@ class Trainer:
         if (v.sequences or v.synthetic_sequences) and (epoch + 1) % v.every_epochs == 0:
             scores = None
             if self.is_main:
-                from tracker.train.validate import validate
-
                 scores = validate(self.model, v)
             if self.distributed:
                 box = [scores]

@@ -14,6 +14,10 @@ import cv2
 import numpy as np
 import torch
 
+from tracker.eval.datasets import load_dataset, select_named
+from tracker.eval.metrics import score_sequence
+from tracker.inference import SGDViTTracker
+from tracker.synthetic import synthetic_sequence
 from tracker.types import TrackerError
 
 log = logging.getLogger(__name__)
@@ -41,33 +45,23 @@ def track_frames(tracker, frames, init_box) -> np.ndarray:
 
 @lru_cache(maxsize=4)
 def _synthetic_set(n: int, n_frames: int) -> tuple:
-    from tracker.synthetic import synthetic_sequence
-
     return tuple(synthetic_sequence(SYNTHETIC_VAL_SEED0 + k, n_frames) for k in range(n))
 
 
 def success_auc(gt: np.ndarray, pred: np.ndarray) -> float:
-    from tracker.eval.metrics import score_sequence
-
     return score_sequence(gt, pred).success_auc
 
 
 def validate(model: torch.nn.Module, vcfg) -> dict[str, float]:
     """{val_<seq>: AUC, val_real, val_synthetic, val_score}; val_score is the mean of the available groups."""
-    from tracker.inference import SGDViTTracker
-
     t0 = time.perf_counter()
     net = copy.deepcopy(model).cpu().float().eval()
     out: dict[str, float] = {}
     groups = []
     if vcfg.sequences:
-        from tracker.eval.datasets import load_dataset
-
         aucs = []
         sequences = list(load_dataset(vcfg.sequences))
         if vcfg.include:
-            from tracker.eval.datasets import select_named
-
             sequences = select_named(sequences, vcfg.include, f"validation.include ({vcfg.sequences})")
         for seq in sequences:
             n = len(seq) if not vcfg.max_frames else min(len(seq), vcfg.max_frames)
