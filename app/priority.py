@@ -11,11 +11,13 @@ never raised back.
 from __future__ import annotations
 
 import os
+import sys
 import threading
 
 RENDER_NICE = 5  # the synthetic world's render process (app/world_process.py)
 SEARCH_NICE = 5  # the lost-target search's crops beside the tracking loop (app/pipeline/reacquire.py)
 RECORDER_NICE = 10  # the video recorder thread (app/recording.py)
+VIDEO_ENCODER_THREADS = 1  # the recorder's H.264 encoder threads (app/recording.py): the tracker has the other core
 WEB_NICE = 10  # the ground station: its process (app/gcs/process.py), or the web event loop and MJPEG encoder
 
 
@@ -61,10 +63,6 @@ def lower_thread_priority(increment: int, native_id: int | None = None) -> int |
 def cpu_budget(render_process: bool) -> dict[str, object]:
     """What this run shares the cores with, for summary.json: torch threads (when torch is loaded), the OpenMP
     wait policy, the nice increments, the video encoder's threads."""
-    import sys
-
-    from app.recording import VideoRecorder
-
     torch = sys.modules.get("torch")
     return {
         "cores": os.cpu_count(),
@@ -75,7 +73,7 @@ def cpu_budget(render_process: bool) -> dict[str, object]:
         "search_nice": SEARCH_NICE,
         "recorder_nice": RECORDER_NICE,
         "web_nice": WEB_NICE,
-        "video_encoder_threads": VideoRecorder.ENCODER_THREADS,
+        "video_encoder_threads": VIDEO_ENCODER_THREADS,
     }
 
 

@@ -18,7 +18,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from app.priority import RECORDER_NICE, lower_thread_priority
+from app.priority import RECORDER_NICE, VIDEO_ENCODER_THREADS, lower_thread_priority
 
 log = logging.getLogger(__name__)
 
@@ -197,7 +197,7 @@ class VideoRecorder:
 
     CODEC = "mpeg4"
     BIT_RATE = 2_000_000
-    ENCODER_THREADS = 1
+    ENCODER_THREADS = VIDEO_ENCODER_THREADS
 
     TIME_BASE_S = 0.001  # timestamps in ms: a variable frame rate, each frame at its own time
 

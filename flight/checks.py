@@ -8,7 +8,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 
-from flight.types import ConfigError
+from flight.errors import ConfigError
 
 
 def check_range(key: str, value: object, lo: float, hi: float, *, integer: bool = False,

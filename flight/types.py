@@ -1,4 +1,5 @@
-"""Value types shared across flight/: commands, vehicle state, observations, camera model, errors.
+"""Value types shared across flight/: commands, vehicle state, observations, camera model (and, re-exported,
+the error tree of flight.errors).
 
 Units are in the names (`_m`, `_m_s`, `_deg`, `_deg_s`, `_s`); frames too (`ned_`, `body_`). Knows nothing of images or torch.
 """
@@ -7,40 +8,16 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-
-# --- errors -------------------------------------------------------------------------------------------------
-class FlightError(Exception):
-    """Root of every error raised by flight/."""
-
-
-class ConfigError(FlightError, ValueError):
-    """A configuration value is unknown, of the wrong type or out of range."""
-
-
-class FlightLinkError(FlightError):
-    """Root of link errors."""
-
-
-class CommandRejected(FlightLinkError):
-    """The autopilot refused a command; `result` carries its answer (MAV_RESULT name/number or MAVSDK result)."""
-
-    def __init__(self, command: str, result: object, detail: str = "") -> None:
-        self.command = command
-        self.result = result
-        self.detail = detail
-        super().__init__(f"{command} rejected by the autopilot: {result}" + (f" ({detail})" if detail else ""))
-
-
-class LinkLost(FlightLinkError):
-    """No heartbeat from the vehicle for longer than the configured link-loss time."""
-
-
-class LinkTimeout(FlightLinkError):
-    """A wait ran out; the message names what is still missing."""
-
-
-class BadUrl(FlightLinkError, ValueError):
-    """A connection URL that neither backend can open."""
+from flight.checks import check_range
+from flight.errors import (  # noqa: F401 - re-exported: the error tree lived here first
+    BadUrl,
+    CommandRejected,
+    ConfigError,
+    FlightError,
+    FlightLinkError,
+    LinkLost,
+    LinkTimeout,
+)
 
 
 # --- commands -----------------------------------------------------------------------------------------------
@@ -144,8 +121,6 @@ class CameraModel:
     mount_pitch_down_deg: float = 30.0  # 0 = looking at the horizon, 90 = straight down
 
     def __post_init__(self) -> None:
-        from flight.checks import check_range  # here, not at the top: flight.checks imports this module
-
         check_range("camera.hfov_deg", self.hfov_deg, 1.0, 179.0)
         check_range("camera.vfov_deg", self.vfov_deg, 1.0, 179.0)
         check_range("camera.width_px", self.width_px, 1, 100000, integer=True)

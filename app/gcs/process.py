@@ -221,7 +221,7 @@ class RemoteControl:
 
 def child_main(config: GcsConfig, down: Any, up: Any, initial: OperatorStatus, log_level: int) -> None:
     """The ground-station process: start the parts against a RemoteControl, report, serve until told to stop."""
-    from app.gcs import start_in_process
+    from app.gcs.services import start_in_process  # the web stack and pymavlink: in this child process only
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the control process stops us
     lower_process_priority(WEB_NICE)  # before any thread starts: they all inherit it

@@ -18,6 +18,7 @@ from tracker.model.backbone import ConvBN
 from tracker.model.blocks import ConvBNReLU
 from tracker.model.filtering_transformer import LearnedPosition2D, SharedMultiheadAttention
 from tracker.model.heads import ClassificationRegressionHeads
+from tracker.model.mobile_backbone import FeatureAdapter
 from tracker.model.saliency_mining import depthwise_xcorr
 
 log = logging.getLogger(__name__)
@@ -184,8 +185,6 @@ def _pack_convs(model: nn.Module) -> None:
 
 
 def _fold_batchnorm(model: nn.Module) -> None:
-    from tracker.model.mobile_backbone import FeatureAdapter
-
     for seq in list(model.modules()):  # conv, BatchNorm pairs inside Sequentials (the MobileNetV3 blocks)
         if isinstance(seq, nn.Sequential):
             for a, b in itertools.pairwise(list(seq._modules)):
@@ -303,9 +302,7 @@ def build_twin(source: nn.Module, dtype: torch.dtype, pack_weights: bool = True)
 
     `pack_weights` keeps conv weights in oneDNN's blocked layout on CPU (off for ONNX export).
     """
-    from tracker.model.sgdvit import SGDViT
-
-    twin = SGDViT(source.config)
+    twin = type(source)(source.config)  # an SGDViT; by its type, so that this module needs not import sgdvit
     twin.load_state_dict(source.state_dict())
     twin.eval().requires_grad_(False)
     twin.is_inference_twin = True

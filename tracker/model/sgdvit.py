@@ -18,6 +18,7 @@ from tracker.model.config import SGDViTConfig, make_config
 from tracker.model.filtering_transformer import SaliencyFilteringTransformer
 from tracker.model.heads import ClassificationRegressionHeads
 from tracker.model.inference import build_twin, cached_weights_key, note_conversion
+from tracker.model.mobile_backbone import MobileBackbone
 from tracker.model.saliency_mining import ObjectSaliencyMining
 from tracker.types import TrackerError
 
@@ -63,8 +64,6 @@ class SGDViT(nn.Module):
         self.config = config
         c = config
         if c.backbone == "mobilenetv3":
-            from tracker.model.mobile_backbone import MobileBackbone
-
             self.backbone: nn.Module = MobileBackbone(c.backbone_channels[-1])
         else:
             self.backbone = AlexNetBackbone(c.backbone_channels)
