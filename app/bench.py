@@ -19,25 +19,28 @@ from typing import Any
 import cv2
 import numpy as np
 
-from app.config import config_dir, load
+from app.bench_world import merge_overrides, print_world_bench, run_world_bench
+from app.config import TrackerSection, config_dir, load
+from app.ingest import VideoSource
+from app.pipeline import Pipeline, build_tracker
+from app.recording import read_log
+from app.simrun import sim_session, takeoff_fn
+from tracker.inference import SGDViTTracker
+from tracker.model import build_sgdvit
+from tracker.synthetic import synthetic_sequence
+from tracker.types import TrackerError
 
 log = logging.getLogger(__name__)
 
 
 def _tracker(name: str, precision: str, checkpoint: str | None) -> tuple[Any, str]:
     if name != "sgdvit":
-        from app.config import TrackerSection
-        from app.pipeline import build_tracker
-
         return build_tracker(TrackerSection(name=name)), name
-    from tracker.inference import SGDViTTracker
-    from tracker.types import TrackerError
 
     try:
         return SGDViTTracker(checkpoint=checkpoint, precision=precision), f"sgdvit {precision}"
     except TrackerError as exc:
         # latency does not depend on the weights: the same network, randomly initialised
-        from tracker.model import build_sgdvit
 
         log.warning("%s; timing the untrained reference network instead", exc)
         return SGDViTTracker(model=build_sgdvit("reference"), precision=precision), \
@@ -45,8 +48,6 @@ def _tracker(name: str, precision: str, checkpoint: str | None) -> tuple[Any, st
 
 
 def _write_clip(folder: Path, frames: int, fps: float) -> str:
-    from tracker.synthetic import synthetic_sequence
-
     images, gt = synthetic_sequence(seed=3, n_frames=frames, width_px=640, height_px=360, fps=fps)
     folder.mkdir(parents=True, exist_ok=True)
     for i, img in enumerate(images):
@@ -65,11 +66,6 @@ def _thirds(values: list[float]) -> tuple[float | None, float | None]:
 def run_bench(seconds: float, tracker_name: str, precision: str, checkpoint: str | None,
               video: str | None, box: str | None, out_root: Path, record: bool = False,
               max_frame_age_ms: float | None = None) -> dict:
-    from app.ingest import VideoSource
-    from app.pipeline import Pipeline
-    from app.recording import read_log
-    from app.simrun import sim_session, takeoff_fn
-
     fps = 30.0
     with tempfile.TemporaryDirectory(prefix="followme-bench-") as tmp:
         if video is None:
@@ -187,8 +183,6 @@ def main(argv: list[str]) -> int:
 
 
 def _world_main(args: argparse.Namespace) -> int:
-    from app.bench_world import merge_overrides, print_world_bench, run_world_bench
-
     tracker: dict[str, Any] = {"name": args.tracker, "precision": args.precision}
     if args.checkpoint:
         tracker["checkpoint"] = args.checkpoint

@@ -25,6 +25,17 @@ import time
 from pathlib import Path
 from typing import Any
 
+from app.bench_soak import cpu_s
+from app.bench_world import fmt as _f
+from app.bench_world import loop_line, merge_overrides
+from app.demo import demo_tracker
+from app.fly import load_station
+from app.gcs import GcsConfig, start_ground_station
+from app.gcs.client import GcsClient
+from app.preflight import run_preflight
+from app.priority import lower_thread_priority
+from app.simrun import run_world
+
 log = logging.getLogger(__name__)
 
 MAV_CMD_REQUEST_MESSAGE = 512
@@ -79,8 +90,6 @@ def _poller(port: int, hz: float, stop: Any, counts: dict) -> None:
 
 
 def _gcs(address: tuple[str, int], hz: float, stop: Any, counts: dict) -> None:
-    from app.gcs.client import GcsClient
-
     client = GcsClient(address)
     next_t = time.monotonic()
     beat = 0.0
@@ -105,8 +114,6 @@ def load_main(conn: Any, port: int, mavlink: tuple[str, int] | None, viewers: in
     set before its client threads start (they inherit it)."""
     import collections
     import signal
-
-    from app.priority import lower_thread_priority
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     lower_thread_priority(nice)
@@ -194,13 +201,6 @@ def run_once(seconds: float, out: Path, overrides: dict[str, Any], load: dict[st
              gcs_process: bool = True) -> dict[str, Any]:
     """One closed-loop run; `load`: OperatorLoad's arguments (None: no ground station at all); `gcs_process`:
     the ground station in its own process (else threads of this one)."""
-    from app.bench_soak import cpu_s
-    from app.demo import demo_tracker
-    from app.fly import load_station
-    from app.gcs import GcsConfig, start_ground_station
-    from app.preflight import run_preflight
-    from app.simrun import run_world
-
     config, _ = load_station("demo", "demo", overrides)
     run_preflight(config, allow_sim=True)
     tracker, name, _ = demo_tracker(config.tracker)
@@ -271,8 +271,6 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--override", help='station overrides as JSON, e.g. \'{"link": {"send_on_new_command": false}}\'')
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
-    from app.bench_world import fmt as _f
-    from app.bench_world import loop_line, merge_overrides
 
     if args.seconds <= 0:
         parser.error("--seconds must be > 0")

@@ -25,6 +25,10 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from app.fly import load_station
+from app.pipeline import build_tracker
+from app.recording import read_log
+from app.simrun import run_world
 from app.summary import iou_xywh
 
 LOSS_AT_S = 4.0  # path s (from the follow start) when the target is lost
@@ -98,11 +102,6 @@ def _followed(frame: dict) -> bool:
 def run_episode(seed: int, kind: str, out_dir: Path, tracker_name: str | None = None,
                 follow_s: float = FOLLOW_S, speedup: float = 1.0) -> dict[str, Any]:
     """One episode in the closed loop; its figures, with its log in `out_dir`."""
-    from app.fly import load_station
-    from app.pipeline import build_tracker
-    from app.recording import read_log
-    from app.simrun import run_world
-
     overrides = episode_overrides(seed, kind)
     overrides["recording"] = {"video": False, "plots": False, "annotate_every_frame": False}
     if tracker_name:

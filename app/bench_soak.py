@@ -21,7 +21,12 @@ import numpy as np
 
 from app.bench_world import fmt as _f
 from app.bench_world import merge_overrides
+from app.demo import demo_tracker
+from app.fly import load_station
 from app.pipeline.records import setpoint_timing
+from app.preflight import run_preflight
+from app.simrun import run_world
+from app.state import AppState
 
 log = logging.getLogger(__name__)
 
@@ -179,8 +184,6 @@ class Reselector(_Every):
         pipe.process_frame = remember
 
     def step(self) -> None:
-        from app.state import AppState
-
         pipe = self.pipe
         if pipe.sm.state != AppState.HOLDING or "target lost" not in pipe.sm.reason:
             return
@@ -202,11 +205,6 @@ class Reselector(_Every):
 
 def run_soak(minutes: float, interval_s: float, out: Path, overrides: dict[str, Any], echo: bool = True,
              config_name: str = "demo", reselect: bool = True) -> dict[str, Any]:
-    from app.demo import demo_tracker
-    from app.fly import load_station
-    from app.preflight import run_preflight
-    from app.simrun import run_world
-
     config, _ = load_station("demo", config_name, overrides)
     run_preflight(config, allow_sim=True)
     tracker, name, why = demo_tracker(config.tracker)

@@ -17,14 +17,17 @@ import time
 from pathlib import Path
 from typing import Any
 
+from app.demo import demo_tracker
+from app.fly import load_station
+from app.preflight import run_preflight
+from app.simrun import WORLD_FPS, run_world
+from app.world import SyntheticWorld
 from flight.sim.vehicle import VehicleTruth
 
 
 def _rendered_alone(config: Any, frames: int) -> tuple[Any, list[tuple[Any, dict]], list[float]]:
     """The world, `frames` of its view from the lock-on pose (the target waiting to be released) and each render's
     time in ms, nothing else running."""
-    from app.world import SyntheticWorld
-
     world = SyntheticWorld(config.world, config.camera.model())
     truth = VehicleTruth(down_m=-config.mission.takeoff_alt_m, armed=True)
     rendered, costs = [], []
@@ -63,8 +66,6 @@ def track_alone_ms(config: Any, tracker: Any, frames: int = 40, frame_rate_hz: f
 
 def _alone_both_ways(config: Any, tracker: Any) -> tuple[float | None, float | None]:
     """track() alone (back to back, at the video's frame rate), ms."""
-    from app.simrun import WORLD_FPS
-
     return track_alone_ms(config, tracker), track_alone_ms(config, tracker, frame_rate_hz=WORLD_FPS)
 
 
@@ -74,11 +75,6 @@ def _ratio(inside: float | None, alone: list[float | None]) -> float | None:
 
 
 def run_world_bench(seconds: float, overrides: dict[str, Any], out_root: Path) -> dict[str, Any]:
-    from app.demo import demo_tracker
-    from app.fly import load_station
-    from app.preflight import run_preflight
-    from app.simrun import run_world
-
     results: dict[str, Any] = {"seconds": seconds, "speedup": 1.0}
     for render_process in (False, True):
         ov = {**overrides, "world": {**overrides.get("world", {}), "render_process": render_process}}

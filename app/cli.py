@@ -17,7 +17,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "replay": ("app.replay", "main", "recorded video through the whole pipeline (open loop, simulated autopilot)"),
     "fly": ("app.fly", "main", "follow with a real vehicle from a ground-station config"),
     "report": ("app.report", "main", "redraw the plots of a flight log"),
-    "check-config": ("app.config", "check_main", "validate a ground-station config file"),
+    "check-config": ("app.check_config", "check_main", "validate a ground-station config file"),
     "eval": ("tracker.eval.cli", "main", "one-pass evaluation (OPE) of trackers on a dataset"),
     "train": ("tracker.train.cli", "main", "train SGDViT from a config/train/*.yaml file"),
     "export": ("tracker.export", "main", "export the per-frame SGDViT network to ONNX"),

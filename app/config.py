@@ -6,21 +6,24 @@ by `flight.follow_config.FollowConfig.from_dict` (the controller owns it).
 """
 from __future__ import annotations
 
-import argparse
 import logging
 import math
 import re
 import sys
 from pathlib import Path
-from types import UnionType
-from typing import Annotated, Any, Literal, Union, get_args, get_origin
+from typing import Annotated, Any, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from app.errors import StationConfigError
+from app.gcs.config import GcsConfig
+from app.problems import describe_problems
+from flight.follow_config import FollowConfig
+from flight.gimbal import GimbalConfig
 from flight.link_config import Autopilot, Backend, LinkConfig
 from flight.types import CameraModel
+from tracker.config import SGDViTTrackerConfig, TrackerConfigError
 
 log = logging.getLogger(__name__)
 
@@ -99,8 +102,6 @@ class GimbalSection(_Strict):
         return self
 
     def model(self) -> Any:
-        from flight.gimbal import GimbalConfig
-
         return GimbalConfig(enabled=self.enabled, pitch_min_deg=self.pitch_min_deg, pitch_max_deg=self.pitch_max_deg,
                             max_rate_deg_s=self.max_rate_deg_s, gain=self.gain)
 
@@ -129,8 +130,9 @@ class TrackerSection(_Strict):
     @field_validator("reacquire")
     @classmethod
     def _known_reacquire_keys(cls, value: dict[str, Any]) -> dict[str, Any]:
-        from tracker.config import TrackerConfigError
-        from tracker.reacquire import ReacquireConfig
+        from tracker.reacquire import (
+            ReacquireConfig,  # torch, through tracker.inference: not for check-config
+        )
 
         try:
             ReacquireConfig.from_dict(value)
@@ -141,8 +143,6 @@ class TrackerSection(_Strict):
     @field_validator("postprocess")
     @classmethod
     def _known_hyperparameters(cls, value: dict[str, float]) -> dict[str, float]:
-        from tracker.config import SGDViTTrackerConfig, TrackerConfigError
-
         try:
             SGDViTTrackerConfig.from_kwargs(**value)
         except TrackerConfigError as exc:
@@ -307,8 +307,6 @@ class StationConfig(_Strict):
         """The controller's FollowConfig built from `control.follow` (raises flight ConfigError)."""
         import dataclasses
 
-        from flight.follow_config import FollowConfig
-
         config = FollowConfig.from_dict(dict(self.control.follow))
         # The controller plans within the tighter of its own limits and the link's last-line clamp, so that it
         # never integrates against a clamp it does not know about.
@@ -328,137 +326,10 @@ class StationConfig(_Strict):
     def gcs_config(self) -> Any | None:
         if self.gcs is None:
             return None
-        try:
-            from app.gcs.config import GcsConfig
-        except ImportError:
-            log.warning("gcs: section present but app.gcs is not installed; ignoring it")
-            return None
         return GcsConfig.model_validate(self.gcs)
 
     def to_yaml(self) -> str:
         return yaml.safe_dump(self.model_dump(mode="json"), sort_keys=False)
-
-
-# --- error formatting ---------------------------------------------------------------------------------------
-def _walk(model: type[BaseModel], loc: tuple[Any, ...]) -> tuple[Any, list[Any], int]:
-    """(annotation, constraints, loc parts that name it) of the value at `loc`: models are walked by field name,
-    list indices and a mapping field's key are part of the name; the parts after a plain field (pydantic's tags of
-    the union member that was tried) are not."""
-    current: Any = model
-    annotation: Any = None
-    metadata: list[Any] = []
-    used = 0
-    for i, part in enumerate(loc):
-        if isinstance(current, type) and issubclass(current, BaseModel) and part in current.model_fields:
-            info = current.model_fields[part]
-            annotation, metadata, used = info.annotation, list(info.metadata), i + 1
-            current = _unwrap_model(annotation)
-        elif isinstance(part, int) and current is not None:
-            used = i + 1
-        elif used == i and get_origin(annotation) in (dict, tuple, list):  # a mapping's key or a list index:
-            item = get_args(annotation)[-1 if get_origin(annotation) is dict else 0]  # the item's type, limits
-            annotation, *metadata = get_args(item) if get_origin(item) is Annotated else (item,)
-            used = i + 1
-            break
-        else:
-            break
-    return (None if current is not None else annotation), metadata, used
-
-
-def _field_range(model: type[BaseModel], loc: tuple[Any, ...]) -> str:
-    """Describe the allowed values of the field at `loc` (bounds, choices, type)."""
-    annotation, metadata, _ = _walk(model, loc)
-    if annotation is None:
-        return ""
-    bounds = _bounds_text(metadata)
-    shown = _type_name(annotation)
-    if not bounds or "one of" in shown or "true or false" in shown or " or " in shown:
-        return "; ".join(p for p in (bounds, shown) if p)
-    return bounds
-
-
-def _bounds_text(metadata: list[Any]) -> str:
-    """'>= 0.0 and <= 30.0' of a field's constraints (Field(...) inside Annotated included); '' without any."""
-    bounds = {}
-    for meta in [m for item in metadata for m in getattr(item, "metadata", [item])]:
-        for key in ("gt", "ge", "lt", "le", "min_length", "max_length"):
-            value = getattr(meta, key, None)
-            if value is not None:
-                bounds[key] = value
-    lo = bounds.get("ge", bounds.get("gt"))
-    hi = bounds.get("le", bounds.get("lt"))
-    lo_s = "" if lo is None else ("> " if "gt" in bounds else ">= ") + str(lo)
-    hi_s = "" if hi is None else ("< " if "lt" in bounds else "<= ") + str(hi)
-    return " and ".join(s for s in (lo_s, hi_s) if s)
-
-
-def _type_name(annotation: Any) -> str:
-    """`float | None` -> 'float or null', Literal -> 'one of [...]', bool -> 'true or false'; a union member's
-    bounds are named with it ('float >= 0.05 and <= 10.0 or one of ['auto']')."""
-    if get_origin(annotation) is Annotated:
-        inner, *metadata = get_args(annotation)
-        return " ".join(p for p in (_type_name(inner), _bounds_text(metadata)) if p)
-    if annotation is bool:
-        return "true or false"
-    if annotation is type(None):
-        return "null"
-    if get_origin(annotation) is Literal:
-        return f"one of {list(get_args(annotation))}"
-    if get_origin(annotation) in (tuple, list):
-        return f"a list of {_type_name(get_args(annotation)[0])}"
-    if get_origin(annotation) in (Union, UnionType):
-        return " or ".join(_type_name(arg) for arg in get_args(annotation))
-    return getattr(annotation, "__name__", None) or str(annotation).replace("typing.", "")
-
-
-def _unwrap_model(annotation: Any) -> Any:
-    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
-        return annotation
-    for arg in getattr(annotation, "__args__", ()) or ():
-        found = _unwrap_model(arg)
-        if found is not None:
-            return found
-    return None
-
-
-def describe_problems(exc: ValidationError, model: type[BaseModel], prefix: tuple[str, ...] = ()) -> list[str]:
-    """One line per problem of `exc` (raised validating `model`, found under `prefix` in the station file): the key,
-    the value and what is allowed (bounds, choices, type), or the unknown key and the keys allowed there."""
-    problems: dict[str, str] = {}
-    for err in exc.errors():
-        loc = tuple(err.get("loc", ()))
-        value = err.get("input")
-        value_s = "missing" if err.get("type") == "missing" else repr(value)
-        if isinstance(value, dict) and err.get("type") != "extra_forbidden":
-            value_s = "{...}"
-        if err.get("type") == "extra_forbidden":
-            key = ".".join(str(p) for p in (*prefix, *loc))
-            allowed = _allowed_keys(model, loc[:-1])
-            problems[key] = f"{key}: unknown key (value {value_s}); allowed keys here: {', '.join(allowed)}"
-            continue
-        _, _, used = _walk(model, loc)
-        key = ".".join(str(p) for p in (*prefix, *loc[:max(used, 1)])) or "(top level)"
-        allowed = _field_range(model, loc)
-        msg = err.get("msg", "invalid")
-        if key in problems:  # another member of a union refused it too: one line says what each wanted
-            problems[key] = problems[key].replace(" (allowed:", f" / {msg} (allowed:", 1)
-            continue
-        problems[key] = f"{key} = {value_s}: {msg}" + (f" (allowed: {allowed})" if allowed else "")
-    return list(problems.values())
-
-
-def _allowed_keys(model: type[BaseModel], loc: tuple[Any, ...]) -> list[str]:
-    current: Any = model
-    for part in loc:
-        if isinstance(part, int):
-            continue
-        if isinstance(current, type) and issubclass(current, BaseModel) and part in current.model_fields:
-            current = _unwrap_model(current.model_fields[part].annotation)
-        else:
-            return []
-    if isinstance(current, type) and issubclass(current, BaseModel):
-        return list(current.model_fields)
-    return []
 
 
 def validate_dict(data: Any, source: str = "<config>", check_sections: bool = True) -> StationConfig:
@@ -483,8 +354,6 @@ def validate_dict(data: Any, source: str = "<config>", check_sections: bool = Tr
             try:
                 config.gcs_config()
             except ValidationError as exc:
-                from app.gcs.config import GcsConfig
-
                 problems.extend(describe_problems(exc, GcsConfig, ("gcs",)))
             except (ValueError, TypeError) as exc:
                 problems.append(f"gcs: {exc}")
@@ -580,42 +449,3 @@ def announce_station(command: str, name_or_path: str) -> Path:
     shown = path.resolve() if path.exists() else path
     print(f"followme {command}: station file {shown} ({origin})", file=sys.stderr)
     return path
-
-
-def check_main(argv: list[str]) -> int:
-    """`followme check-config FILE...`: validate station files and run the pre-flight checks that need no
-    vehicle (link URL form, source file exists, the tracker and its weights load); exit 1 listing every problem.
-    The verdict goes to stdout, with what was not checked here (a camera, a stream, the vehicle's port)."""
-    from app.preflight import vehicle_free_problems, vehicle_free_skipped
-
-    parser = argparse.ArgumentParser(prog="followme check-config", description=check_main.__doc__)
-    parser.add_argument("files", nargs="+", help="station YAML files (or bare names: ./config/NAME.yaml first)")
-    parser.add_argument("--no-tracker", action="store_true", help="do not load the tracker and its weights")
-    parser.add_argument("--nano-model", help="NanoTrack model folder, as `fly --nano-model` would use (overrides "
-                                             "tracker.nano_model_dir; default: the station's, else "
-                                             "$FOLLOWME_NANO_MODEL, else the shipped NanoTrack v2)")
-    args = parser.parse_args(argv)
-    overrides = {"tracker": {"nano_model_dir": args.nano_model}} if args.nano_model else None
-    failed = 0
-    for name in args.files:
-        path, origin = resolve_station(name)
-        shown = f"{path.resolve() if path.exists() else path} ({origin})"
-        notes: list[str] = []
-        try:
-            config = load(path, overrides)
-            problems = vehicle_free_problems(config, load_tracker=not args.no_tracker)
-            notes = vehicle_free_skipped(config)
-            if args.no_tracker:
-                notes.append(f"tracker {config.tracker.name}: not loaded (--no-tracker)")
-        except StationConfigError as exc:
-            problems = exc.problems
-        if problems:
-            failed += 1
-            print(f"{shown}: INVALID")
-            for problem in problems:
-                print(f"  {problem}")
-            continue
-        print(f"{shown}: OK" + (f"; not checked here ({len(notes)}):" if notes else ""))
-        for note in notes:
-            print(f"  - {note}")
-    return 1 if failed else 0

@@ -11,7 +11,14 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from app.fly import add_mode_arguments, load_station, mode_overrides
+from app.pipeline import nano_model_dir
+from app.preflight import Exit, PreflightError, build_checked_tracker, run_guarded, run_preflight
+from app.progress import RunWatch
 from app.recording import unused_out_dir
+from app.simrun import run_world
+from app.summary import print_summary
+from tracker.baselines import make_tracker
 
 if TYPE_CHECKING:
     from app.config import TrackerSection
@@ -28,10 +35,6 @@ def demo_tracker(section: TrackerSection) -> tuple[Tracker, str, str]:
     """(tracker, name, why) for the demo. Only here, and only for the shipped SGDViT weights (no checkpoint
     configured), a tracker that does not load is replaced by a baseline - and the reason says so. A tracker the
     user chose (--tracker, --checkpoint, --nano-model) is used as chosen or fails the pre-flight."""
-    from app.pipeline import nano_model_dir
-    from app.preflight import PreflightError, build_checked_tracker
-    from tracker.baselines import make_tracker
-
     try:
         tracker = build_checked_tracker(section)
     except PreflightError as exc:
@@ -59,17 +62,11 @@ def demo_tracker(section: TrackerSection) -> tuple[Tracker, str, str]:
 def _no_operator(pipe: Any, _session: Any, _world: Any) -> None:
     """The demo has nobody to confirm a re-acquisition candidate: `confirm` logs one instead of waiting; and it says
     how it goes every few seconds (app/progress.py)."""
-    from app.progress import RunWatch
-
     pipe.reacquire.operator_attached = False
     RunWatch(pipe, "demo").start()
 
 
 def main(argv: list[str]) -> int:
-    from app.fly import add_mode_arguments, load_station, mode_overrides
-    from app.preflight import Exit, PreflightError, run_guarded, run_preflight
-    from app.summary import print_summary
-
     parser = argparse.ArgumentParser(prog="followme demo", description=__doc__)
     parser.add_argument("--out", help="output folder (default runs/demo-TIME)")
     parser.add_argument("--seconds", type=float, default=None, help="simulated seconds of following (default 60)")
@@ -118,7 +115,6 @@ def main(argv: list[str]) -> int:
         seconds = args.seconds if args.seconds is not None else (config.mission.duration_s or 60.0)
         out = unused_out_dir("demo", Path(args.out) if args.out else default_out_dir("demo"))
         out_holder.append(out)
-        from app.simrun import run_world
 
         started = time.monotonic()
         summary = run_world(config, out, tracker, seconds=seconds, speedup=args.speedup, on_pipeline=_no_operator)

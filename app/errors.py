@@ -6,6 +6,8 @@ The flight and tracker packages keep their own roots (`flight.types.FlightError`
 """
 from __future__ import annotations
 
+from flight.errors import ConfigError
+
 
 class AppError(Exception):
     """Root of the application's errors."""
@@ -46,3 +48,7 @@ class PipelineError(AppError, RuntimeError):
 
 class GcsError(AppError, RuntimeError):
     """Root of the ground-station runtime errors (a port that cannot be opened, a missing key file)."""
+
+
+class GcsConfigError(ConfigError):
+    """A ground-station setting is unknown, of the wrong type, out of range, or inconsistent."""

@@ -15,12 +15,22 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import flight
 from app.config import StationConfig, StationConfigError, announce_station, load, parse_box
+from app.failsafes import check_failsafes, format_failsafes
+from app.gcs import start_ground_station
+from app.ingest import source_from_config
+from app.pipeline import Pipeline
+from app.preflight import Exit, PreflightError, build_checked_tracker, run_guarded, run_preflight
+from app.progress import LANDING_REPORT_S, RunWatch
 from app.recording import unused_out_dir
+from app.summary import print_summary
+from app.world import TelemetryWorldSource
+from flight.follow_config import FOLLOW_MODES
 from flight.types import FlightLinkError
 
 if TYPE_CHECKING:
-    from app.pipeline import Pipeline, Tracker
+    from app.pipeline import Tracker
     from app.recording import FlightLog
     from flight.link import FlightLink
 
@@ -97,11 +107,6 @@ def fly(config: StationConfig, out_dir: Path, tracker: Tracker, *, stdin_operato
     """Connect, (take off when configured), follow until the video ends, the duration passes or the operator quits.
 
     A vehicle that cannot be reached raises PreflightError(Exit.LINK) before anything is armed."""
-    import flight
-    from app.ingest import source_from_config
-    from app.pipeline import Pipeline
-    from app.preflight import Exit, PreflightError
-
     link_cfg = config.link.link_config()
     world_source = config.source.uri == "world"
     if world_source and config.world is None:
@@ -124,8 +129,6 @@ def fly(config: StationConfig, out_dir: Path, tracker: Tracker, *, stdin_operato
                         auto_box_from_truth=world_source, extra_summary=lambda: {"failsafes": failsafes})
         log_failsafes(pipe.flog, failsafes)
         if world_source:
-            from app.world import TelemetryWorldSource
-
             source = TelemetryWorldSource(config.world, config.camera.model(), link.state, pipe.clock)
 
             def _release(tr: Any) -> None:
@@ -139,8 +142,6 @@ def fly(config: StationConfig, out_dir: Path, tracker: Tracker, *, stdin_operato
         gcs = None
         gcs_cfg = config.gcs_config()
         if gcs_cfg is not None:
-            from app.gcs import start_ground_station
-
             gcs = start_ground_station(pipe, gcs_cfg)
             log.info("ground station: web %s, MAVLink camera %s", gcs.web_url, gcs.mavlink_address)
         stop_console = threading.Event()
@@ -150,7 +151,6 @@ def fly(config: StationConfig, out_dir: Path, tracker: Tracker, *, stdin_operato
                              name="operator-console").start()
         if gcs is None and not console:
             pipe.reacquire.operator_attached = False  # confirm: nobody could answer a candidate
-        from app.progress import RunWatch
 
         watch = RunWatch(pipe, "fly").start()
         takeoff = None
@@ -173,8 +173,6 @@ def fly(config: StationConfig, out_dir: Path, tracker: Tracker, *, stdin_operato
 
 def wait_landed(link: FlightLink, timeout_s: float) -> bool:
     """After a land end action: wait (wall clock) until the telemetry says on the ground; True when it did."""
-    from app.progress import LANDING_REPORT_S
-
     started = time.monotonic()
     deadline = started + timeout_s
     next_report = started + LANDING_REPORT_S
@@ -194,8 +192,6 @@ def wait_landed(link: FlightLink, timeout_s: float) -> bool:
 
 def read_failsafes(link: FlightLink, config: StationConfig) -> dict:
     """The autopilot's own failsafe settings (app.failsafes), printed in the pre-flight summary."""
-    from app.failsafes import check_failsafes, format_failsafes
-
     report = check_failsafes(link, config)
     for line in format_failsafes(report):
         print(f"followme fly: {line}", file=sys.stderr, flush=True)
@@ -210,8 +206,6 @@ def log_failsafes(flog: FlightLog, report: dict) -> None:
 
 def cli_box(command: str, text: str | None) -> str | None:
     """Validate --box on its own, so an error names the command line (not the station file it overrides)."""
-    from app.preflight import Exit, PreflightError
-
     if text is None:
         return None
     try:
@@ -223,8 +217,6 @@ def cli_box(command: str, text: str | None) -> str | None:
 
 def add_mode_arguments(parser: argparse.ArgumentParser) -> None:
     """The follow-mode options `fly` and `demo` share; mode_overrides() turns them into station overrides."""
-    from flight.follow_config import FOLLOW_MODES
-
     parser.add_argument("--mode", choices=FOLLOW_MODES, help="follow mode (overrides control.follow.mode)")
     parser.add_argument("--orbit-radius-m", type=float, help="orbit radius (control.follow.orbit.radius_m)")
     parser.add_argument("--orbit-rate-deg-s", type=float, help="orbit angular speed, + clockwise seen from above "
@@ -252,8 +244,6 @@ def mode_overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 def load_station(command: str, name: str, overrides: dict[str, Any]) -> tuple[StationConfig, Path]:
     """Resolve (and announce) the station file, merge the command line on top, validate."""
-    from app.preflight import Exit, PreflightError
-
     path = announce_station(command, name)
     try:
         return load(path, overrides), path
@@ -262,9 +252,6 @@ def load_station(command: str, name: str, overrides: dict[str, Any]) -> tuple[St
 
 
 def main(argv: list[str]) -> int:
-    from app.preflight import Exit, PreflightError, build_checked_tracker, run_guarded, run_preflight
-    from app.summary import print_summary
-
     parser = argparse.ArgumentParser(prog="followme fly", description=__doc__)
     parser.add_argument("--config", required=True, help="station file, e.g. config/field_px4.yaml (or a bare name)")
     parser.add_argument("--url", help="override link.url")

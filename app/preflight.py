@@ -19,6 +19,10 @@ import numpy as np
 
 from app.config import StationConfig, parse_box
 from app.ingest import IngestError, classify, first_images, resolve_sequence
+from app.pipeline import TRACKER_LOAD_ERRORS, build_tracker
+from app.stopping import StopSignal, signals_end_the_run
+from flight.endpoint import parse_url
+from flight.types import BadUrl
 
 log = logging.getLogger(__name__)
 
@@ -53,9 +57,6 @@ FIRST_FRAME_TIMEOUT_S = 10.0  # a live source (camera, stream) must deliver its 
 # --- single checks ------------------------------------------------------------------------------------------
 def check_url(config: StationConfig, *, allow_sim: bool, origin: str = "link.url") -> None:
     """link.url parses for link.backend (and 'sim' only where the built-in simulator is meant)."""
-    from flight.endpoint import parse_url
-    from flight.types import BadUrl
-
     url = config.link.url
     if url == "sim":
         if not allow_sim:
@@ -149,8 +150,6 @@ def check_box(box_text: str, frame_shape: tuple[int, ...], min_box_px: float, or
 
 def build_checked_tracker(section: Any) -> Any:
     """The configured tracker, exactly as configured; PreflightError(TRACKER) naming why it does not load."""
-    from app.pipeline import TRACKER_LOAD_ERRORS, build_tracker
-
     try:
         return build_tracker(section)
     except TRACKER_LOAD_ERRORS as exc:
@@ -226,9 +225,6 @@ def vehicle_free_problems(config: StationConfig, *, load_tracker: bool = True) -
 def vehicle_free_skipped(config: StationConfig) -> list[str]:
     """What `check-config` leaves to the machine that flies (it opens no camera, stream or vehicle port), one line
     each, so an OK never hides them."""
-    from flight.endpoint import parse_url
-    from flight.types import BadUrl
-
     notes = []
     uri = config.source.uri
     try:
@@ -266,8 +262,6 @@ def run_guarded(command: str, body: Callable[[], int], records: Callable[[], Any
     """Run a command's body with the stop signals installed and map every way it ends to one line and its exit
     code (no traceback; the log holds it). `records()` names the run folder for the message, if any yet."""
     import sys
-
-    from app.stopping import StopSignal, signals_end_the_run
 
     def where() -> str:
         out = records()

@@ -11,6 +11,15 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from app.config import StationConfig
+from app.demo import default_out_dir
+from app.fly import cli_box, load_station
+from app.ingest import VideoSource, classify, read_groundtruth, resolve_sequence
+from app.pipeline import Pipeline
+from app.preflight import Exit, PreflightError, build_checked_tracker, run_guarded, run_preflight
+from app.progress import RunWatch
+from app.recording import unused_out_dir
+from app.simrun import sim_session, takeoff_fn
+from app.summary import print_summary
 
 if TYPE_CHECKING:
     from app.pipeline import Tracker
@@ -23,10 +32,6 @@ def run_replay(config: StationConfig, out_dir: Path, tracker: Tracker, *, speedu
     """Replay config.source through the pipeline against the simulated autopilot; returns the summary.
     `truth_boxes`: the sequence's ground truth per frame (recorded beside the tracker's box, scored);
     `on_pipeline(pipe)`: called once the pipeline and its source exist, before it runs."""
-    from app.ingest import VideoSource
-    from app.pipeline import Pipeline
-    from app.simrun import sim_session, takeoff_fn
-
     if speedup is None:
         speedup = 1.0 if config.sim is None or config.sim.speedup == "auto" else float(config.sim.speedup)
     with sim_session(config, speedup) as session:
@@ -50,13 +55,6 @@ def run_replay(config: StationConfig, out_dir: Path, tracker: Tracker, *, speedu
 
 
 def main(argv: list[str]) -> int:
-    from app.demo import default_out_dir
-    from app.fly import cli_box, load_station
-    from app.ingest import classify, read_groundtruth, resolve_sequence
-    from app.preflight import Exit, PreflightError, build_checked_tracker, run_guarded, run_preflight
-    from app.recording import unused_out_dir
-    from app.summary import print_summary
-
     parser = argparse.ArgumentParser(prog="followme replay", description=__doc__)
     parser.add_argument("source", help="video file (mp4, avi, ...), a folder of images, or a sequence folder "
                                        "(img/ + groundtruth_rect.txt)")
@@ -112,7 +110,6 @@ def main(argv: list[str]) -> int:
         out = unused_out_dir("replay", Path(args.out) if args.out else default_out_dir("replay"))
         out_holder.append(out)
         started = time.monotonic()
-        from app.progress import RunWatch
 
         summary = run_replay(config, out, tracker, speedup=args.speedup, truth_boxes=truth,
                              on_pipeline=lambda pipe: RunWatch(pipe, "replay").start())

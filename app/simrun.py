@@ -20,10 +20,14 @@ from pathlib import Path
 from typing import Any
 
 from app.config import StationConfig
+from app.pipeline import Pipeline
 from app.priority import cpu_budget
+from app.progress import LANDING_REPORT_S
 from app.recording import annotate
 from app.world import SyntheticWorld, VehiclePose, WorldSource, through_gimbal
 from app.world_process import ProcessWorldSource
+from flight.connection import connect
+from flight.sim.autopilot import SimAutopilot, SimConfig
 from flight.sim.vehicle import VehicleTruth
 
 log = logging.getLogger(__name__)
@@ -84,9 +88,6 @@ def sim_session(config: StationConfig, speedup: float, connect_timeout_s: float 
 
     On exit: the link's safe stop (close), then the sim stops - also on exceptions.
     """
-    from flight.connection import connect
-    from flight.sim.autopilot import SimAutopilot, SimConfig
-
     sim_cfg = config.sim
     boot = sim_cfg.boot_delay_s if sim_cfg else 0.3
     ekf = sim_cfg.ekf_gps_delay_s if sim_cfg else 1.0
@@ -126,8 +127,6 @@ def takeoff_fn(session: SimSession, alt_m: float) -> Callable[[], None]:
 
 def wait_landed(session: SimSession, timeout_sim_s: float = 60.0) -> bool:
     """Wait (sim time) until the vehicle is on the ground; True when it landed."""
-    from app.progress import LANDING_REPORT_S
-
     started = time.monotonic()
     deadline = started + timeout_sim_s / session.speedup
     next_report = started + LANDING_REPORT_S
@@ -150,8 +149,6 @@ def run_world(config: StationConfig, out_dir: Path, tracker: Any, *, seconds: fl
               stall: Callable[[float], float] | None = None, land: bool | None = None,
               sim_overrides: dict | None = None, calibration: dict | None = None) -> dict:
     """The closed loop: synthetic world + simulated autopilot + the full pipeline; returns the summary."""
-    from app.pipeline import Pipeline
-
     assert config.world is not None, "a world: section is required"
     camera = config.camera.model()
     world = SyntheticWorld(config.world, camera)

@@ -44,8 +44,6 @@ def _child_main(conn: Any, ring_name: str, shape: tuple[int, ...], slots: int, w
             pass
     import cv2
 
-    from app.world import SyntheticWorld
-
     cv2.setNumThreads(1)  # one core's worth of rendering (a few ms a frame): the other stays the tracker's
     ring = FrameRing(shape, slots, name=ring_name)
     try:

@@ -13,6 +13,8 @@ from flight.checks import check_choice
 from flight.endpoint import Endpoint, parse_url
 from flight.link import FlightLink
 from flight.link_config import AUTOPILOTS, BACKENDS, DEFAULT_BACKEND, LinkConfig
+from flight.mavlink_link import PymavlinkBackend
+from flight.mavsdk_link import MavsdkBackend
 from flight.types import ConfigError
 
 log = logging.getLogger(__name__)
@@ -21,10 +23,7 @@ log = logging.getLogger(__name__)
 def make_backend(endpoint: Endpoint, autopilot: str, backend: str, config: LinkConfig) -> LinkBackend:
     """Construct (not open) the backend for `autopilot` through `backend`."""
     if backend == "mavsdk":
-        from flight.mavsdk_link import MavsdkBackend
-
         return MavsdkBackend(endpoint, autopilot, config)
-    from flight.mavlink_link import PymavlinkBackend
 
     return PymavlinkBackend(endpoint, autopilot, config)
 

@@ -19,6 +19,9 @@ from typing import Any
 
 import torch
 
+from tracker import checkpoint as ckpt
+from tracker.export import export_per_frame, per_frame_inputs
+from tracker.model import bf16_supported, build_sgdvit
 from tracker.model.config import VARIANTS
 
 log = logging.getLogger(__name__)
@@ -88,7 +91,6 @@ def onnx_runtime_check(model: torch.nn.Module, template: Any, x: torch.Tensor, r
         import onnxruntime as ort
     except ImportError:
         return {"ort_available": False}
-    from tracker.export import export_per_frame, per_frame_inputs
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "sgdvit_frame.onnx"
@@ -110,14 +112,10 @@ def run_model_bench(variant: str = "reference", checkpoint: str | None = None, r
                     threads: int | None = None, with_onnx: bool = True, seed: int = 0,
                     matmul_n: int = 2048, use_twin: bool = True) -> dict[str, Any]:
     """Measure everything `followme bench model` reports; returns one flat dict."""
-    from tracker.model import bf16_supported, build_sgdvit
-
     if threads:
         torch.set_num_threads(threads)
     torch.manual_seed(seed)
     if checkpoint:
-        from tracker import checkpoint as ckpt
-
         model = ckpt.load_official(checkpoint) if checkpoint.endswith((".pth", ".pt")) else ckpt.load(checkpoint)
     else:
         model = build_sgdvit(variant)

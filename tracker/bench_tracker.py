@@ -17,7 +17,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from tracker.baselines import make_tracker
 from tracker.eval.datasets import DatasetError, load_dataset
+from tracker.inference import DEFAULT_WEIGHTS, SGDViTTracker
+from tracker.model import build_sgdvit
 from tracker.omp import configure_omp_wait_policy
 from tracker.types import Tracker, TrackerError
 
@@ -53,11 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _sgdvit(precision: str, checkpoint: Path | None) -> tuple[Tracker, str]:
-    from tracker.inference import DEFAULT_WEIGHTS, SGDViTTracker
-
     if checkpoint is None and not DEFAULT_WEIGHTS.is_file():
-        from tracker.model import build_sgdvit
-
         logger.warning(
             "no SGDViT weights at %s: timing a randomly initialised reference model", DEFAULT_WEIGHTS
         )
@@ -132,8 +131,6 @@ def main(argv: list[str]) -> int:
                 tracker, weights = _sgdvit(name.split("-")[1], args.checkpoint)
                 note = f"weights: {weights}; precision used: {tracker.precision}"  # type: ignore[attr-defined]
             else:
-                from tracker.baselines import make_tracker
-
                 kwargs = {"model_dir": str(args.nano_model)} if name == "nano" and args.nano_model else {}
                 tracker, note = make_tracker(name, **kwargs), ""
         except TrackerError as exc:

@@ -22,6 +22,7 @@ from dataclasses import replace
 import numpy as np
 from pymavlink.dialects.v20 import common as mav2
 
+from app.gcs import GcsConfig, start_ground_station
 from app.gcs.camera_component import CameraComponent
 from app.gcs.client import GcsClient
 from app.gcs.config import MavlinkConfig
@@ -122,8 +123,6 @@ def _median_p95(values: list[float], key: str) -> dict[str, float]:
 def round_trips(control: _StandIn, rounds: int, process: bool) -> dict[str, float]:
     """TRACK_RECTANGLE -> ACK and POST /api/abort round trips through start_ground_station, in the ground
     station's own process (keys `process_...`) or as threads of this one (keys `threads_...`)."""
-    from app.gcs import GcsConfig, start_ground_station
-
     gcs = start_ground_station(control, GcsConfig.from_dict({"mavlink": {"gcs_url": "udpin:127.0.0.1:0"},
                                                              "web": {"port": 0}, "process": process}))
     prefix = "process" if process else "threads"

@@ -12,7 +12,7 @@ from collections.abc import Callable
 
 from pymavlink.dialects.v20 import common as mav2
 
-from app.gcs.signing import apply_signing
+from app.gcs.signing import apply_signing, load_signing_key
 
 log = logging.getLogger(__name__)
 
@@ -119,8 +119,6 @@ def main(argv: list[str] | None = None) -> int:
     host, _, port = args.target.rpartition(":")
     key = None
     if args.key_file:
-        from app.gcs.signing import load_signing_key
-
         key = load_signing_key(args.key_file)
     client = GcsClient((host, int(port)), system_id=args.system_id, key=key)
     need = {"track": 4, "point": 3, "stop": 0, "watch": None}[args.action]

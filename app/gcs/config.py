@@ -11,14 +11,9 @@ from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from app.config import describe_problems
-from app.errors import GcsError
-from flight.types import ConfigError
-
-
-class GcsConfigError(ConfigError):
-    """A ground-station setting is unknown, of the wrong type, out of range, or inconsistent."""
-
+from app.errors import GcsConfigError, GcsError
+from app.gcs.transport import parse_url
+from app.problems import describe_problems
 
 LOOPBACK_ONLY_BIND = ("127.0.0.1", "localhost", "::1")
 
@@ -75,7 +70,6 @@ class MavlinkConfig(_Strict):
     def _url_form(cls, value: str | None) -> str | None:
         if value is None:
             return None
-        from app.gcs.transport import parse_url  # local import: transport imports this module's errors
 
         parse_url(value)
         return value

@@ -14,7 +14,7 @@ import socket
 import time
 from dataclasses import dataclass
 
-from app.gcs.config import GcsConfigError, GcsError
+from app.errors import GcsConfigError, GcsError
 
 log = logging.getLogger(__name__)
 

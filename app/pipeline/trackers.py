@@ -7,7 +7,9 @@ import os
 from typing import Any
 
 from app.config import TrackerSection
-from tracker.baselines import NANO_MODEL_ENV, SHIPPED_NANO_MODEL_DIR
+from app.eval_oracle import OracleTracker
+from tracker.baselines import NANO_MODEL_ENV, SHIPPED_NANO_MODEL_DIR, make_tracker
+from tracker.inference import SGDViTTracker
 from tracker.types import Tracker, TrackerError
 
 # what building a tracker raises when its weights, model files or libraries are missing or broken
@@ -43,18 +45,13 @@ def build_tracker(section: TrackerSection) -> Tracker:
     with the section's tracking threads applied."""
     set_tracking_threads(section)
     if section.name == "oracle":
-        from app.eval_oracle import OracleTracker
-
         return OracleTracker()
     if section.name == "sgdvit":
-        from tracker.inference import SGDViTTracker
-
         kwargs: dict[str, Any] = {"device": section.device, "precision": section.precision,
                                   **section.postprocess}
         if section.checkpoint:
             kwargs["checkpoint"] = section.checkpoint
         return SGDViTTracker(**kwargs)
-    from tracker.baselines import make_tracker
 
     if section.name == "nano":
         return make_tracker("nano", model_dir=nano_model_dir(section.nano_model_dir))

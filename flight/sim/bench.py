@@ -22,6 +22,7 @@ from typing import Any
 
 from flight.connection import connect
 from flight.link_config import LinkConfig
+from flight.sim.autopilot import SimAutopilot, SimConfig
 from flight.types import FlightLinkError, VelocityBodyCmd
 
 log = logging.getLogger(__name__)
@@ -80,8 +81,6 @@ def interval_stats(times_s: list[float], rate_hz: float) -> dict[str, float]:
 
 # --- the simulated autopilot in a child process -------------------------------------------------------------
 def _sim_child(autopilot: str, backend: str, conn: Any) -> None:
-    from flight.sim.autopilot import SimAutopilot, SimConfig
-
     logging.basicConfig(level=logging.WARNING)
     sim = SimAutopilot(SimConfig(autopilot=autopilot, listen=["udp:127.0.0.1:0"], speedup=1.0, boot_delay_s=0.2,
                                  ekf_gps_delay_s=0.5))
@@ -192,8 +191,6 @@ _PILOT_MODE = {"px4": "POSCTL", "ardupilot": "LOITER"}
 def run_events(backend: str, autopilot: str, repeats: int, link_loss_s: float = 1.0,
                speedup: float = 1.0) -> LinkEventsResult:
     """Inject pilot takeovers and link drops into an in-process simulator and time their detection."""
-    from flight.sim.autopilot import SimAutopilot, SimConfig
-
     takeover_ms: list[float] = []
     late = 0
     loss_s: list[float] = []

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from flight.sim.autopilot import SimAutopilot, SimConfig
+
 SEND_DT_S = 0.05  # the recorders streamed setpoints at 20 Hz
 LAST_SEND_S = 58.95  # the last setpoint; nothing is sent from 59.0 s until the land command at 65 s
 END_S = 65.0
@@ -171,8 +173,6 @@ def replay(autopilot: str, vehicle: object | None = None, sample_hz: float = 50.
 
     The setpoints enter through the autopilot's MAVLink handler and the telemetry is what it would report, so
     the offboard-loss / GUIDED-timeout behaviour is the simulator's own."""
-    from flight.sim.autopilot import SimAutopilot, SimConfig
-
     kwargs: dict = {"autopilot": autopilot}
     if vehicle is not None:
         kwargs["vehicle"] = vehicle

@@ -6,7 +6,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from app.config import StationConfigError, check_main, load, parse_box, validate_dict
+from app.check_config import check_main
+from app.config import StationConfigError, load, parse_box, validate_dict
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "config"
 STATION_FILES = sorted(CONFIG_DIR.glob("*.yaml"))

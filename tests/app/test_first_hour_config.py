@@ -7,7 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from app.config import StationConfigError, check_main, load, resolve_station, validate_dict
+from app.check_config import check_main
+from app.config import StationConfigError, load, resolve_station, validate_dict
 
 
 def test_field_stations_pass_check_config_as_shipped_and_name_what_was_not_checked(capsys, monkeypatch) -> None:

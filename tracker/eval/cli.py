@@ -11,6 +11,8 @@ import logging
 import sys
 from pathlib import Path
 
+from tracker.bench_tracker import passive_omp_wait
+from tracker.config import SGDViTTrackerConfig
 from tracker.eval.datasets import FORMATS, DatasetError, load_dataset
 from tracker.eval.plots import plot_all
 from tracker.eval.runner import TrackerSpec, evaluate, summary_dict, write_boxes
@@ -88,7 +90,6 @@ def specs_from_args(args: argparse.Namespace) -> list[TrackerSpec]:
 
 def main(argv: list[str]) -> int:
     args = build_parser().parse_args(argv)
-    from tracker.bench_tracker import passive_omp_wait
 
     passive_omp_wait()  # before torch loads; worker processes inherit it
     if args.workers < 1:
@@ -144,8 +145,6 @@ def main(argv: list[str]) -> int:
 
 
 def _resolved_sgdvit(specs: list[TrackerSpec]) -> dict | None:
-    from tracker.config import SGDViTTrackerConfig
-
     for spec in specs:
         if spec.name == "sgdvit":
             known = SGDViTTrackerConfig().to_dict().keys()

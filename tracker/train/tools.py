@@ -15,6 +15,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from tracker.baselines import make_tracker
+from tracker.checkpoint import save
+from tracker.config import SGDViTTrackerConfig
+from tracker.eval.cli import parse_params
+from tracker.eval.datasets import load_dataset, select_named
+from tracker.eval.metrics import score_sequence
+from tracker.inference import SGDViTTracker, _load_model
+from tracker.model import build_sgdvit
+from tracker.synthetic import synthetic_sequence
+from tracker.train.trainer import CHECKPOINT_FORMAT
+from tracker.train.validate import track_frames
 from tracker.types import TrackerError
 
 log = logging.getLogger(__name__)
@@ -24,9 +35,6 @@ SYNTHETIC_EVAL_SEED0 = 0  # the benchmark's clips: seeds 0..n-1 (validation duri
 
 def model_from_training_checkpoint(path: Path) -> tuple[torch.nn.Module, dict]:
     """Rebuild the SGDViT model stored in a `followme train` checkpoint; returns (model, checkpoint blob)."""
-    from tracker.model import build_sgdvit
-    from tracker.train.trainer import CHECKPOINT_FORMAT
-
     if not Path(path).is_file():
         raise TrackerError(f"checkpoint not found: {path}")
     blob = torch.load(path, map_location="cpu", weights_only=False)
@@ -39,8 +47,6 @@ def model_from_training_checkpoint(path: Path) -> tuple[torch.nn.Module, dict]:
 
 def export_weights(checkpoint: Path, out: Path, extra_meta: dict | None = None) -> Path:
     """Training checkpoint -> fp16 safetensors with the run's provenance in the metadata."""
-    from tracker.checkpoint import save
-
     model, blob = model_from_training_checkpoint(checkpoint)
     state = blob["state"]
     meta = {"source_checkpoint": str(checkpoint), "epoch": state["epoch"], "global_step": state["global_step"],
@@ -56,10 +62,6 @@ def export_weights(checkpoint: Path, out: Path, extra_meta: dict | None = None) 
 
 def synthetic_eval(make_tracker, n_sequences: int, n_frames: int, first_seed: int = SYNTHETIC_EVAL_SEED0) -> dict:
     """Success AUC / precision@20 of a tracker factory over seeded synthetic clips (seeds first_seed + 0..n-1)."""
-    from tracker.eval.metrics import score_sequence
-    from tracker.synthetic import synthetic_sequence
-    from tracker.train.validate import track_frames
-
     rows = []
     t0 = time.perf_counter()
     for k in range(n_sequences):
@@ -77,8 +79,6 @@ def synthetic_eval(make_tracker, n_sequences: int, n_frames: int, first_seed: in
 
 def parse_grid(items: list[str]) -> dict[str, list[float]]:
     """["window_influence=0.3,0.45", "lr=0.3"] -> {"window_influence": [0.3, 0.45], "lr": [0.3]}."""
-    from tracker.config import SGDViTTrackerConfig
-
     known = set(SGDViTTrackerConfig().to_dict())
     grid: dict[str, list[float]] = {}
     for item in items:
@@ -117,10 +117,6 @@ def multi_start_auc(net: torch.nn.Module, seq, starts: int, precision: str = "bf
     """Mean success AUC of OPE runs started at `starts` evenly spaced frames of `seq` (each initialised on that
     frame's ground truth and run to the end; the last start keeps at least a quarter of the sequence). One
     drift decides a single OPE run, so on short validation sequences this is a much steadier estimate."""
-    from tracker.eval.metrics import score_sequence
-    from tracker.inference import SGDViTTracker
-    from tracker.train.validate import track_frames
-
     n = len(seq.frames)
     span = 0.75 * (n - 2) / max(starts - 1, 1)
     firsts = sorted({round(k * span) for k in range(starts)}) if starts > 1 else [0]
@@ -153,8 +149,6 @@ def tune_postprocess(net: torch.nn.Module, sequences: list, grid: dict[str, list
 def rank_checkpoints(paths: list[Path], sequences: list, starts: int, precision: str = "bf16",
                      **hp: float) -> list[dict]:
     """Validation AUC (multi-start, mean over `sequences`) of each training checkpoint, best first."""
-    from tracker.inference import _load_model
-
     rows = []
     for path in paths:
         net = _load_model(path, torch.device("cpu"))
@@ -210,9 +204,6 @@ def main(argv: list[str] | None = None) -> int:
         logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         if args.cmd == "export":
-            from tracker.config import SGDViTTrackerConfig
-            from tracker.eval.cli import parse_params
-
             tracking = parse_params(args.tracking)
             SGDViTTrackerConfig.from_kwargs(**tracking)  # refuse unknown keys and out-of-range values now
             extra = {"tracking": tracking} if tracking else None
@@ -226,9 +217,6 @@ def main(argv: list[str] | None = None) -> int:
             print(average_checkpoints([Path(p) for p in args.checkpoints], Path(args.out)))
             return 0
         if args.tracker == "sgdvit":
-            from tracker.eval.cli import parse_params
-            from tracker.inference import SGDViTTracker
-
             hp = parse_params(args.sgdvit_param)
             if args.checkpoint and args.checkpoint.endswith(".pt"):
                 net = model_from_training_checkpoint(Path(args.checkpoint))[0]
@@ -236,8 +224,6 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 factory = lambda: SGDViTTracker(checkpoint=args.checkpoint, precision=args.precision, **hp)
         else:
-            from tracker.baselines import make_tracker
-
             factory = lambda: make_tracker(args.tracker)
         result = synthetic_eval(factory, args.sequences, args.frames, first_seed=args.first_seed)
     except (TrackerError, ValueError) as exc:
@@ -252,8 +238,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _validation_sequences(args: argparse.Namespace) -> list:
-    from tracker.eval.datasets import load_dataset, select_named
-
     if not 1 <= args.starts <= 50:
         raise TrackerError(f"--starts {args.starts}: allowed 1..50")
     sequences = list(load_dataset(Path(args.dataset)))
@@ -263,8 +247,6 @@ def _validation_sequences(args: argparse.Namespace) -> list:
 
 
 def _rank_main(args: argparse.Namespace) -> int:
-    from tracker.eval.cli import parse_params
-
     sequences = _validation_sequences(args)
     rows = rank_checkpoints([Path(p) for p in args.checkpoints], sequences, args.starts, args.precision,
                             **parse_params(args.sgdvit_param))
@@ -277,8 +259,6 @@ def _rank_main(args: argparse.Namespace) -> int:
 
 
 def _tune_main(args: argparse.Namespace) -> int:
-    from tracker.inference import _load_model
-
     grid = parse_grid(args.grid)
     sequences = _validation_sequences(args)
     net = _load_model(Path(args.checkpoint), torch.device("cpu"))
