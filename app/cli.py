@@ -13,9 +13,9 @@ from tracker.omp import configure_omp_wait_policy
 
 # subcommand -> (module, function, one-line help)
 COMMANDS: dict[str, tuple[str, str, str]] = {
-    "demo": ("app.demo", "main", "closed-loop follow in the synthetic world against the simulated autopilot"),
-    "replay": ("app.replay", "main", "recorded video through the whole pipeline (open loop, simulated autopilot)"),
-    "fly": ("app.fly", "main", "follow with a real vehicle from a ground-station config"),
+    "demo": ("app.run.demo", "main", "closed-loop follow in the synthetic world against the simulated autopilot"),
+    "replay": ("app.run.replay", "main", "recorded video through the whole pipeline (open loop, simulated autopilot)"),
+    "fly": ("app.run.fly", "main", "follow with a real vehicle from a ground-station config"),
     "report": ("app.report", "main", "redraw the plots of a flight log"),
     "check-config": ("app.check_config", "check_main", "validate a ground-station config file"),
     "eval": ("tracker.eval.cli", "main", "one-pass evaluation (OPE) of trackers on a dataset"),
@@ -31,11 +31,11 @@ BENCHES: dict[str, tuple[str, str, str]] = {
     "control": ("flight.sim.control_bench", "bench_main", "closed-loop controller scenarios"),
     "link": ("flight.sim.bench", "link_main", "setpoint rate and jitter per backend"),
     "sim": ("flight.sim.probe", "main", "simulated autopilot: CPU share, telemetry rate, round trip, curve test"),
-    "pipeline": ("app.bench", "main", "end-to-end latency and throughput of the pipeline"),
+    "pipeline": ("app.bench.pipeline", "main", "end-to-end latency and throughput of the pipeline"),
     "gcs": ("app.gcs.bench", "main", "ground station: command round trip, tracking-status rate, MJPEG encode"),
-    "soak": ("app.bench_soak", "main", "closed loop for N minutes: RSS, fds, latency, drops, setpoint jitter"),
-    "load": ("app.bench_load", "main", "closed loop with and without operator traffic (MJPEG, status, MAVLink)"),
-    "reacquire": ("app.bench_reacquire", "main", "re-acquisition of a lost target in the closed loop (N episodes)"),
+    "soak": ("app.bench.soak", "main", "closed loop for N minutes: RSS, fds, latency, drops, setpoint jitter"),
+    "load": ("app.bench.load", "main", "closed loop with and without operator traffic (MJPEG, status, MAVLink)"),
+    "reacquire": ("app.bench.reacquire", "main", "re-acquisition of a lost target in the closed loop (N episodes)"),
 }
 
 

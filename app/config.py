@@ -1,8 +1,8 @@
 """Ground-station configuration: the strict schema of config/*.yaml, loading, and `followme check-config`.
 
 Unknown keys, wrong types and out-of-range values are errors that name the key, the value and the allowed range.
-The `link:` section is `flight.link_config.LinkConfig` plus where to connect; the controller section is validated
-by `flight.follow_config.FollowConfig.from_dict` (the controller owns it).
+The `link:` section is `flight.link.config.LinkConfig` plus where to connect; the controller section is validated
+by `flight.control.follow_config.FollowConfig.from_dict` (the controller owns it).
 """
 from __future__ import annotations
 
@@ -19,10 +19,10 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from app.errors import StationConfigError
 from app.gcs.config import GcsConfig
 from app.problems import describe_problems
-from flight.follow_config import FollowConfig
-from flight.gimbal import GimbalConfig
-from flight.link_config import Autopilot, Backend, LinkConfig
-from flight.types import CameraModel
+from flight.control.follow_config import FollowConfig
+from flight.control.gimbal import GimbalConfig
+from flight.control.types import CameraModel
+from flight.link.config import Autopilot, Backend, LinkConfig
 from tracker.config import SGDViTTrackerConfig, TrackerConfigError
 
 log = logging.getLogger(__name__)
@@ -87,7 +87,7 @@ class CameraSection(_Strict):
 
 class GimbalSection(_Strict):
     """A gimbal behind a MAVLink gimbal manager (protocol v2): it pitches the camera to keep the target vertically
-    centred while the vehicle keeps yaw and distance (flight.gimbal). Without one, the fixed mount (`camera:`)."""
+    centred while the vehicle keeps yaw and distance (flight.control.gimbal). Without one, the fixed mount (`camera:`)."""
 
     enabled: Literal["auto", "on", "off"] = "auto"  # auto: use one when found; on: refuse to follow without
     pitch_min_deg: float = Field(-90.0, ge=-180.0, le=180.0)  # within the device's own range as well
@@ -195,7 +195,7 @@ class ControlSection(_Strict):
     wake_on_frame: bool = True  # fixed_rate: also step at once when a new observation arrives (lower latency)
     video_stall_hover_s: float = Field(0.3, gt=0.0, le=10.0)  # no frame for this long: zero velocity
     video_stall_hold_s: float = Field(3.0, gt=0.0, le=120.0)  # no frame for this long: stop follow, hold
-    follow: dict[str, Any] = Field(default_factory=dict)  # flight.follow_config.FollowConfig.from_dict
+    follow: dict[str, Any] = Field(default_factory=dict)  # flight.control.follow_config.FollowConfig.from_dict
 
     @model_validator(mode="after")
     def _stall_order(self) -> ControlSection:
@@ -282,7 +282,7 @@ class WorldSection(_Strict):
     twins: list[TwinSection] = Field(default_factory=list)  # same-kind distractors shown for a while
     px_per_m: float = Field(8.0, ge=1.0, le=40.0)
     extent_m: float = Field(400.0, ge=50.0, le=5000.0)
-    # render in a child process (frames through shared memory: app/world_process.py), off the tracker's core/GIL
+    # render in a child process (frames through shared memory: app/world/process.py), off the tracker's core/GIL
     render_process: bool = True
 
 
@@ -347,7 +347,7 @@ def validate_dict(data: Any, source: str = "<config>", check_sections: bool = Tr
         try:
             config.follow_config()
         except ImportError:
-            log.warning("flight.controller not importable; control.follow not checked")
+            log.warning("flight.control.controller not importable; control.follow not checked")
         except (ValueError, TypeError, KeyError) as exc:
             problems.append(f"control.follow: {exc}")
         if config.gcs is not None:

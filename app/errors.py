@@ -1,12 +1,12 @@
 """The application's errors, in one place: every error `app` raises on purpose is an `AppError`.
 
-The flight and tracker packages keep their own roots (`flight.types.FlightError`, `tracker.types.TrackerError`);
+The flight and tracker packages keep their own roots (`flight.control.types.FlightError`, `tracker.types.TrackerError`);
 `app` catches those at its edges. Each class below also keeps the built-in base its callers have always caught
 (ValueError for bad input, RuntimeError for a run that cannot go on), so `except ValueError` stays correct.
 """
 from __future__ import annotations
 
-from flight.errors import ConfigError
+from flight.control.errors import ConfigError
 
 
 class AppError(Exception):

@@ -1,7 +1,7 @@
 """Evaluation only: the synthetic world's ground truth posing as a tracker (`tracker.name: oracle`,
 `demo --tracker oracle`), so that a run measures the pipeline and the controller rather than the network.
 
-It needs each frame's truth (app.world renders it), so it only works on the synthetic world; the pre-flight
+It needs each frame's truth (app.world.scene renders it), so it only works on the synthetic world; the pre-flight
 refuses it elsewhere. Never a tracker for a real vehicle.
 """
 from __future__ import annotations

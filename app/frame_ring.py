@@ -4,7 +4,7 @@ A small ring of frame slots. Each slot carries a sequence word (a seqlock: odd w
 once frame n is complete), so a reader never takes a torn frame: it copies the slot and checks the word did not
 change. One writer, any reader; a frame the writer has lapped (more than `slots` newer frames) reads as None.
 
-Used by the world's render process (app/world_process.py: the child writes, the loop reads) and by the ground
+Used by the world's render process (app/world/process.py: the child writes, the loop reads) and by the ground
 station's process (app/gcs/process.py: the loop writes annotated frames, the ground station reads).
 """
 from __future__ import annotations

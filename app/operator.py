@@ -36,7 +36,7 @@ class OperatorStatus:
 def flight_figures(vehicle: object, geofence_radius_m: float | None, command: dict | None) -> dict:
     """The status panel's flight figures (JSON-safe, None where unknown): ground speed, horizontal distance from
     home, what is left of the geofence radius, and the velocity command in force (None when nothing is flown).
-    `vehicle` is a flight.types.VehicleState."""
+    `vehicle` is a flight.control.types.VehicleState."""
 
     def finite(value: float) -> float | None:
         return float(value) if isinstance(value, (int, float)) and math.isfinite(value) else None
@@ -64,7 +64,7 @@ class OperatorControl(Protocol):
         """Operator confirmation: TRACKING -> FOLLOWING (engages OFFBOARD / GUIDED). Raises on refusal."""
 
     def set_follow_mode(self, mode: str) -> None:
-        """The follow mode (flight.follow_config.FOLLOW_MODES) for the next start_follow. Refused (OperatorRefused)
+        """The follow mode (flight.control.follow_config.FOLLOW_MODES) for the next start_follow. Refused (OperatorRefused)
         while following: stop first, so a mode change is a stop and a start, never a jump in the command;
         ValueError naming the key, the value and what is allowed for an unknown or infeasible mode."""
 

@@ -21,8 +21,8 @@ from app.config import StationConfig, parse_box
 from app.ingest import IngestError, classify, first_images, resolve_sequence
 from app.pipeline import TRACKER_LOAD_ERRORS, build_tracker
 from app.stopping import StopSignal, signals_end_the_run
-from flight.endpoint import parse_url
-from flight.types import BadUrl
+from flight.control.types import BadUrl
+from flight.link.endpoint import parse_url
 
 log = logging.getLogger(__name__)
 

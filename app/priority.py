@@ -14,7 +14,7 @@ import os
 import sys
 import threading
 
-RENDER_NICE = 5  # the synthetic world's render process (app/world_process.py)
+RENDER_NICE = 5  # the synthetic world's render process (app/world/process.py)
 SEARCH_NICE = 5  # the lost-target search's crops beside the tracking loop (app/pipeline/reacquire.py)
 RECORDER_NICE = 10  # the video recorder thread (app/recording.py)
 VIDEO_ENCODER_THREADS = 1  # the recorder's H.264 encoder threads (app/recording.py): the tracker has the other core

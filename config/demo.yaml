@@ -35,7 +35,7 @@ control:
   rate_hz: 20
   video_stall_hover_s: 0.3
   video_stall_hold_s: 3.0
-  follow:             # flight.controller FollowConfig (defaults for the rest)
+  follow:             # flight.control.controller FollowConfig (defaults for the rest)
     distance_mode: ground_range
     follow_distance_m: 22
 mission:

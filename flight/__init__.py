@@ -4,7 +4,7 @@ Knows nothing of images or torch. The pure core is `pid`, `controller`, `safety`
 """
 from __future__ import annotations
 
-from flight.types import (
+from flight.control.types import (
     CameraModel,
     CommandRejected,
     ConfigError,
@@ -34,7 +34,7 @@ __all__ = [
 
 def __getattr__(name: str):
     if name == "connect":
-        from flight.connection import connect
+        from flight.link.connection import connect
 
         return connect
     raise AttributeError(f"module 'flight' has no attribute {name!r}")

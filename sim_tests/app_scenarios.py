@@ -14,7 +14,7 @@ from typing import Any
 from app.config import config_dir, load, merge
 from app.pipeline import build_tracker
 from app.recording import read_log
-from app.simrun import run_world
+from app.run.simrun import run_world
 from flight.sim.faults import parse_fault
 
 SPEEDUP = 2.0

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from app.demo import main as demo_main
-from flight.types import CommandRejected
+from app.run.demo import main as demo_main
+from flight.control.types import CommandRejected
 from sim_tests.app_scenarios import command_violations, run_scenario, setpoint_violations, station
 
 pytestmark = pytest.mark.slow

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from app.config import config_dir, load
-from app.fly import fly, main
 from app.pipeline import build_tracker
 from app.preflight import Exit
 from app.recording import read_log
+from app.run.fly import fly, main
 from flight.sim.autopilot import SimAutopilot, SimConfig
 
 

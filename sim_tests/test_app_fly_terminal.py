@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from app.config import config_dir, load
-from app.fly import fly
 from app.pipeline import build_tracker
 from app.recording import read_log
+from app.run.fly import fly
 from flight.sim.autopilot import SimAutopilot, SimConfig
 
 BOX = (150, 100, 40, 40)  # the textured patch, in pixels of the 320x240 frames

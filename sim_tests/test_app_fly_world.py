@@ -9,9 +9,9 @@ from pathlib import Path
 import pytest
 
 from app.config import config_dir, load
-from app.fly import fly
 from app.pipeline import build_tracker
 from app.recording import read_log
+from app.run.fly import fly
 from flight.sim.autopilot import SimAutopilot, SimConfig
 
 pytestmark = pytest.mark.slow

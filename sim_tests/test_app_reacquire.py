@@ -1,6 +1,6 @@
 """Re-acquisition in the closed loop (issue 17 part 1): the synthetic world, the simulated PX4 over MAVLink, the
 whole pipeline with the default SGDViT tracker (the oracle cannot lose a target), seeded episodes from
-app/bench_reacquire.py (the target hidden 4 s into the follow), every setpoint the autopilot received and every
+app/bench/reacquire.py (the target hidden 4 s into the follow), every setpoint the autopilot received and every
 command logged checked against the limits.
 
 (a) auto, occluder: re-acquired within 2 s of being visible again, following resumes;
@@ -19,7 +19,7 @@ from typing import Any
 
 import pytest
 
-from app.bench_reacquire import FOLLOW_S, analyse, episode_overrides
+from app.bench.reacquire import FOLLOW_S, analyse, episode_overrides
 from app.gcs import GcsConfig, start_ground_station
 from sim_tests.app_scenarios import (
     ScenarioResult,

@@ -11,7 +11,7 @@ import pytest
 from app.config import config_dir, load
 from app.pipeline import build_tracker
 from app.recording import read_log
-from app.replay import run_replay
+from app.run.replay import run_replay
 from sim_tests.app_scenarios import command_violations, setpoint_violations
 
 SEQUENCES = ["uav123_10fps_boat1", "uav123_10fps_person12_1", "dtb70_MountainBike6"]
@@ -87,7 +87,7 @@ def test_replay_sequence_through_the_pipeline(name: str, shared, tmp_path: Path)
 
 
 def test_replay_cli_rejects_bad_box(tmp_path: Path, capsys) -> None:
-    from app.replay import main
+    from app.run.replay import main
 
     assert main([str(tmp_path), "--box", "1,2,3", "--out", str(tmp_path / "o")]) == 2
     assert "--box" in capsys.readouterr().err  # the command line, not the station file it overrides

@@ -20,8 +20,8 @@ from app.eval_oracle import OracleTracker
 from app.gcs import GcsConfig, start_ground_station
 from app.gcs.client import GcsClient
 from app.pipeline import Pipeline
-from app.simrun import WORLD_FPS, sim_session, takeoff_fn
-from app.world import SyntheticWorld, WorldSource
+from app.run.simrun import WORLD_FPS, sim_session, takeoff_fn
+from app.world.scene import SyntheticWorld, WorldSource
 
 SPEEDUP = 2.0
 

@@ -11,11 +11,11 @@ from pathlib import Path
 import pytest
 import yaml
 
-from flight.connection import connect
-from flight.endpoint import parse_url
-from flight.link import FlightLink
+from flight.control.types import FlightLinkError, FlightMode, VelocityBodyCmd
+from flight.link.connection import connect
+from flight.link.endpoint import parse_url
+from flight.link.sender import FlightLink
 from flight.sim.autopilot import SimAutopilot, SimConfig
-from flight.types import FlightLinkError, FlightMode, VelocityBodyCmd
 
 ROOT = Path(__file__).resolve().parents[1]
 FIELD = ["field_px4", "field_ardupilot"]

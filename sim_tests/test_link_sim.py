@@ -11,12 +11,19 @@ import time
 
 import pytest
 
-from flight.connection import connect
-from flight.history import wrap_deg
-from flight.link import FlightLink
-from flight.link_config import LinkConfig
+from flight.control.history import wrap_deg
+from flight.control.types import (
+    BadUrl,
+    CommandRejected,
+    ConfigError,
+    FlightMode,
+    LinkTimeout,
+    VelocityBodyCmd,
+)
+from flight.link.config import LinkConfig
+from flight.link.connection import connect
+from flight.link.sender import FlightLink
 from flight.sim.autopilot import SimAutopilot, SimConfig
-from flight.types import BadUrl, CommandRejected, ConfigError, FlightMode, LinkTimeout, VelocityBodyCmd
 
 COMBOS = [("mavsdk", "px4"), ("pymavlink", "ardupilot"), ("pymavlink", "px4"), ("mavsdk", "ardupilot")]
 IDS = [f"{b}-{a}" for b, a in COMBOS]

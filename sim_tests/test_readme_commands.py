@@ -74,7 +74,7 @@ def test_sim_autopilot_runs_standalone(capsys) -> None:
 
 # --- case 6: the simulated PX4 pairs with config/px4_sitl.yaml like PX4 SITL does --------------------------
 def test_sim_px4_default_sends_where_the_px4_sitl_station_listens() -> None:
-    from flight.endpoint import parse_url
+    from flight.link.endpoint import parse_url
     from flight.sim.cli import build_parser, config_from_args
 
     config = config_from_args(build_parser().parse_args(["--autopilot", "px4"]))

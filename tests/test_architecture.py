@@ -39,18 +39,28 @@ def test_package_does_not_import_forbidden(package: str, forbidden: set[str]) ->
 
 
 def test_controller_core_is_pure() -> None:
-    impure = {"time", "socket", "asyncio", "threading", "mavsdk", "pymavlink", "torch", "cv2"}
-    core = [ROOT / "flight" / name
-            for name in ("pid.py", "controller.py", "orbit.py", "lead.py", "safety.py", "types.py", "history.py", "frames.py",
-                         "gimbal.py")]
+    """Everything in flight/control/ (and the simulated vehicle's dynamics) is a function of its arguments: no
+    I/O, clock, asyncio, autopilot library or torch, and nothing of flight/link/ or flight/sim/."""
+    impure = {"time", "socket", "select", "asyncio", "threading", "multiprocessing", "subprocess", "mavsdk",
+              "pymavlink", "torch", "cv2"}
+    core = _modules("flight/control")
+    assert {"pid.py", "controller.py", "safety.py", "types.py"} <= {p.name for p in core}  # the rule is about something real
     core.append(ROOT / "flight" / "sim" / "vehicle.py")
-    found = {str(p.relative_to(ROOT)): sorted(_imports(p) & impure) for p in core if p.exists()}
-    found = {k: v for k, v in found.items() if v and not (k.endswith("history.py") and v == ["threading"])}
-    assert not found, f"pure core modules import I/O or clocks: {found}"
+    found = {}
+    for path in core:
+        rel = path.relative_to(ROOT).as_posix()
+        bad = sorted(_imports(path) & impure)
+        if rel == "flight/control/history.py" and bad == ["threading"]:
+            bad = []  # its lock: the telemetry thread appends while the control step reads
+        bad += sorted(m for m in _imported_modules(path) if m.startswith("flight.link")
+                      or (m.startswith("flight.sim") and not rel.startswith("flight/sim/")))
+        if bad:
+            found[rel] = bad
+    assert not found, f"pure core modules import I/O, clocks or the link: {found}"
 
 
 def test_only_link_adapters_import_autopilot_libraries() -> None:
-    allowed_mavsdk = {"flight/mavsdk_link.py", "flight/mavsdk_gimbal.py"}  # the MAVSDK adapter and its gimbal half
+    allowed_mavsdk = {"flight/link/mavsdk_link.py", "flight/link/mavsdk_gimbal.py"}  # the MAVSDK adapter and its gimbal half
     users = {}
     for package in ("flight", "app", "tracker"):
         for path in _modules(package):
@@ -76,7 +86,7 @@ def _imported_modules(path: Path) -> set[str]:
 
 # The MAVLink edges: the pymavlink link adapter, the simulated autopilot (a MAVLink endpoint itself) and the
 # ground-station camera component with its client and bench (app/gcs/ speaks MAVLink to QGroundControl).
-PYMAVLINK_FILES = {"flight/mavlink_link.py"}
+PYMAVLINK_FILES = {"flight/link/mavlink_link.py"}
 PYMAVLINK_DIRS = ("flight/sim/", "app/gcs/")
 
 
@@ -104,7 +114,7 @@ def test_flight_core_never_imports_the_simulator() -> None:
 
 
 # The app modules that may import both tracker/ and flight/ (directly): the pipeline package wires them; the
-# station file's schema names a section of each. Everything else in app/ stays on one side (app/world.py renders
+# station file's schema names a section of each. Everything else in app/ stays on one side (app/world/scene.py renders
 # with tracker.synthetic and reads the vehicle through Protocols of its own).
 APP_MODULES_JOINING_TRACKER_AND_FLIGHT = ("app/pipeline/", "app/config.py")
 
@@ -128,3 +138,18 @@ def test_every_package_is_installed() -> None:
     found = {".".join(p.parent.relative_to(ROOT).parts) for top in ("app", "tracker", "flight")
              for p in (ROOT / top).rglob("__init__.py")}
     assert found <= listed, f"missing from [tool.setuptools] packages: {sorted(found - listed)}"
+
+
+def test_no_import_circles_and_few_late_imports() -> None:
+    """tools/import_report.py: no circle among the project's modules, counting imports made inside functions;
+    each such import of a project module is on its allow-list with a reason, at most MAX_LATE_IMPORTS of them
+    (the ones in tracker files another change is rewriting are listed apart, LEFT_FOR_LATER, and may only go)."""
+    from tools import import_report as report
+
+    circles, late = report.report()
+    assert not circles, f"import circles: {circles}"
+    pairs = {(imp.module, imp.target) for imp in late}
+    unexplained = sorted(pairs - set(report.ALLOWED_LATE_IMPORTS) - set(report.LEFT_FOR_LATER))
+    assert not unexplained, f"imports inside functions without a reason (import at the top): {unexplained}"
+    allowed = [imp for imp in late if (imp.module, imp.target) in report.ALLOWED_LATE_IMPORTS]
+    assert len(allowed) <= report.MAX_LATE_IMPORTS, [f"{i.module}:{i.line} -> {i.target}" for i in allowed]

@@ -18,9 +18,9 @@ from app.pipeline.ports import MissionClock, PipelineLink
 from app.pipeline.tracking import TrackingLoop
 from app.recording import FlightLog
 from app.state import AppState, StateMachine
-from flight import controller as ctl
-from flight.follow_config import FollowConfig
-from flight.types import ZERO_CMD, CameraModel, Observation, VehicleState, VelocityBodyCmd
+from flight.control import controller as ctl
+from flight.control.follow_config import FollowConfig
+from flight.control.types import ZERO_CMD, CameraModel, Observation, VehicleState, VelocityBodyCmd
 
 log = logging.getLogger(__name__)
 
@@ -164,7 +164,7 @@ class ControlLoop:
                 + (f" (target {speed:.1f} m/s)" if isinstance(speed, float) else ""))
 
     def _note_outrun(self, status: ctl.ControlStatus, cmd: VelocityBodyCmd, now_s: float) -> None:
-        """Say once per episode that the target outruns the vehicle (flight.controller OUTRUN_*): an event in the
+        """Say once per episode that the target outruns the vehicle (flight.control.controller OUTRUN_*): an event in the
         log and a terminal warning at its start, an event at its end; `outrun` / `outrun_text()` for the status."""
         if status.outrun == self.outrun:
             return

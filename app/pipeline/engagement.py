@@ -14,7 +14,7 @@ from app.pipeline.ports import MissionClock, PipelineLink
 from app.pipeline.tracking import TrackingLoop
 from app.recording import FlightLog
 from app.state import AppState, StateMachine
-from flight.types import ZERO_CMD, FlightLinkError
+from flight.control.types import ZERO_CMD, FlightLinkError
 
 log = logging.getLogger(__name__)
 

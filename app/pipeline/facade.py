@@ -33,8 +33,8 @@ from app.pipeline.records import RunRecords, add_stage_times, frame_record, setp
 from app.pipeline.tracking import BoxPx, TrackingLoop, checked_selection
 from app.state import AppState, StateMachine, Transition
 from app.stopping import StopSignal, deferred_signals, stop_under_way
-from flight.follow_config import FollowConfig
-from flight.types import FlightLinkError
+from flight.control.follow_config import FollowConfig
+from flight.control.types import FlightLinkError
 from tracker.reacquire import ReacquireConfig
 from tracker.types import Tracker, TrackResult
 

@@ -1,5 +1,5 @@
 """The gimbal half of the control step: the camera model the controller sees (the gimbal's reported pitch
-instead of the fixed mount) and the pitch setpoint that keeps the target vertically centred (flight.gimbal),
+instead of the fixed mount) and the pitch setpoint that keeps the target vertically centred (flight.control.gimbal),
 handed to the link. Without a gimbal (none found, `gimbal.enabled: off`, or one that stopped reporting) the
 fixed-mount camera applies and nothing is sent; every change between the two is logged as an event.
 """
@@ -9,9 +9,9 @@ import logging
 import math
 from typing import Any
 
-from flight import gimbal as gb
-from flight.controller import EngageRefused
-from flight.types import CameraModel, Observation, VehicleState
+from flight.control import gimbal as gb
+from flight.control.controller import EngageRefused
+from flight.control.types import CameraModel, Observation, VehicleState
 
 log = logging.getLogger(__name__)
 

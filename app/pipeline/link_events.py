@@ -8,7 +8,7 @@ import threading
 
 from app.pipeline.ports import PipelineLink
 from app.state import AppState, StateMachine
-from flight.types import FlightLinkError
+from flight.control.types import FlightLinkError
 
 log = logging.getLogger(__name__)
 

@@ -7,27 +7,27 @@ import threading
 import time
 from typing import Any, Protocol, runtime_checkable
 
-from flight.types import VehicleState, VelocityBodyCmd
+from flight.control.types import VehicleState, VelocityBodyCmd
 from tracker.types import Tracker
 
 __all__ = ["LinkEventFlags", "MissionClock", "PipelineLink", "Tracker", "TruthObserver", "YawHistory"]
 
 
 class LinkEventFlags(Protocol):
-    """flight.link.LinkEvents as the pipeline reads it."""
+    """flight.link.sender.LinkEvents as the pipeline reads it."""
 
     pilot_takeover: threading.Event
     link_lost: threading.Event
 
 
 class YawHistory(Protocol):
-    """flight.history.StateHistory as the pipeline reads it: the heading at a (wall) time."""
+    """flight.control.history.StateHistory as the pipeline reads it: the heading at a (wall) time."""
 
     def yaw_at(self, time_s: float) -> float: ...
 
 
 class PipelineLink(Protocol):
-    """The part of flight.link.FlightLink the pipeline uses (fakes in the tests implement just this)."""
+    """The part of flight.link.sender.FlightLink the pipeline uses (fakes in the tests implement just this)."""
 
     events: LinkEventFlags  # set by the link's telemetry thread
     history: YawHistory  # the vehicle states received, for the heading at a frame's capture time

@@ -14,8 +14,8 @@ from app.config import StationConfig
 from app.ingest import Frame
 from app.recording import FlightLog, QueuedVideoRecorder, annotate, plot_log, read_log
 from app.summary import summarize
-from flight.follow_config import FollowConfig
-from flight.types import VehicleState
+from flight.control.follow_config import FollowConfig
+from flight.control.types import VehicleState
 
 
 def frame_record(frame: Frame, *, state: str, box: list[float] | None, score: float | None,

@@ -12,7 +12,7 @@ from app.config import TargetSection, parse_box
 from app.errors import OperatorRefused
 from app.ingest import Frame
 from app.pipeline.ports import TruthObserver
-from flight.types import Observation
+from flight.control.types import Observation
 from tracker.types import BoxXYWH, Tracker, TrackResult
 from tracker.warmup import warm_up
 

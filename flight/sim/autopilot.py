@@ -20,7 +20,8 @@ from dataclasses import replace
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from flight.checks import check_range
+from flight.control.checks import check_range
+from flight.control.types import ConfigError
 from flight.sim import control, telemetry
 from flight.sim.battery import Battery
 from flight.sim.commands import Commands
@@ -43,7 +44,6 @@ from flight.sim.transport import (
     parse_address,
 )
 from flight.sim.vehicle import VehicleTruth, battery_voltage_v, reported_vd_m_s, step
-from flight.types import ConfigError
 
 Endpoint = UdpEndpoint | TcpEndpoint | TcpClientEndpoint | PtyEndpoint
 
@@ -176,7 +176,7 @@ class SimAutopilot:
 
     @property
     def mode(self) -> str:
-        """The flight mode as a neutral name (flight.types.FlightMode)."""
+        """The flight mode as a neutral name (flight.control.types.FlightMode)."""
         with self._lock:
             return self.state.mode.neutral
 

@@ -20,10 +20,10 @@ import time
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from flight.connection import connect
-from flight.link_config import LinkConfig
+from flight.control.types import FlightLinkError, VelocityBodyCmd
+from flight.link.config import LinkConfig
+from flight.link.connection import connect
 from flight.sim.autopilot import SimAutopilot, SimConfig
-from flight.types import FlightLinkError, VelocityBodyCmd
 
 log = logging.getLogger(__name__)
 

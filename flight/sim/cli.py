@@ -12,9 +12,9 @@ import signal
 import threading
 import time
 
+from flight.control.types import ConfigError
 from flight.sim.autopilot import SimAutopilot, SimConfig
 from flight.sim.faults import FAULT_KINDS, parse_fault
-from flight.types import ConfigError
 
 log = logging.getLogger(__name__)
 

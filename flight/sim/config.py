@@ -7,12 +7,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from flight.checks import check_range
+from flight.control.checks import check_range
+from flight.control.types import ConfigError
 from flight.sim.faults import ScheduledFault
 from flight.sim.personality import AUTOPILOTS, PX4, personality
 from flight.sim.transport import parse_address
 from flight.sim.vehicle import VehicleParams, vehicle_params_for
-from flight.types import ConfigError
 
 
 @dataclass(frozen=True)

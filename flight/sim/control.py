@@ -10,8 +10,8 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from flight.frames import body_to_ned
-from flight.history import wrap_deg
+from flight.control.frames import body_to_ned
+from flight.control.history import wrap_deg
 from flight.sim.telemetry import lat_lon_to_ne
 from flight.sim.vehicle import VehicleTruth, VelocityTarget
 

@@ -10,12 +10,12 @@ import os
 import sys
 from dataclasses import asdict
 
-from flight import controller as ctl
-from flight.follow_config import DISTANCE_MODES, FollowConfig
+from flight.control import controller as ctl
+from flight.control.follow_config import DISTANCE_MODES, FollowConfig
+from flight.control.types import VelocityBodyCmd
 from flight.sim import margins as margins_mod
 from flight.sim.harness import SCENARIOS, HarnessSetup, ScenarioResult, TraceRow, run_scenario
 from flight.sim.vehicle import ARDUPILOT_VEHICLE, PX4_VEHICLE, VehicleParams, top_speed_m_s
-from flight.types import VelocityBodyCmd
 
 
 def plot_result(result: ScenarioResult, config: FollowConfig, path: str) -> None:

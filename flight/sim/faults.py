@@ -11,8 +11,8 @@ import threading
 import time
 from dataclasses import dataclass
 
-from flight.checks import check_range
-from flight.types import ConfigError
+from flight.control.checks import check_range
+from flight.control.types import ConfigError
 
 
 class NetworkFaults:

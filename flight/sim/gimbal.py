@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from flight.gimbal import (
+from flight.control.gimbal import (
     FLAG_PITCH_LOCK,
     FLAG_ROLL_LOCK,
     FLAG_YAW_IN_VEHICLE_FRAME,

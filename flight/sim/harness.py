@@ -13,18 +13,18 @@ from collections import deque
 from dataclasses import dataclass, field, replace
 from itertools import pairwise
 
-from flight import controller as ctl
-from flight.follow_config import FollowConfig
-from flight.frames import body_to_camera, body_to_ned, ned_to_body
-from flight.history import yaw_at
-from flight.safety import within_limits
+from flight.control import controller as ctl
+from flight.control.follow_config import FollowConfig
+from flight.control.frames import body_to_camera, body_to_ned, ned_to_body
+from flight.control.history import yaw_at
+from flight.control.safety import within_limits
+from flight.control.types import CameraModel, FlightMode, Observation, VehicleState, VelocityBodyCmd
 from flight.sim.vehicle import (
     VehicleParams,
     VehicleTruth,
     VelocityTarget,
 )
 from flight.sim.vehicle import step as vehicle_step
-from flight.types import CameraModel, FlightMode, Observation, VehicleState, VelocityBodyCmd
 
 log = logging.getLogger(__name__)
 

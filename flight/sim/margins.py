@@ -14,8 +14,8 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
-from flight.follow_config import FollowConfig, FollowGains
-from flight.pid import PidGains
+from flight.control.follow_config import FollowConfig, FollowGains
+from flight.control.pid import PidGains
 from flight.sim.harness import SCENARIOS, HarnessSetup, Scenario, ScenarioResult, run_scenario, sign_changes
 
 OSCILLATION_CROSSINGS = 3  # sign changes outside the band that count as sustained oscillation

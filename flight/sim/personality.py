@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from flight.types import ConfigError, FlightMode
+from flight.control.types import ConfigError, FlightMode
 
 PX4 = "px4"
 ARDUPILOT = "ardupilot"
@@ -22,7 +22,7 @@ class ModeSpec:
 
     name: str  # the autopilot's own name, e.g. "AUTO.LOITER" or "GUIDED"
     custom_mode: int  # the HEARTBEAT custom_mode value
-    neutral: str  # flight.types.FlightMode name
+    neutral: str  # flight.control.types.FlightMode name
     behaviour: str  # one of BEHAVIOURS: what the simulated vehicle does in this mode
     needs_position: bool  # refused (mode change and arming) until the estimator has a global position
     armable: bool = True  # arming allowed while in this mode

@@ -17,7 +17,7 @@ import tty
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from flight.types import ConfigError
+from flight.control.types import ConfigError
 
 log = logging.getLogger(__name__)
 

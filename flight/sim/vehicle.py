@@ -9,8 +9,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
-from flight.frames import body_to_ned, ned_to_body
-from flight.history import wrap_deg
+from flight.control.frames import body_to_ned, ned_to_body
+from flight.control.history import wrap_deg
 
 Vec3 = tuple[float, float, float]
 _ZERO3: Vec3 = (0.0, 0.0, 0.0)

@@ -80,7 +80,7 @@ def test_the_link_section_is_the_link_config() -> None:
     # one definition: every link setting of the station file is LinkConfig's own field, with its limits and
     # default; the section adds only where to connect
     from app.config import LinkSection, StationConfig
-    from flight.link_config import LinkConfig
+    from flight.link.config import LinkConfig
 
     assert StationConfig.model_fields["link"].annotation is LinkSection and issubclass(LinkSection, LinkConfig)
     assert set(LinkSection.model_fields) - set(LinkConfig.model_fields) == {"url", "autopilot", "backend"}

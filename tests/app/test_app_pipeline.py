@@ -14,9 +14,9 @@ from app.ingest import Frame, FrameMailbox
 from app.operator import OperatorControl, OperatorStatus
 from app.pipeline import Pipeline
 from app.recording import read_log
-from flight.history import StateHistory
-from flight.link import LinkEvents
-from flight.types import VehicleState, VelocityBodyCmd
+from flight.control.history import StateHistory
+from flight.control.types import VehicleState, VelocityBodyCmd
+from flight.link.sender import LinkEvents
 from tracker.types import BoxXYWH, TrackResult
 
 W, H = 160, 120
@@ -53,7 +53,7 @@ class FakeLink:
     def start_follow(self) -> None:
         self.calls.append("start_follow")
         if self.refuse:
-            from flight.types import CommandRejected
+            from flight.control.types import CommandRejected
 
             raise CommandRejected("set OFFBOARD", "DENIED")
         self.following = True
@@ -229,7 +229,7 @@ def test_refused_follow_raises_and_flies_nothing(tmp_path: Path) -> None:
     link.refuse = True
     pipe = Pipeline(_config(box="100,40,40,40", auto_follow=True), link=link, source=ListSource(_frames(5)),
                     tracker=BoxTracker(), out_dir=tmp_path)
-    from flight.types import CommandRejected
+    from flight.control.types import CommandRejected
 
     with pytest.raises(CommandRejected):
         pipe.run()

@@ -13,7 +13,8 @@ import pytest
 import yaml
 
 from app import cli
-from app.config import check_main, config_dir, resolve_station
+from app.check_config import check_main
+from app.config import config_dir, resolve_station
 from app.ingest import read_groundtruth, resolve_sequence
 from app.preflight import Exit, PreflightError, check_box, first_frame, run_preflight
 from tracker.types import TrackerError
@@ -133,9 +134,9 @@ def test_demo_and_replay_take_nano_model_and_fail_clearly_without_it(tmp_path: P
 
 
 def test_demo_names_its_tracker_and_substitutes_only_the_shipped_weights(monkeypatch) -> None:
-    from app import demo
     from app.config import validate_dict
     from app.preflight import build_checked_tracker as real
+    from app.run import demo
 
     def broken_shipped_weights(section):
         if section.name == "sgdvit":
@@ -152,8 +153,8 @@ def test_demo_names_its_tracker_and_substitutes_only_the_shipped_weights(monkeyp
 
 @pytest.mark.shared
 def test_demo_nano_model_option_reaches_the_tracker(shared) -> None:
-    from app import demo
     from app.config import validate_dict
+    from app.run import demo
 
     nano = shared("models/nanotrack_v2")
     _, name, why = demo.demo_tracker(validate_dict({"tracker": {"name": "nano",

@@ -9,9 +9,9 @@ import pytest
 
 from app.config import WorldSection
 from app.ingest import Frame, FrameMailbox
-from app.world import SyntheticWorld, TargetPath
+from app.world.scene import SyntheticWorld, TargetPath
+from flight.control.types import CameraModel
 from flight.sim.vehicle import VehicleTruth
-from flight.types import CameraModel
 
 CAM = CameraModel(width_px=160, height_px=90)
 

@@ -1,8 +1,8 @@
-"""The re-acquisition bench's figures from a log (app/bench_reacquire.py): a box held back from the controller is
+"""The re-acquisition bench's figures from a log (app/bench/reacquire.py): a box held back from the controller is
 not following on it; hops while the target is in view are counted as false."""
 from __future__ import annotations
 
-from app.bench_reacquire import analyse
+from app.bench.reacquire import analyse
 
 TARGET = [100.0, 50.0, 40.0, 20.0]
 TWIN = [200.0, 60.0, 40.0, 20.0]

@@ -6,7 +6,7 @@ import json
 import pytest
 
 from app import cli
-from app.bench_soak import growth, open_fds, rss_kb
+from app.bench.soak import growth, open_fds, rss_kb
 
 SAMPLE_KEYS = {"t_s", "window_s", "rss_kb", "fds", "render_process_rss_kb", "state", "frames", "latency_ms_p50",
                "latency_ms_p95", "latency_ms_p99", "frames_dropped", "frames_dropped_total", "setpoint_hz",
@@ -45,7 +45,7 @@ def test_soak_prints_a_line_per_sample_and_the_end(capsys: pytest.CaptureFixture
 
 
 def test_override_json_merges_section_by_section() -> None:
-    from app.bench_world import merge_overrides
+    from app.bench.world import merge_overrides
 
     base = {"recording": {"video": False}, "tracker": {"name": "oracle"}}
     out = merge_overrides(base, '{"tracker": {"precision": "fp32"}, "link": {"setpoint_rate_hz": 30}}')
@@ -63,7 +63,7 @@ class _FakePipe:
     """What the soak's operator reads and calls; select_target moves to TRACKING as the tracking thread would."""
 
     def __init__(self, state, reason: str) -> None:
-        from flight.types import CameraModel
+        from flight.control.types import CameraModel
 
         self.sm = _FakeSm(state, reason)
         self.camera = CameraModel(width_px=640, height_px=360)
@@ -96,7 +96,7 @@ def test_soak_operator_reselects_only_a_target_lost_for_good(reason: str, box: l
     import time
     from types import SimpleNamespace
 
-    from app.bench_soak import Reselector
+    from app.bench.soak import Reselector
     from app.state import AppState
 
     pipe = _FakePipe(AppState.HOLDING, reason)

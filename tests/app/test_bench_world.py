@@ -3,9 +3,9 @@ from __future__ import annotations
 
 from types import SimpleNamespace
 
-from app.bench_world import render_alone_ms, track_alone_ms
+from app.bench.world import render_alone_ms, track_alone_ms
 from app.config import WorldSection
-from flight.types import CameraModel
+from flight.control.types import CameraModel
 
 
 def _config() -> SimpleNamespace:
@@ -46,7 +46,7 @@ def test_track_alone_at_the_frame_rate_paces_one_call_per_frame_period() -> None
 
 
 def test_inside_vs_alone_is_against_the_mean_of_the_known_alone_figures() -> None:
-    from app.bench_world import _ratio
+    from app.bench.world import _ratio
 
     assert _ratio(15.0, [10.0, 20.0]) == 1.0
     assert _ratio(15.0, [None, 10.0]) == 1.5

@@ -76,13 +76,14 @@ def test_the_sim_config_line_is_not_on_the_terminal(caplog) -> None:
 
 
 def test_waiting_for_touch_down_says_how_it_goes(monkeypatch, caplog) -> None:
-    from app import progress, simrun
+    from app import progress
+    from app.run import simrun
 
     monkeypatch.setattr(progress, "LANDING_REPORT_S", 0.05)
     landed_at = time.monotonic() + 0.3
     session = SimpleNamespace(speedup=1.0, sim=SimpleNamespace(
         truth=lambda: SimpleNamespace(in_air=time.monotonic() < landed_at, down_m=-3.0)))
-    with caplog.at_level(logging.INFO, logger="app.simrun"):
+    with caplog.at_level(logging.INFO, logger="app.run.simrun"):
         assert simrun.wait_landed(session, timeout_sim_s=5.0)
     lines = [r.getMessage() for r in caplog.records]
     assert any(line.startswith("landing: altitude 3.0 m") for line in lines) and lines[-1].startswith("landed")

@@ -57,7 +57,7 @@ def test_no_latency_is_drawn_while_nothing_is_commanded(tmp_path: Path) -> None:
     from app.config import validate_dict
     from app.ingest import Frame
     from app.pipeline.records import RunRecords
-    from flight.follow_config import FollowConfig
+    from flight.control.follow_config import FollowConfig
 
     config = validate_dict({"recording": {"video": False}})
     records = RunRecords(tmp_path, config, FollowConfig())
@@ -126,7 +126,7 @@ def test_a_runs_video_takes_each_frames_stream_time(tmp_path: Path) -> None:
     from app.config import validate_dict
     from app.ingest import Frame
     from app.pipeline.records import RunRecords
-    from flight.follow_config import FollowConfig
+    from flight.control.follow_config import FollowConfig
 
     records = RunRecords(tmp_path, validate_dict({"recording": {"plots": False}}), FollowConfig())
     for index, stream_s in enumerate((4.0, 4.5, 7.0, 9.0)):  # frames tracked far apart (a slow machine)

@@ -7,7 +7,7 @@ import logging
 
 import pytest
 
-from app import fly
+from app.run import fly
 from tests.app.test_pipeline_reacquire import FRAME, _events, _lose, _run, _unit
 
 

@@ -10,9 +10,9 @@ import pytest
 
 from app.config import StationConfigError, config_dir, load, validate_dict
 from app.errors import OperatorRefused
-from app.fly import add_mode_arguments, mode_overrides
 from app.gcs import start_ground_station
 from app.pipeline import Pipeline
+from app.run.fly import add_mode_arguments, mode_overrides
 from app.state import AppState
 from tests.app.gcs_fakes import FakeControl
 from tests.app.test_app_pipeline import BoxTracker, FakeLink, ListSource

@@ -29,7 +29,7 @@ from app.pipeline.ports import MissionClock
 from app.pipeline.tracking import TrackingLoop
 from app.recording import FlightLog, read_log
 from app.state import AppState, StateMachine
-from flight.types import ZERO_CMD
+from flight.control.types import ZERO_CMD
 from tests.app.test_app_pipeline import BoxTracker, FakeLink
 
 S = AppState

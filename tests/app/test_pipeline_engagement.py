@@ -12,7 +12,7 @@ from app.ingest import Frame
 from app.pipeline.engagement import Engagement
 from app.recording import read_log
 from app.state import AppState
-from flight.types import ZERO_CMD, CommandRejected, FlightLinkError, Observation
+from flight.control.types import ZERO_CMD, CommandRejected, FlightLinkError, Observation
 from tests.app.test_pipeline_control import _Rig
 
 S = AppState

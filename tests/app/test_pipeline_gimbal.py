@@ -7,9 +7,9 @@ import math
 import pytest
 
 from app.pipeline.gimbal import GimbalLoop
-from flight.controller import EngageRefused
-from flight.gimbal import GimbalCmd, GimbalConfig, GimbalInfo
-from flight.types import CameraModel, Observation, VehicleState
+from flight.control.controller import EngageRefused
+from flight.control.gimbal import GimbalCmd, GimbalConfig, GimbalInfo
+from flight.control.types import CameraModel, Observation, VehicleState
 
 CAM = CameraModel(mount_pitch_down_deg=30.0)
 INFO = GimbalInfo(manager_compid=1, device_id=154, pitch_min_deg=-90.0, pitch_max_deg=30.0)

@@ -7,7 +7,7 @@ import pytest
 
 from app.pipeline.link_events import LinkEventMonitor, hold_quietly
 from app.state import AppState, StateMachine
-from flight.types import FlightLinkError
+from flight.control.types import FlightLinkError
 from tests.app.test_app_pipeline import FakeLink
 
 S = AppState

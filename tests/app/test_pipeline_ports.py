@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from app.pipeline.ports import LinkEventFlags, MissionClock, PipelineLink
-from flight.link import FlightLink, LinkEvents
+from flight.link.sender import FlightLink, LinkEvents
 
 
 @pytest.mark.parametrize("scale", [1.0, 2.5, 0.2])

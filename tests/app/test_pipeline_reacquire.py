@@ -15,10 +15,10 @@ from app.config import WorldSection
 from app.pipeline.reacquire import ReacquireUnit
 from app.recording import FlightLog
 from app.state import AppState, Transition
-from app.world import SyntheticWorld
-from flight.follow_config import FollowConfig
+from app.world.scene import SyntheticWorld
+from flight.control.follow_config import FollowConfig
+from flight.control.types import CameraModel
 from flight.sim.vehicle import VehicleTruth
-from flight.types import CameraModel
 from tracker.inference import SearchHit
 from tracker.reacquire import ReacquireConfig
 from tracker.types import BoxXYWH, TrackResult

@@ -10,7 +10,7 @@ import pytest
 from app.config import validate_dict
 from app.ingest import Frame
 from app.pipeline.records import RunRecords, frame_record, setpoint_rate_hz
-from flight.types import VehicleState
+from flight.control.types import VehicleState
 
 W, H = 200, 100
 

@@ -11,10 +11,10 @@ import pytest
 
 from app.config import WorldSection
 from app.frame_ring import FrameRing, FrameRingError
-from app.world import SyntheticWorld
-from app.world_process import ProcessWorldSource
+from app.world.process import ProcessWorldSource
+from app.world.scene import SyntheticWorld
+from flight.control.types import CameraModel
 from flight.sim.vehicle import VehicleTruth
-from flight.types import CameraModel
 
 
 def _frame(value: int, shape=(6, 8, 3)) -> np.ndarray:
@@ -187,10 +187,10 @@ def test_process_source_cleans_up_when_the_child_dies() -> None:
 _SCRIPT = """
 import signal, sys, time
 from app.config import WorldSection
-from app.world import SyntheticWorld
-from app.world_process import ProcessWorldSource
+from app.world.scene import SyntheticWorld
+from app.world.process import ProcessWorldSource
 from flight.sim.vehicle import VehicleTruth
-from flight.types import CameraModel
+from flight.control.types import CameraModel
 
 def _term(*_):
     raise SystemExit(3)

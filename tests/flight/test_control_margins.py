@@ -9,8 +9,8 @@ from dataclasses import replace
 import pytest
 
 import flight.sim.margins
-from flight.follow_config import FollowConfig
-from flight.pid import PidGains
+from flight.control.follow_config import FollowConfig
+from flight.control.pid import PidGains
 from flight.sim.control_bench import VEHICLES, bench_main, bench_vehicle
 from flight.sim.harness import SCENARIOS, HarnessSetup, run_scenario
 from flight.sim.margins import (
@@ -153,7 +153,7 @@ def test_the_default_setpoint_slew_puts_the_5m_s_drives_out_of_reach_on_the_fitt
 
 
 def test_the_5m_s_drives_on_the_fitted_px4_miss_only_the_range_check_and_less_than_before(fitted: dict) -> None:
-    # before flight/lead.py's catch-up (and the faster target track): 43 / 40 % (30 Hz), 55 / 51 % (150 ms, 10 Hz)
+    # before flight/control/lead.py's catch-up (and the faster target track): 43 / 40 % (30 Hz), 55 / 51 % (150 ms, 10 Hz)
     worst = {"drive_straight": 0.27, "drive_circle": 0.25, "drive_straight_lat150_10hz": 0.39,
              "drive_circle_lat150_10hz": 0.37}
     for name, bound in worst.items():

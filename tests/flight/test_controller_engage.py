@@ -9,12 +9,12 @@ from itertools import pairwise
 
 import pytest
 
-from flight import controller as ctl
-from flight.follow_config import FollowConfig
-from flight.safety import within_limits
+from flight.control import controller as ctl
+from flight.control.follow_config import FollowConfig
+from flight.control.safety import within_limits
+from flight.control.types import CameraModel, Observation, VehicleState, VelocityBodyCmd
 from flight.sim.harness import SCENARIOS, HarnessSetup, Scenario, run_scenario
 from flight.sim.vehicle import ARDUPILOT_VEHICLE, PX4_VEHICLE, top_speed_m_s
-from flight.types import CameraModel, Observation, VehicleState, VelocityBodyCmd
 
 # the demo's station: ground range, 22 m behind a car, 12 m up
 DEMO = FollowConfig.from_dict({"distance_mode": "ground_range", "follow_distance_m": 22.0})

@@ -10,11 +10,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from flight import controller as ctl
-from flight.controller import engage, initial_state, step
-from flight.follow_config import FollowConfig
-from flight.safety import within_limits
-from flight.types import CameraModel, ConfigError, Observation, VehicleState, VelocityBodyCmd
+from flight.control import controller as ctl
+from flight.control.controller import engage, initial_state, step
+from flight.control.follow_config import FollowConfig
+from flight.control.safety import within_limits
+from flight.control.types import CameraModel, ConfigError, Observation, VehicleState, VelocityBodyCmd
 
 CAM = CameraModel()
 # No feed-forward and no slew in the sign tables: one step then shows the PID's direct answer.

@@ -1,4 +1,4 @@
-"""The forward command's lead terms (flight/lead.py) as tables: target-speed feed-forward within the envelope, the
+"""The forward command's lead terms (flight/control/lead.py) as tables: target-speed feed-forward within the envelope, the
 catch-up on the vehicle's own speed shortfall (one-sided, sign-keeping, limited), and in closed loop: a steady
 target speed held without a range offset, a target that stops without overshoot, a lost target whose lead terms
 decay with the rest of the command."""
@@ -11,15 +11,15 @@ from itertools import pairwise
 
 import pytest
 
-from flight import controller as ctl
-from flight import lead
-from flight.follow_config import FollowConfig
-from flight.frames import body_to_ned
-from flight.safety import within_limits
+from flight.control import controller as ctl
+from flight.control import lead
+from flight.control.follow_config import FollowConfig
+from flight.control.frames import body_to_ned
+from flight.control.safety import within_limits
+from flight.control.types import CameraModel, Observation, VehicleState, VelocityBodyCmd
 from flight.sim.harness import project_target, sign_changes, vehicle_state
 from flight.sim.vehicle import ARDUPILOT_VEHICLE, PX4_VEHICLE, VehicleParams, VehicleTruth, VelocityTarget
 from flight.sim.vehicle import step as vehicle_step
-from flight.types import CameraModel, Observation, VehicleState, VelocityBodyCmd
 
 CAM = CameraModel()
 CFG = FollowConfig()  # limits: 8 m/s forward, 3 m/s backward

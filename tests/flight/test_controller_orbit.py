@@ -11,13 +11,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from flight import controller as ctl
-from flight.controller import engage, initial_state, step
-from flight.follow_config import FollowConfig, OrbitConfig
-from flight.safety import within_limits
+from flight.control import controller as ctl
+from flight.control.controller import engage, initial_state, step
+from flight.control.follow_config import FollowConfig, OrbitConfig
+from flight.control.safety import within_limits
+from flight.control.types import CameraModel, ConfigError, Observation, VehicleState
 from flight.sim.harness import HarnessSetup, Scenario, run_scenario
 from flight.sim.vehicle import ARDUPILOT_VEHICLE, PX4_VEHICLE, VehicleParams
-from flight.types import CameraModel, ConfigError, Observation, VehicleState
 
 CAM = CameraModel()
 NO_SLEW = {"max_forward_accel_m_s2": 30.0, "max_lateral_accel_m_s2": 30.0, "max_vertical_accel_m_s2": 30.0,

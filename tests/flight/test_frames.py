@@ -1,9 +1,9 @@
-"""flight/frames.py: the body/NED and body/camera rotations are inverses and point the documented way."""
+"""flight/control/frames.py: the body/NED and body/camera rotations are inverses and point the documented way."""
 from __future__ import annotations
 
 import pytest
 
-from flight.frames import body_to_camera, body_to_ned, camera_to_body, ned_to_body
+from flight.control.frames import body_to_camera, body_to_ned, camera_to_body, ned_to_body
 
 
 @pytest.mark.parametrize(("yaw_deg", "north", "east"), [(0.0, 1.0, 0.0), (90.0, 0.0, 1.0), (180.0, -1.0, 0.0),

@@ -1,4 +1,4 @@
-"""The pure gimbal pitch control (flight.gimbal), the link's gimbal channel on a fake backend, and the proof that
+"""The pure gimbal pitch control (flight.control.gimbal), the link's gimbal channel on a fake backend, and the proof that
 without a gimbal the follow controller's outputs are those of the fixed mount."""
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ from dataclasses import replace
 
 import pytest
 
-from flight import controller as ctl
-from flight.follow_config import FollowConfig
-from flight.gimbal import (
+from flight.control import controller as ctl
+from flight.control.follow_config import FollowConfig
+from flight.control.gimbal import (
     GimbalCmd,
     GimbalConfig,
     GimbalInfo,
@@ -21,8 +21,8 @@ from flight.gimbal import (
     pitch_yaw_from_quaternion,
     quaternion_from_pitch_yaw,
 )
-from flight.gimbal_link import GimbalChannel
-from flight.types import CameraModel, CommandRejected, ConfigError, Observation, VehicleState
+from flight.control.types import CameraModel, CommandRejected, ConfigError, Observation, VehicleState
+from flight.link.gimbal_link import GimbalChannel
 
 CAM = CameraModel(mount_pitch_down_deg=30.0)
 CFG = GimbalConfig()

@@ -8,7 +8,8 @@ from dataclasses import replace
 
 import pytest
 
-from flight.follow_config import FollowConfig
+from flight.control.follow_config import FollowConfig
+from flight.control.types import CameraModel
 from flight.sim.control_bench import bench_main
 from flight.sim.harness import (
     SCENARIOS,
@@ -19,7 +20,6 @@ from flight.sim.harness import (
     run_scenario,
 )
 from flight.sim.vehicle import VehicleTruth
-from flight.types import CameraModel
 
 REQUIRED = ("settling_s", "overshoot_frac", "range_err_frac", "center_err_frac", "sign_changes", "within_limits")
 

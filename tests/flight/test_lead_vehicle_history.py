@@ -5,10 +5,10 @@ import math
 
 import pytest
 
-from flight.frames import body_to_ned, ned_to_body
-from flight.history import StateHistory, wrap_deg, yaw_at
+from flight.control.frames import body_to_ned, ned_to_body
+from flight.control.history import StateHistory, wrap_deg, yaw_at
+from flight.control.types import VehicleState
 from flight.sim.vehicle import VehicleParams, VehicleTruth, VelocityTarget, step
-from flight.types import VehicleState
 
 
 def _fly(target: VelocityTarget, seconds: float, truth: VehicleTruth | None = None) -> VehicleTruth:

@@ -5,11 +5,11 @@ import math
 
 import pytest
 
-from flight.connection import connect
-from flight.endpoint import parse_url
-from flight.link_config import LinkConfig, clamp_command
-from flight.modes import copter_mode_number, decode_mode, px4_mode_numbers
-from flight.types import BadUrl, ConfigError, FlightMode, VelocityBodyCmd
+from flight.control.types import BadUrl, ConfigError, FlightMode, VelocityBodyCmd
+from flight.link.config import LinkConfig, clamp_command
+from flight.link.connection import connect
+from flight.link.endpoint import parse_url
+from flight.link.modes import copter_mode_number, decode_mode, px4_mode_numbers
 
 
 @pytest.mark.parametrize(

@@ -6,10 +6,10 @@ import math
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from flight.endpoint import parse_url
-from flight.link_config import LinkConfig
-from flight.mavlink_link import VELOCITY_YAWRATE_TYPE_MASK, PymavlinkBackend
-from flight.types import CommandRejected, FlightMode, LinkTimeout, VelocityBodyCmd
+from flight.control.types import CommandRejected, FlightMode, LinkTimeout, VelocityBodyCmd
+from flight.link.config import LinkConfig
+from flight.link.endpoint import parse_url
+from flight.link.mavlink_link import VELOCITY_YAWRATE_TYPE_MASK, PymavlinkBackend
 
 
 class FakeMav:

@@ -11,9 +11,16 @@ import time
 
 import pytest
 
-from flight.link import FlightLink
-from flight.link_config import LinkConfig
-from flight.types import CommandRejected, ConfigError, FlightMode, LinkTimeout, VehicleState, VelocityBodyCmd
+from flight.control.types import (
+    CommandRejected,
+    ConfigError,
+    FlightMode,
+    LinkTimeout,
+    VehicleState,
+    VelocityBodyCmd,
+)
+from flight.link.config import LinkConfig
+from flight.link.sender import FlightLink
 
 
 class FakeClock:
@@ -29,7 +36,7 @@ class FakeClock:
 
 
 class FakeBackend:
-    """Implements flight.link.LinkBackend; records every call in order; the vehicle obeys mode changes at once."""
+    """Implements flight.link.sender.LinkBackend; records every call in order; the vehicle obeys mode changes at once."""
 
     name = "fake"
 

@@ -1,11 +1,11 @@
-"""The phase lock of the fixed-rate stream (flight.phase_lock): pure, with simulated arrival times."""
+"""The phase lock of the fixed-rate stream (flight.link.phase_lock): pure, with simulated arrival times."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from flight.phase_lock import PhaseLock
-from flight.types import ConfigError
+from flight.control.types import ConfigError
+from flight.link.phase_lock import PhaseLock
 
 P = 1.0 / 30.0
 

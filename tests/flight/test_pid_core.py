@@ -5,8 +5,8 @@ import math
 
 import pytest
 
-from flight.pid import PidGains, PidState, pid_step
-from flight.types import ConfigError
+from flight.control.pid import PidGains, PidState, pid_step
+from flight.control.types import ConfigError
 
 
 def _run(gains: PidGains, setpoint: float, measurements: list[float], dt: float = 0.02,

@@ -7,9 +7,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from flight.frames import body_to_ned
-from flight.safety import SafetyLimits, apply_safety, within_limits
-from flight.types import ConfigError, VehicleState, VelocityBodyCmd
+from flight.control.frames import body_to_ned
+from flight.control.safety import SafetyLimits, apply_safety, within_limits
+from flight.control.types import ConfigError, VehicleState, VelocityBodyCmd
 
 LIMITS = SafetyLimits()
 

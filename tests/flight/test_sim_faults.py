@@ -8,11 +8,11 @@ import time
 
 import pytest
 
+from flight.control.types import ConfigError
 from flight.sim import cli
 from flight.sim.autopilot import SimAutopilot, SimConfig
 from flight.sim.faults import parse_fault
 from flight.sim.personality import px4_custom_mode
-from flight.types import ConfigError
 from tests.flight.test_sim_support import RawClient, Streamer, make_sim, mav, wait_sim
 
 

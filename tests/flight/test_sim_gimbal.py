@@ -11,8 +11,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
-from flight.connection import connect
-from flight.gimbal import (
+from flight.control.gimbal import (
     FLAG_PITCH_LOCK,
     FLAG_YAW_IN_VEHICLE_FRAME,
     GIMBAL_LOST_S,
@@ -20,8 +19,9 @@ from flight.gimbal import (
     pitch_yaw_from_quaternion,
     quaternion_from_pitch_yaw,
 )
+from flight.control.types import ZERO_CMD
+from flight.link.connection import connect
 from flight.sim.gimbal import NEUTRAL_PITCH_DEG
-from flight.types import ZERO_CMD
 from tests.flight.test_sim_support import RawClient, make_sim, wait_sim
 
 MOUNT = {"px4": {"MNT_MODE_IN": 4, "MNT_MODE_OUT": 2}, "ardupilot": {"MNT1_TYPE": 1}}
@@ -214,7 +214,7 @@ def test_flight_link_discovers_controls_and_releases_the_gimbal(backend: str, au
         assert len(sim.gimbal.setpoints) == sent
         assert link.state().gimbal_pitch_deg == pytest.approx(-50.0, abs=0.5)
         # the gimbal goes silent (its driver disabled): after GIMBAL_LOST_S its attitude leaves the state
-        with caplog.at_level(logging.WARNING, logger="flight.link"):
+        with caplog.at_level(logging.WARNING, logger="flight.link.sender"):
             sim.params.set("MNT_MODE_IN" if autopilot == "px4" else "MNT1_TYPE", -1 if autopilot == "px4" else 0)
             assert _wait(lambda: not math.isfinite(link.state().gimbal_pitch_deg), GIMBAL_LOST_S + 3.0)
         assert any("gimbal lost" in r.getMessage() for r in caplog.records)

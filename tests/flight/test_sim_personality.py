@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from flight.control.types import ConfigError, FlightMode
 from flight.sim.params import ParamStore, decode_value, encode_value
 from flight.sim.personality import (
     ARDUPILOT_PERSONALITY,
@@ -18,7 +19,6 @@ from flight.sim.personality import (
     px4_split_custom_mode,
 )
 from flight.sim.transport import parse_address
-from flight.types import ConfigError, FlightMode
 from tests.flight.test_sim_support import mav
 
 

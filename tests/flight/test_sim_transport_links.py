@@ -8,8 +8,8 @@ import threading
 
 import pytest
 
+from flight.control.types import ConfigError
 from flight.sim.transport import Peer, PtyEndpoint, parse_address
-from flight.types import ConfigError
 
 
 @pytest.mark.parametrize(("text", "kind", "port"), [("pty", "pty", 0), ("tcpout:127.0.0.1:5760", "tcpout", 5760),
