@@ -1,14 +1,5 @@
 """Figures of a run, computed from its flight-log records (so `followme report` and the live run agree).
-
-Centre and range figures count every frame from the first FOLLOWING on when the world's ground truth is
-known (so a vehicle that stopped following counts against them), else the frames while FOLLOWING/LOST from the
-tracked box; success AUC counts every frame after lock-on that has a ground-truth box (the OPE success curve,
-IoU thresholds 0..1).
-
-Orbit figures (`orbit_*`, only when the controller orbited): every frame with ground truth from the first orbit
-frame plus ORBIT_ENTRY_S (the entry transient: closing to the radius, the lateral speed building up) to the end or
-the next follow-mode frame; radius error = |true horizontal distance vehicle-target - orbit radius| / radius; the
-measured rate is the slope of the vehicle's azimuth around the target (+ clockwise seen from above).
+More in docs/module_notes.md (app.summary).
 """
 from __future__ import annotations
 

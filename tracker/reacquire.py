@@ -1,23 +1,6 @@
 """Re-acquisition of a lost target: search a widening region and then the whole frame with the stored template,
 and propose a candidate only when it has held for several frames in a row.
-
-Used while the application is LOST: `Reacquirer(tracker, config).start(last_box, frame_size)`, then
-`.step(frame) -> Proposal | None` once per frame, and `.accept(frame, proposal)` to go on tracking with the
-ORIGINAL template (`SGDViTTracker.resume`). Whether a proposal is taken (auto / operator confirm / off) is the
-application's decision, not this module's.
-
-A same-kind distractor can match the template as well as the target does, so the template check alone cannot
-tell them apart; where it is and what else is seen do (tracker/motion_gate.py):
-- reach: with step timestamps, a hit farther from the predicted position than the target can have moved
-  (reach_base_sizes plus reach_speed_sizes_s per second lost, in target sizes) is no candidate;
-- known others: `step(..., avoid=[box])` names objects known NOT to be the target (the application passes the
-  object its tracker hopped onto); a hit on one is no candidate and no rival;
-- watch: while the sweep is farther out than one ring, the first crop of a frame without a held candidate that
-  could be proposed cycles through the tiles within one ring of the predicted position (where an occluded
-  target comes back);
-- ambiguity: a candidate is not proposed while another hit, at a separate place and seen within the last
-  rival_memory_frames, matches within ambiguity_margin of it; the search waits until one of them is clearly
-  better (or gone).
+More in docs/module_notes.md (tracker.reacquire).
 """
 
 from __future__ import annotations

@@ -3,14 +3,7 @@
 (no ground station), then with the ground station up and loaded - 8 MJPEG viewers, 20 clients polling
 /api/status at 10 Hz and a MAVLink GCS sending 200 commands a second to the camera component (all 127.0.0.1).
 Prints the setpoint rate and the capture-to-setpoint latency (median, p95) of both runs and their ratios.
-
-The load's clients run in a separate process (spawn) at the lowest priority (nice 19), standing in for an operator's
-browser and ground station on another machine: what is measured is what serving them costs this process, not what
-the clients' own reading and parsing take from the two cores (`--load-nice 0` measures that too).
-
-The ground station runs as the station default has it, in its own process (`gcs.process: true`; the run reports
-the share of a core that process used); `--gcs-threads` runs it as threads of the control process instead
-(`gcs.process: false`), the way to compare the two.
+More in docs/module_notes.md (app.bench.load).
 """
 from __future__ import annotations
 

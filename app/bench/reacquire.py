@@ -1,19 +1,7 @@
 """`followme bench reacquire --episodes 20 --seed 0`: re-acquisition end to end in the application. Each episode
 is the demo's closed loop (synthetic world, simulated PX4 over MAVLink, the default SGDViT tracker, the whole
 pipeline with `control.follow.lost.reacquire: auto`) in which, 4 s into the follow, the target is lost:
-
-- occluder: hidden for 3-5 s (`world.occlusions`);
-- leave_frame: out of frame for 2-4 s (`world.look_away`: the camera looks 65-80 deg away);
-- distractor: hidden for 3-5 s with a second car (`world.twins`, another colour) parked 5-8 m beside it from the
-  moment it is hidden until 3 s after it is back.
-
-Figures, from the log's ground truth (and `false_hops`: the hop detector's `tracker_hop` events while following
-before the loss, with the target in view): re-acquired = FOLLOWING again on the target (box IoU >= 0.3 with the true
-box) within 2 s of it being visible again; wrong = any frame FOLLOWING on a same-kind twin (IoU with the twin
->= 0.3 and above that with the target). A frame whose box the application held back from the controller (the
-record's `untrusted`: the hop detector, the loss signal) is not following on it. The issue's targets: re-acquired >= 90 % of the occluder and leave_frame
-episodes, wrong <= 5 % of the distractor episodes. Episodes alternate occluder / leave_frame for the first
-figure; `--episodes N` runs N of those and N distractor episodes.
+More in docs/module_notes.md (app.bench.reacquire).
 """
 from __future__ import annotations
 

@@ -3,12 +3,7 @@ autopilot + the tracker), once with the world rendered on a thread of this proce
 (world.render_process), against track() and the world's render timed alone on the same frames. Prints, per way
 of rendering: frames dropped or passed over, capture-to-setpoint latency (median, p95), track() inside the loop
 against alone, the per-stage timing and the setpoint rate with its p99 jitter - the figures behind
-`world.render_process`'s default.
-
-track() alone is timed just before and just after each run (the machine's own speed drifts between minutes:
-on a shared VM the same step took 11 to 16 ms in runs a minute apart), two ways: back to back, and at the
-video's frame rate, with the thread idle between frames as it is in the loop. The idle gap alone costs the
-next call 1.5-2 ms here, with nothing else running; "inside vs alone" is quoted against both.
+`world.render_process`'s default. More in docs/module_notes.md (app.bench.world).
 """
 from __future__ import annotations
 

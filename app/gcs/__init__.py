@@ -1,20 +1,6 @@
 """Ground-station integration: the MAVLink camera component (select the target from QGroundControl), video out
 (MJPEG over HTTP always, RTP/H.264 when OpenCV has GStreamer) and the web operator page.
-
-The application wires it with one call and stops it on exit::
-
-    from app.gcs import GcsConfig, start_ground_station
-    gcs = start_ground_station(control, GcsConfig.from_dict(station.get("gcs")), vehicle_mavlink=conn_or_None)
-    ...                       # gcs.web_url, gcs.web_port, gcs.mavlink_address, gcs.rtp_error
-    gcs.stop()
-
-`control` implements app.operator.OperatorControl (the pipeline). By default (`gcs.process: true`) the services
-run in a process of their own (app/gcs/process.py: statuses and operator calls over pipes, frames through shared
-memory), so none of their Python runs on the control loop's interpreter. `vehicle_mavlink` is the vehicle's
-pymavlink mavutil connection when the camera component should also answer there (`mavlink.on_vehicle_link: true`,
-which needs `gcs.process: false`); the application keeps reading that connection, the component sees its
-messages through `message_hooks`.
-Raises GcsConfigError / GcsError (with the reason) before anything is left running.
+More in docs/module_notes.md (app.gcs).
 """
 from __future__ import annotations
 

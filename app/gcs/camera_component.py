@@ -1,14 +1,7 @@
 """The MAVLink camera component with visual tracking: HEARTBEAT (MAV_TYPE_CAMERA), CAMERA_INFORMATION with the
 tracking capability flags, MAV_CMD_CAMERA_TRACK_RECTANGLE / TRACK_POINT / STOP_TRACKING with COMMAND_ACK, and a
 CAMERA_TRACKING_IMAGE_STATUS stream (20 Hz default, MAV_CMD_SET_MESSAGE_INTERVAL changes it).
-
-It serves its own ground-station links (see transport.py) and, optionally, the vehicle's pymavlink connection
-(through `message_hooks`, so whoever reads that connection keeps reading it). Commands count only from the
-configured ground-station system ids and, with a signing key, only when signed; every parameter is checked
-(finite, in range) before anything is applied, and no input, however garbled, can raise out of the component.
-
-This module owns the links, threads, filtering and the tracking mode; the pure parameter checks are in
-camera_commands.py and what is sent in camera_messages.py.
+More in docs/module_notes.md (app.gcs.camera_component).
 """
 from __future__ import annotations
 

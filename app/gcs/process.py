@@ -1,29 +1,5 @@
 """The ground station in a process of its own (`gcs.process: true`, the default).
-
-Why: the web server (uvicorn parses every request in Python), the MJPEG encoder and the MAVLink camera component
-are Python. On the control loop's interpreter they take the GIL from the tracking loop and the link sender just
-when operator traffic arrives. In their own process they only share the cores, at nice WEB_NICE, where the
-scheduler makes them wait for the control path.
-
-    control process                                      ground-station process ('followme-gcs', spawn)
-      the pipeline (OperatorControl)                       RemoteControl (OperatorControl for app/gcs's parts)
-      status listener -> 'gcs-bridge' thread  --down-->    'gcs-receiver' thread: newest status, listeners
-      newest annotated frame -> FrameRing (shared memory)  latest_annotated_frame(): a copy of the newest slot
-      'gcs-commands' thread  <--up-- operator calls        select_target, start_follow, abort, ... (one at a time)
-                             --up--> replies               errors re-raised as their types (OperatorRefused, ...)
-                             <--up-- log records           re-emitted by this process's logging
-
-- Statuses go down pickled (a few hundred bytes) at each of the pipeline's status notifications, and at least
-  every STATUS_REFRESH_S without one (before the run starts, after it ends). Frames never go through a pipe: the
-  bridge copies the newest annotated frame into a FrameRing (one memcpy), only when it changed, at most at the
-  video's rate (the faster of MJPEG's max fps and RTP's fps).
-- Operator calls run on the 'gcs-commands' thread; only the OperatorControl methods are accepted.
-- Start is synchronous: a port that cannot be opened or a bad key file is the same GcsError / GcsConfigError
-  raised by start, with nothing left running.
-- The ground-station process dying unasked takes the web page and the camera component away from the operator:
-  this process logs it and stops following (hold; tracking goes on), like an operator Stop. It is not restarted.
-- The ground-station process exits when its pipe closes (this process stopped it, or died); Ctrl-C reaches the
-  whole process group, so it ignores SIGINT and waits to be stopped.
+More in docs/module_notes.md (app.gcs.process).
 """
 from __future__ import annotations
 

@@ -1,51 +1,7 @@
 """Re-acquisition in the application: while the target is lost (LOST, and HOLDING after a lost-target hold; never
 after a pilot takeover, an operator stop or abort, a video stall or a cleared target) the tracking thread runs
 `tracker.reacquire.Reacquirer` on each new frame, and the station's `control.follow.lost.reacquire` decides what
-a proposal does:
-
-- off: logged only;
-- auto: taken at once (the tracker resumes at the proposed box with its ORIGINAL template); LOST goes on to
-  FOLLOWING through the controller's own `reacquire_frames` rule, HOLDING re-engages through start_follow (the
-  same path, with its dry run, as the operator's start);
-- confirm: the proposal waits for the operator (`decide(accept, by)`: terminal, web page, MAVLink) for `timeout_s`,
-  then expires and the search goes on; a rejection ends the search for this loss (the operator may select by
-  hand). Where no operator is attached (`operator_attached` False) the candidate is logged once instead.
-  A momentary loss is not asked about: a candidate within GRACE_S of the last good box and GRACE_SIZES target
-  sizes of where the target should be is taken (`by: grace`), as the controller's own "target seen again" rule
-  would take it, unless the tracker hopped (a look-alike is about) or follow already ended in the lost hold.
-
-The target-loss signal is the tracker's score (the controller's score_threshold) or its template check: while
-following, a result whose template check's median over the last LOSS_WINDOW_S has fallen more than
-LOSS_VERIFY_DROP below the follow's own median (or under LOSS_VERIFY_MIN) does not reach the controller either (the
-tracker has hopped onto something else, e.g. a same-kind car beside the target); the values are the tracker-level
-eval's (tracker/eval/reacquire.py).
-
-The median window lets a hop through for its first frames, so a hop detector acts at once: a box whose centre lies
-more than HOP_JUMP_SIZES target sizes from the constant-velocity prediction of the tracker's last HOP_WINDOW_S of
-boxes (tracker/motion_gate.py; widened over gaps in the frames by HOP_ACCEL_SIZES_S2) is not trusted from that
-frame on: the controller coasts, nothing follows it (a `tracker_hop` event). A hop while following whose
-destination is a confident match (score over the threshold, template check over verify_min) is a look-alike: the
-object the tracker goes on tracking is passed to the search as known NOT to be the target (`avoid`) while the
-tracker stays on it (no jump, score over the threshold) and for DECOY_KEEP_S after it leaves it. The hop is a false
-alarm when, within HOP_RECOVER_S, the box is back on the prediction of the track it left, with the follow's
-template check, for HOP_RECOVER_FRAMES frames; otherwise only a taken proposal trusts the tracker again. A hop while
-the target is already lost has no known destination: the tracker's own results wait for a proposal. One frame whose
-template check is more than HOP_VERIFY_DROP below the follow's own is not trusted either (no hop: the median
-window decides the loss).
-
-While the search runs, the tracker's own result reaches the controller only when it passes the same template check
-a proposal needs (`trusts()`, TrackingLoop's gate): the controller's score-only `reacquire_frames` rule would take
-any object the tracker drifted onto (a same-kind distractor scores as high as the target). After a taken proposal
-the resumed tracker's results pass while they pass the proposal's own check; a LOSS_WINDOW_S median under it is a
-slide off the target (a `tracker_slide` event; the search goes on, a confident box it slid onto is avoided). The
-re-acquired track and a PROBATION_S probation (each result must pass that check) carry over into FOLLOWING.
-
-With a live source the search's steps run beside the tracking loop on one worker thread (`beside`; offline each
-frame waits for its own); how a step and its result are handed over, dropped and waited for is in docs/app.md
-(§ Re-acquisition). The search starts from the last trusted box (BOX_LAG_S before the last one above the score
-threshold: an occluder's edge drags the box) with the image velocity over VELOCITY_WINDOW_S and the follow's
-median template check as the target's own level. Every proposal is logged (`reacquire_proposal`, then
-`reacquire_decision`) and counted in summary.json (`reacquire`).
+a proposal does (the modes, the hop and slide checks: docs/module_notes.md, app.pipeline.reacquire).
 """
 from __future__ import annotations
 

@@ -1,17 +1,5 @@
 """The synthetic world rendered in a child process, its frames handed back through shared memory.
-
-`world.render_process: true` (the demo, `bench pipeline --world`, the soak): the renderer runs in its own
-process (multiprocessing, spawn), so its CPU time and its GIL never sit on the tracker's or the link's path.
-
-- `FrameRing` (app/frame_ring.py): the shared-memory ring of frame slots the child renders into.
-- `ProcessWorldSource`: the frame source. A thread of this process keeps the lock-step clocking of
-  `app.world.scene.WorldSource` (frame k at sim time t0 + k / fps, from the vehicle truth at that instant) and sends
-  the truth (a few floats, pickled) down a pipe; the child renders into the ring and answers with the frame's
-  number, ground truth and render time; the thread copies the slot out (one memcpy) into the mailbox.
-
-Shutdown: `stop()` asks the child to end, joins it, terminates / kills it if it does not, and unlinks the
-shared memory - also when the child failed or the caller is unwinding from an exception or a signal. A child
-whose parent died sees the pipe close and exits; multiprocessing's resource tracker unlinks the block then.
+More in docs/module_notes.md (app.world.process).
 """
 from __future__ import annotations
 

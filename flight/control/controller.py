@@ -1,33 +1,5 @@
 """The follow controller: target box + vehicle state -> body velocity setpoint and a status saying why.
-
-Pure (no clocks, sockets, threads): time is the `now_s` argument, state is an immutable value passed in and out.
-
-Public API (kept stable for app/pipeline/)::
-
-    FollowConfig                      its configuration: flight.control.follow_config (frozen, strict from_dict / to_dict)
-    ControllerState                   frozen snapshot; initial_state(config) -> ControllerState (phase IDLE)
-    engage(state, obs, vehicle, now_s, config) -> ControllerState
-        lock-on: reference box height and altitude, PIDs reset, phase FOLLOWING; raises EngageRefused
-    disengage(state, reason) -> ControllerState          back to IDLE (zero command)
-    step(state, obs | None, vehicle, yaw_at_capture_deg, camera, config, now_s)
-        -> (ControllerState, VelocityBodyCmd, ControlStatus)
-        obs None = no new frame since the last step (the bearing is then propagated with the vehicle's own yaw).
-        yaw_at_capture_deg = heading when obs's frame was captured (StateHistory.yaw_at(obs.capture_time_s)),
-        NaN when unknown.
-    ControlStatus: phase, reason, requested_action ("hold"|"rtl"|"land"|None, set on one step only),
-        diagnostics (dict of floats: bearing_err_deg, range_m, range_err_m, size_ratio, lost_for_s, ...),
-        transitions (tuple of (from, to, reason) since the previous step), limited (safety limits that acted),
-        outrun (the target outruns the vehicle: OUTRUN_*)
-    estimates(state) -> dict          the range estimate and the target's estimated ground velocity (for logs)
-
-Phases: IDLE -> FOLLOWING -> COASTING (last command held) -> DECAYING (command ramps to zero) -> LOST_HOVER
-(zero, report LOST) -> LOST_ACTION (action requested; terminal until the next engage). REACQUIRING while the
-target is seen again but for fewer than `reacquire_frames` consecutive frames. Altitude hold runs in every phase
-except IDLE and LOST_ACTION.
-
-Signs: target right of centre -> positive yawspeed (clockwise); target smaller than at lock-on, or farther than
-follow_distance_m -> positive forward. Mode orbit (flight.control.orbit): right_m_s = -w R plus yawspeed w, range held at
-orbit.radius_m. Every command passes through flight.control.safety.apply_safety.
+More in docs/module_notes.md (flight.control.controller).
 """
 from __future__ import annotations
 

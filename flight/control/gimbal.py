@@ -1,16 +1,5 @@
 """Gimbal pitch control: keep the target vertically centred by pitching the camera, not the flight path.
-
-Pure (no clocks, sockets, threads): `gimbal_step(state, obs, vehicle, camera, config, limits, now_s)` returns the
-new state and the pitch setpoint. The vehicle keeps yaw (horizontal centring) and distance; its range estimate
-uses `camera_through_gimbal`, the camera model with the fixed mount pitch replaced by the gimbal's reported one.
-
-Angles follow the MAVLink gimbal protocol v2: pitch in degrees relative to the horizon, positive up (the camera
-model's `mount_pitch_down_deg` is its negative); yaw relative to the vehicle's heading, positive clockwise.
-
-Each new frame showing the target moves the pitch target by `gain` x the target's angle below the optical axis,
-measured from the pitch the gimbal reported (so it converges without winding up against a lagging gimbal); the
-setpoint moves towards it at most `max_rate_deg_s`, within the tighter of the configured and the device's limits.
-Without a frame showing the target, the setpoint stays where it is.
+More in docs/module_notes.md (flight.control.gimbal).
 """
 from __future__ import annotations
 

@@ -1,19 +1,6 @@
 """The lead (target) estimate of the follow controller and the forward speed it implies: pure functions, no state
 of their own (the controller keeps the track in its ControllerState).
-
-A follower that commands only from range error catches a speeding-up target late: the error must grow before it
-asks for speed. So the forward command is built in three parts (docs/controller.md, "Distance loop"):
-
-    forward = target's speed along the line of sight          (feed-forward, from the target's ground track)
-            + distance PID on the range error                 (the correction)
-            + catch-up: catch_up_gain x (that sum - our own forward speed), only while we are short of it
-
-The target's ground track is an alpha-beta filter of fixes (our position + range along the line of sight), so our
-own motion does not feed back into it. The catch-up term uses the vehicle's velocity from telemetry: a vehicle
-whose velocity loop lags its setpoint (PX4's integrator against drag settles at ~80 % of a step for several
-seconds) is asked for more until it flies the speed wanted; a vehicle that tracks gets ~0. It never brakes (it is
-0 when we are faster than wanted, and always has the sign of the wanted speed), so it adds no sign change, and
-the sum stays within the forward / backward speed limits.
+More in docs/module_notes.md (flight.control.lead).
 """
 from __future__ import annotations
 

@@ -1,13 +1,5 @@
 """A pure, dt-driven PID: immutable gains and state, `pid_step(state, gains, ...) -> (state, output)`.
-
-Derivative on measurement through a first-order low-pass, anti-windup by clamping and conditional integration.
-
-Why not the simple-pid package: its `PID` object keeps mutable hidden state
-(last input, last time) and reads `time.monotonic()` unless every call passes `dt`; it has no low-pass on the
-derivative term, and its state cannot be snapshotted as a value. The follow controller needs a state that is an
-immutable value (so a `ControllerState` can be copied, compared, logged and replayed) and a derivative that does
-not spike when a new camera frame arrives after several setpoint ticks with the same measurement. Those thirty
-lines are below.
+More in docs/module_notes.md (flight.control.pid).
 """
 from __future__ import annotations
 

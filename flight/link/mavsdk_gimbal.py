@@ -1,15 +1,6 @@
 """The gimbal (MAVLink gimbal protocol v2) through MAVSDK's Gimbal plugin: the MavsdkBackend's half of
 `flight.link.gimbal_link.GimbalChannel`, with the same semantics as the pymavlink backend's.
-
-- Discovery: MAVSDK asks each component for GIMBAL_MANAGER_INFORMATION (then GIMBAL_DEVICE_INFORMATION) itself and
-  lists a gimbal once it has them; its list item has no pitch range, so the range is read from those same two
-  messages through MavlinkDirect (the manager's, else the device's).
-- Control: take_control(PRIMARY) / release_control (MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE, -3 on release: the
-  gimbal holds its last angle).
-- Setpoints: set_angles(roll 0, pitch, yaw 0, YAW_FOLLOW, STREAM): GIMBAL_MANAGER_SET_ATTITUDE, pitch locked to
-  the horizon, yaw relative to the vehicle, no acknowledgement (sent at the setpoint rate).
-- Attitude: subscribe_attitude (GIMBAL_DEVICE_ATTITUDE_STATUS), forward frame, into VehicleState.gimbal_pitch_deg
-  / gimbal_yaw_deg; silent for GIMBAL_LOST_S: the attitude leaves the state (the fixed mount applies), logged.
+More in docs/module_notes.md (flight.link.mavsdk_gimbal).
 """
 from __future__ import annotations
 

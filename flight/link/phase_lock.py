@@ -1,13 +1,5 @@
 """Phase lock of the fixed-rate setpoint stream to the commands it carries (pure: no clock, no threads).
-
-With `link.phase_lock`, the sender keeps its fixed period (a steady stream: rate and jitter as configured)
-but slides its phase, a little each tick, until the ticks fall just after the commands arrive: a command
-then waits `margin_s` or so for its tick instead of up to a whole period. The lock holds only while the
-commands come at the stream's rate (one per tick, at a steady phase); otherwise (a slower or faster
-command rate, no commands) the phase is left alone.
-
-`PhaseLock.arrived(t_s)` for each command, `PhaseLock.correction_s(tick_s)` at each tick: the shift to add to
-the next tick time (never more than `max_step_s` either way, so a tick interval changes by at most that).
+More in docs/module_notes.md (flight.link.phase_lock).
 """
 from __future__ import annotations
 

@@ -1,21 +1,5 @@
 """The simulated autopilot's gimbal (MAVLink gimbal protocol v2), with each autopilot's own message flow.
-
-Present as on the real autopilots, by parameter: PX4 with MNT_MODE_IN=4 (MAVLink gimbal v2 in) and
-MNT_MODE_OUT=2 (a MAVLink gimbal device): PX4's gimbal manager runs in the autopilot (component 1) and the
-device is its own component, MAV_COMP_ID_GIMBAL (154), with a HEARTBEAT (MAV_TYPE_GIMBAL), its
-GIMBAL_DEVICE_ATTITUDE_STATUS (gimbal_device_id 0: a device with a component of its own, as the protocol wants) and
-GIMBAL_DEVICE_INFORMATION on request to component 154; the manager names it gimbal_device_id 154. ArduPilot with MNT1_TYPE != 0: AP_Mount is the gimbal manager
-in the autopilot and reports the device's attitude itself (component 1, gimbal_device_id 1), pitch range
-MNT1_PITCH_MIN..MAX.
-
-Both answer MAV_CMD_REQUEST_MESSAGE for GIMBAL_MANAGER_INFORMATION / GIMBAL_MANAGER_STATUS (the manager) and
-GIMBAL_DEVICE_INFORMATION (the device; MAVSDK lists a gimbal only after asking for it),
-MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE (primary control: -1 unchanged, -2 the sender, -3 release if the sender has
-it, 0 nobody), MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, GIMBAL_MANAGER_SET_PITCHYAW and GIMBAL_MANAGER_SET_ATTITUDE (MAVSDK's
-streamed form; angles, or rates where an angle is NaN; only from the component in primary control once one is
-set). They broadcast
-GIMBAL_DEVICE_ATTITUDE_STATUS at 10 Hz (pitch locked to the horizon, yaw in the vehicle frame) and
-GIMBAL_MANAGER_STATUS at 5 Hz. The device follows its setpoint with a first-order lag and a slew-rate limit.
+More in docs/module_notes.md (flight.sim.gimbal).
 """
 
 from __future__ import annotations

@@ -1,18 +1,6 @@
 """Feature extraction for the `mobile` variant: NanoTrack v2's pretrained MobileNetV3-small, plus an adapter
 that gives SGDViT's blocks the feature geometry they were designed for.
-
-Backbone (exactly NanoTrack v2's, checked against `nanotrack_backbone_sim.onnx`): MobileNetV3-small
-`features.0 .. features.8`, raw BGR 0..255 input, 3x3 / 5x5 depthwise inverted residuals with squeeze-excite
-(hard-sigmoid gate) and hard-swish, output 48 channels at stride 16. Module names mirror NanoTrack's
-(`features.N.conv.M`), so its `backbone.*` keys load one-to-one (`load_nanotrack_backbone`).
-
-Adapter (ours, trained): the stride-8 map (24 channels, after `features.3`) and the stride-16 map (48
-channels, bilinearly upsampled x2) are concatenated and projected by a 3x3 conv + BatchNorm (no ReLU, like
-the reference backbone's layer5) to `out_channels`, then centre-cropped to the reference geometry: a 127
-template gives 6x6 and a 287 search crop 26x26 cells, at stride 8, centred like BN-AlexNet's layer5 output
-(search cell k at crop pixel 40 + 8k, AlexNet's at 43 + 8k). So every SGDViT block downstream (saliency
-mining, adjustment sampling, adaption embedding, filtering Transformer, heads) runs unchanged, as the paper
-has it; only its widths are chosen for the compute there is (see config.MOBILE).
+More in docs/module_notes.md (tracker.model.mobile_backbone).
 """
 from __future__ import annotations
 
