@@ -20,6 +20,12 @@ MAX_LATE_IMPORTS = 20
 ALLOWED_LATE_IMPORTS: dict[tuple[str, str], str] = {
     ("app.config", "tracker.reacquire"): "torch (~1.5 s) through tracker.inference: the station schema checks "
     "tracker.reacquire keys only when a file sets them, so check-config and the run modes' schema load without it",
+    ("app.pipeline.reacquire", "tracker.reacquire"): "torch (~1.5 s) through tracker.inference, when the unit's "
+    "search is built: with it at the top every run mode's --help took 2.2-2.6 s instead of 0.5-0.9 s",
+    ("app.pipeline.facade", "tracker.reacquire"): "the same: the search's config, built with the unit",
+    ("app.pipeline.trackers", "tracker.inference"): "torch (~1.5 s): only when the station picks SGDViT",
+    ("app.bench.pipeline", "tracker.inference"): "torch (~1.5 s): `bench pipeline --help` answers without it",
+    ("app.bench.pipeline", "tracker.model"): "the same",
     ("app.gcs", "app.gcs.services"): "the web stack (starlette, uvicorn) and pymavlink, ~155 ms: the control "
     "process loads them only with gcs.process: false",
     ("app.gcs.process", "app.gcs.services"): "the same services, loaded in the ground-station process only",
@@ -178,10 +184,11 @@ def main() -> int:
     print(f"import circles (counting imports inside functions): {len(circles)}")
     for comp in circles:
         print(f"  {len(comp)} modules: {', '.join(comp)}")
-    print(f"own-module imports inside functions: {len(late)} (at most {MAX_LATE_IMPORTS})")
     allowed = [imp for imp in late if (imp.module, imp.target) in ALLOWED_LATE_IMPORTS]
     later = [imp for imp in late if (imp.module, imp.target) in LEFT_FOR_LATER]
     stray = [imp for imp in late if imp not in allowed and imp not in later]
+    print(f"own-module imports inside functions: {len(late)}: {len(allowed)} with a reason (at most "
+          f"{MAX_LATE_IMPORTS}), {len(later)} left for later, {len(stray)} without a reason")
     for title, group, reasons in (("with a reason", allowed, ALLOWED_LATE_IMPORTS),
                                   ("left for later", later, LEFT_FOR_LATER), ("WITHOUT A REASON", stray, {})):
         print(f"  {title}: {len(group)}")

@@ -25,8 +25,6 @@ from app.ingest import VideoSource
 from app.pipeline import Pipeline, build_tracker
 from app.recording import read_log
 from app.run.simrun import sim_session, takeoff_fn
-from tracker.inference import SGDViTTracker
-from tracker.model import build_sgdvit
 from tracker.synthetic import synthetic_sequence
 from tracker.types import TrackerError
 
@@ -36,12 +34,13 @@ log = logging.getLogger(__name__)
 def _tracker(name: str, precision: str, checkpoint: str | None) -> tuple[Any, str]:
     if name != "sgdvit":
         return build_tracker(TrackerSection(name=name)), name
+    from tracker.inference import SGDViTTracker  # torch (~1.5 s): `bench pipeline --help` answers without it
+    from tracker.model import build_sgdvit  # the same
 
     try:
         return SGDViTTracker(checkpoint=checkpoint, precision=precision), f"sgdvit {precision}"
     except TrackerError as exc:
         # latency does not depend on the weights: the same network, randomly initialised
-
         log.warning("%s; timing the untrained reference network instead", exc)
         return SGDViTTracker(model=build_sgdvit("reference"), precision=precision), \
             f"sgdvit {precision} (untrained weights: default weights missing)"

@@ -35,7 +35,6 @@ from app.state import AppState, StateMachine, Transition
 from app.stopping import StopSignal, deferred_signals, stop_under_way
 from flight.control.follow_config import FollowConfig
 from flight.control.types import FlightLinkError
-from tracker.reacquire import ReacquireConfig
 from tracker.types import Tracker, TrackResult
 
 log = logging.getLogger(__name__)
@@ -118,6 +117,8 @@ class Pipeline:
         self.reacquire = self._reacquire_unit(tracker)
 
     def _reacquire_unit(self, tracker: Tracker) -> ReacquireUnit:
+        from tracker.reacquire import ReacquireConfig  # torch (~1.5 s), as the unit's search: not at import
+
         values = dict(self.config.tracker.reacquire)
         # without the station's own budget_ms, the search crops of a frame may use SEARCH_SHARE of the frame
         # interval (the first crop always runs): beside the loop, about that share of the other core

@@ -13,6 +13,7 @@ from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -20,8 +21,10 @@ from app.priority import SEARCH_NICE, lower_thread_priority
 from app.recording import FlightLog
 from app.state import AppState, Transition
 from tracker.motion_gate import is_jump
-from tracker.reacquire import Proposal, ReacquireConfig, Reacquirer
 from tracker.types import BoxXYWH, TrackResult
+
+if TYPE_CHECKING:
+    from tracker.reacquire import Proposal, ReacquireConfig
 
 log = logging.getLogger(__name__)
 
@@ -111,6 +114,10 @@ class ReacquireUnit:
         self.score_threshold = score_threshold
         self.timeout_s = timeout_s
         self.supported = all(hasattr(tracker, m) for m in ("search", "search_crop_px", "resume"))
+        from tracker.reacquire import (
+            Reacquirer,  # torch (~1.5 s): the run modes' --help and argument errors answer without it
+        )
+
         self.search = Reacquirer(tracker, config) if self.supported else None  # type: ignore[arg-type]
         self._lock = threading.Lock()
         self._armed = False  # the target is lost and a search is allowed

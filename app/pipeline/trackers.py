@@ -9,7 +9,6 @@ from typing import Any
 from app.config import TrackerSection
 from app.eval_oracle import OracleTracker
 from tracker.baselines import NANO_MODEL_ENV, SHIPPED_NANO_MODEL_DIR, make_tracker
-from tracker.inference import SGDViTTracker
 from tracker.types import Tracker, TrackerError
 
 # what building a tracker raises when its weights, model files or libraries are missing or broken
@@ -51,6 +50,8 @@ def build_tracker(section: TrackerSection) -> Tracker:
                                   **section.postprocess}
         if section.checkpoint:
             kwargs["checkpoint"] = section.checkpoint
+        from tracker.inference import SGDViTTracker  # torch (~1.5 s): only when the station picks SGDViT
+
         return SGDViTTracker(**kwargs)
 
     if section.name == "nano":
