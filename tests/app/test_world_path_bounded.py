@@ -1,8 +1,8 @@
 """A long flight keeps bounded memory: the target path drops points older than 120 s, with the same poses."""
 from __future__ import annotations
 
-from app.world.scene import TargetPath
 from app.world import scene as world
+from app.world.scene import TargetPath
 
 
 def test_target_path_stays_bounded_and_unchanged(monkeypatch) -> None:
