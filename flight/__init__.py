@@ -1,6 +1,7 @@
 """Flight: turns a tracked box into safe setpoints and speaks MAVLink to PX4 and ArduPilot.
 
-Knows nothing of images or torch. The pure core is `pid`, `controller`, `safety`; I/O lives in the link adapters.
+Knows nothing of images or torch. The pure core is `flight/control/` (pid, controller, safety, ...); the I/O that
+flies a vehicle is `flight/link/`; the simulated autopilot `flight/sim/`.
 """
 from __future__ import annotations
 
