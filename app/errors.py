@@ -1,10 +1,12 @@
 """The application's errors, in one place: every error `app` raises on purpose is an `AppError`.
 
-The flight and tracker packages keep their own roots (`flight.types.FlightError`, `tracker.types.TrackerError`);
+The flight and tracker packages keep their own roots (`flight.control.types.FlightError`, `tracker.types.TrackerError`);
 `app` catches those at its edges. Each class below also keeps the built-in base its callers have always caught
 (ValueError for bad input, RuntimeError for a run that cannot go on), so `except ValueError` stays correct.
 """
 from __future__ import annotations
+
+from flight.control.errors import ConfigError
 
 
 class AppError(Exception):
@@ -46,3 +48,7 @@ class PipelineError(AppError, RuntimeError):
 
 class GcsError(AppError, RuntimeError):
     """Root of the ground-station runtime errors (a port that cannot be opened, a missing key file)."""
+
+
+class GcsConfigError(ConfigError):
+    """A ground-station setting is unknown, of the wrong type, out of range, or inconsistent."""

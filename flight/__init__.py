@@ -1,10 +1,11 @@
 """Flight: turns a tracked box into safe setpoints and speaks MAVLink to PX4 and ArduPilot.
 
-Knows nothing of images or torch. The pure core is `pid`, `controller`, `safety`; I/O lives in the link adapters.
+Knows nothing of images or torch. The pure core is `flight/control/` (pid, controller, safety, ...); the I/O that
+flies a vehicle is `flight/link/`; the simulated autopilot `flight/sim/`.
 """
 from __future__ import annotations
 
-from flight.types import (
+from flight.control.types import (
     CameraModel,
     CommandRejected,
     ConfigError,
@@ -34,7 +35,7 @@ __all__ = [
 
 def __getattr__(name: str):
     if name == "connect":
-        from flight.connection import connect
+        from flight.link.connection import connect
 
         return connect
     raise AttributeError(f"module 'flight' has no attribute {name!r}")

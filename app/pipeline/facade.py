@@ -33,9 +33,8 @@ from app.pipeline.records import RunRecords, add_stage_times, frame_record, setp
 from app.pipeline.tracking import BoxPx, TrackingLoop, checked_selection
 from app.state import AppState, StateMachine, Transition
 from app.stopping import StopSignal, deferred_signals, stop_under_way
-from flight.follow_config import FollowConfig
-from flight.types import FlightLinkError
-from tracker.reacquire import ReacquireConfig
+from flight.control.follow_config import FollowConfig
+from flight.control.types import FlightLinkError
 from tracker.types import Tracker, TrackResult
 
 log = logging.getLogger(__name__)
@@ -118,6 +117,8 @@ class Pipeline:
         self.reacquire = self._reacquire_unit(tracker)
 
     def _reacquire_unit(self, tracker: Tracker) -> ReacquireUnit:
+        from tracker.reacquire import ReacquireConfig  # torch (~1.5 s), as the unit's search: not at import
+
         values = dict(self.config.tracker.reacquire)
         # without the station's own budget_ms, the search crops of a frame may use SEARCH_SHARE of the frame
         # interval (the first crop always runs): beside the loop, about that share of the other core
