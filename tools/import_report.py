@@ -31,29 +31,18 @@ ALLOWED_LATE_IMPORTS: dict[tuple[str, str], str] = {
     ("app.gcs.process", "app.gcs.services"): "the same services, loaded in the ground-station process only",
     ("flight", "flight.link.connection"): "`import flight` (the value types) without both link backends "
     "(pymavlink ~100 ms, mavsdk): flight.connect is a lazy attribute",
+    ("tracker", "tracker.inference"): "torch (~1.5 s): `import tracker` (the value types) stays torch-free; "
+    "tracker.SGDViTTracker is a lazy attribute",
+    ("tracker.baselines", "tracker.inference"): "torch (~1.5 s): make_tracker('nano' / 'mil') runs without torch",
+    ("tracker.train.cli", "tracker.train.config"): "`followme train --help` answers without torch (~1.5 s)",
+    ("tracker.train.cli", "tracker.train.trainer"): "the same",
+    ("tracker.train.cli", "tracker.train.tools"): "the same (`--export` only)",
     ("flight.sim", "flight.sim.autopilot"): "pymavlink (~95 ms): flight.sim.SimAutopilot is a lazy attribute, "
     "so flight.sim.vehicle (the pure dynamics) imports without it",
 }
 
-# Tracker files outside this change's limits (another change is rewriting them): their late imports stay
-# listed here until that change hoists them; each pair may only go, not come.
-LEFT_FOR_LATER: dict[tuple[str, str], str] = {
-    pair: "tracker file another change is rewriting"
-    for pair in [
-        ("tracker", "tracker.inference"), ("tracker.baselines", "tracker.inference"),
-        ("tracker.eval.lost_target", "tracker.bench_tracker"), ("tracker.eval.reacquire", "tracker.bench_tracker"),
-        ("tracker.eval.reacquire", "tracker.inference"), ("tracker.eval.runner", "tracker.baselines"),
-        ("tracker.export", "tracker.checkpoint"), ("tracker.export", "tracker.model"),
-        ("tracker.export", "tracker.inference"), ("tracker.inference", "tracker.checkpoint"),
-        ("tracker.inference", "tracker.model"), ("tracker.train.cli", "tracker.train.config"),
-        ("tracker.train.cli", "tracker.train.trainer"), ("tracker.train.cli", "tracker.train.tools"),
-        ("tracker.train.config", "tracker.config"), ("tracker.train.trainer", "tracker.model"),
-        ("tracker.train.trainer", "tracker.model.mobile_backbone"), ("tracker.train.trainer", "tracker.checkpoint"),
-        ("tracker.train.trainer", "tracker.train.validate"), ("tracker.train.validate", "tracker.synthetic"),
-        ("tracker.train.validate", "tracker.eval.metrics"), ("tracker.train.validate", "tracker.inference"),
-        ("tracker.train.validate", "tracker.eval.datasets"),
-    ]
-}
+# Nothing is waiting to be hoisted; the list stays so that a later change can park a pair here with a reason.
+LEFT_FOR_LATER: dict[tuple[str, str], str] = {}
 
 
 @dataclass(frozen=True)

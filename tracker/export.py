@@ -14,6 +14,9 @@ from typing import Any
 import torch
 from torch import nn
 
+from tracker import checkpoint as ckpt
+from tracker.inference import DEFAULT_WEIGHTS
+from tracker.model import build_sgdvit
 from tracker.model.config import VARIANTS
 from tracker.model.inference import build_twin
 from tracker.model.sgdvit import SGDViT, TemplateFeatures
@@ -87,9 +90,6 @@ def export_template(model: SGDViT, path: str | Path) -> Path:
 
 
 def _load(checkpoint: str | None, variant: str) -> SGDViT:
-    from tracker import checkpoint as ckpt
-    from tracker.model import build_sgdvit
-
     if checkpoint is None:
         log.warning("no --checkpoint given: exporting randomly initialised %s weights", variant)
         return build_sgdvit(variant).eval()
@@ -134,9 +134,5 @@ def template_path(frame_path: str | Path) -> Path:
 
 
 def _default_weights() -> Path | None:
-    try:
-        from tracker.inference import DEFAULT_WEIGHTS
-    except ImportError:
-        return None
     path = Path(DEFAULT_WEIGHTS)
     return path if path.is_file() else None

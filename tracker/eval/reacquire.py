@@ -19,9 +19,12 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+import torch
 
+from tracker.bench_tracker import passive_omp_wait
 from tracker.config import TrackerConfigError
 from tracker.eval.metrics import iou
+from tracker.inference import SGDViTTracker
 from tracker.loss_episodes import LOSS_SCENARIOS, LossEpisode
 from tracker.reacquire import ReacquireConfig, Reacquirer
 from tracker.types import BoxXYWH, TrackerError
@@ -188,11 +191,6 @@ def main(argv: list[str]) -> int:
     args = p.parse_args(argv)
     if args.episodes < 1:
         p.error(f"--episodes must be >= 1; got {args.episodes}")
-    import torch
-
-    from tracker.bench_tracker import passive_omp_wait
-    from tracker.inference import SGDViTTracker
-
     passive_omp_wait()
     try:
         config = ReacquireConfig.from_dict(_parse_set(args.set))
