@@ -37,7 +37,7 @@ data:
     - {kind: pseudo, name: pseudo, path: ../../runs/pseudo/labels.json, weight: 0.25, frame_range: 30}
     - {kind: synthetic, name: synthetic, weight: 0.15, n_scenes: 24}
 optim:
-  epochs: 10
+  epochs: 6
   batch_size: 16
   base_lr: 0.005
   backbone_lr_mult: 0.0
