@@ -64,7 +64,7 @@ def test_distill_box_term_counts_only_a_teacher_that_agrees_with_the_ground_trut
     assert float(lost["teacher_agree"]) == 0.0 and float(lost["distill_box"].detach()) == 0.0
     neg = distill_loss(out, {"box": gt, "negative": torch.tensor([True, True])},
                        _fake_targets(b, (121, 121, 161, 161), 0.9), 1.0, 1.0, 0.6)
-    assert float(neg["distill_box"]) == 0.0 and float(neg["distill_map"].detach()) > 0  # the map still teaches
+    assert float(neg["distill_box"].detach()) == 0.0 and float(neg["distill_map"].detach()) > 0  # the map still teaches
     agree["distill"].backward()
     assert out["loc"].grad.abs().sum() > 0 and out["cls1"].grad.abs().sum() > 0
 

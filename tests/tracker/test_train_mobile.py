@@ -259,14 +259,13 @@ def test_validation_postprocess_is_checked_and_used(tmp_path, monkeypatch):
     vcfg = config_from_dict({"validation": {"sequences": str(tmp_path), "postprocess": {"cls2_weight": 0.0}},
                              **SYN}).validation
     seen = []
-    from tracker import inference
 
-    class Spy(inference.SGDViTTracker):
+    class Spy(validate_mod.SGDViTTracker):
         def __init__(self, *a, **kw):
             seen.append(kw)
             super().__init__(*a, **kw)
 
-    monkeypatch.setattr(inference, "SGDViTTracker", Spy)
+    monkeypatch.setattr(validate_mod, "SGDViTTracker", Spy)
     validate_mod.validate(build_sgdvit("tiny"), vcfg)
     assert seen and seen[0]["cls2_weight"] == 0.0
 
