@@ -317,7 +317,7 @@ def battery_voltage_v(truth: VehicleTruth, params: VehicleParams) -> float:
 
 
 # Fitted to the recorded step responses in ../shared/reference/autopilot_traces (docs/sim_autopilot.md, checked by
-# tests/flight/test_sim_traces.py). PX4 + SIH: a PI(D) velocity loop with PX4's own P (MPC_XY_VEL_P_ACC 1.8) and an
+# tests/flight/sim/test_sim_traces.py). PX4 + SIH: a PI(D) velocity loop with PX4's own P (MPC_XY_VEL_P_ACC 1.8) and an
 # integrator near its I (0.4) against linear drag (SIH_KDV / SIH_MASS = 1 /s; fitted 0.67 /s, nearly linear), which
 # is why 4-5 s steps end at 78-86 % of the command while the integrator still reaches it given time (5 m/s: 98 %
 # after 20 s; top speed 5.8 m/s). The acceleration limit (4.4 m/s^2) slows the 5 m/s onset; tracking anti-windup

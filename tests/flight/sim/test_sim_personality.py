@@ -19,7 +19,7 @@ from flight.sim.personality import (
     px4_split_custom_mode,
 )
 from flight.sim.transport import parse_address
-from tests.flight.test_sim_support import mav
+from tests.flight.sim.test_sim_support import mav
 
 
 @pytest.mark.parametrize(

@@ -10,7 +10,7 @@ import math
 
 import pytest
 
-from tests.flight.test_sim_support import make_sim
+from tests.flight.sim.test_sim_support import make_sim
 
 mavsdk_asyncio = pytest.importorskip("mavsdk.asyncio")
 from mavsdk.asyncio.plugins.action import ActionAsync

@@ -10,7 +10,7 @@ import math
 
 import pytest
 
-from tests.flight.test_sim_support import RawClient, make_sim, mav
+from tests.flight.sim.test_sim_support import RawClient, make_sim, mav
 
 
 @pytest.mark.parametrize(

@@ -8,7 +8,7 @@ import pytest
 
 from flight.sim import control
 from flight.sim.vehicle import VehicleTruth
-from tests.flight.test_sim_support import mav
+from tests.flight.sim.test_sim_support import mav
 
 VEL_YAWRATE = control.IGNORE_POS | control.IGNORE_ACC | control.IGNORE_YAW  # velocity + yaw rate
 POS_ONLY = control.IGNORE_VEL | control.IGNORE_ACC | control.IGNORE_YAW | control.IGNORE_YAW_RATE

@@ -10,7 +10,7 @@ import struct
 import pytest
 
 from flight.sim.personality import px4_custom_mode
-from tests.flight.test_sim_support import RawClient, Streamer, make_sim, mav, wait_sim
+from tests.flight.sim.test_sim_support import RawClient, Streamer, make_sim, mav, wait_sim
 
 OFFBOARD = px4_custom_mode(6)
 LOITER = px4_custom_mode(4, 3)

@@ -13,7 +13,7 @@ from flight.sim import cli
 from flight.sim.autopilot import SimAutopilot, SimConfig
 from flight.sim.faults import parse_fault
 from flight.sim.personality import px4_custom_mode
-from tests.flight.test_sim_support import RawClient, Streamer, make_sim, mav, wait_sim
+from tests.flight.sim.test_sim_support import RawClient, Streamer, make_sim, mav, wait_sim
 
 
 @pytest.fixture

@@ -1,6 +1,6 @@
 """A raw pymavlink client for the simulated-autopilot tests (no link code involved), and a sim factory.
 
-Imported by the tests/flight/test_sim_*.py files; it holds no tests itself.
+Imported by the tests/flight/sim/test_sim_*.py files; it holds no tests itself.
 """
 
 from __future__ import annotations

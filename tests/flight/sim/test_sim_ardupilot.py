@@ -8,7 +8,7 @@ import statistics
 
 import pytest
 
-from tests.flight.test_sim_support import RawClient, Streamer, make_sim, mav, wait_sim
+from tests.flight.sim.test_sim_support import RawClient, Streamer, make_sim, mav, wait_sim
 
 GUIDED, LOITER, RTL, LAND, BRAKE = 4, 5, 6, 9, 17
 

@@ -22,7 +22,7 @@ from flight.control.gimbal import (
 from flight.control.types import ZERO_CMD
 from flight.link.connection import connect
 from flight.sim.gimbal import NEUTRAL_PITCH_DEG
-from tests.flight.test_sim_support import RawClient, make_sim, wait_sim
+from tests.flight.sim.test_sim_support import RawClient, make_sim, wait_sim
 
 MOUNT = {"px4": {"MNT_MODE_IN": 4, "MNT_MODE_OUT": 2}, "ardupilot": {"MNT1_TYPE": 1}}
 DEVICE = {"px4": mav.MAV_COMP_ID_GIMBAL, "ardupilot": 1}
