@@ -172,11 +172,11 @@ def test_a_training_step_with_the_teacher_logs_the_distillation_terms(shared, tm
 def test_a_resume_that_adds_loss_terms_widens_the_csv(tmp_path):
     import csv
 
-    from tracker.train.trainer import _CsvLog
+    from tracker.train.logs import CsvLog
 
     path = tmp_path / "metrics.csv"
-    _CsvLog(path).write({"step": 1, "total": 2.0})
-    log_ = _CsvLog(path)  # a resumed run: a new writer on the same file
+    CsvLog(path).write({"step": 1, "total": 2.0})
+    log_ = CsvLog(path)  # a resumed run: a new writer on the same file
     log_.write({"step": 2, "total": 1.5, "distill": 0.4})
     log_.write({"step": 3, "total": 1.2, "distill": 0.3})
     rows = list(csv.DictReader(path.open()))

@@ -6,7 +6,6 @@ validates by OPE and writes checkpoints; every rank agrees on skipping a step wh
 """
 from __future__ import annotations
 
-import csv
 import dataclasses
 import json
 import logging
@@ -43,6 +42,7 @@ from tracker.train.data import (
 )
 from tracker.train.distill import Teacher, distill_loss
 from tracker.train.init import init_geometric_attention, init_loc_head
+from tracker.train.logs import CsvLog, plot_loss_curve
 from tracker.train.losses import LossWeights, sgdvit_loss
 from tracker.train.pseudo import read_pseudo_tracks
 from tracker.train.schedule import ScheduleConfig, group_lr
@@ -388,7 +388,7 @@ class Trainer:
         o = self.cfg.optim
         t_start = time.perf_counter()
         wall_before = self.state.wall_s
-        metrics = _CsvLog(self.run_dir / "metrics.csv") if self.is_main else None
+        metrics = CsvLog(self.run_dir / "metrics.csv") if self.is_main else None
         self._open_tensorboard()
         stop = False
         pbar = None
@@ -516,7 +516,7 @@ class Trainer:
         elif self.distributed and score is not None and score > self.state.best_score:
             self.state.best_score, self.state.best_epoch = float(score), epoch + 1
         if self.is_main:
-            _CsvLog(self.run_dir / "epochs.csv").write(record)
+            CsvLog(self.run_dir / "epochs.csv").write(record)
             log.info("epoch %d: %s", epoch + 1, ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
                                                           for k, v in record.items()))
             plot_loss_curve(self.run_dir / "metrics.csv", self.run_dir / "loss_curve.png")
@@ -535,76 +535,3 @@ class Trainer:
             for k, v in row.items():
                 if k != "step":
                     self._tb.add_scalar(f"train/{k}", v, row["step"])
-
-
-class _CsvLog:
-    """Append rows to a CSV, writing the header once; a row with new columns (a resume that adds loss terms)
-    rewrites the file once with the wider header, earlier rows left blank there."""
-
-    def __init__(self, path: Path) -> None:
-        self.path = path
-        self._fields: list[str] | None = None
-
-    def _read_fields(self) -> list[str]:
-        if not self.path.exists():
-            return []
-        with self.path.open(newline="") as fh:
-            return next(csv.reader(fh), [])
-
-    def write(self, row: dict) -> None:
-        if self._fields is None:
-            self._fields = self._read_fields()
-        added = [k for k in row if k not in self._fields]
-        if added and self._fields:
-            with self.path.open(newline="") as fh:
-                old_rows = list(csv.DictReader(fh))
-            self._fields = self._fields + added
-            with self.path.open("w", newline="") as fh:
-                writer = csv.DictWriter(fh, fieldnames=self._fields, restval="")
-                writer.writeheader()
-                writer.writerows(old_rows)
-        elif added:
-            self._fields = list(row)
-        new = not self.path.exists()
-        with self.path.open("a", newline="") as fh:
-            writer = csv.DictWriter(fh, fieldnames=self._fields, extrasaction="ignore", restval="")
-            if new:
-                writer.writeheader()
-            writer.writerow(row)
-
-
-def plot_loss_curve(metrics_csv: Path, out_png: Path) -> None:
-    """Loss terms and learning rate against step, smoothed, from metrics.csv."""
-    if not metrics_csv.is_file():
-        return
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    with metrics_csv.open() as fh:
-        rows = list(csv.DictReader(fh))
-    if not rows:
-        return
-    steps = np.array([float(r["step"]) for r in rows])
-    fig, (ax, ax_lr) = plt.subplots(2, 1, figsize=(8, 6), sharex=True, gridspec_kw={"height_ratios": [3, 1]})
-    k = max(1, len(rows) // 50)
-    for key in ("total", "cls1", "cls2", "iou", "distill_map", "distill_box"):
-        if key not in rows[-1] or rows[-1][key] in ("", None):
-            continue
-        kept = [(float(r["step"]), float(r[key])) for r in rows if r.get(key) not in ("", None)]
-        if len(kept) < k:
-            continue
-        steps_k = np.array([p[0] for p in kept])
-        vals = np.array([p[1] for p in kept])
-        smooth = np.convolve(vals, np.ones(k) / k, mode="valid")
-        ax.plot(steps_k[k - 1:], smooth, label=key)
-    ax.set_ylabel("loss")
-    ax.legend()
-    ax.grid(alpha=0.3)
-    ax_lr.plot(steps, [float(r["lr"]) for r in rows])
-    ax_lr.set_ylabel("lr (grader)")
-    ax_lr.set_xlabel("optimizer step")
-    fig.tight_layout()
-    fig.savefig(out_png, dpi=90)
-    plt.close(fig)
