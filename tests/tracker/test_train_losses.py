@@ -94,3 +94,26 @@ def test_loc_l1_term_has_gradient_where_iou_has_none():
     # pred == label -> the L1 term is 0
     exact = sgdvit_loss({**out, "loc": batch["label_loc"]}, batch, LossWeights(loc_l1=1.0))
     assert float(exact["loc_l1"]) == 0.0
+
+
+def test_log_size_term_measures_the_size_error_scale_free():
+    from tracker.train.losses import LossWeights, weighted_log_size_loss
+
+    batch = _label_batch((111, 111, 175, 175))  # a 64 x 64 px target
+    label, weight = batch["label_loc"], batch["label_loc_weight"]
+    assert float(weighted_log_size_loss(label, label, weight)) == 0.0
+    # the same box 1.25x wider and 1.25x taller, same centre: log 1.25 per side, whatever the target's size
+    for box, big in (((111, 111, 175, 175), (103, 103, 183, 183)), ((131, 131, 155, 155), (128, 128, 158, 158))):
+        small_batch, big_batch = _label_batch(box), _label_batch(big)
+        loss = weighted_log_size_loss(big_batch["label_loc"], small_batch["label_loc"], small_batch["label_loc_weight"])
+        assert math.isclose(float(loss), 2 * math.log(1.25), rel_tol=1e-3), box
+    # a box only too big loses little IoU but a clear log-size error, with a gradient towards the right size
+    pred = _label_batch((103, 103, 183, 183))["label_loc"].clone().requires_grad_(True)
+    out = {"loc": pred, "cls1": torch.zeros(1, 2, 11, 11), "cls2": torch.zeros(1, 1, 11, 11)}
+    terms = sgdvit_loss(out, batch, LossWeights(log_size=2.0))
+    assert "log_size" in terms and float(terms["log_size"].detach()) > 0.4
+    assert float(terms["iou"].detach()) < 0.4  # 1 - IoU is 0.36 for the same error
+    terms["total"].backward()
+    assert torch.isfinite(pred.grad).all() and float(pred.grad.abs().sum()) > 0
+    # off by default (the reference's loss)
+    assert "log_size" not in sgdvit_loss({**out, "loc": pred.detach()}, batch)

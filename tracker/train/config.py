@@ -87,6 +87,7 @@ class OptimConfig:
     backbone_bn_frozen: bool = False  # trained backbone layers keep BatchNorm statistics fixed (eval mode)
     max_loss: float = 1e4  # a step with loss above this (or non-finite) is skipped [1, 1e12]
     loc_l1_weight: float = 0.0  # extra L1 on the encoded loc (not in the reference; keeps it trainable) [0, 100]
+    log_size_weight: float = 0.0  # |log| size error of the decoded box (not in the reference; the box's size) [0, 100]
     max_steps: int = 0  # stop after this many optimizer steps in total; 0 = no limit [0, 1e9]
     max_wall_s: float = 0.0  # stop (checkpointed) after this many seconds of this process; 0 = no limit [0, 1e7]
 
@@ -149,6 +150,7 @@ RANGES: dict[str, tuple[float, float]] = {
     "OptimConfig.warmup_start": (1e-9, 10), "OptimConfig.schedule_peak": (1e-9, 10),
     "OptimConfig.schedule_end": (1e-12, 10), "OptimConfig.backbone_train_epoch": (0, 10000),
     "OptimConfig.max_loss": (1, 1e12), "OptimConfig.max_steps": (0, 1e9), "OptimConfig.max_wall_s": (0, 1e7), "OptimConfig.loc_l1_weight": (0, 100),
+    "OptimConfig.log_size_weight": (0, 100),
     "ValidationConfig.every_epochs": (1, 10000), "ValidationConfig.max_frames": (0, 1e6),
     "ValidationConfig.synthetic_sequences": (0, 1000), "ValidationConfig.synthetic_frames": (2, 10000),
     "TrainConfig.seed": (0, 2**31 - 1), "TrainConfig.loc_init_px": (0, 143), "TrainConfig.threads": (0, 1024),

@@ -21,6 +21,7 @@ class LossWeights:
     cls1: float = 1.0
     cls2: float = 1.0
     loc_l1: float = 0.0  # not in the reference: L1 on the tanh-encoded loc at IoU-weighted cells (see below)
+    log_size: float = 0.0  # not in the reference: |log w/w*| + |log h/h*| of the decoded boxes (see below)
 
 
 def balanced_cross_entropy(cls1_logits: torch.Tensor, label: torch.Tensor) -> torch.Tensor:
@@ -95,6 +96,28 @@ def weighted_loc_l1(loc_pred: torch.Tensor, loc_label: torch.Tensor, weight: tor
     return (w * (loc_pred.float() - loc_label.float()).abs()).sum() / denom
 
 
+def weighted_log_size_loss(loc_pred: torch.Tensor, loc_label: torch.Tensor, weight: torch.Tensor,
+                           min_px: float = 1.0) -> torch.Tensor:
+    """sum w * (|log(w_pred / w_label)| + |log(h_pred / h_label)|) / sum w over the decoded boxes.
+
+    1 - IoU changes little when only the size is off (a box 1.2x too wide still has IoU 0.83), so a head can
+    settle on echoing the size that the crop assumes; this term is scale-free and says by how much the size is
+    wrong, the same for a 10 px and a 100 px target (docs/training.md § The box's size). Sides are clamped to
+    `min_px` so that an inverted box has a finite, large loss.
+    """
+    pred, label = decode_boxes(loc_pred), decode_boxes(loc_label)
+    w_p = (pred[:, 2] - pred[:, 0]).clamp(min=min_px)
+    h_p = (pred[:, 3] - pred[:, 1]).clamp(min=min_px)
+    w_l = (label[:, 2] - label[:, 0]).clamp(min=min_px)
+    h_l = (label[:, 3] - label[:, 1]).clamp(min=min_px)
+    err = (torch.log(w_p) - torch.log(w_l)).abs() + (torch.log(h_p) - torch.log(h_l)).abs()
+    w = weight.float().reshape(err.shape)
+    denom = w.sum()
+    if float(denom) <= 0:
+        return (loc_pred.float() * 0).sum()
+    return (w * err).sum() / denom
+
+
 def sgdvit_loss(outputs: dict[str, torch.Tensor], batch: dict[str, torch.Tensor],
                 weights: LossWeights = LossWeights()) -> dict[str, torch.Tensor]:
     """All terms and the total for model outputs (loc, cls1, cls2) and a collated label batch."""
@@ -109,4 +132,8 @@ def sgdvit_loss(outputs: dict[str, torch.Tensor], batch: dict[str, torch.Tensor]
         l1 = weighted_loc_l1(outputs["loc"], batch["label_loc"], batch["label_loc_weight"])
         terms["total"] = total + weights.loc_l1 * l1
         terms["loc_l1"] = l1
+    if weights.log_size:
+        ls = weighted_log_size_loss(outputs["loc"], batch["label_loc"], batch["label_loc_weight"])
+        terms["total"] = terms["total"] + weights.log_size * ls
+        terms["log_size"] = ls
     return terms

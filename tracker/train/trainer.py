@@ -340,7 +340,8 @@ class Trainer:
         buffers = {k: b.detach().clone() for k, b in self.model.named_buffers()}
         with self._autocast():
             out = net(batch["template"], batch["search"])
-        losses = sgdvit_loss(out, batch, LossWeights(loc_l1=self.cfg.optim.loc_l1_weight))
+        losses = sgdvit_loss(out, batch, LossWeights(loc_l1=self.cfg.optim.loc_l1_weight,
+                                                       log_size=self.cfg.optim.log_size_weight))
         if self.teacher is not None:
             with self._autocast():
                 targets = self.teacher.targets(batch["template"], batch["search"])
