@@ -304,10 +304,10 @@ class StationConfig(_Strict):
     gcs: dict[str, Any] | None = None  # app.gcs.config.GcsConfig (validated by it when installed)
 
     def follow_config(self) -> Any:
-        """The controller's FollowConfig built from `control.follow` (raises flight ConfigError)."""
+        """The controller's FollowConfig: `control.follow` over the link's autopilot's tune (raises ConfigError)."""
         import dataclasses
 
-        config = FollowConfig.from_dict(dict(self.control.follow))
+        config = FollowConfig.for_autopilot(self.link.autopilot, dict(self.control.follow))
         # The controller plans within the tighter of its own limits and the link's last-line clamp, so that it
         # never integrates against a clamp it does not know about.
         lim = config.limits

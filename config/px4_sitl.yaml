@@ -10,7 +10,7 @@ link:
   link_loss_s: 1.5
   max_forward_m_s: 5.0
   max_backward_m_s: 3.0
-  max_lateral_m_s: 3.0
+  max_lateral_m_s: 4.0  # PX4 flies ~73 % of a lateral setpoint: an orbit of 15 m at 10 deg/s needs ~3.6 m/s (docs/controller.md)
   max_vertical_m_s: 1.0
   max_yawspeed_deg_s: 60
 source:

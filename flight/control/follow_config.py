@@ -217,9 +217,43 @@ class FollowConfig:
         """Build from a plain mapping (YAML/JSON). Missing keys take defaults; unknown keys are errors."""
         return _from_dict(cls, data, "")
 
+    @classmethod
+    def for_autopilot(cls, autopilot: str | None, data: dict[str, Any]) -> FollowConfig:
+        """`from_dict` of `data` laid over the autopilot's tune (AUTOPILOT_TUNES; None = the plain defaults)."""
+        return cls.from_dict(tuned(autopilot, data))
+
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict that `from_dict` accepts back unchanged."""
         return dataclasses.asdict(self)
+
+
+# Per-autopilot tunes (docs/controller.md § Per-autopilot tunes), fitted in flight/sim/harness.py on the vehicles
+# fitted to the real autopilots' step responses (../shared/reference/autopilot_traces). A tune sits under the
+# station's own `control.follow`: every key the station sets wins. PX4's velocity loop flies ~75 % of a step for
+# seconds, so behind a 5 m/s car the setpoint has to lead the vehicle: it may slew as fast as the airframe
+# accelerates (4.4 m/s^2, fitted), the catch-up works harder, the lateral limit leaves room for the ~1.37x command
+# that an orbit's tangential speed needs, and the orbit's radius integrator works harder against the outward drift
+# of its NED integrator at that speed. ArduCopter tracks its setpoints: the defaults are its tune.
+AUTOPILOT_TUNES: dict[str, dict[str, dict[str, float]]] = {
+    "px4": {"limits": {"max_forward_accel_m_s2": 4.4, "max_lateral_m_s": 4.0}, "gains": {"catch_up_gain": 5.0},
+            "orbit": {"radius_ki": 0.5}},
+    "ardupilot": {},
+}
+
+
+def tuned(autopilot: str | None, data: dict[str, Any]) -> dict[str, Any]:
+    """`data` (a station's control.follow mapping) laid over the autopilot's tune; None = no tune."""
+    if autopilot is None:
+        return dict(data)
+    if autopilot not in AUTOPILOT_TUNES:
+        raise ConfigError(f"autopilot={autopilot!r} has no follow tune; allowed one of {sorted(AUTOPILOT_TUNES)}")
+    out: dict[str, Any] = {key: dict(section) for key, section in AUTOPILOT_TUNES[autopilot].items()}
+    for key, value in data.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = {**out[key], **value}
+        else:
+            out[key] = value
+    return out
 
 
 def _allowed_types(cls: type, name: str) -> tuple[set[type], bool]:
@@ -265,5 +299,5 @@ def _from_dict(cls: type, data: Any, prefix: str) -> Any:
         raise ConfigError(f"{where}: {exc}") from exc
 
 
-__all__ = ["DISTANCE_MODES", "FOLLOW_MODES", "LOST_ACTIONS", "REACQUIRE_POLICIES", "FollowConfig", "FollowGains", "LostTargetConfig",
-           "OrbitConfig", "orbit_problem"]
+__all__ = ["AUTOPILOT_TUNES", "DISTANCE_MODES", "FOLLOW_MODES", "LOST_ACTIONS", "REACQUIRE_POLICIES", "FollowConfig", "FollowGains", "LostTargetConfig",
+           "OrbitConfig", "orbit_problem", "tuned"]

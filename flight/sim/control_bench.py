@@ -11,7 +11,7 @@ import sys
 from dataclasses import asdict
 
 from flight.control import controller as ctl
-from flight.control.follow_config import DISTANCE_MODES, FollowConfig
+from flight.control.follow_config import AUTOPILOT_TUNES, DISTANCE_MODES, FollowConfig
 from flight.control.types import VelocityBodyCmd
 from flight.sim import margins as margins_mod
 from flight.sim.harness import SCENARIOS, HarnessSetup, ScenarioResult, TraceRow, run_scenario
@@ -74,6 +74,7 @@ VEHICLES: dict[str, VehicleParams] = {
     "legacy": VehicleParams(),  # the first-order vehicle the gains were first tuned on
 }
 BENCH_VEHICLES = ("px4", "ardupilot")  # what `bench control` runs by default
+AUTOPILOT_OF = {"px4": "px4", "ardupilot": "ardupilot", "legacy": None}  # whose tune each vehicle flies
 
 
 def bench_vehicle(name: str, config: FollowConfig, names: list[str], margins: bool,
@@ -115,6 +116,9 @@ def bench_main(argv: list[str]) -> int:
     parser.add_argument("--strict", action="store_true",
                         help="exit 1 when a scenario within the vehicle's top speed misses a target")
     parser.add_argument("--plot", metavar="DIR", help="write one PNG per vehicle and scenario into DIR")
+    parser.add_argument("--untuned", action="store_true",
+                        help="fly the plain defaults on every vehicle, without its autopilot's tune "
+                             "(flight.control.follow_config.AUTOPILOT_TUNES)")
     args = parser.parse_args(argv)
 
     data: dict[str, object] = {}
@@ -129,10 +133,14 @@ def bench_main(argv: list[str]) -> int:
             data = yaml.safe_load(text) or {}
     if args.distance_mode:
         data = {**data, "distance_mode": args.distance_mode}
-    config = FollowConfig.from_dict(data)
+    config = FollowConfig.from_dict(data)  # checked once up front: a bad file fails before any run
     names = args.scenario or list(SCENARIOS)
-    vehicles = {v: bench_vehicle(v, config, names, not args.no_margins, args.plot)
-                for v in (args.vehicle or BENCH_VEHICLES)}
+    vehicles: dict[str, dict[str, object]] = {}
+    for v in args.vehicle or BENCH_VEHICLES:
+        autopilot = None if args.untuned else AUTOPILOT_OF[v]
+        vehicles[v] = bench_vehicle(v, FollowConfig.for_autopilot(autopilot, data), names, not args.no_margins,
+                                    args.plot)
+        vehicles[v]["tune"] = AUTOPILOT_TUNES.get(autopilot, {}) if autopilot else {}
     all_pass = all(bool(m["pass"]) or bool(m["target_beyond_vehicle"])
                    for res in vehicles.values() for m in res["scenarios"].values())  # type: ignore[attr-defined]
     if args.json:
@@ -141,7 +149,7 @@ def bench_main(argv: list[str]) -> int:
     cols = ["settling_s", "overshoot_frac", "range_err_frac", "center_err_frac", "sign_changes", "within_limits"]
     print(f"follow controller, distance_mode={config.distance_mode} (simulated time)")
     for vname, res in vehicles.items():
-        print(f"\nvehicle {vname} (top speed {_fmt(res['top_speed_m_s'])} m/s)")
+        print(f"\nvehicle {vname} (top speed {_fmt(res['top_speed_m_s'])} m/s; tune {res['tune'] or 'none'})")
         print(f"{'scenario':<28} {'pass':<5} " + " ".join(f"{c:>15}" for c in cols))
         for name, m in res["scenarios"].items():  # type: ignore[attr-defined]
             print(f"{name:<28} {m['pass']!s:<5} " + " ".join(f"{_fmt(m[c]):>15}" for c in cols))
@@ -157,7 +165,7 @@ def bench_main(argv: list[str]) -> int:
     return 1 if (args.strict and not all_pass) else 0
 
 
-__all__ = ["BENCH_VEHICLES", "VEHICLES", "bench_main", "bench_vehicle", "plot_result"]
+__all__ = ["AUTOPILOT_OF", "BENCH_VEHICLES", "VEHICLES", "bench_main", "bench_vehicle", "plot_result"]
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(bench_main(sys.argv[1:]))

@@ -137,3 +137,14 @@ def test_tracker_postprocess_reaches_the_sgdvit_tracker() -> None:
     assert tracker.config.window_influence == 0.7
     assert tracker.config.penalty_k == 0.1
     assert tracker.config.lr == 0.32  # the rest keep the reference values
+
+
+def test_the_app_applies_the_links_autopilot_tune_under_the_link_clamps() -> None:
+    px4 = validate_dict({"link": {"autopilot": "px4", "max_lateral_m_s": 3.0}}).follow_config()
+    assert px4.limits.max_forward_accel_m_s2 == 4.4 and px4.gains.catch_up_gain == 5.0
+    assert px4.limits.max_lateral_m_s == 3.0  # the link's last-line clamp is tighter than the tune's 4 m/s
+    ardu = validate_dict({"link": {"autopilot": "ardupilot"}}).follow_config()
+    assert ardu.limits.max_forward_accel_m_s2 == 3.0 and ardu.gains.catch_up_gain == 2.0
+    own = validate_dict({"link": {"autopilot": "px4"},
+                          "control": {"follow": {"gains": {"catch_up_gain": 1.0}}}}).follow_config()
+    assert own.gains.catch_up_gain == 1.0

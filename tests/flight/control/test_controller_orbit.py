@@ -254,10 +254,10 @@ def test_closed_loop_orbit_keeps_the_radius_and_the_target_centred(path: str, sp
     assert all(within_limits(r.cmd, config.limits) for r in result.trace)
 
 
-def _orbit_rate_flown(vehicle: VehicleParams) -> tuple[float, list]:
+def _orbit_rate_flown(vehicle: VehicleParams, autopilot: str | None = None) -> tuple[float, list]:
     """The README's orbit (15 m, 10 deg/s, 10 m up, from 22 m out) in the harness: the vehicle's measured angular
     speed around the target after a 10 s entry (deg/s, the slope of its azimuth), and the steady rows."""
-    config = FollowConfig.from_dict({
+    config = FollowConfig.for_autopilot(autopilot, {
         "mode": "orbit", "distance_mode": "ground_range", "follow_distance_m": 22.0,
         "orbit": {"radius_m": 15.0, "rate_deg_s": 10.0}, "limits": {"geofence_radius_m": None}})
     result = run_scenario(Scenario("orbit", "follow", duration_s=50.0, path="static"), config,
@@ -268,17 +268,20 @@ def _orbit_rate_flown(vehicle: VehicleParams) -> tuple[float, list]:
     return math.degrees(turned / (steady[-1].time_s - steady[0].time_s)), steady
 
 
-@pytest.mark.parametrize("vehicle", [VehicleParams(), ARDUPILOT_VEHICLE], ids=["legacy", "ardupilot"])
-def test_the_orbit_flies_the_rate_asked(vehicle: VehicleParams) -> None:
-    rate, _ = _orbit_rate_flown(vehicle)
+@pytest.mark.parametrize(("vehicle", "autopilot"), [(VehicleParams(), None), (ARDUPILOT_VEHICLE, "ardupilot"),
+                                                   (PX4_VEHICLE, "px4")], ids=["legacy", "ardupilot", "px4"])
+def test_the_orbit_flies_the_rate_asked(vehicle: VehicleParams, autopilot: str | None) -> None:
+    # each fitted vehicle with its autopilot's tune, as the app flies it (PX4: 10.4 deg/s, lateral limit 4 m/s)
+    rate, steady = _orbit_rate_flown(vehicle, autopilot)
     assert rate == pytest.approx(10.0, rel=0.05)
+    limit = FollowConfig.for_autopilot(autopilot, {}).limits.max_lateral_m_s
+    assert all(abs(r.cmd.right_m_s) <= limit + 1e-9 for r in steady)
 
 
-def test_on_the_fitted_px4_the_lateral_limit_sets_the_orbit_rate() -> None:
-    # issue 27 asked for 10 deg/s +-5 %: PX4's velocity loop flies ~73 % of a lateral setpoint that turns with the
-    # heading (integrator kept in NED, drag), so 15 m x 10 deg/s = 2.62 m/s needs ~3.6 m/s of command; the 3 m/s
-    # lateral limit (the demo link's and the default) holds it at ~2.4 m/s, 8.8 deg/s. The speed loop is pinned
-    # at the limit, the command never beyond it.
+def test_on_the_fitted_px4_the_plain_3m_s_lateral_limit_sets_the_orbit_rate() -> None:
+    # why PX4's tune raises the lateral limit: PX4's velocity loop flies ~73 % of a lateral setpoint that turns
+    # with the heading (integrator kept in NED, drag), so 15 m x 10 deg/s = 2.62 m/s needs ~3.6 m/s of command;
+    # the plain 3 m/s limit holds it at ~2.4 m/s, 8.8 deg/s. The speed loop is pinned at the limit, never beyond.
     rate, steady = _orbit_rate_flown(PX4_VEHICLE)
     assert 8.5 <= rate < 9.5
     assert sum(r.cmd.right_m_s <= -3.0 + 1e-6 for r in steady) / len(steady) > 0.9

@@ -9,7 +9,7 @@ from dataclasses import replace
 import pytest
 
 import flight.sim.margins
-from flight.control.follow_config import FollowConfig
+from flight.control.follow_config import AUTOPILOT_TUNES, FollowConfig
 from flight.control.pid import PidGains
 from flight.sim.control_bench import VEHICLES, bench_main, bench_vehicle
 from flight.sim.harness import SCENARIOS, HarnessSetup, run_scenario
@@ -107,7 +107,9 @@ def test_command_delay_holds_commands_back() -> None:
 
 @pytest.fixture(scope="module")
 def fitted() -> dict[str, dict]:
-    return {v: bench_vehicle(v, FollowConfig(), list(SCENARIOS), margins=True) for v in ("px4", "ardupilot")}
+    # as `followme bench control` flies them: each vehicle with its autopilot's tune
+    return {v: bench_vehicle(v, FollowConfig.for_autopilot(v, {}), list(SCENARIOS), margins=True)
+            for v in ("px4", "ardupilot")}
 
 
 @pytest.mark.parametrize("vehicle", ["px4", "ardupilot"])
@@ -123,19 +125,20 @@ def test_delay_margin_target_on_the_fitted_vehicles(fitted: dict, vehicle: str) 
 def test_existing_targets_hold_on_the_fitted_vehicles(fitted: dict, vehicle: str) -> None:
     for name, metrics in fitted[vehicle]["scenarios"].items():
         assert not metrics["target_beyond_vehicle"], name
-        if vehicle == "px4" and name.startswith("drive"):
+        if vehicle == "px4" and name.startswith("drive") and name.endswith("_lat150_10hz"):
             continue  # below, separately
         failed = [k for k, ok in metrics["checks"].items() if not ok]
         assert metrics["pass"], f"{vehicle} {name} missed {failed}: {metrics}"
 
 
-def _bang_range_err_at_5s(slew_m_s2: float) -> float:
+def _bang_range_err_at_5s(slew_m_s2: float, seen_at_s: float = 0.0) -> float:
     """The best any follower can do on the fitted PX4 in drive_straight: the setpoint ramps at `slew_m_s2` from
-    t = 0 (the target's start, known in advance) to max_forward_m_s; range error fraction at t = 5 s."""
+    `seen_at_s` (0 = the target's start, known in advance) to max_forward_m_s; range error fraction at t = 5 s."""
     sc, top = SCENARIOS["drive_straight"], FollowConfig().limits.max_forward_m_s
     truth, cmd, dt = VehicleTruth(armed=True, down_m=-6.0), 0.0, 0.01
-    for _ in range(500):
-        cmd = min(top, cmd + slew_m_s2 * dt)
+    for i in range(500):
+        if (i + 1) * dt > seen_at_s:
+            cmd = min(top, cmd + slew_m_s2 * dt)
         truth = vehicle_step(truth, VelocityTarget(vn_m_s=cmd), PX4_VEHICLE, dt)
     t_ramp = sc.speed_m_s / sc.accel_m_s2
     target_n = 10.0 + 0.5 * sc.speed_m_s * t_ramp + sc.speed_m_s * (5.0 - t_ramp)
@@ -145,23 +148,40 @@ def _bang_range_err_at_5s(slew_m_s2: float) -> float:
 def test_the_default_setpoint_slew_puts_the_5m_s_drives_out_of_reach_on_the_fitted_px4() -> None:
     # The fitted PX4 + SIH (like the real one) flies ~75 % of a velocity step for seconds (drag against a slow
     # integrator): to keep up with a car accelerating at 2 m/s^2 the setpoint must lead by more than the default
-    # 3 m/s^2 slew limit lets it. Even a prescient full-slew ramp from t = 0 is 17 % behind at 5 s; 6 m/s^2 is not.
+    # 3 m/s^2 slew limit lets it. Even a prescient full-slew ramp from t = 0 is 17 % behind at 5 s; at the
+    # airframe's own 4.4 m/s^2 (the PX4 tune) 2 %; 6 m/s^2 is ahead.
     assert top_speed_m_s(PX4_VEHICLE) > 5.5  # 5 m/s itself is within its reach
     assert FollowConfig().limits.max_forward_accel_m_s2 == 3.0
+    assert AUTOPILOT_TUNES["px4"]["limits"]["max_forward_accel_m_s2"] == PX4_VEHICLE.max_accel_m_s2 == 4.4
     assert _bang_range_err_at_5s(3.0) > 0.15
+    assert _bang_range_err_at_5s(4.4) < 0.03
     assert _bang_range_err_at_5s(6.0) < 0.0
 
 
-def test_the_5m_s_drives_on_the_fitted_px4_miss_only_the_range_check_and_less_than_before(fitted: dict) -> None:
-    # before flight/control/lead.py's catch-up (and the faster target track): 43 / 40 % (30 Hz), 55 / 51 % (150 ms, 10 Hz)
-    worst = {"drive_straight": 0.27, "drive_circle": 0.25, "drive_straight_lat150_10hz": 0.39,
-             "drive_circle_lat150_10hz": 0.37}
-    for name, bound in worst.items():
+def test_the_px4_tune_meets_the_30hz_drive_targets(fitted: dict) -> None:
+    # issue 27: drive_straight and drive_circle on PX4 within 10 % after 5 s (untuned: 25 / 23 %), no sign change
+    for name in ("drive_straight", "drive_circle"):
+        m = fitted["px4"]["scenarios"][name]
+        assert m["pass"] and m["range_err_frac"] <= 0.10, (name, m)
+        assert m["sign_changes"] == 0 and m["within_limits"], (name, m)
+
+
+def test_the_150ms_10hz_drives_on_px4_sit_at_what_the_airframe_allows(fitted: dict) -> None:
+    # Not met (issue 27 asked <= 15 %): with 150 ms of latency and 10 Hz frames the target's start shows in the
+    # track ~0.35 s late, and from there even a prescient ramp at the airframe's 4.4 m/s^2 is 21 % behind at 5 s
+    # (0.25 s late: 16 %). The controller is within 1.5 points of that bound and misses nothing else.
+    bound = _bang_range_err_at_5s(4.4, seen_at_s=0.35)
+    assert bound > 0.15 and _bang_range_err_at_5s(4.4, seen_at_s=0.25) > 0.15
+    for name in ("drive_straight_lat150_10hz", "drive_circle_lat150_10hz"):
         m = fitted["px4"]["scenarios"][name]
         assert {k for k, ok in m["checks"].items() if not ok} <= {"range_within_15pct_after_5s"}, (name, m)
-        assert m["range_err_frac"] <= bound, (name, m)
+        assert m["range_err_frac"] <= bound + 0.015, (name, m, bound)
         assert m["sign_changes"] == 0 and m["within_limits"], (name, m)
-    # ... and a 3 m/s target is followed within the targets
+
+
+def test_without_the_tune_the_px4_drives_miss_and_a_3m_s_target_is_still_followed() -> None:
+    plain = bench_vehicle("px4", FollowConfig(), ["drive_straight"], margins=False)["scenarios"]["drive_straight"]
+    assert 0.2 < plain["range_err_frac"] <= 0.27, plain  # 25 % before the tune (docs/controller.md)
     for name in ("drive_straight", "drive_circle"):
         fast = replace(SCENARIOS[name], name=f"{name}_3ms", speed_m_s=3.0)
         assert run_scenario(fast, FollowConfig(), HarnessSetup(vehicle=PX4_VEHICLE)).metrics["pass"], name
