@@ -1,9 +1,13 @@
 """A new operator's first hour (issue 26), the web page: a favicon (no 404), refusals in plain words (not
 "start_follow: ..."), the status panel's flight figures (ground speed, distance from home, geofence margin, the
-command in force), and a connection badge that does not flicker "reconnecting" while status flows."""
+command in force), a connection badge that does not flicker "reconnecting" while status flows, and (issue 27) a
+banner while the target outruns the vehicle."""
 from __future__ import annotations
 
+import json
 import math
+import shutil
+import subprocess
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -87,3 +91,46 @@ def test_the_badge_says_reconnecting_only_when_status_stops() -> None:
     check = script[script.index("async function checkStatus"):script.index("function watchStale")]
     assert "reconnecting" not in check  # a poll that returns status no longer flips the badge
     assert "STALE_MS" in script and "watchStale();" in script
+
+
+def _js_function(script: str, name: str) -> str:
+    start = script.index(f"function {name}(")
+    depth, i = 0, script.index("{", start)
+    while True:
+        depth += {"{": 1, "}": -1}.get(script[i], 0)
+        if depth == 0:
+            return script[start:i + 1]
+        i += 1
+
+
+@pytest.mark.parametrize(("outrun", "shown", "text"), [
+    ({"active": True, "text": "target outruns the vehicle: 31 m away at full forward speed (target 7.5 m/s)",
+      "episodes": 1}, True, "target outruns the vehicle: 31 m away at full forward speed (target 7.5 m/s)"),
+    ({"active": False, "text": "", "episodes": 1}, False, "The target outruns the vehicle."),
+    (None, False, "The target outruns the vehicle."),
+])
+def test_the_page_shows_the_outrun_banner_while_the_episode_lasts(outrun, shown, text) -> None:
+    # issue 27: the operator is told on the web page, not only in /api/status
+    page = (STATIC / "index.html").read_text(encoding="utf-8")
+    assert 'id="outrun-banner" class="banner" role="alert" hidden' in page and 'id="outrun-text"' in page
+    script = (STATIC / "app.js").read_text(encoding="utf-8")
+    assert "showOutrun(s);" in script[script.index("function showStatus"):script.index("function showCandidate")]
+    node = shutil.which("node")
+    if node is None:
+        pytest.skip("node is not installed: the banner's script is checked only by the text above")
+    extra = {} if outrun is None else {"outrun": outrun}
+    js = ("const els = {'outrun-banner': {hidden: true}, 'outrun-text': {textContent: 'The target outruns the vehicle.'}};"
+          "const $ = (id) => els[id];" + _js_function(script, "showOutrun")
+          + f"showOutrun({json.dumps({'extra': extra})});"
+          "console.log(JSON.stringify([!els['outrun-banner'].hidden, els['outrun-text'].textContent]));")
+    out = subprocess.run([node, "-e", js], capture_output=True, text=True, timeout=30, check=True).stdout
+    assert json.loads(out) == [shown, text]
+
+
+def test_the_pipeline_status_carries_the_outrun_state(tmp_path: Path) -> None:
+    from app.pipeline import Pipeline
+    from tests.app.test_app_pipeline import BoxTracker, FakeLink, _config
+
+    pipe = Pipeline(_config(), link=FakeLink(), source=None, tracker=BoxTracker(), out_dir=tmp_path)
+    assert pipe.status().extra["outrun"] == {"active": False, "text": "", "episodes": 0}
+    pipe.flog.close()

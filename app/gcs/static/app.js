@@ -100,6 +100,14 @@ function showStatus(s) {
   lastStatusAt = Date.now();
   connState("connected", true);
   showCandidate(s);
+  showOutrun(s);
+}
+
+function showOutrun(s) {
+  // the target is faster than the vehicle can follow (ControlStatus.outrun): said while the episode lasts
+  const o = (s.extra || {}).outrun || {};
+  $("outrun-banner").hidden = !o.active;
+  if (o.active) $("outrun-text").textContent = o.text || "The target outruns the vehicle.";
 }
 
 function showCandidate(s) {
