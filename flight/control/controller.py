@@ -39,10 +39,10 @@ GLIDE_MAX_SHORTFALL_FRAC = 0.2
 # a new track (engage, re-acquisition) carries the tracker's own settling (a box adapting after initialisation
 # grows or shrinks for ~1 s) and the target filter's start-up: read as the target coming closer, that backed the
 # vehicle off at engage. The backward share of the target's estimated motion (feed-forward and catch-up) is
-# therefore left out for BACKWARD_LEAD_WAIT_S and fades in over the next BACKWARD_LEAD_FADE_S; forward motion is
-# followed from the first frame, and the range PID acts throughout (a target that really closes in is backed off
-# from on the range error).
-BACKWARD_LEAD_WAIT_S = 1.0
+# therefore left out for BACKWARD_LEAD_WAIT_S and fades in over the next BACKWARD_LEAD_FADE_S, and meanwhile the
+# range set-point follows the estimate in within GLIDE_MAX_SHORTFALL_FRAC (_range_setpoint); forward motion is
+# followed from the first frame, and a target that closes in by more than that is backed off from at once.
+BACKWARD_LEAD_WAIT_S = 1.5
 BACKWARD_LEAD_FADE_S = 1.0
 # "the target outruns the vehicle" (ControlStatus.outrun): while FOLLOWING, the range more than OUTRUN_RANGE_FRAC
 # beyond the hold distance with the forward command at OUTRUN_SATURATION_FRAC of its limit or more and the target
@@ -335,20 +335,27 @@ def _backward_lead_weight(state: ControllerState, now_s: float) -> float:
 
 
 def _range_setpoint(
-    setpoint_m: float, glide_pending: bool, range_m: float, hold_m: float, config: FollowConfig, dt_s: float
+    setpoint_m: float, glide_pending: bool, range_m: float, hold_m: float, config: FollowConfig, dt_s: float,
+    settling: bool = False,
 ) -> float:
     """The range the distance loop aims at: the hold distance, or while a glide lasts a set-point that started at
     the range measured at engage (a shortfall of at most GLIDE_MAX_SHORTFALL_FRAC) and moves out at
     gains.engage_glide_m_s. The operator engaged on a framing they judged right; an estimate a little short of the
     hold distance (ground_range sees the target's near edge, a tracker's box bottom sits low) is let out gently
-    instead of being closed at once with a backward jolt. NaN: no glide (the hold distance)."""
+    instead of being closed at once with a backward jolt. While a new track settles (`settling`, the first
+    BACKWARD_LEAD_WAIT_S + BACKWARD_LEAD_FADE_S) the set-point also follows the estimate in, within the same
+    shortfall: a tracker's box that grows after lock-on reads as the target closing in, and a target that really
+    comes closer than that is backed off from at once. NaN: no glide (the hold distance)."""
     rate = config.gains.engage_glide_m_s
+    in_band = rate > 0.0 and hold_m * (1.0 - GLIDE_MAX_SHORTFALL_FRAC) <= range_m < hold_m
     if glide_pending:
-        short = rate > 0.0 and hold_m * (1.0 - GLIDE_MAX_SHORTFALL_FRAC) <= range_m < hold_m
-        return range_m if short else math.nan
+        return range_m if in_band else math.nan
+    if _finite(setpoint_m):
+        setpoint_m += rate * max(0.0, dt_s)
+    if settling and in_band:
+        setpoint_m = min(setpoint_m, range_m) if _finite(setpoint_m) else range_m
     if not _finite(setpoint_m):
         return math.nan
-    setpoint_m += rate * max(0.0, dt_s)
     return setpoint_m if setpoint_m < hold_m else math.nan
 
 
@@ -416,7 +423,8 @@ def _follow_command(
     glide_pending = state.glide_pending
     if config.distance_mode != "yaw_only" and _finite(range_m):
         hold_m = config.hold_distance_m  # follow_distance_m, or orbit.radius_m
-        setpoint_m = _range_setpoint(setpoint_m, glide_pending, range_m, hold_m, config, dt_s)
+        setpoint_m = _range_setpoint(setpoint_m, glide_pending, range_m, hold_m, config, dt_s,
+                                     settling=_backward_lead_weight(state, now_s) < 1.0)
         glide_pending = False
         error_m = range_m - (setpoint_m if _finite(setpoint_m) else hold_m)
         diag["range_err_m"] = range_m - hold_m

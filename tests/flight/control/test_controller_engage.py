@@ -26,7 +26,9 @@ TARGETS = {
     "driving_away_5ms": replace(SCENARIOS["drive_straight"], duration_s=6.0, **CAR),
 }
 # what the demo's trackers do after lock-on: nothing (oracle), or a box bottom sinking ~4.5 px of 360 in 1 s (SGDViT)
-TRACKERS = {"exact": HarnessSetup(altitude_m=12.0), "settling": HarnessSetup(altitude_m=12.0, box_settle_frac=0.012)}
+# or, as SGDViT's box did in a demo run (the box grew 35 -> 44 px in 1.3 s), a bottom sinking 2.5 % of the image
+TRACKERS = {"exact": HarnessSetup(altitude_m=12.0), "settling": HarnessSetup(altitude_m=12.0, box_settle_frac=0.012),
+            "inflating": HarnessSetup(altitude_m=12.0, box_settle_frac=0.025)}
 MAX_BACKWARD_AT_ENGAGE_M_S = 0.3  # the bound over the first 2 s
 
 
@@ -51,8 +53,10 @@ def test_the_glide_lets_the_shortfall_out_and_then_holds_the_follow_distance() -
     est = [r.diagnostics.get("range_m") for r in result.trace]
     setpoints = [r.diagnostics.get("range_setpoint_m") for r in result.trace if "range_setpoint_m" in r.diagnostics]
     assert setpoints and setpoints[0] == pytest.approx(20.0, abs=0.1)  # started at the range measured at engage
-    assert all(b >= a for a, b in pairwise(setpoints))  # only outwards, at engage_glide_m_s
-    assert len(setpoints) / 50.0 == pytest.approx(2.0 / DEMO.gains.engage_glide_m_s, rel=0.1)
+    assert all(b >= a - 1e-9 for a, b in pairwise(setpoints))  # only outwards, at engage_glide_m_s
+    # held at the estimate while the new track settles, then let out
+    settle_s = ctl.BACKWARD_LEAD_WAIT_S + ctl.BACKWARD_LEAD_FADE_S
+    assert len(setpoints) / 50.0 == pytest.approx(settle_s + 2.0 / DEMO.gains.engage_glide_m_s, rel=0.1)
     assert est[-1] == pytest.approx(22.0, abs=DEMO.range_dead_band_frac * 22.0 + 0.05)  # then the follow distance
 
 
@@ -88,6 +92,39 @@ def test_the_glide_starts_only_for_a_small_shortfall(engage_range_m: float, glid
         assert cmd.forward_m_s < -1.0
     elif glides:
         assert cmd.forward_m_s == pytest.approx(0.0, abs=1e-9)  # inside the dead band of the set-point
+
+
+@pytest.mark.parametrize(("range_m", "backs_off"), [(19.0, False), (16.0, True)])
+def test_a_settling_track_lets_the_set_point_in_only_within_the_shortfall(range_m: float, backs_off: bool) -> None:
+    # 0.5 s after engaging at 22 m the estimate reads closer: 3 m (a box that grew) is let in, 6 m (more than
+    # GLIDE_MAX_SHORTFALL_FRAC: a target that really comes closer) is backed off from at once
+    config = replace(DEMO, limits=replace(DEMO.limits, max_forward_accel_m_s2=30.0, max_slew_dt_s=5.0))
+    state = ctl.engage(ctl.initial_state(config), _obs_at_range(22.0, 0.0), _vehicle(), 0.0, config)
+
+    def tick(state, range_now_m: float, t: float):
+        return ctl.step(state, _obs_at_range(range_now_m, t), _vehicle(t), 0.0, CameraModel(), config, t)
+
+    for k in range(1, 11):
+        state, cmd, status = tick(state, 22.0 + (range_m - 22.0) * k / 10, 0.05 * k)
+    assert ctl._backward_lead_weight(state, 0.5) < 1.0  # still settling
+    if backs_off:
+        assert cmd.forward_m_s < -1.0
+        assert status.diagnostics["range_setpoint_m"] >= 22.0 * (1.0 - ctl.GLIDE_MAX_SHORTFALL_FRAC) - 1e-9
+    else:
+        assert cmd.forward_m_s == pytest.approx(0.0, abs=1e-9)
+        assert status.diagnostics["range_setpoint_m"] == pytest.approx(range_m, abs=1e-6)
+    # once settled, the set-point no longer follows the estimate in: a target closing in 1 m more is backed off
+    settled_s = ctl.BACKWARD_LEAD_WAIT_S + ctl.BACKWARD_LEAD_FADE_S
+    t = 0.5
+    while t < settled_s + 0.25:
+        t += 0.05
+        state, cmd, status = tick(state, range_m, t)
+    setpoint = status.diagnostics.get("range_setpoint_m", 22.0)
+    for _ in range(5):
+        t += 0.05
+        state, cmd, status = tick(state, range_m - 1.0, t)
+    assert status.diagnostics.get("range_setpoint_m", 22.0) >= setpoint
+    assert cmd.forward_m_s < -0.3
 
 
 def test_no_glide_with_the_glide_off() -> None:
