@@ -60,7 +60,7 @@ def plot_loss_curve(metrics_csv: Path, out_png: Path) -> None:
     steps = np.array([float(r["step"]) for r in rows])
     fig, (ax, ax_lr) = plt.subplots(2, 1, figsize=(8, 6), sharex=True, gridspec_kw={"height_ratios": [3, 1]})
     k = max(1, len(rows) // 50)
-    for key in ("total", "cls1", "cls2", "iou", "distill_map", "distill_box"):
+    for key in ("total", "cls1", "cls2", "iou", "log_size", "distill_map", "distill_box"):
         if key not in rows[-1] or rows[-1][key] in ("", None):
             continue
         kept = [(float(r["step"]), float(r[key])) for r in rows if r.get(key) not in ("", None)]
@@ -74,7 +74,7 @@ def plot_loss_curve(metrics_csv: Path, out_png: Path) -> None:
     ax.legend()
     ax.grid(alpha=0.3)
     ax_lr.plot(steps, [float(r["lr"]) for r in rows])
-    ax_lr.set_ylabel("lr (grader)")
+    ax_lr.set_ylabel("lr")
     ax_lr.set_xlabel("optimizer step")
     fig.tight_layout()
     fig.savefig(out_png, dpi=90)
