@@ -4,6 +4,9 @@
 # Same data, teacher, held-back videos and frozen backbone as config/train/mobile_distill.yaml (the pseudo-labels
 # come from the command there). Checkpoints and tracking-step settings are selected on the held-back videos only.
 #   followme train --config config/train/mobile_size.yaml      # resume: --resume runs/train_size/checkpoints/last.pt
+# `init` is the shipped default: the shipped weights came from this config started on the stage-1 weights (the
+# default at commit 97e0229: `git show 97e0229:tracker/weights/sgdvit_default.safetensors > stage1.safetensors`
+# and point init there to repeat it); as written, a run continues the shipped weights, the next piece of stage 2.
 run_dir: runs/train_size
 seed: 20261225
 variant: mobile
