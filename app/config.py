@@ -19,6 +19,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from app.errors import StationConfigError
 from app.gcs.config import GcsConfig
 from app.problems import describe_problems
+from flight.control.checks import merge
 from flight.control.follow_config import FollowConfig
 from flight.control.gimbal import GimbalConfig
 from flight.control.types import CameraModel
@@ -381,17 +382,6 @@ def load(path: str | Path, overrides: dict[str, Any] | None = None, check_sectio
     if overrides:
         data = merge(data or {}, overrides)
     return validate_dict(data, str(path), check_sections=check_sections)
-
-
-def merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
-    """Recursive dict merge (override wins); lists and scalars are replaced."""
-    out = dict(base)
-    for key, value in override.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = merge(out[key], value)
-        else:
-            out[key] = value
-    return out
 
 
 def packaged_config_dir() -> Path:

@@ -11,7 +11,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from app.config import config_dir, load, merge
+from app.config import config_dir, load
+from flight.control.checks import merge
 from app.pipeline import build_tracker
 from app.recording import read_log
 from app.run.simrun import run_world

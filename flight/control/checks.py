@@ -1,4 +1,5 @@
-"""The one range check of the `flight` package, with one message format: key, value, what is allowed.
+"""The config helpers of the `flight` package: the one range check, with one message format (key, value, what is
+allowed), and the one merge of nested settings mappings (station overrides, per-autopilot tunes).
 
 Settings that arrive as a station file are pydantic models (constraints stated on the field); the pure core's
 small frozen dataclasses (PID gains, simulator parameters) check themselves with these helpers.
@@ -7,6 +8,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
+from typing import Any
 
 from flight.control.errors import ConfigError
 
@@ -30,3 +32,14 @@ def check_choice(key: str, value: object, allowed: Iterable[object], *,
     options = list(allowed)
     if value not in options:
         raise error(f"{key}={value!r} is not allowed; allowed one of {options}")
+
+
+def merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    """Recursive dict merge (override wins); lists and scalars are replaced. Neither input is changed."""
+    out = dict(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = merge(out[key], value)
+        else:
+            out[key] = value
+    return out

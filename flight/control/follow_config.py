@@ -10,7 +10,7 @@ import typing
 from dataclasses import dataclass, field
 from typing import Any
 
-from flight.control.checks import check_choice, check_range
+from flight.control.checks import check_choice, check_range, merge
 from flight.control.pid import PidGains
 from flight.control.safety import SafetyLimits
 from flight.control.types import ConfigError
@@ -247,13 +247,7 @@ def tuned(autopilot: str | None, data: dict[str, Any]) -> dict[str, Any]:
         return dict(data)
     if autopilot not in AUTOPILOT_TUNES:
         raise ConfigError(f"autopilot={autopilot!r} has no follow tune; allowed one of {sorted(AUTOPILOT_TUNES)}")
-    out: dict[str, Any] = {key: dict(section) for key, section in AUTOPILOT_TUNES[autopilot].items()}
-    for key, value in data.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = {**out[key], **value}
-        else:
-            out[key] = value
-    return out
+    return merge(AUTOPILOT_TUNES[autopilot], data)
 
 
 def _allowed_types(cls: type, name: str) -> tuple[set[type], bool]:

@@ -140,7 +140,7 @@ def bench_main(argv: list[str]) -> int:
         autopilot = None if args.untuned else AUTOPILOT_OF[v]
         vehicles[v] = bench_vehicle(v, FollowConfig.for_autopilot(autopilot, data), names, not args.no_margins,
                                     args.plot)
-        vehicles[v]["tune"] = AUTOPILOT_TUNES.get(autopilot, {}) if autopilot else {}
+        vehicles[v]["tune"] = AUTOPILOT_TUNES[autopilot] if autopilot else {}
     all_pass = all(bool(m["pass"]) or bool(m["target_beyond_vehicle"])
                    for res in vehicles.values() for m in res["scenarios"].values())  # type: ignore[attr-defined]
     if args.json:

@@ -72,14 +72,19 @@ def iou_boxes(a: torch.Tensor, b: torch.Tensor, eps: float = 1e-6) -> torch.Tens
     return inter / (area_a + area_b - inter + eps)
 
 
+def _weighted_mean(values: torch.Tensor, weight: torch.Tensor, pred: torch.Tensor) -> torch.Tensor:
+    """sum w * values / sum w over the batch's cells; 0 (still attached to `pred`'s graph) when every w is 0."""
+    w = weight.float().reshape(values.shape)
+    denom = w.sum()
+    if float(denom) <= 0:
+        return (pred.float() * 0).sum()
+    return (w * values).sum() / denom
+
+
 def weighted_iou_loss(loc_pred: torch.Tensor, loc_label: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
     """sum w * (1 - IoU) / sum w over the batch (0 when every weight is 0)."""
     iou = iou_boxes(decode_boxes(loc_pred), decode_boxes(loc_label))
-    w = weight.float().reshape(iou.shape)
-    denom = w.sum()
-    if float(denom) <= 0:
-        return (loc_pred.float() * 0).sum()
-    return (w * (1.0 - iou)).sum() / denom
+    return _weighted_mean(1.0 - iou, weight, loc_pred)
 
 
 def weighted_loc_l1(loc_pred: torch.Tensor, loc_label: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
@@ -111,11 +116,7 @@ def weighted_log_size_loss(loc_pred: torch.Tensor, loc_label: torch.Tensor, weig
     w_l = (label[:, 2] - label[:, 0]).clamp(min=min_px)
     h_l = (label[:, 3] - label[:, 1]).clamp(min=min_px)
     err = (torch.log(w_p) - torch.log(w_l)).abs() + (torch.log(h_p) - torch.log(h_l)).abs()
-    w = weight.float().reshape(err.shape)
-    denom = w.sum()
-    if float(denom) <= 0:
-        return (loc_pred.float() * 0).sum()
-    return (w * err).sum() / denom
+    return _weighted_mean(err, weight, loc_pred)
 
 
 def sgdvit_loss(outputs: dict[str, torch.Tensor], batch: dict[str, torch.Tensor],
