@@ -122,8 +122,8 @@ class TrackerSection(_Strict):
     threads: int | None = Field(1, ge=1, le=256)
     # SGDViT tracking-step hyper-parameters (tracker.config.SGDViTTrackerConfig; when absent, the weights' own
     # values, else the reference's): window_influence, penalty_k, lr, context_amount, cls1_weight, cls2_weight,
-    # min_size_px, large_target_frac, verify_low, verify_high
-    postprocess: dict[str, float] = Field(default_factory=dict)
+    # min_size_px, large_target_frac, verify_low, verify_high, verify_slack_cells
+    postprocess: dict[str, int | float] = Field(default_factory=dict)
     # the lost-target search (tracker.reacquire.ReacquireConfig keys: crops_per_frame, budget_ms, confirm_frames,
     # verify_min, ...; absent: its defaults); whether a proposal is taken is control.follow.lost.reacquire
     reacquire: dict[str, Any] = Field(default_factory=dict)
@@ -143,7 +143,7 @@ class TrackerSection(_Strict):
 
     @field_validator("postprocess")
     @classmethod
-    def _known_hyperparameters(cls, value: dict[str, float]) -> dict[str, float]:
+    def _known_hyperparameters(cls, value: dict[str, int | float]) -> dict[str, int | float]:
         try:
             SGDViTTrackerConfig.from_kwargs(**value)
         except TrackerConfigError as exc:

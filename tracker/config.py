@@ -28,7 +28,9 @@ _RANGES: dict[str, tuple[float, float]] = {
     "large_target_frac": (0.0, 1.0),
     "verify_low": (-1.0, 1.0),
     "verify_high": (-1.0, 1.0),
+    "verify_slack_cells": (0, 3),
 }
+_INTEGERS = frozenset({"verify_slack_cells"})
 
 
 @dataclass(frozen=True)
@@ -48,10 +50,15 @@ class SGDViTTrackerConfig:
     # no longer looks like the selected target reports a low score however sure the heads are.
     verify_low: float = -1.0
     verify_high: float = -1.0
+    # the template check (TrackResult.verification) is the best over the window shifted by up to this many feature
+    # cells: the box centre falls between the stride-8 cells, and without slack the check flickered 0.74-0.92
+    # frame to frame on a steady target as the rounding flipped (docs/module_notes.md, app.pipeline.reacquire)
+    verify_slack_cells: int = 1
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            check_number(f.name, getattr(self, f.name), *_RANGES[f.name], TrackerConfigError)
+            check_number(f.name, getattr(self, f.name), *_RANGES[f.name], TrackerConfigError,
+                         integer=f.name in _INTEGERS)
 
     @classmethod
     def from_kwargs(cls, **kwargs: Any) -> SGDViTTrackerConfig:
@@ -67,5 +74,5 @@ class SGDViTTrackerConfig:
     def verify_gate(self) -> bool:
         return self.verify_high > self.verify_low
 
-    def to_dict(self) -> dict[str, float]:
+    def to_dict(self) -> dict[str, float | int]:
         return asdict(self)

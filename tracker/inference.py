@@ -365,7 +365,7 @@ class SGDViTTracker:
         self.last_raw_score = float(score[best])
         confidence = self._confidence(p_fg[best], logit2[best])
         box = BoxXYWH(cx - new_w / 2.0, cy - new_h / 2.0, new_w, new_h)
-        verification = self._verification(self._search_map, pred_cx[best], pred_cy[best])
+        verification = self._verification(self._search_map, pred_cx[best], pred_cy[best], cfg.verify_slack_cells)
         self.last_confidence = confidence
         if cfg.verify_gate and math.isfinite(verification):
             gate = (verification - cfg.verify_low) / (cfg.verify_high - cfg.verify_low)

@@ -34,8 +34,13 @@ LOST_HOLD_PREFIX = "target lost for"  # the control loop's reason for the lost-t
 BOX_LAG_S = 0.3  # the search starts from the trusted box this long before the last one
 VELOCITY_WINDOW_S = 1.0  # the image velocity over the last trusted boxes of this span
 LOSS_WINDOW_S = 0.5  # the template check's median over this span is the verification loss signal
-LOSS_VERIFY_DROP = 0.12  # lost below the follow's median check minus this ...
+LOSS_VERIFY_DROP = 0.12  # lost below the reference check (REF_*) minus this ...
 LOSS_VERIFY_MIN = 0.5  # ... or below this
+REF_SPAN_S = 1.5  # the reference check: the median of the trusted results' checks over this span, ending ...
+REF_LAG_S = LOSS_WINDOW_S  # ... this long before the last trusted one (not the window it is compared with), so
+# it follows the slow change of a target's look as the view turns (an orbit: 0.93 -> 0.58 over 20 s) and a
+# loss, a step within a frame or two, still stands out
+REF_MIN_CHECKS = 5  # fewer checks than this in that span (the first seconds of a follow): the median of all
 HOP_WINDOW_S = 0.5  # the hop detector's prediction: a constant-velocity fit of the tracker's boxes of this span
 HOP_JUMP_SIZES = 0.25  # a hop: farther than this many target sizes from it (normal tracking: under 0.13, 99.9 % under
 # 0.1 on the bench's episodes; a same-kind twin 5-8 m beside the target: 0.4-0.9)
@@ -124,7 +129,8 @@ class ReacquireUnit:
         self._from_hold = False  # lost-target hold: a taken proposal re-engages through start_follow
         self._ended = False  # rejected: no more proposals for this loss
         self._good: deque[tuple[float, BoxXYWH]] = deque(maxlen=90)  # (capture s, box) of trusted results
-        self._verifications: deque[float] = deque(maxlen=600)  # template checks of trusted results (reference)
+        self._verifications: deque[tuple[float, float]] = deque(maxlen=600)  # (capture s, template check) of
+        # trusted results: the reference check
         self._resumed = False  # a proposal was taken since the loss: the resumed tracker's results are trusted
         self._probation_until: float | None = None  # capture s: until then results need the proposal's check
         self._window: deque[tuple[float, float]] = deque()  # (capture s, template check) while following
@@ -148,11 +154,18 @@ class ReacquireUnit:
                 and result.score >= self.score_threshold):
             self._good.append((capture_s, result.box))
             if math.isfinite(result.verification):
-                self._verifications.append(float(result.verification))
+                self._verifications.append((capture_s, float(result.verification)))
 
     def reference_verification(self) -> float | None:
-        values = sorted(self._verifications)
-        return values[len(values) // 2] if values else None
+        """The follow's own template check: the median over REF_SPAN_S of trusted results ending REF_LAG_S before
+        the last one (all of them while that span holds fewer than REF_MIN_CHECKS); None before any."""
+        if not self._verifications:
+            return None
+        end_s = self._verifications[-1][0] - REF_LAG_S
+        values = sorted(v for t, v in self._verifications if end_s - REF_SPAN_S <= t <= end_s)
+        if len(values) < REF_MIN_CHECKS:
+            values = sorted(v for _, v in self._verifications)
+        return values[len(values) // 2]
 
     def trusts(self, result: TrackResult) -> bool:
         """Whether the tracker's own result may reach the controller (see the module docstring)."""

@@ -228,6 +228,49 @@ def test_a_template_check_that_falls_while_following_is_a_loss(tmp_path) -> None
     assert verdicts[0] and not verdicts[-1]
 
 
+def _follow_checks(unit: ReacquireUnit, checks: list[float], t0: float = 0.0) -> list[bool]:
+    """Each check in turn at 30 fps while following, noted when trusted (as the pipeline does)."""
+    verdicts = []
+    for i, v in enumerate(checks):
+        t = t0 + i / 30.0
+        verdicts.append(unit.trusts(_result(v, t)))
+        if verdicts[-1]:
+            unit.note(_result(v, t), S.FOLLOWING, t)
+    return verdicts
+
+
+def test_a_target_whose_look_changes_slowly_is_followed_and_a_step_down_after_it_is_still_a_loss(tmp_path) -> None:
+    # an orbit: the car's far side matches the first frame's template less and less (the demo: 0.93 -> 0.58 over
+    # 20 s); against the follow's whole median (0.75 here) the loss rule ended that follow after 3 s
+    unit, _, _ = _unit(tmp_path, "auto")
+    slow = list(np.linspace(0.93, 0.58, 600))
+    assert all(_follow_checks(unit, slow))
+    assert unit.reference_verification() == pytest.approx(0.60, abs=0.02)  # the last 0.5-2 s, not the whole follow
+    # then the tracker slides onto the occluder: the check steps down by 0.15 and stays there
+    verdicts = _follow_checks(unit, [0.45] * 20, t0=20.0)
+    assert verdicts[0] and not any(verdicts[8:])  # the window's median is under within 0.3 s
+
+
+def test_the_reference_check_is_the_whole_follow_until_its_span_fills(tmp_path) -> None:
+    unit, _, _ = _unit(tmp_path, "auto")  # one check 0.95 at t 0
+    assert unit.reference_verification() == 0.95
+    _follow_checks(unit, [0.9] * 4, t0=0.5)
+    assert unit.reference_verification() == 0.9  # five checks: their median
+    # checks arriving only every 0.6 s (a slow tracker): never REF_MIN_CHECKS in the span, so all of them
+    sparse = [0.5 + 0.04 * i for i in range(10)]
+    for i, v in enumerate(sparse):
+        unit.note(_result(v, 1.0 + 0.6 * i), S.FOLLOWING, 1.0 + 0.6 * i)
+    assert unit.reference_verification() == pytest.approx(float(np.median([0.95, 0.9, 0.9, 0.9, 0.9, *sparse])))
+
+
+def test_untrusted_or_lost_results_never_move_the_reference(tmp_path) -> None:
+    unit, _, _ = _unit(tmp_path, "auto")
+    _follow_checks(unit, [0.9] * 90)
+    unit.note(_result(0.2, 3.0), S.LOST, 3.0)
+    unit.note(_result(0.2, 3.1, score=0.1), S.FOLLOWING, 3.1)  # under the score threshold
+    assert unit.reference_verification() == 0.9
+
+
 def test_while_lost_only_results_passing_the_template_check_reach_the_controller(tmp_path) -> None:
     unit, tracker, _ = _unit(tmp_path, "auto")
     _lose(unit)

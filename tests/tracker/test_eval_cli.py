@@ -6,6 +6,7 @@ import json
 
 import cv2
 import numpy as np
+import pytest
 import torch
 
 from tracker.eval.cli import main
@@ -82,7 +83,7 @@ def test_eval_cli_errors_name_the_problem(tmp_path, capsys):
         )
         == 1
     )
-    assert "penalty_k=99.0 is out of range" in capsys.readouterr().err
+    assert "penalty_k=99 is out of range" in capsys.readouterr().err
     assert main(["--dataset", str(data), "--sgdvit-param", "lr", "--no-progress"]) == 1
     gt = data / "left" / "groundtruth_rect.txt"
     gt.write_text("NaN,NaN,NaN,NaN\n" + "".join(gt.read_text().splitlines(keepends=True)[1:]))
@@ -105,3 +106,15 @@ def test_eval_cli_gumbel_seed_reaches_the_tracker(tmp_path):
     assert spec.kwargs["gumbel_seed"] == 7
     args = build_parser().parse_args(["--dataset", str(tmp_path)])
     assert "gumbel_seed" not in specs_from_args(args)[0].kwargs
+
+
+def test_sgdvit_params_keep_integers_for_the_keys_that_take_them() -> None:
+    from tracker.config import SGDViTTrackerConfig
+    from tracker.eval.cli import parse_params
+
+    params = parse_params(["verify_slack_cells=2", "window_influence=0.35", "cls2_weight=0"])
+    assert params == {"verify_slack_cells": 2, "window_influence": 0.35, "cls2_weight": 0}
+    assert type(params["verify_slack_cells"]) is int and type(params["window_influence"]) is float
+    assert SGDViTTrackerConfig.from_kwargs(**params).verify_slack_cells == 2
+    with pytest.raises(ValueError, match="not a number"):
+        parse_params(["verify_slack_cells=two"])

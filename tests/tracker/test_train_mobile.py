@@ -248,6 +248,27 @@ def test_verification_gate_on_the_reported_score():
         assert r.score == pytest.approx(expected * trk.last_confidence, abs=1e-6)
 
 
+def test_the_template_check_is_the_best_over_its_slack_and_the_slack_is_checked():
+    from tracker.config import SGDViTTrackerConfig, TrackerConfigError
+    from tracker.inference import SGDViTTracker
+
+    assert SGDViTTrackerConfig().verify_slack_cells == 1
+    for bad in (4, -1, 1.5, "1"):
+        with pytest.raises(TrackerConfigError, match=r"verify_slack_cells=.* allowed an integer in 0..3"):
+            SGDViTTrackerConfig(verify_slack_cells=bad)
+    torch.manual_seed(5)
+    net = build_sgdvit("tiny")
+    rng = np.random.default_rng(2)
+    first = rng.integers(0, 255, (360, 640, 3), np.uint8)
+    moved = np.roll(first, (5, 11), axis=(0, 1))  # the target between feature cells
+    checks = {}
+    for slack in (0, 1, 2):
+        trk = SGDViTTracker(model=net, precision="fp32", verify_slack_cells=slack)
+        trk.initialize(first, (300, 160, 40, 40))
+        checks[slack] = trk.track(moved).verification
+    assert np.isfinite(checks[0]) and checks[0] <= checks[1] <= checks[2] and checks[0] < checks[2]
+
+
 def test_validation_postprocess_is_checked_and_used(tmp_path, monkeypatch):
     from tracker.train import validate as validate_mod
 

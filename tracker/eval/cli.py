@@ -55,15 +55,16 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def parse_params(items: list[str]) -> dict[str, float]:
-    """`KEY=VALUE` strings -> {key: float}; the tracker config then checks names and ranges."""
-    out: dict[str, float] = {}
+def parse_params(items: list[str]) -> dict[str, int | float]:
+    """`KEY=VALUE` strings -> {key: int (written as one, e.g. 2) or float}; the tracker config then checks names,
+    ranges and which keys take integers."""
+    out: dict[str, int | float] = {}
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or not key:
             raise ValueError(f"--sgdvit-param expects KEY=VALUE; got {item!r}")
         try:
-            out[key.strip()] = float(value)
+            out[key.strip()] = int(value) if value.strip().lstrip("+-").isdigit() else float(value)
         except ValueError:
             raise ValueError(f"--sgdvit-param {key}: {value!r} is not a number") from None
     return out
