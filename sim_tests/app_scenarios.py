@@ -12,10 +12,10 @@ from pathlib import Path
 from typing import Any
 
 from app.config import config_dir, load
-from flight.control.checks import merge
 from app.pipeline import build_tracker
 from app.recording import read_log
 from app.run.simrun import run_world
+from flight.control.checks import merge
 from flight.sim.faults import parse_fault
 
 SPEEDUP = 2.0

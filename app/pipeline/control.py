@@ -164,7 +164,7 @@ class ControlLoop:
                 + (f" (target {speed:.1f} m/s)" if isinstance(speed, float) else ""))
 
     def _note_outrun(self, status: ctl.ControlStatus, cmd: VelocityBodyCmd, now_s: float) -> None:
-        """Say once per episode that the target outruns the vehicle (flight.control.controller OUTRUN_*): an event in the
+        """Say once per episode that the target outruns the vehicle (flight.control.outrun OUTRUN_*): an event in the
         log and a terminal warning at its start, an event at its end; `outrun` / `outrun_text()` for the status."""
         if status.outrun == self.outrun:
             return

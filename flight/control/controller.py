@@ -6,9 +6,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
-from flight.control import lead, orbit
+from flight.control import lead, orbit, outrun
+from flight.control.box_range import horizontal_bearing_deg, range_estimate
 from flight.control.follow_config import FollowConfig, LostTargetConfig, orbit_problem
-from flight.control.frames import camera_to_body
 from flight.control.history import wrap_deg
 from flight.control.pid import PidState, pid_step
 from flight.control.safety import apply_safety
@@ -31,8 +31,6 @@ LOST_ACTION = "LOST_ACTION"
 PHASES = (IDLE, FOLLOWING, COASTING, DECAYING, LOST_HOVER, REACQUIRING, LOST_ACTION)
 _LOST_STAGES = (COASTING, DECAYING, LOST_HOVER, LOST_ACTION)  # in the order time passes through them
 
-_MAX_RANGE_M = 10000.0  # range estimates are capped here: beyond it the number means nothing anyway
-_MIN_SIZE_RATIO = 1e-3
 # engage / re-acquisition: a measured range at most this fraction short of the hold distance glides out to it
 # (gains.engage_glide_m_s); a target closer than that is backed off from at once, as always
 GLIDE_MAX_SHORTFALL_FRAC = 0.2
@@ -44,17 +42,6 @@ GLIDE_MAX_SHORTFALL_FRAC = 0.2
 # followed from the first frame, and a target that closes in by more than that is backed off from at once.
 BACKWARD_LEAD_WAIT_S = 1.5
 BACKWARD_LEAD_FADE_S = 1.0
-# "the target outruns the vehicle" (ControlStatus.outrun): while FOLLOWING, the range more than OUTRUN_RANGE_FRAC
-# beyond the hold distance with the forward command at OUTRUN_SATURATION_FRAC of its limit or more and the target
-# (its estimated speed along the line of sight) faster than the vehicle (telemetry) by OUTRUN_MARGIN_M_S, all for
-# OUTRUN_S, and the range grown by OUTRUN_GROWTH_FRAC of the hold distance meanwhile (a vehicle that lags but closes
-# in again is not outrun); the episode ends when the range is back within OUTRUN_CLEAR_FRAC or following stops
-OUTRUN_RANGE_FRAC = 0.15
-OUTRUN_GROWTH_FRAC = 0.02
-OUTRUN_MARGIN_M_S = 0.2
-OUTRUN_CLEAR_FRAC = 0.10
-OUTRUN_SATURATION_FRAC = 0.95
-OUTRUN_S = 2.0
 
 Transition = tuple[str, str, str]
 
@@ -110,7 +97,7 @@ class ControlStatus:
     diagnostics: dict[str, float] = field(default_factory=dict)
     transitions: tuple[Transition, ...] = ()
     limited: tuple[str, ...] = ()  # names of the safety limits that changed the command
-    outrun: bool = False  # the target outruns the vehicle (OUTRUN_*): True from an episode's start to its end
+    outrun: bool = False  # the target outruns the vehicle (flight.control.outrun): True from an episode's start to its end
 
     @property
     def lost(self) -> bool:
@@ -252,65 +239,6 @@ def _stage_reason(stage: str, config: FollowConfig) -> str:
     return "target not seen"
 
 
-def _level_ray(camera: CameraModel, x_norm: float, y_norm: float) -> tuple[float, float, float]:
-    """Direction (forward, right, down) in the level body frame of the ray through a normalized image point."""
-    x = (x_norm - 0.5) * camera.width_px / camera.fx_px
-    y = (y_norm - 0.5) * camera.height_px / camera.fy_px
-    return camera_to_body(x, y, 1.0, camera.mount_pitch_down_deg)
-
-
-def horizontal_bearing_deg(camera: CameraModel, x_norm: float, y_norm: float) -> float:
-    """Horizontal angle from the heading to the ray through (x_norm, y_norm), right positive.
-
-    Not the image-plane angle: with the camera tilted down, a point off to the side lies at a wider horizontal
-    bearing than its column suggests (30 deg at 30 deg tilt reads as 25.5 deg in the image).
-    """
-    fwd, right, _ = _level_ray(camera, x_norm, y_norm)
-    return math.degrees(math.atan2(right, fwd))
-
-
-def _height_geometry(camera: CameraModel, x_norm: float, y_norm: float) -> float:
-    """Ground range x image height of an upright target, up to its real height, for a box centred here.
-
-    For a vertical segment of height H whose centre is seen along the ray r (unit depth along the optical axis,
-    level-body components fwd, right), the image height is fy * H * fwd_r / depth, and the ground range is
-    depth * |(fwd_r, right_r)|: so range = fy * H * fwd_r * |(fwd_r, right_r)| / height.
-    """
-    fwd, right, _ = _level_ray(camera, x_norm, y_norm)
-    return fwd * math.hypot(fwd, right)
-
-
-def _range_estimate(
-    obs: Observation, vehicle: VehicleState, camera: CameraModel, config: FollowConfig, ref_h: float,
-    ref_center: tuple[float, float] = (0.5, 0.5),
-) -> tuple[float, float]:
-    """(range_m, size_ratio) from one box; NaN where the mode gives none."""
-    x, y, w, h = obs.box_norm
-    size_ratio = max(_MIN_SIZE_RATIO, h / ref_h) if _finite(ref_h) and ref_h > 0 else math.nan
-    if config.distance_mode == "box_height":
-        # A box's height is not inversely proportional to the ground range when the camera is tilted: correct it
-        # with the ray geometry of the box centre, now and at lock-on (_height_geometry). At lock-on the target is
-        # taken to be at follow_distance_m, which only scales the error into metres (the same gains serve both
-        # modes); no altitude is needed.
-        geometry = _height_geometry(camera, x + w / 2.0, y + h / 2.0) / _height_geometry(camera, *ref_center)
-        range_m = config.follow_distance_m * geometry / size_ratio if _finite(size_ratio) else math.nan
-    elif config.distance_mode == "ground_range":
-        # The box bottom is where the target meets the (flat) ground: intersect its ray with the ground plane.
-        fwd, right, down = _level_ray(camera, x + w / 2.0, y + h)
-        horizontal = math.hypot(fwd, right)
-        depression_deg = math.degrees(math.atan2(down, horizontal))
-        alt = vehicle.relative_alt_m
-        if _finite(alt) and alt > 0.0 and depression_deg >= config.min_depression_deg:
-            range_m = alt * horizontal / down + config.target_depth_m / 2.0  # near edge -> the target's centre
-        else:
-            range_m = math.nan
-    else:
-        range_m = math.nan
-    if _finite(range_m):
-        range_m = min(_MAX_RANGE_M, range_m)
-    return range_m, size_ratio
-
-
 def _altitude_hold(
     state: ControllerState, vehicle: VehicleState, config: FollowConfig, dt_s: float
 ) -> tuple[PidState, float, float]:
@@ -361,29 +289,16 @@ def _range_setpoint(
 
 def _outrun_step(state: ControllerState, cmd: VelocityBodyCmd, vehicle: VehicleState, config: FollowConfig,
                  now_s: float) -> ControllerState:
-    """Advance the outrun episode (OUTRUN_*): the range runs away although the forward command is at its limit."""
-    hold_m, range_m = config.hold_distance_m, state.last_range_m
-    following = state.phase == FOLLOWING and config.distance_mode != "yaw_only" and _finite(range_m) and _finite(now_s)
-    if not following:
-        return replace(state, outrun=False, outrun_since_s=math.nan, outrun_range_m=math.nan)
-    excess = (range_m - hold_m) / hold_m
-    if state.outrun:
-        if excess < OUTRUN_CLEAR_FRAC:
-            return replace(state, outrun=False, outrun_since_s=math.nan, outrun_range_m=math.nan)
-        return state
-    saturated = cmd.forward_m_s >= OUTRUN_SATURATION_FRAC * config.limits.max_forward_m_s
-    target_m_s = lead.target_los_speed_m_s(state.target_vel_ne_m_s, state.los_deg)
-    own_m_s = lead.own_forward_m_s(vehicle)
-    faster = not (_finite(target_m_s) and _finite(own_m_s)) or target_m_s > own_m_s + OUTRUN_MARGIN_M_S
-    if excess <= OUTRUN_RANGE_FRAC or not saturated or not faster:
-        return replace(state, outrun_since_s=math.nan, outrun_range_m=math.nan)
-    if not _finite(state.outrun_since_s):
-        return replace(state, outrun_since_s=now_s, outrun_range_m=range_m)
-    if now_s - state.outrun_since_s < OUTRUN_S:
-        return state
-    if range_m >= state.outrun_range_m + OUTRUN_GROWTH_FRAC * hold_m:  # farther after OUTRUN_S at full command
-        return replace(state, outrun=True)
-    return replace(state, outrun_since_s=now_s, outrun_range_m=range_m)  # holding or closing: look again
+    """Advance the outrun episode (flight.control.outrun) with this step's range, command and speeds."""
+    following = (state.phase == FOLLOWING and config.distance_mode != "yaw_only" and _finite(state.last_range_m)
+                 and _finite(now_s))
+    episode = outrun.step(
+        outrun.Episode(state.outrun, state.outrun_since_s, state.outrun_range_m), following=following,
+        range_m=state.last_range_m, hold_m=config.hold_distance_m, forward_m_s=cmd.forward_m_s,
+        max_forward_m_s=config.limits.max_forward_m_s,
+        target_m_s=lead.target_los_speed_m_s(state.target_vel_ne_m_s, state.los_deg),
+        own_m_s=lead.own_forward_m_s(vehicle), now_s=now_s)
+    return replace(state, outrun=episode.active, outrun_since_s=episode.since_s, outrun_range_m=episode.range_m)
 
 
 def _follow_command(
@@ -518,7 +433,7 @@ def _take_frame(
     else:
         ref_yaw = vehicle.yaw_deg if _finite(vehicle.yaw_deg) else math.nan
     prev_range_m = state.last_range_m
-    range_m, size_ratio = _range_estimate(obs, vehicle, camera, config, state.ref_box_h_norm, state.ref_center_norm)
+    range_m, size_ratio = range_estimate(obs, vehicle, camera, config, state.ref_box_h_norm, state.ref_center_norm)
     los = (ref_yaw + bearing) % 360.0 if _finite(ref_yaw) else math.nan
     dt_frames = obs.capture_time_s - state.last_good_capture_s if _finite(state.last_good_capture_s) else 0.0
     g = config.gains

@@ -10,6 +10,7 @@ from itertools import pairwise
 import pytest
 
 from flight.control import controller as ctl
+from flight.control import outrun
 from flight.control.follow_config import FollowConfig
 from flight.control.safety import within_limits
 from flight.control.types import CameraModel, Observation, VehicleState, VelocityBodyCmd
@@ -164,7 +165,7 @@ def test_a_target_faster_than_the_vehicle_is_reported_once() -> None:
     assert result.metrics["outrun_reported"] == 1
     start = next(r.time_s for r in result.trace if r.outrun)
     assert all(r.outrun for r in result.trace if r.time_s >= start)  # one episode: it stays away
-    assert start >= ctl.OUTRUN_S
+    assert start >= outrun.OUTRUN_S
 
 
 @pytest.mark.parametrize("vehicle", [PX4_VEHICLE, ARDUPILOT_VEHICLE], ids=["px4", "ardupilot"])
