@@ -201,10 +201,13 @@ class Reacquirer:
 
     def start(self, last_box: BoxXYWH | tuple[float, float, float, float], frame_size: tuple[int, int],
               reference_verification: float | None = None,
-              velocity_px_s: tuple[float, float] = (0.0, 0.0), timestamp_s: float | None = None) -> None:
+              velocity_px_s: tuple[float, float] = (0.0, 0.0), timestamp_s: float | None = None,
+              predict: Callable[[float], tuple[float, float]] | None = None) -> None:
         """Begin searching: `last_box` is the target's last trusted box, `frame_size` (width, height) in pixels,
         `reference_verification` its template check while it was tracked (tightens the acceptance),
-        `velocity_px_s` its last image velocity (moves the predicted position; needs step timestamps)."""
+        `velocity_px_s` its last image velocity (moves the predicted position; needs step timestamps).
+        `predict`, where given, replaces that straight line: the target's expected centre (px) at a step's
+        timestamp (the application's, which knows how the camera itself turns)."""
         box = BoxXYWH.from_any(last_box)
         if not (box.w > 0 and box.h > 0 and all(math.isfinite(v) for v in box.as_tuple())):
             raise TrackerError(f"reacquire: last_box {box} must be finite with w, h > 0")
@@ -217,6 +220,7 @@ class Reacquirer:
             reference_verification) else None
         self._velocity = (float(velocity_px_s[0]), float(velocity_px_s[1]))
         self._t0 = timestamp_s
+        self._predict = predict
         self._steps = 0
         self._candidate: _Candidate | None = None
         self._sweep = -1
@@ -245,14 +249,20 @@ class Reacquirer:
         return self.config.far_verify_extra * min(_centre_dist(box, self._predicted) / half_diag, 1.0)
 
     def predicted_center(self, timestamp_s: float | None = None) -> tuple[float, float]:
-        """Where the target is expected: the last centre moved by the last velocity (for predict_horizon_s)."""
+        """Where the target is expected: start()'s `predict`, or else the last centre moved by the last velocity
+        (for predict_horizon_s); within the frame."""
         cx, cy = self._box.center
         if timestamp_s is None or self._t0 is None:
             return cx, cy
-        dt = min(max(timestamp_s - self._t0, 0.0), self.config.predict_horizon_s)
+        if self._predict is not None:
+            px, py = self._predict(timestamp_s)
+        else:
+            dt = min(max(timestamp_s - self._t0, 0.0), self.config.predict_horizon_s)
+            px, py = cx + self._velocity[0] * dt, cy + self._velocity[1] * dt
+        if not (math.isfinite(px) and math.isfinite(py)):
+            px, py = cx, cy
         width, height = self._frame_wh
-        return (min(max(cx + self._velocity[0] * dt, 0.0), float(width)),
-                min(max(cy + self._velocity[1] * dt, 0.0), float(height)))
+        return min(max(px, 0.0), float(width)), min(max(py, 0.0), float(height))
 
     def reach_at(self, timestamp_s: float | None) -> float:
         """How far (px) from the predicted position a candidate may be at `timestamp_s` (inf without times)."""

@@ -126,7 +126,9 @@ class Pipeline:
         # a live source: the search's crops run beside the tracking loop; offline each frame waits for its step
         return ReacquireUnit(tracker, self.follow_config.lost.reacquire, ReacquireConfig.from_dict(values),
                              self.flog, self.clock, self.follow_config.score_threshold,
-                             beside=self.config.source.pace != "asap")
+                             beside=self.config.source.pace != "asap", camera=self.camera,
+                             heading_at=lambda capture_s: self.link.history.yaw_at(
+                                 self.mission_clock.to_wall(capture_s)))
 
     @property
     def follow_started_mission_s(self) -> float | None:

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from app.pipeline.prediction import MIN_SPAN_S, TurnAwarePrediction, turn_aware_prediction
 from app.priority import SEARCH_NICE, lower_thread_priority
 from app.recording import FlightLog
 from app.state import AppState, Transition
@@ -24,6 +25,7 @@ from tracker.motion_gate import is_jump
 from tracker.types import BoxXYWH, TrackResult
 
 if TYPE_CHECKING:
+    from flight.control.types import CameraModel
     from tracker.reacquire import Proposal, ReacquireConfig
 
 log = logging.getLogger(__name__)
@@ -104,8 +106,11 @@ class ReacquireUnit:
 
     def __init__(self, tracker: object, policy: str, config: ReacquireConfig, flog: FlightLog,
                  clock: Callable[[], float], score_threshold: float, timeout_s: float = CONFIRM_TIMEOUT_S,
-                 beside: bool = False) -> None:
+                 beside: bool = False, camera: CameraModel | None = None,
+                 heading_at: Callable[[float], float] | None = None) -> None:
         self.policy = policy
+        self.camera = camera  # with heading_at (capture s -> vehicle heading deg): the search predicts the target
+        self.heading_at = heading_at  # through the camera's own turn (app.pipeline.prediction)
         # confirm asks someone: False where no operator can answer (no ground station, no terminal console), so a
         # candidate outside the grace is logged once instead of waiting for a confirmation that cannot come
         self.operator_attached = True
@@ -309,17 +314,25 @@ class ReacquireUnit:
         """Boxes known not to be the target at capture time `t` (the look-alike of a hop)."""
         return self.hop.avoid(t) if self.hop is not None else ()
 
-    def _start_point(self) -> tuple[BoxXYWH, tuple[float, float], float] | None:
-        """(box, image velocity px/s, its capture s) to search from, or None before any trusted box."""
+    def _start_point(self, frame_wh: tuple[int, int]) -> tuple[BoxXYWH, tuple[float, float], float,
+                                                               TurnAwarePrediction | None] | None:
+        """(box, image velocity px/s, its capture s, the prediction through the camera's turn where the headings
+        are known) to search from, or None before any trusted box."""
         if not self._good:
             return None
         t_last = self._good[-1][0]
         t_box, box = next(((t, b) for t, b in reversed(self._good) if t <= t_last - BOX_LAG_S), self._good[0])
         span = [(t, b) for t, b in self._good if t >= t_box - VELOCITY_WINDOW_S and t <= t_box]
+        predict = None
+        if self.camera is not None and self.heading_at is not None:
+            predict = turn_aware_prediction(self.camera, self.heading_at, frame_wh,
+                                            [(t, b.center) for t, b in span],
+                                            self.search.config.predict_horizon_s)  # type: ignore[union-attr]
         (t0, b0), (t1, b1) = span[0], span[-1]
-        if t1 - t0 < 0.2:
-            return box, (0.0, 0.0), t_box
-        return box, ((b1.center[0] - b0.center[0]) / (t1 - t0), (b1.center[1] - b0.center[1]) / (t1 - t0)), t_box
+        if t1 - t0 < MIN_SPAN_S:
+            return box, (0.0, 0.0), t_box, predict
+        velocity = ((b1.center[0] - b0.center[0]) / (t1 - t0), (b1.center[1] - b0.center[1]) / (t1 - t0))
+        return box, velocity, t_box, predict
 
     def on_transition(self, tr: Transition) -> None:
         """State listener: arm on LOST, keep armed through the lost-target hold, disarm on anything else."""
@@ -430,13 +443,13 @@ class ReacquireUnit:
             found = job.future.result() if job is not None else None  # a step that failed fails the run here
             h, w = frame_bgr.shape[:2]
             if not self.search.active:
-                start = self._start_point()
+                start = self._start_point((w, h))
                 if start is None:
                     return False
-                box, velocity, t_box = start
+                box, velocity, t_box, predict = start
                 self._generation += 1
                 self.search.start(box, (w, h), self.reference_verification(), velocity_px_s=velocity,
-                                  timestamp_s=t_box)
+                                  timestamp_s=t_box, predict=predict)
                 self._search_generation = self._generation
                 self._search_from_s = t_box
                 self.counts["searches"] += 1

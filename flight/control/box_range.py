@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 
 from flight.control.follow_config import FollowConfig
-from flight.control.frames import camera_to_body
+from flight.control.frames import body_to_camera, camera_to_body
 from flight.control.types import CameraModel, Observation, VehicleState
 
 _MAX_RANGE_M = 10000.0  # range estimates are capped here: beyond it the number means nothing anyway
@@ -29,6 +29,19 @@ def horizontal_bearing_deg(camera: CameraModel, x_norm: float, y_norm: float) ->
     """
     fwd, right, _ = _level_ray(camera, x_norm, y_norm)
     return math.degrees(math.atan2(right, fwd))
+
+
+def point_after_turn_px(camera: CameraModel, x_px: float, y_px: float, turn_deg: float) -> tuple[float, float]:
+    """Where a still point of the world, seen at pixel (x_px, y_px), is seen after the vehicle turns `turn_deg`
+    about the vertical (right positive): the camera's own motion in the image. Through the camera's tilt, so a
+    turn also moves a point off the centre row up or down; a point that the turn takes behind the camera is
+    returned at the image edge it left by, on its row."""
+    fwd, right, down = _level_ray(camera, x_px / camera.width_px, y_px / camera.height_px)
+    c, s = math.cos(math.radians(turn_deg)), math.sin(math.radians(turn_deg))
+    x, y, z = body_to_camera(fwd * c + right * s, right * c - fwd * s, down, camera.mount_pitch_down_deg)
+    if z <= 1e-6:
+        return (0.0 if turn_deg > 0 else float(camera.width_px)), y_px
+    return camera.width_px / 2.0 + camera.fx_px * x / z, camera.height_px / 2.0 + camera.fy_px * y / z
 
 
 def _height_geometry(camera: CameraModel, x_norm: float, y_norm: float) -> float:

@@ -231,6 +231,23 @@ def test_a_candidate_out_of_the_targets_reach_is_no_candidate_until_the_reach_gr
     assert reacq.reach_at(None) == float("inf")
 
 
+def test_a_given_prediction_moves_the_reach_and_the_far_extra_and_stays_on_the_frame():
+    fake = FakeSearch()
+    cfg = ReacquireConfig(confirm_frames=3, reach_base_sizes=2.0, reach_speed_sizes_s=1.5)
+    reacq = Reacquirer(fake, cfg)
+    # the application's prediction (the camera's own turn): the target crosses to the right at 150 px/s
+    reacq.start(_box(320, 180), (W, H), reference_verification=0.8, timestamp_s=0.0,
+                predict=lambda t: (320.0 + 150.0 * t, 180.0))
+    assert reacq.predicted_center(1.0) == (470.0, 180.0)
+    assert reacq.within_reach(_box(470, 180), 1.0) and not reacq.within_reach(_box(320, 180), 1.0)
+    reacq.step(FRAME, 1.0)
+    assert reacq.verify_threshold(_box(470, 180)) < reacq.verify_threshold(_box(320, 180))
+    assert reacq.predicted_center(10.0) == (float(W), 180.0)  # onto the frame
+    nan = Reacquirer(fake, cfg)
+    nan.start(_box(320, 180), (W, H), timestamp_s=0.0, predict=lambda t: (float("nan"), 180.0))
+    assert nan.predicted_center(1.0) == (320.0, 180.0)  # an unknown prediction: the last centre
+
+
 def test_a_known_other_object_is_never_proposed_nor_a_rival():
     fake = FakeSearch()
     reacq = Reacquirer(fake, ReacquireConfig(confirm_frames=3, crops_per_frame=64))
