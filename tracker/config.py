@@ -29,6 +29,7 @@ _RANGES: dict[str, tuple[float, float]] = {
     "verify_low": (-1.0, 1.0),
     "verify_high": (-1.0, 1.0),
     "verify_slack_cells": (0, 3),
+    "size_calibration": (0.0, 1.0),
 }
 _INTEGERS = frozenset({"verify_slack_cells"})
 
@@ -54,6 +55,10 @@ class SGDViTTrackerConfig:
     # cells: the box centre falls between the stride-8 cells, and without slack the check flickered 0.74-0.92
     # frame to frame on a steady target as the rounding flipped (docs/module_notes.md, app.pipeline.reacquire)
     verify_slack_cells: int = 1
+    # Not in the reference (0 = off): the regression head's size error on the first frame, where the box is known
+    # (the head run on that frame, around the selected box), divided out of its later sizes to this power. A head
+    # that reads a target 10 % large reads it so from the start; without this the tracked box settles there.
+    size_calibration: float = 0.0
 
     def __post_init__(self) -> None:
         for f in fields(self):

@@ -30,6 +30,7 @@ logger = logging.getLogger(__name__)
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "sgdvit_default.safetensors"
 STRIDE_PX = 16  # score-map cell spacing in search-crop pixels (cfg.ANCHOR.STRIDE)
 LOC_CLAMP = 0.99  # tanh-encoded distances outside (-1, 1) are clamped to +-0.99 before atanh
+SIZE_BIAS_RANGE = (0.67, 1.5)  # size_calibration: a first-frame size error beyond this is not the head's bias
 
 
 def _change(r: np.ndarray) -> np.ndarray:
@@ -192,6 +193,7 @@ class SGDViTTracker:
         self.last_confidence = math.nan  # the heads' confidence before the template-check gate
         self._template_vec: np.ndarray | None = None
         self._search_map: np.ndarray | None = None
+        self._size_gain = np.ones(2)  # (w, h) factors on the head's sizes (size_calibration)
 
     def _crop_buffers(self) -> tuple[np.ndarray, torch.Tensor]:
         """A search crop's HWC buffer and its network input (channels_last: the crop copies in without a
@@ -254,6 +256,28 @@ class SGDViTTracker:
         self._frame_hw = frame.shape[:2]
         self._frame_index = 0
         self.last_raw_score = math.nan
+        self._size_gain = np.ones(2)
+        if self.config.size_calibration > 0:
+            self._size_gain = self._calibrate_size(frame) ** -self.config.size_calibration
+
+    def _calibrate_size(self, frame: np.ndarray) -> np.ndarray:
+        """The head's (w, h) on the selected box's own frame over the box's (w, h): how far it reads this target
+        large or small (1 where it does not, within SIZE_BIAS_RANGE; 1 on a non-finite output)."""
+        s_x = self._s_z0 * self.search_px / self.template_px
+        scale_z = self.template_px / self._s_z0
+        loc, cls1, cls2, _ = self._forward(frame, (self._center[0], self._center[1]), s_x, self._x_buf,
+                                           self._x_tensor)
+        if not (np.isfinite(loc).all() and np.isfinite(cls1).all() and np.isfinite(cls2).all()):
+            return np.ones(2)
+        _, _, score, (_, _, pred_w, pred_h) = self._decode(loc, cls1, cls2)
+        w, h = self._size * scale_z
+        penalty = self._size_penalty(pred_w, pred_h, w, h)
+        wi = self.config.window_influence
+        best = int(np.argmax(penalty * score * (1.0 - wi) + self._window * wi))
+        bias = np.array([pred_w[best] / w, pred_h[best] / h])
+        if not np.isfinite(bias).all():
+            return np.ones(2)
+        return np.clip(bias, *SIZE_BIAS_RANGE)
 
     def warm_up(self, frame_hw: tuple[int, int], tracks: int = 3) -> None:
         """Run initialize, `tracks` steps and a search on a throwaway frame of `frame_hw` (height, width), then
@@ -325,7 +349,9 @@ class SGDViTTracker:
         half = self.search_px // 2
         d = np.clip(loc.reshape(4, -1), -LOC_CLAMP, LOC_CLAMP)
         l, r, t, b = np.arctanh(d) * half
-        return p_fg, logit2, score, (self._cell_x + (r - l) / 2.0, self._cell_y + (b - t) / 2.0, l + r, t + b)
+        gw, gh = self._size_gain
+        return p_fg, logit2, score, (self._cell_x + (r - l) / 2.0, self._cell_y + (b - t) / 2.0, (l + r) * gw,
+                                     (t + b) * gh)
 
     def _size_penalty(self, pred_w: np.ndarray, pred_h: np.ndarray, w: float, h: float) -> np.ndarray:
         """The reference's scale/ratio-change penalty of each cell's box against a (w, h) box (crop pixels)."""

@@ -1,8 +1,8 @@
 """A static target's box keeps its size: one frame shown 300 times, the shipped SGDViT's box should stay within
-10 % of its start (synthetic and real footage). NOT MET by the weights shipped today, though far closer than
-before (the worst held-back case went from 3.17x to 0.71x with the log-size term, docs/training.md § The box's
-size): the regression head still partly echoes the size the search crop assumes, so three of the four cases are
-strict xfails that name the drift measured; a fix turns them into failures (XPASS), and then the marks go."""
+10 % of its start (synthetic and real footage). Met on three of the four cases by the weights shipped today: the
+log-size term took the worst held-back case from 3.17x to 0.82x, and the first-frame size calibration
+(`size_calibration`, docs/training.md § The box's size) to 0.89x. That last one, UAVDT_S0601, is still a strict
+xfail that names the drift measured; a fix turns it into a failure (XPASS), and then the mark goes."""
 from __future__ import annotations
 
 import cv2
@@ -24,10 +24,7 @@ def _check(frame: np.ndarray, box: tuple[float, ...]) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", [
-    pytest.param(3, marks=pytest.mark.xfail(strict=True, reason=HEAD_ECHO + "1.02-1.12x (0.96-1.02x before)")),
-    pytest.param(11, marks=pytest.mark.xfail(strict=True, reason=HEAD_ECHO + "0.85-0.99x (0.68-1.00x before)")),
-])
+@pytest.mark.parametrize("seed", [3, 11])  # 1.00-1.02x and 0.92-0.99x (1.02-1.13x / 0.86-0.99x uncalibrated)
 def test_static_synthetic_target_keeps_its_size(seed):
     frames, gt = synthetic_sequence(seed, 1)
     _check(frames[0], tuple(gt[0]))
@@ -44,8 +41,9 @@ def _first_frame(video) -> np.ndarray:
 @pytest.mark.slow
 @pytest.mark.shared
 @pytest.mark.parametrize("name", [  # held-back validation videos
-    "UAV123_10fps_car14",  # 0.95-0.99x (0.79-0.99x before)
-    pytest.param("UAVDT_S0601", marks=pytest.mark.xfail(strict=True, reason=HEAD_ECHO + "0.82-0.99x (1.00-3.17x before)")),
+    "UAV123_10fps_car14",  # 0.99-1.00x (0.95-0.99x uncalibrated)
+    pytest.param("UAVDT_S0601", marks=pytest.mark.xfail(strict=True, reason=HEAD_ECHO + "0.89-0.99x (0.82-0.99x "
+                                                        "uncalibrated, 1.00-3.17x before the log-size term)")),
 ])
 def test_static_real_target_keeps_its_size(shared, name):
     folder = shared(f"data/corpus/{name}")

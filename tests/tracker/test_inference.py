@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 
@@ -11,8 +12,9 @@ import pytest
 import torch
 from torch import nn
 
+from tracker.checkpoint import read_metadata
 from tracker.config import TrackerConfigError
-from tracker.inference import SGDViTTracker, crop_affine
+from tracker.inference import DEFAULT_WEIGHTS, SGDViTTracker, crop_affine
 from tracker.types import TrackerError
 
 H, W = 240, 320
@@ -107,6 +109,23 @@ def test_size_update_uses_learning_rate_and_clips_to_min_size():
     t.initialize(_frame(), (140.0, 100.0, 40.0, 40.0))
     res = t.track(_frame(3))
     assert res.box.w == pytest.approx(12.0) and res.box.h == pytest.approx(12.0)
+
+
+def test_size_calibration_divides_the_heads_first_frame_size_error_out_of_its_later_sizes():
+    # the box is 40 px = 63.5 crop px (s_z 80); the head reads the target 1.2x large on every frame, the first one
+    # included. lr 0.4: the fused raw score here is 2.5, so the size moves all the way to the head's in one step
+    for calibration, expect in ((0.0, 40.0 * 1.2), (1.0, 40.0), (0.5, 40.0 * 1.2 ** 0.5)):
+        t = _tracker(FakeNet(cell=(5, 5), box_px=63.5 * 1.2), lr=0.4, penalty_k=0.0, size_calibration=calibration)
+        t.initialize(_frame(), (140.0, 100.0, 40.0, 40.0))
+        assert t.track(_frame(4)).box.w == pytest.approx(expect, rel=0.01), calibration
+    big = _tracker(FakeNet(cell=(5, 5), box_px=63.5 * 3.0), lr=0.4, penalty_k=0.0, size_calibration=1.0)
+    big.initialize(_frame(), (140.0, 100.0, 40.0, 40.0))
+    assert big.track(_frame(4)).box.w == pytest.approx(40.0 * 3.0 / 1.5, rel=0.01)  # the bias is capped at 1.5x
+
+
+def test_size_calibration_is_strict():
+    with pytest.raises(TrackerConfigError, match="size_calibration"):
+        _tracker(size_calibration=1.5)
 
 
 def test_center_clipped_to_frame():
@@ -280,3 +299,13 @@ def test_warm_up_runs_the_calls_then_forgets_the_throwaway_frame() -> None:
 def test_warm_up_refuses_a_frame_too_small_to_track() -> None:
     with pytest.raises(TrackerError, match="frame_hw"):
         _tracker().warm_up((10, 10))
+
+
+def test_the_shipped_weights_carry_their_tracking_step_and_the_sidecar_says_the_same():
+    stored = read_metadata(DEFAULT_WEIGHTS)["extra"]["tracking"]
+    sidecar = json.loads(DEFAULT_WEIGHTS.with_suffix(".json").read_text())["tracking"]
+    assert stored == {k: v for k, v in sidecar.items() if k in stored} and set(stored) <= set(sidecar)
+    assert stored["size_calibration"] == 0.6  # chosen on the held-back videos (docs/training.md § The box's size)
+    config = SGDViTTracker(precision="fp32").config
+    assert config.size_calibration == 0.6 and config.window_influence == 0.35 and config.cls2_weight == 0.0
+    assert SGDViTTracker(precision="fp32", size_calibration=0.0).config.size_calibration == 0.0  # a station's wins
