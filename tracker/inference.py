@@ -33,6 +33,10 @@ LOC_CLAMP = 0.99  # tanh-encoded distances outside (-1, 1) are clamped to +-0.99
 SIZE_BIAS_RANGE = (0.67, 1.5)  # size_calibration: a first-frame size error beyond this is not the head's bias
 
 
+def _finite(*arrays: np.ndarray) -> bool:
+    return all(bool(np.isfinite(a).all()) for a in arrays)
+
+
 def _change(r: np.ndarray) -> np.ndarray:
     return np.maximum(r, 1.0 / r)
 
@@ -267,13 +271,11 @@ class SGDViTTracker:
         scale_z = self.template_px / self._s_z0
         loc, cls1, cls2, _ = self._forward(frame, (self._center[0], self._center[1]), s_x, self._x_buf,
                                            self._x_tensor)
-        if not (np.isfinite(loc).all() and np.isfinite(cls1).all() and np.isfinite(cls2).all()):
+        if not _finite(loc, cls1, cls2):
             return np.ones(2)
         _, _, score, (_, _, pred_w, pred_h) = self._decode(loc, cls1, cls2)
         w, h = self._size * scale_z
-        penalty = self._size_penalty(pred_w, pred_h, w, h)
-        wi = self.config.window_influence
-        best = int(np.argmax(penalty * score * (1.0 - wi) + self._window * wi))
+        best = self._best_cell(score, self._size_penalty(pred_w, pred_h, w, h))
         bias = np.array([pred_w[best] / w, pred_h[best] / h])
         if not np.isfinite(bias).all():
             return np.ones(2)
@@ -306,7 +308,7 @@ class SGDViTTracker:
         s_x = s_z * self.search_px / self.template_px
         loc, cls1, cls2, self._search_map = self._forward(frame, (self._center[0], self._center[1]), s_x,
                                                           self._x_buf, self._x_tensor)
-        if not (np.isfinite(loc).all() and np.isfinite(cls1).all() and np.isfinite(cls2).all()):
+        if not _finite(loc, cls1, cls2):
             logger.warning("frame %d: non-finite network output; reporting a failed frame", self._frame_index)
             return TrackResult(
                 None, 0.0, self._frame_index, timestamp_s, ok=False, reason="non-finite network output"
@@ -361,6 +363,11 @@ class SGDViTTracker:
             penalty = np.exp(-(r_c * s_c - 1.0) * self.config.penalty_k)
         return np.where(np.isfinite(penalty), penalty, 0.0)  # degenerate (<= 0 size) cells are never picked
 
+    def _best_cell(self, score: np.ndarray, penalty: np.ndarray) -> int:
+        """The reference's choice of cell: the penalised score blended with the cosine window."""
+        wi = self.config.window_influence
+        return int(np.argmax(penalty * score * (1.0 - wi) + self._window * wi))
+
     @staticmethod
     def _confidence(p_fg: float, logit2: float) -> float:
         return 0.5 * (float(p_fg) + 1.0 / (1.0 + math.exp(-float(np.clip(logit2, -60, 60)))))
@@ -371,8 +378,7 @@ class SGDViTTracker:
         cfg = self.config
         p_fg, logit2, score, (pred_cx, pred_cy, pred_w, pred_h) = self._decode(loc, cls1, cls2)
         penalty = self._size_penalty(pred_w, pred_h, self._size[0] * scale_z, self._size[1] * scale_z)
-        pscore = penalty * score * (1.0 - cfg.window_influence) + self._window * cfg.window_influence
-        best = int(np.argmax(pscore))
+        best = self._best_cell(score, penalty)
 
         lr = float(penalty[best] * score[best] * cfg.lr)
         cx = pred_cx[best] / scale_z + self._center[0]
@@ -453,7 +459,7 @@ class SGDViTTracker:
         scale_z = self.search_px / s_x
         loc, cls1, cls2, xf = self._forward(frame, (float(center_xy[0]), float(center_xy[1])), s_x,
                                             self._search_x_buf, self._search_x_tensor)
-        if not (np.isfinite(loc).all() and np.isfinite(cls1).all() and np.isfinite(cls2).all()):
+        if not _finite(loc, cls1, cls2):
             return []
         p_fg, logit2, score, (pred_cx, pred_cy, pred_w, pred_h) = self._decode(loc, cls1, cls2)
         pscore = self._size_penalty(pred_w, pred_h, w * scale_z, h * scale_z) * score

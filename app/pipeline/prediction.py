@@ -52,6 +52,20 @@ def _after_turn(camera: CameraModel, frame_wh: tuple[int, int], x_px: float, y_p
     return x / sx, y / sy
 
 
+def _velocity(t0: float, p0: tuple[float, float], t1: float, p1: tuple[float, float]) -> tuple[float, float]:
+    """From p0 at t0 to p1 at t1 (px/s); zero over less than MIN_SPAN_S."""
+    if t1 - t0 < MIN_SPAN_S:
+        return 0.0, 0.0
+    return (p1[0] - p0[0]) / (t1 - t0), (p1[1] - p0[1]) / (t1 - t0)
+
+
+def image_velocity(boxes: list[tuple[float, tuple[float, float]]]) -> tuple[float, float]:
+    """The straight line through the image from the first to the last of `boxes` [(capture s, (x, y) px)]: the
+    prediction where no heading is known."""
+    (t0, p0), (t1, p1) = boxes[0], boxes[-1]
+    return _velocity(t0, p0, t1, p1)
+
+
 def turn_aware_prediction(camera: CameraModel, heading_at: Callable[[float], float], frame_wh: tuple[int, int],
                           boxes: list[tuple[float, tuple[float, float]]], horizon_s: float,
                           ) -> TurnAwarePrediction | None:
@@ -64,15 +78,15 @@ def turn_aware_prediction(camera: CameraModel, heading_at: Callable[[float], flo
     h1 = heading_at(t1)
     if not math.isfinite(h1):
         return None
-    velocity = (0.0, 0.0)
     t0, (x0, y0) = boxes[0]
+    velocity = (0.0, 0.0)
     if t1 - t0 >= MIN_SPAN_S:
         h0 = heading_at(t0)
         if not math.isfinite(h0):
             return None
-        still_x, still_y = _after_turn(camera, frame_wh, x0, y0, wrap_deg(h1 - h0))  # where the world at x0 went
-        velocity = ((x1 - still_x) / (t1 - t0), (y1 - still_y) / (t1 - t0))
+        still = _after_turn(camera, frame_wh, x0, y0, wrap_deg(h1 - h0))  # where the world seen at x0 went
+        velocity = _velocity(t0, still, t1, (x1, y1))
     return TurnAwarePrediction(camera, heading_at, frame_wh, t1, x1, y1, h1, velocity, horizon_s)
 
 
-__all__ = ["TurnAwarePrediction", "turn_aware_prediction"]
+__all__ = ["MIN_SPAN_S", "TurnAwarePrediction", "image_velocity", "turn_aware_prediction"]

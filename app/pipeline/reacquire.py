@@ -12,16 +12,16 @@ from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from concurrent.futures import TimeoutError as FutureTimeout
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from app.pipeline.prediction import MIN_SPAN_S, TurnAwarePrediction, turn_aware_prediction
+from app.pipeline.hop import HOP_VERIFY_DROP, Hop, jumped
+from app.pipeline.prediction import TurnAwarePrediction, image_velocity, turn_aware_prediction
 from app.priority import SEARCH_NICE, lower_thread_priority
 from app.recording import FlightLog
 from app.state import AppState, Transition
-from tracker.motion_gate import is_jump
 from tracker.types import BoxXYWH, TrackResult
 
 if TYPE_CHECKING:
@@ -43,15 +43,6 @@ REF_LAG_S = LOSS_WINDOW_S  # ... this long before the last trusted one (not the 
 # it follows the slow change of a target's look as the view turns (an orbit: 0.93 -> 0.58 over 20 s) and a
 # loss, a step within a frame or two, still stands out
 REF_MIN_CHECKS = 5  # fewer checks than this in that span (the first seconds of a follow): the median of all
-HOP_WINDOW_S = 0.5  # the hop detector's prediction: a constant-velocity fit of the tracker's boxes of this span
-HOP_JUMP_SIZES = 0.25  # a hop: farther than this many target sizes from it (normal tracking: under 0.13, 99.9 % under
-# 0.1 on the bench's episodes; a same-kind twin 5-8 m beside the target: 0.4-0.9)
-HOP_ACCEL_SIZES_S2 = 4.0  # the gate widens by 0.5 a dt^2 over the time since the last box (frames dropped)
-HOP_MIN_BOXES = 3  # the detector needs this many boxes within the window
-HOP_VERIFY_DROP = 0.35  # one frame's template check this far below the follow's own is not trusted (normal: > -0.22)
-HOP_RECOVER_S = 1.0  # a hop is a false alarm when, this soon, the box is back on the track it left ...
-HOP_RECOVER_FRAMES = 2  # ... for this many frames in a row
-DECOY_KEEP_S = 2.0  # the look-alike the tracker hopped onto stays avoided this long after the tracker leaves it
 PROBATION_S = 2.0  # after a taken proposal, for this long (capture s), each result must pass the proposal's own
 # template check to reach the controller, through the return to FOLLOWING (the target may hide again at once, with
 # a look-alike beside it that the tracker slides onto without a jump)
@@ -60,23 +51,6 @@ GRACE_SIZES = 0.5  # lost_hover_s default) and within this many target sizes of 
 # taken without asking, as the controller's own "target seen again" would have; never after a hop or a hold
 SETTLE_TIMEOUT_S = 2.0  # the longest a state change waits for a search step still running beside the loop
 DECISIONS = ("accepted", "rejected", "expired", "logged")
-
-
-@dataclass
-class Hop:
-    """The tracker hopped off the target at `t_s` (see the module docstring)."""
-
-    t_s: float
-    before: tuple[tuple[float, BoxXYWH], ...]  # the track it left (empty: hopped while lost, no false alarm)
-    decoy: BoxXYWH | None = None  # the look-alike it is on (or was on, until left_s)
-    left_s: float | None = None  # when the tracker left the look-alike
-    back: list[tuple[float, BoxXYWH]] = field(default_factory=list)  # results in a row back on the track it left
-
-    def avoid(self, t_s: float) -> tuple[BoxXYWH, ...]:
-        """The look-alike's box, while it is known."""
-        if self.decoy is None or (self.left_s is not None and t_s - self.left_s > DECOY_KEEP_S):
-            return ()
-        return (self.decoy,)
 
 
 @dataclass(frozen=True)
@@ -185,22 +159,23 @@ class ReacquireUnit:
             return self._judge_resumed(result)
         ref = self.reference_verification()
         t = result.timestamp_s if result.timestamp_s is not None else 0.0
-        jumped = self._jumped(t, result.box)
+        hopped = jumped(self._track, t, result.box)
         hop = self.hop
-        if hop is None and jumped:
+        if hop is None and hopped:
             self.hop = self._new_hop(t, result)
-        if jumped:  # the tracker is on something else now: its track starts afresh
+        if hopped:  # the tracker is on something else now: its track starts afresh
             self._track.clear()
         self._track.append((t, result.box))
-        if hop is None and jumped:
+        if hop is None and hopped:
             return False
+        v = float(result.verification)
         if hop is not None:
-            if not self._back_on_track(hop, t, result, ref):
-                self._follow_decoy(hop, t, result, jumped)
+            if not hop.back_on_track(t, result.box, ref is not None and math.isfinite(v)
+                                     and v >= ref - LOSS_VERIFY_DROP):
+                hop.follow_decoy(t, result.box, not hopped and result.score >= self.score_threshold)
                 return False
             self.hop = None  # a false alarm: trusted again, on the track it left
             self._track = deque([*hop.before, *hop.back], maxlen=self._track.maxlen)
-        v = float(result.verification)
         if not self._armed:
             if not math.isfinite(v) or ref is None:
                 return True
@@ -218,14 +193,7 @@ class ReacquireUnit:
         cfg = self.search.config  # type: ignore[union-attr]
         return cfg.verify_min if ref is None else max(cfg.verify_min, ref - cfg.verify_margin)
 
-    # --- the hop detector (see the module docstring) --------------------------------------------------------
-    def _jumped(self, t: float, box: BoxXYWH) -> bool:
-        while self._track and self._track[0][0] < t - HOP_WINDOW_S:
-            self._track.popleft()
-        if len(self._track) < HOP_MIN_BOXES:
-            return False
-        return is_jump(self._track, t, box, HOP_JUMP_SIZES, HOP_ACCEL_SIZES_S2)
-
+    # --- the hop detector (app.pipeline.hop) -----------------------------------------------------------------
     def _confident(self, result: TrackResult) -> bool:
         cfg = self.search.config  # type: ignore[union-attr]
         return (result.score >= self.score_threshold and math.isfinite(result.verification)
@@ -237,7 +205,7 @@ class ReacquireUnit:
         beside it: a hop as while following) or its check stays under that floor for LOSS_WINDOW_S (it slid off
         the target: the search goes on, and a confident box it slid onto is a look-alike)."""
         t = result.timestamp_s if result.timestamp_s is not None else 0.0
-        if self._jumped(t, result.box):  # type: ignore[arg-type]
+        if jumped(self._track, t, result.box):  # type: ignore[arg-type]
             self.hop = self._new_hop(t, result, resumed=True)
             self._end_resume(t, result)
             return False
@@ -292,24 +260,6 @@ class ReacquireUnit:
         self.counts["hops"] += 1
         return hop
 
-    def _back_on_track(self, hop: Hop, t: float, result: TrackResult, ref: float | None) -> bool:
-        """Whether the box is back on the track the hop left (a false alarm), for HOP_RECOVER_FRAMES frames."""
-        ok = (len(hop.before) >= HOP_MIN_BOXES and t - hop.t_s <= HOP_RECOVER_S and ref is not None
-              and math.isfinite(result.verification) and result.verification >= ref - LOSS_VERIFY_DROP
-              and not is_jump(hop.before, t, result.box, HOP_JUMP_SIZES, 0.0))  # type: ignore[arg-type]
-        hop.back = [*hop.back, (t, result.box)] if ok else []  # type: ignore[list-item]
-        return len(hop.back) >= HOP_RECOVER_FRAMES
-
-    def _follow_decoy(self, hop: Hop, t: float, result: TrackResult, jumped: bool) -> None:
-        """The look-alike moves with the tracker's box until the tracker jumps off it or loses it (its score under
-        the threshold; a template check that wavers on it does not matter: it is not the target either way)."""
-        if hop.decoy is None or hop.left_s is not None:
-            return
-        if jumped or result.score < self.score_threshold:
-            hop.left_s = t
-        else:
-            hop.decoy = result.box
-
     def avoid(self, t: float) -> tuple[BoxXYWH, ...]:
         """Boxes known not to be the target at capture time `t` (the look-alike of a hop)."""
         return self.hop.avoid(t) if self.hop is not None else ()
@@ -322,17 +272,12 @@ class ReacquireUnit:
             return None
         t_last = self._good[-1][0]
         t_box, box = next(((t, b) for t, b in reversed(self._good) if t <= t_last - BOX_LAG_S), self._good[0])
-        span = [(t, b) for t, b in self._good if t >= t_box - VELOCITY_WINDOW_S and t <= t_box]
+        centres = [(t, b.center) for t, b in self._good if t_box - VELOCITY_WINDOW_S <= t <= t_box]
         predict = None
         if self.camera is not None and self.heading_at is not None:
-            predict = turn_aware_prediction(self.camera, self.heading_at, frame_wh,
-                                            [(t, b.center) for t, b in span],
+            predict = turn_aware_prediction(self.camera, self.heading_at, frame_wh, centres,
                                             self.search.config.predict_horizon_s)  # type: ignore[union-attr]
-        (t0, b0), (t1, b1) = span[0], span[-1]
-        if t1 - t0 < MIN_SPAN_S:
-            return box, (0.0, 0.0), t_box, predict
-        velocity = ((b1.center[0] - b0.center[0]) / (t1 - t0), (b1.center[1] - b0.center[1]) / (t1 - t0))
-        return box, velocity, t_box, predict
+        return box, image_velocity(centres), t_box, predict
 
     def on_transition(self, tr: Transition) -> None:
         """State listener: arm on LOST, keep armed through the lost-target hold, disarm on anything else."""
